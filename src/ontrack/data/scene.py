@@ -1,0 +1,114 @@
+"""The common in-memory scene type every reader produces.
+
+A :class:`Scene` is plain numpy: world (city / map) coordinates in metres, headings in radians
+(``atan2(dy, dx)``, counter-clockwise from +x), a uniform time grid. Readers convert their source
+into this type; sample extraction (agent-centric windows) and map tensors are built from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+
+#: Object types every reader maps its own categories onto.
+OBJECT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Agent states on the scene's time grid.
+
+    Attributes:
+        ids: ``A`` track identifiers.
+        object_type: ``(A,)`` strings from :data:`OBJECT_TYPES`.
+        position: ``(A, T, 2)`` world positions in metres.
+        heading: ``(A, T)`` yaw in radians, wrapped to (-pi, pi].
+        velocity: ``(A, T, 2)`` world velocity in m/s.
+        size: ``(A, T, 2)`` box length and width in metres.
+        valid: ``(A, T)`` True where the agent was observed; other entries are undefined.
+    """
+
+    ids: tuple[str, ...]
+    object_type: tuple[str, ...]
+    position: FloatArray
+    heading: FloatArray
+    velocity: FloatArray
+    size: FloatArray
+    valid: BoolArray
+
+    @property
+    def num_agents(self) -> int:
+        """Number of tracks ``A``."""
+        return len(self.ids)
+
+    @property
+    def num_steps(self) -> int:
+        """Number of time steps ``T``."""
+        return int(self.valid.shape[1])
+
+
+@dataclass(frozen=True)
+class MapData:
+    """Static map of a scene in world coordinates.
+
+    Attributes:
+        drivable_rings: closed rings (``(N, 2)``, closing point optional) whose even-odd fill is the
+            drivable area; overlapping source polygons are already unioned.
+        centerlines: lane centrelines ``(N, 3)`` as (x, y, yaw), intersection connectors included.
+        centerline_is_connector: ``(C,)`` True for lanes inside intersections.
+        road_edges: oriented road-edge polylines ``(N, 2)``, road on the left.
+        road_lines: painted lines / lane boundaries ``(N, 2)`` for model input.
+        road_line_types: one type string per road line.
+        crosswalks: crosswalk polygons ``(N, 2)``.
+    """
+
+    drivable_rings: tuple[FloatArray, ...] = ()
+    centerlines: tuple[FloatArray, ...] = ()
+    centerline_is_connector: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    road_edges: tuple[FloatArray, ...] = ()
+    road_lines: tuple[FloatArray, ...] = ()
+    road_line_types: tuple[str, ...] = ()
+    crosswalks: tuple[FloatArray, ...] = ()
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One recorded (or generated) scene.
+
+    Attributes:
+        scenario_id: identifier unique within its source.
+        source: dataset name, e.g. ``"nuscenes"``, ``"av2"``, ``"synthetic"``.
+        map_name: city or map name.
+        timestamps: ``(T,)`` seconds on a uniform grid.
+        tracks: the agents.
+        map: the static map.
+        target_indices: indices into the tracks of the agents to predict (may be empty).
+        current_index: the "present" step for prediction samples, or None for whole logs.
+        sdc_index: index of the recording vehicle, or None.
+        attributes: source-specific extras (e.g. the synthetic generator's feasible manoeuvres).
+    """
+
+    scenario_id: str
+    source: str
+    map_name: str
+    timestamps: FloatArray
+    tracks: Tracks
+    map: MapData
+    target_indices: IntArray
+    current_index: int | None = None
+    sdc_index: int | None = None
+    attributes: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Sampling rate derived from the time grid."""
+        if len(self.timestamps) < 2:
+            return 10.0
+        return float(1.0 / np.median(np.diff(self.timestamps)))

@@ -1,0 +1,92 @@
+"""Exact signed distance to oriented edges (road on the left), differentiable in the points."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from ontrack.geometry.search import nearest_elements
+from ontrack.geometry.segments import cross2, projection_parameter, safe_norm
+
+
+class EdgeDistance(NamedTuple):
+    """Result of :func:`signed_distance_to_edges`.
+
+    Attributes:
+        distance: ``(B, P)`` signed distance, metres: negative on the road side (left of the
+            nearest edge), positive outside; 0 where ``valid`` is False.
+        valid: ``(B, P)`` False for masked points and scenes without edges.
+        index: ``(B, P)`` index of the nearest edge (0 where not valid).
+    """
+
+    distance: Tensor
+    valid: Tensor
+    index: Tensor
+
+
+def signed_distance_to_edges(
+    points: Tensor,
+    point_mask: Tensor,
+    start: Tensor,
+    end: Tensor,
+    start_normal: Tensor,
+    end_normal: Tensor,
+    edge_mask: Tensor,
+    *,
+    group_sizes: tuple[int, ...] = (64, 8),
+) -> EdgeDistance:
+    """Signed distance from points to oriented edges with vertex pseudo-normals.
+
+    Contract:
+        - magnitude: Euclidean distance to the nearest edge (exact, no rasterisation);
+        - sign: from the nearest edge only. When the nearest point is inside the edge the sign is
+          the side of its line (left = road = negative). When it is a vertex, the sign is that of
+          ``(p - v) . n_v`` with ``n_v`` the vertex pseudo-normal, so every edge sharing the vertex
+          gives the same answer. A point exactly on the boundary gets 0;
+        - gradient (w.r.t. ``points`` only): the outward unit normal of the nearest edge when the
+          nearest point is interior (also on the boundary itself), ``sign * (p - v) / |p - v|``
+          at a vertex, 0 exactly on a vertex; never NaN. Edges are not differentiated;
+        - zero-length edges never win over their neighbours and produce no NaN;
+        - memory grows with points + edges (see :mod:`ontrack.geometry.search`).
+
+    Args:
+        points: ``(B, P, 2)`` query points.
+        point_mask: ``(B, P)`` validity of the points.
+        start: ``(B, E, 2)`` edge starts.
+        end: ``(B, E, 2)`` edge ends.
+        start_normal: ``(B, E, 2)`` pseudo-normals at the starts.
+        end_normal: ``(B, E, 2)`` pseudo-normals at the ends.
+        edge_mask: ``(B, E)`` validity of the edges.
+        group_sizes: culling group sizes of the search.
+
+    Returns:
+        :class:`EdgeDistance`.
+    """
+    index, valid = nearest_elements(
+        points, point_mask, start, end, edge_mask, group_sizes=group_sizes
+    )
+    gather = index.unsqueeze(-1).expand(*index.shape, 2)
+    a = start.gather(1, gather)
+    b = end.gather(1, gather)
+    # Relative coordinates keep float32 accurate far from the map origin.
+    rel = points - a
+    edge = b - a
+    with torch.no_grad():
+        t = projection_parameter(rel, torch.zeros_like(edge), edge)
+        length = edge.norm(dim=-1)
+        interior = (t > 0) & (t < 1) & (length > 0)
+        at_start = t <= 0
+        vertex_normal = torch.where(
+            at_start.unsqueeze(-1), start_normal.gather(1, gather), end_normal.gather(1, gather)
+        )
+    unit = edge / torch.where(length > 0, length, 1.0).unsqueeze(-1)
+    perpendicular = -cross2(unit, rel)
+    from_vertex = torch.where(at_start.unsqueeze(-1), rel, points - b)
+    vertex_side = (from_vertex * vertex_normal).sum(-1)
+    vertex_sign = torch.where(vertex_side < 0, -1.0, 1.0).to(points.dtype)
+    vertex_distance = vertex_sign.detach() * safe_norm(from_vertex)
+    distance = torch.where(interior, perpendicular, vertex_distance)
+    distance = torch.where(valid, distance, 0.0)
+    return EdgeDistance(distance, valid, index)

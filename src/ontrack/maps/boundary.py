@@ -1,0 +1,471 @@
+"""Batched, padded containers for oriented map boundaries: drivable areas and road edges.
+
+Both containers store the same thing: the edges of oriented polylines with the road on the LEFT
+of every edge, plus, at each edge end, the outward *pseudo-normal* of the vertex (the sum of the
+unit outward normals of the two edges meeting there). The sign of a point's signed distance then
+follows from its nearest edge alone (Baerentzen and Aanaes' angle-weighted pseudo-normal rule in
+2-D), which keeps every query local: cropping a map never changes the answer near its centre.
+
+- :class:`DrivableArea` is the even-odd fill of closed rings. Rings are oriented when the area is
+  built (exteriors counter-clockwise, holes clockwise, decided by how many other rings contain
+  each ring), so callers may pass rings with any orientation.
+- :class:`RoadEdges` are polylines whose orientation the caller fixes (road on the left); a
+  polyline whose last point equals its first is closed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Self
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from torch import Tensor
+
+from ontrack.geometry.parity import even_odd_contains
+
+FloatArray = NDArray[np.float64]
+
+
+def _as_points(value: ArrayLike, name: str) -> FloatArray:
+    """Convert one polyline to a finite ``(N, 2)`` float64 array or raise naming it."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: expected an (N, 2) array of coordinates") from error
+    if array.ndim != 2 or array.shape[1] < 2:
+        raise ValueError(f"{name}: expected shape (N, 2), got {array.shape}")
+    array = array[:, :2]
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name}: contains NaN or infinite coordinates")
+    return array
+
+
+def _drop_repeats(points: FloatArray, closed: bool) -> FloatArray:
+    """Remove consecutive duplicate points (zero-length edges), wrapping around if closed."""
+    if len(points) == 0:
+        return points
+    keep = np.ones(len(points), dtype=bool)
+    keep[1:] = np.any(points[1:] != points[:-1], axis=1)
+    points = points[keep]
+    if closed:
+        while len(points) > 1 and np.all(points[-1] == points[0]):
+            points = points[:-1]
+    return points
+
+
+def _signed_area(ring: FloatArray) -> float:
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+@dataclass(frozen=True)
+class _SceneEdges:
+    """Edges of one scene as numpy arrays, before batching."""
+
+    start: FloatArray
+    end: FloatArray
+    start_normal: FloatArray
+    end_normal: FloatArray
+
+
+def _polyline_edges(points: FloatArray, closed: bool) -> _SceneEdges:
+    """Edges and vertex pseudo-normals of one oriented polyline (road on the left)."""
+    nxt = np.roll(points, -1, axis=0) if closed else points[1:]
+    start = points if closed else points[:-1]
+    direction = nxt - start
+    length = np.linalg.norm(direction, axis=1, keepdims=True)
+    unit = direction / length
+    normal = np.stack([unit[:, 1], -unit[:, 0]], axis=1)  # outward = right of the direction
+    if closed:
+        previous = np.roll(normal, 1, axis=0)
+        start_normal = normal + previous
+        end_normal = np.roll(start_normal, -1, axis=0)
+    else:
+        start_normal = normal.copy()
+        end_normal = normal.copy()
+        start_normal[1:] += normal[:-1]
+        end_normal[:-1] += normal[1:]
+    return _SceneEdges(start, nxt, start_normal, end_normal)
+
+
+def _concat(parts: Sequence[_SceneEdges]) -> _SceneEdges:
+    if not parts:
+        empty = np.zeros((0, 2))
+        return _SceneEdges(empty, empty, empty, empty)
+    return _SceneEdges(
+        np.concatenate([p.start for p in parts]),
+        np.concatenate([p.end for p in parts]),
+        np.concatenate([p.start_normal for p in parts]),
+        np.concatenate([p.end_normal for p in parts]),
+    )
+
+
+@dataclass(frozen=True)
+class OrientedBoundary:
+    """Padded batch of oriented edges (road on the left) with vertex pseudo-normals.
+
+    Attributes:
+        start: ``(B, E, 2)`` edge starts, metres.
+        end: ``(B, E, 2)`` edge ends.
+        start_normal: ``(B, E, 2)`` outward pseudo-normal of the start vertex (not normalised).
+        end_normal: ``(B, E, 2)`` outward pseudo-normal of the end vertex.
+        mask: ``(B, E)`` True for real edges; padding is never given sentinel coordinates.
+    """
+
+    start: Tensor
+    end: Tensor
+    start_normal: Tensor
+    end_normal: Tensor
+    mask: Tensor
+
+    @property
+    def batch_size(self) -> int:
+        """Number of scenes ``B``."""
+        return int(self.mask.shape[0])
+
+    @property
+    def num_edges(self) -> Tensor:
+        """``(B,)`` number of real edges per scene."""
+        return self.mask.sum(1)
+
+    @property
+    def has_edges(self) -> Tensor:
+        """``(B,)`` True for scenes with at least one edge."""
+        return self.mask.any(1)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """Floating dtype of the coordinates."""
+        return self.start.dtype
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the tensors."""
+        return self.start.device
+
+    def _replace(self, **tensors: Tensor) -> Self:
+        fields = {
+            "start": self.start,
+            "end": self.end,
+            "start_normal": self.start_normal,
+            "end_normal": self.end_normal,
+            "mask": self.mask,
+        }
+        fields.update(tensors)
+        return type(self)(**fields)
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Self:
+        """Move to a device and/or floating dtype (the mask stays boolean)."""
+        return self._replace(
+            start=self.start.to(device=device, dtype=dtype),
+            end=self.end.to(device=device, dtype=dtype),
+            start_normal=self.start_normal.to(device=device, dtype=dtype),
+            end_normal=self.end_normal.to(device=device, dtype=dtype),
+            mask=self.mask.to(device=device),
+        )
+
+    def __getitem__(self, index: int | slice | Tensor) -> Self:
+        """Select scenes (keeps the batch dimension for ints too)."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return self._replace(
+            start=self.start[index],
+            end=self.end[index],
+            start_normal=self.start_normal[index],
+            end_normal=self.end_normal[index],
+            mask=self.mask[index],
+        )
+
+    def crop(self, center: Tensor | ArrayLike, radius: float) -> Self:
+        """Keep the edges that come within ``radius`` of each scene's ``center``.
+
+        Every query at a point ``p`` with ``|p - center| + |phi(p)| <= radius`` (``phi`` the
+        signed distance) returns exactly what it returns on the uncropped map, because the
+        nearest edge of such a point is kept and signs depend on the nearest edge only.
+
+        Args:
+            center: ``(B, 2)`` crop centres.
+            radius: crop radius in metres (> 0).
+
+        Returns:
+            A new container, compacted to the largest kept edge count.
+        """
+        if radius <= 0:
+            raise ValueError(f"radius: expected a positive number, got {radius}")
+        centre = torch.as_tensor(center, dtype=self.dtype, device=self.device)
+        if centre.shape != (self.batch_size, 2):
+            raise ValueError(
+                f"center: expected shape ({self.batch_size}, 2), got {tuple(centre.shape)}"
+            )
+        from ontrack.geometry.segments import squared_distance_to_segments
+
+        dist_sq = squared_distance_to_segments(centre.unsqueeze(1), self.start, self.end)
+        keep = self.mask & (dist_sq <= radius * radius)
+        return self._compact(keep)
+
+    def _compact(self, keep: Tensor) -> Self:
+        counts = keep.sum(1)
+        width = int(counts.max()) if keep.numel() else 0
+        order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :width]
+
+        def take(t: Tensor) -> Tensor:
+            return t.gather(1, order.unsqueeze(-1).expand(-1, -1, t.shape[-1]))
+
+        return self._replace(
+            start=take(self.start),
+            end=take(self.end),
+            start_normal=take(self.start_normal),
+            end_normal=take(self.end_normal),
+            mask=torch.arange(width, device=self.device).unsqueeze(0) < counts.unsqueeze(1),
+        )
+
+    def transform(self, rotation: Tensor, translation: Tensor) -> Self:
+        """Apply ``x -> rotation @ x + translation`` per scene.
+
+        Args:
+            rotation: ``(B, 2, 2)`` rotation matrices (proper rotations keep the road on the left;
+                a reflection would flip every sign and is rejected).
+            translation: ``(B, 2)``.
+        """
+        det = torch.linalg.det(rotation.to(torch.float64))
+        if bool((det <= 0).any()):
+            raise ValueError("rotation: expected proper rotations (determinant > 0)")
+        rot = rotation.to(self.dtype)
+        shift = translation.to(self.dtype).unsqueeze(1)
+
+        def apply(t: Tensor) -> Tensor:
+            return t @ rot.transpose(1, 2)
+
+        return self._replace(
+            start=apply(self.start) + shift,
+            end=apply(self.end) + shift,
+            start_normal=apply(self.start_normal),
+            end_normal=apply(self.end_normal),
+        )
+
+    def to_agent_frame(self, origin: Tensor, yaw: Tensor) -> Self:
+        """Express the map in agent frames: origin at ``origin`` ``(B, 2)``, +x along ``yaw`` ``(B,)``."""
+        rotation, translation = agent_frame_transform(origin.to(self.dtype), yaw.to(self.dtype))
+        return self.transform(rotation, translation)
+
+    @classmethod
+    def _from_scene_edges(
+        cls, scenes: Sequence[_SceneEdges], dtype: torch.dtype, device: torch.device | str | None
+    ) -> Self:
+        batch = len(scenes)
+        width = max((len(s.start) for s in scenes), default=0)
+
+        def pad(arrays: list[FloatArray]) -> Tensor:
+            out = np.zeros((batch, width, 2))
+            for i, array in enumerate(arrays):
+                out[i, : len(array)] = array
+            return torch.as_tensor(out, dtype=dtype, device=device)
+
+        mask = torch.zeros(batch, width, dtype=torch.bool, device=device)
+        for i, scene in enumerate(scenes):
+            mask[i, : len(scene.start)] = True
+        return cls(
+            start=pad([s.start for s in scenes]),
+            end=pad([s.end for s in scenes]),
+            start_normal=pad([s.start_normal for s in scenes]),
+            end_normal=pad([s.end_normal for s in scenes]),
+            mask=mask,
+        )
+
+    def scene_edges(self, index: int) -> tuple[FloatArray, FloatArray]:
+        """Real edges of one scene as numpy ``(E_i, 2)`` starts and ends (for plots and tests)."""
+        keep = self.mask[index].cpu().numpy()
+        return (
+            self.start[index].detach().cpu().double().numpy()[keep],
+            self.end[index].detach().cpu().double().numpy()[keep],
+        )
+
+
+def agent_frame_transform(origin: Tensor, yaw: Tensor) -> tuple[Tensor, Tensor]:
+    """Rotation ``(B, 2, 2)`` and translation ``(B, 2)`` mapping world to agent coordinates.
+
+    The agent frame has its origin at ``origin`` and +x along ``yaw``:
+    ``x_agent = R(-yaw) (x_world - origin)``.
+    """
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    rotation = torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
+    translation = -(rotation @ origin.unsqueeze(-1)).squeeze(-1)
+    return rotation, translation
+
+
+def _orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
+    """Orient rings so that the even-odd fill lies on their left.
+
+    A ring contained by an even number of the other rings bounds filled area on its inside and
+    becomes counter-clockwise; one contained by an odd number is a hole and becomes clockwise.
+    Containment is tested at the midpoint of each ring's longest edge. Rings must not cross each
+    other (touching is fine).
+    """
+    if not rings:
+        return []
+    owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rings)])
+    starts = np.concatenate(rings)
+    ends = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    probes = []
+    for ring in rings:
+        nxt = np.roll(ring, -1, axis=0)
+        longest = int(np.argmax(np.linalg.norm(nxt - ring, axis=1)))
+        probes.append((ring[longest] + nxt[longest]) / 2)
+    probe_t = torch.as_tensor(np.stack(probes), dtype=torch.float64)
+    owner_t = torch.as_tensor(owner)
+    others = owner_t.unsqueeze(0) != torch.arange(len(rings)).unsqueeze(1)
+    depth_odd = even_odd_contains(
+        probe_t,
+        torch.as_tensor(starts, dtype=torch.float64),
+        torch.as_tensor(ends, dtype=torch.float64),
+        others,
+    ).numpy()
+    oriented = []
+    for ring, is_hole in zip(rings, depth_odd, strict=True):
+        counter_clockwise = _signed_area(ring) > 0
+        oriented.append(ring if counter_clockwise != bool(is_hole) else ring[::-1].copy())
+    return oriented
+
+
+class DrivableArea(OrientedBoundary):
+    """Drivable area per scene: the even-odd fill of closed rings (holes are just rings)."""
+
+    @classmethod
+    def from_rings(
+        cls,
+        rings: Sequence[Sequence[ArrayLike]],
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> Self:
+        """Build from rings given per scene.
+
+        Args:
+            rings: list over the batch of lists of ``(N_i, 2)`` array-likes. A ring may repeat its
+                first point at the end (closing is implied otherwise) and may have either
+                orientation. Consecutive duplicate points (zero-length edges) are removed. Rings
+                must not cross each other; they may touch. A scene may have no rings: its area is
+                empty and queries on it report ``valid=False``.
+            dtype: floating dtype of the tensors.
+            device: device of the tensors.
+
+        Raises:
+            ValueError: naming ``rings[b][k]`` for non-finite coordinates, a wrong shape, fewer
+                than 3 distinct points or zero area.
+        """
+        if isinstance(rings, np.ndarray | Tensor):
+            raise ValueError("rings: expected a list over the batch of lists of (N, 2) arrays")
+        scenes = []
+        for b, scene_rings in enumerate(rings):
+            if isinstance(scene_rings, np.ndarray | Tensor):
+                raise ValueError(f"rings[{b}]: expected a list of (N, 2) arrays, got an array")
+            cleaned = []
+            for k, ring in enumerate(scene_rings):
+                name = f"rings[{b}][{k}]"
+                points = _drop_repeats(_as_points(ring, name), closed=True)
+                if len(points) < 3:
+                    raise ValueError(f"{name}: expected at least 3 distinct points, got {len(points)}")
+                if abs(_signed_area(points)) <= 1e-12:
+                    raise ValueError(f"{name}: ring has zero area")
+                cleaned.append(points)
+            oriented = _orient_rings(cleaned)
+            scenes.append(_concat([_polyline_edges(r, closed=True) for r in oriented]))
+        return cls._from_scene_edges(scenes, dtype, device)
+
+    @classmethod
+    def from_shapely(
+        cls,
+        geometries: Sequence[Any],
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> Self:
+        """Build from shapely geometry per scene.
+
+        Args:
+            geometries: list over the batch; each item is a Polygon, MultiPolygon,
+                GeometryCollection, or a list of polygons. Overlapping polygons are unioned first
+                (parity over overlapping rings would mark the overlap as off-road); invalid
+                geometry is repaired with ``make_valid``.
+            dtype: floating dtype of the tensors.
+            device: device of the tensors.
+        """
+        import shapely
+        from shapely.geometry import MultiPolygon, Polygon
+        from shapely.geometry.polygon import orient
+
+        scenes = []
+        for b, geometry in enumerate(geometries):
+            if isinstance(geometry, list | tuple):
+                geometry = shapely.unary_union([shapely.make_valid(g) for g in geometry])
+            elif not geometry.is_valid:
+                geometry = shapely.make_valid(geometry)
+            if isinstance(geometry, Polygon):
+                polygons = [geometry]
+            elif isinstance(geometry, MultiPolygon):
+                polygons = list(geometry.geoms)
+            elif hasattr(geometry, "geoms"):
+                polygons = [
+                    p
+                    for g in geometry.geoms
+                    for p in (g.geoms if isinstance(g, MultiPolygon) else [g])
+                    if isinstance(p, Polygon)
+                ]
+            else:
+                raise ValueError(
+                    f"geometries[{b}]: expected a shapely (Multi)Polygon, got {type(geometry).__name__}"
+                )
+            parts = []
+            for polygon in polygons:
+                if polygon.is_empty:
+                    continue
+                polygon = orient(polygon, sign=1.0)
+                for ring in [polygon.exterior, *polygon.interiors]:
+                    points = _drop_repeats(np.asarray(ring.coords, dtype=np.float64)[:, :2], True)
+                    if len(points) >= 3:
+                        parts.append(_polyline_edges(points, closed=True))
+            scenes.append(_concat(parts))
+        return cls._from_scene_edges(scenes, dtype, device)
+
+
+class RoadEdges(OrientedBoundary):
+    """Oriented road-edge polylines (road on the left), for maps without drivable polygons."""
+
+    @classmethod
+    def from_polylines(
+        cls,
+        polylines: Sequence[Sequence[ArrayLike]],
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> Self:
+        """Build from polylines given per scene.
+
+        Args:
+            polylines: list over the batch of lists of ``(N_i, 2)`` array-likes, each oriented
+                with the road on its left. A polyline whose last point equals its first is a
+                closed ring. Consecutive duplicate points are removed. Beyond the ends of an open
+                polyline the side is taken from its end edge's own line.
+            dtype: floating dtype of the tensors.
+            device: device of the tensors.
+
+        Raises:
+            ValueError: naming ``polylines[b][k]`` for non-finite coordinates, a wrong shape or
+                fewer than 2 distinct points.
+        """
+        scenes = []
+        for b, scene_lines in enumerate(polylines):
+            parts = []
+            for k, line in enumerate(scene_lines):
+                name = f"polylines[{b}][{k}]"
+                points = _as_points(line, name)
+                closed = len(points) > 3 and bool(np.all(points[0] == points[-1]))
+                points = _drop_repeats(points, closed)
+                if len(points) < (3 if closed else 2):
+                    raise ValueError(f"{name}: expected at least 2 distinct points")
+                parts.append(_polyline_edges(points, closed))
+            scenes.append(_concat(parts))
+        return cls._from_scene_edges(scenes, dtype, device)
