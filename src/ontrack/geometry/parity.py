@@ -12,7 +12,12 @@ from torch import Tensor
 
 
 def even_odd_contains(
-    points: Tensor, starts: Tensor, ends: Tensor, edge_mask: Tensor | None = None, *, chunk: int = 1 << 22
+    points: Tensor,
+    starts: Tensor,
+    ends: Tensor,
+    edge_mask: Tensor | None = None,
+    *,
+    chunk: int = 1 << 22,
 ) -> Tensor:
     """Whether each point lies inside the even-odd fill of a set of edges.
 

@@ -20,6 +20,7 @@ differentiably, so the gradient of a minimum flows through the winning element o
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import torch
@@ -27,10 +28,11 @@ from torch import Tensor
 
 from ontrack.geometry.segments import segment_terms, squared_distance_xy
 
-#: ``pair_cost(dist_sq, point_flat, segment_flat) -> cost``: ``dist_sq`` is ``(R, g, K)`` squared
-#: point-segment distances; ``point_flat`` ``(R, g)`` indexes the flattened ``(B * P)`` points and
-#: ``segment_flat`` ``(R, K)`` the flattened ``(B * E)`` segments, so a cost can gather per-point
-#: and per-segment features. Padding entries hold index 0 and are masked afterwards.
+#: ``pair_cost(dist_sq, point_flat, segment_flat) -> cost``: ``dist_sq`` is ``(N, g)`` squared
+#: point-segment distances for ``N`` candidate pairs of ``g`` points each; ``point_flat`` ``(N, g)``
+#: indexes the flattened ``(B * P)`` points and ``segment_flat`` ``(N, 1)`` the flattened
+#: ``(B * E)`` segments, so a cost can gather per-point and per-segment features. Entries of
+#: padding points are masked afterwards.
 PairCost = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 _MORTON_BITS = 10
@@ -110,7 +112,7 @@ def nearest_elements(
         False for invalid points and for scenes without valid segments.
     """
     sizes = tuple(int(g) for g in group_sizes)
-    if not sizes or any(g < 1 for g in sizes) or any(a % b for a, b in zip(sizes, sizes[1:])):
+    if not sizes or any(g < 1 for g in sizes) or any(a % b for a, b in itertools.pairwise(sizes)):
         raise ValueError(f"group_sizes: expected decreasing divisors, got {group_sizes}")
     with torch.no_grad():
         search = _Search(
@@ -129,7 +131,13 @@ def nearest_elements(
 
 
 class _Search:
-    """State of one hierarchical search (see :func:`nearest_elements`)."""
+    """State of one hierarchical search (see :func:`nearest_elements`).
+
+    Work is kept as flat lists of (row, segment) pairs rather than padded tables, so the cost
+    is proportional to the candidates actually kept. A level's rows are groups of ``n`` sorted
+    points; the pairs of one row may be processed in different chunks: a partial minimum only
+    loosens the culling threshold (still exact) and the final minimum is merged across chunks.
+    """
 
     def __init__(
         self,
@@ -147,124 +155,125 @@ class _Search:
         self.device = points.device
         self.B, self.P = points.shape[:2]
         self.E = seg_start.shape[1]
-        self.index = torch.zeros(self.B, self.P, dtype=torch.int64, device=self.device)
-        self.found = torch.zeros(self.B, self.P, dtype=torch.bool, device=self.device)
         self.dead_zone = dead_zone
         self.slack = slack
         self.pair_cost = pair_cost
-        self.group_sizes = group_sizes
-        self.budget = budget
-        if self.B == 0 or self.P == 0 or self.E == 0:
-            self.empty = True
+        self.budget = max(int(budget), 1)
+        self.seg_mask = seg_mask
+        self.empty = self.B == 0 or self.P == 0 or self.E == 0 or not bool(seg_mask.any())
+        if self.empty:
             return
-        self.empty = False
+        B, P = self.B, self.P
         # Work relative to a per-scene origin: float32 keeps its precision in city coordinates.
         seg_count = seg_mask.sum(1, keepdim=True).clamp_min(1).unsqueeze(-1)
-        origin = torch.where(seg_mask.unsqueeze(-1), seg_start, 0.0).sum(1, keepdim=True) / seg_count
-        self.points = points - origin
-        self.point_mask = point_mask
+        origin = (
+            torch.where(seg_mask.unsqueeze(-1), seg_start, 0.0).sum(1, keepdim=True) / seg_count
+        )
+        points = points - origin
         seg_start = seg_start - origin
         seg_end = seg_end - origin
         self.terms = tuple(t.reshape(-1) for t in segment_terms(seg_start, seg_end))
-        self.seg_mask = seg_mask.reshape(-1)
-        extent = float(seg_start.abs().max()) + float(self.points.abs().max())
+        extent = float(seg_start.abs().max()) + float(points.abs().max())
         self.tolerance = 1e-3 + 1e-5 * extent
 
-    def run(self) -> tuple[Tensor, Tensor]:
-        if self.empty:
-            return self.index, self.found
-        B, P, E = self.B, self.P, self.E
-        order = morton_order(self.points, self.point_mask)
-        unit = self.group_sizes[0]
+        order = morton_order(points, point_mask)
+        unit = group_sizes[0]
         padded = -(-P // unit) * unit
-        pad = padded - P
-        pts = self.points.gather(1, order.unsqueeze(-1).expand(B, P, 2))
-        mask = self.point_mask.gather(1, order)
+        pts = points.gather(1, order.unsqueeze(-1).expand(B, P, 2))
+        mask = point_mask.gather(1, order)
         flat = order + torch.arange(B, device=self.device).unsqueeze(1) * P
-        if pad:
+        if padded > P:
+            pad = padded - P
             pts = torch.cat([pts, pts.new_zeros(B, pad, 2)], 1)
             mask = torch.cat([mask, mask.new_zeros(B, pad)], 1)
             flat = torch.cat([flat, flat.new_zeros(B, pad)], 1)
-        pool = torch.arange(E, device=self.device) + torch.arange(B, device=self.device).unsqueeze(
-            1
-        ) * E
-        pool_valid = self.seg_mask.reshape(B, E)
-        self._descend(0, pts, mask, flat, pool, pool_valid)
-        return self.index, self.found
+        self.sizes = (padded, *group_sizes)
+        self.points = pts.reshape(-1, 2)
+        self.mask = mask.reshape(-1)
+        self.flat = flat.reshape(-1)
+        self.levels = [self._row_balls(pts, mask, n) for n in self.sizes]
+        numel = B * P
+        self.best_cost = torch.full((numel,), torch.inf, dtype=points.dtype, device=self.device)
+        self.best_index = torch.zeros(numel, dtype=torch.int64, device=self.device)
 
-    def _descend(
-        self,
-        level: int,
-        pts: Tensor,
-        mask: Tensor,
-        flat: Tensor,
-        pool: Tensor,
-        pool_valid: Tensor,
-    ) -> None:
-        """Cull ``pool`` for each row of points, then split rows or evaluate exactly."""
-        rows, n = mask.shape
-        block = max(1, self.budget // max(pool.shape[1], 1))
-        for r0 in range(0, rows, block):
-            r = slice(r0, min(rows, r0 + block))
-            kept, kept_valid = self._cull(pts[r], mask[r], pool[r], pool_valid[r])
-            if kept.shape[1] == 0:
-                continue
-            if level == len(self.group_sizes):
-                self._evaluate(pts[r], mask[r], flat[r], kept, kept_valid)
-                continue
-            child = self.group_sizes[level]
-            split = n // child
-            child_rows = kept.shape[0] * split
-            self._descend(
-                level + 1,
-                pts[r].reshape(child_rows, child, 2),
-                mask[r].reshape(child_rows, child),
-                flat[r].reshape(child_rows, child),
-                kept.repeat_interleave(split, 0),
-                kept_valid.repeat_interleave(split, 0),
-            )
-
-    def _cull(
-        self, pts: Tensor, mask: Tensor, pool: Tensor, pool_valid: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """Keep, per row, the pool entries that can minimise the cost for some point of the row."""
+    def _row_balls(self, pts: Tensor, mask: Tensor, n: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Bounding ball (centre, radius) and occupancy of every group of ``n`` sorted points."""
+        grouped = pts.reshape(-1, n, 2)
+        inside = mask.reshape(-1, n)
         big = torch.finfo(pts.dtype).max
-        inside = mask.unsqueeze(-1)
-        low = torch.where(inside, pts, big).amin(1)
-        high = torch.where(inside, pts, -big).amax(1)
-        occupied = mask.any(1)
+        low = torch.where(inside.unsqueeze(-1), grouped, big).amin(1)
+        high = torch.where(inside.unsqueeze(-1), grouped, -big).amax(1)
+        occupied = inside.any(1)
         centre = torch.where(occupied.unsqueeze(-1), (low + high) / 2, 0.0)
-        radius = torch.where(mask, (pts - centre.unsqueeze(1)).norm(dim=-1), 0.0).amax(1)
-        dist = squared_distance_xy(
-            centre[:, 0:1], centre[:, 1:2], *(t[pool] for t in self.terms)
-        ).sqrt_()
-        usable = pool_valid & occupied.unsqueeze(1)
-        dist = torch.where(usable, dist, torch.inf)
-        nearest = dist.amin(1)
-        threshold = torch.clamp(nearest + radius, min=self.dead_zone) + radius + self.slack
-        keep = usable & (dist <= (threshold + self.tolerance).unsqueeze(1))
-        counts = keep.sum(1)
-        width = int(counts.max()) if counts.numel() else 0
-        if width == 0:
-            return pool[:, :0], pool_valid[:, :0]
-        position = torch.where(keep, keep.cumsum(1) - 1, width)
-        table = torch.zeros(pool.shape[0], width + 1, dtype=pool.dtype, device=self.device)
-        table.scatter_(1, position, pool)
-        kept_valid = torch.arange(width, device=self.device).unsqueeze(0) < counts.unsqueeze(1)
-        return table[:, :width], kept_valid
+        radius = torch.where(inside, (grouped - centre.unsqueeze(1)).norm(dim=-1), 0.0).amax(1)
+        return centre, radius, occupied
 
-    def _evaluate(
-        self, pts: Tensor, mask: Tensor, flat: Tensor, cand: Tensor, cand_valid: Tensor
-    ) -> None:
-        """Exact cost between each point and its row's candidates; record the minimiser."""
+    def run(self) -> tuple[Tensor, Tensor]:
+        index = torch.zeros(self.B, self.P, dtype=torch.int64, device=self.device)
+        found = torch.zeros(self.B, self.P, dtype=torch.bool, device=self.device)
+        if self.empty:
+            return index, found
+        scene, seg = self.seg_mask.nonzero(as_tuple=True)
+        self._descend(0, scene, scene * self.E + seg)
+        found = torch.isfinite(self.best_cost).reshape(self.B, self.P)
+        index = torch.where(found, self.best_index.reshape(self.B, self.P) % self.E, 0)
+        return index, found
+
+    def _descend(self, level: int, row: Tensor, cand: Tensor) -> None:
+        last = level == len(self.sizes) - 1
+        fan_out = self.sizes[-1] if last else self.sizes[level] // self.sizes[level + 1]
+        step = max(1, self.budget // fan_out)
+        for p0 in range(0, row.shape[0], self.budget):
+            kept_row, kept_cand = self._cull(
+                level, row[p0 : p0 + self.budget], cand[p0 : p0 + self.budget]
+            )
+            for s0 in range(0, kept_row.shape[0], step):
+                r = kept_row[s0 : s0 + step]
+                c = kept_cand[s0 : s0 + step]
+                if last:
+                    self._evaluate(r, c)
+                    continue
+                children = (r * fan_out).unsqueeze(1) + torch.arange(fan_out, device=self.device)
+                self._descend(
+                    level + 1, children.reshape(-1), c.unsqueeze(1).expand(-1, fan_out).reshape(-1)
+                )
+
+    def _cull(self, level: int, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
+        """Keep the pairs whose segment can minimise the cost for some point of the row."""
+        centre, radius, occupied = self.levels[level]
+        keep = occupied[row]
+        row, cand = row[keep], cand[keep]
+        c = centre[row]
+        dist = squared_distance_xy(c[:, 0], c[:, 1], *(t[cand] for t in self.terms)).sqrt_()
+        nearest = torch.full_like(radius, torch.inf).scatter_reduce_(0, row, dist, "amin")
+        r = radius[row]
+        threshold = torch.clamp(nearest[row] + r, min=self.dead_zone) + r + self.slack
+        keep = dist <= threshold + self.tolerance
+        return row[keep], cand[keep]
+
+    def _evaluate(self, row: Tensor, cand: Tensor) -> None:
+        """Exact cost between the points of each row and the pair's segment; merge the minima."""
+        g = self.sizes[-1]
+        point = (row * g).unsqueeze(1) + torch.arange(g, device=self.device)
+        pts = self.points[point]
         dist_sq = squared_distance_xy(
-            pts[..., 0:1], pts[..., 1:2], *(t[cand].unsqueeze(1) for t in self.terms)
+            pts[..., 0], pts[..., 1], *(t[cand].unsqueeze(1) for t in self.terms)
         )
-        cost = dist_sq if self.pair_cost is None else self.pair_cost(dist_sq, flat, cand)
-        cost = torch.where(cand_valid.unsqueeze(1), cost, torch.inf)
-        best_cost, best = cost.min(2)
-        winner = cand.gather(1, best) % self.E
-        ok = mask & torch.isfinite(best_cost)
-        target = flat[ok]
-        self.index.view(-1)[target] = winner[ok]
-        self.found.view(-1)[target] = True
+        flat = self.flat[point]
+        cost = (
+            dist_sq if self.pair_cost is None else self.pair_cost(dist_sq, flat, cand.unsqueeze(1))
+        )
+        cost = torch.where(self.mask[point], cost, torch.inf)
+        target = flat.reshape(-1)
+        cost = cost.reshape(-1)
+        chunk_best = torch.full_like(self.best_cost, torch.inf).scatter_reduce_(
+            0, target, cost, "amin"
+        )
+        winner = cost == chunk_best[target]
+        winner &= torch.isfinite(cost)
+        chunk_index = torch.full_like(self.best_index, -1).scatter_reduce_(
+            0, target[winner], cand.unsqueeze(1).expand(-1, g).reshape(-1)[winner], "amax"
+        )
+        better = (chunk_best < self.best_cost) & (chunk_index >= 0)
+        self.best_cost = torch.where(better, chunk_best, self.best_cost)
+        self.best_index = torch.where(better, chunk_index, self.best_index)

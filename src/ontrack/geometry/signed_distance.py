@@ -18,12 +18,12 @@ class EdgeDistance(NamedTuple):
         distance: ``(B, P)`` signed distance, metres: negative on the road side (left of the
             nearest edge), positive outside; 0 where ``valid`` is False.
         valid: ``(B, P)`` False for masked points and scenes without edges.
-        index: ``(B, P)`` index of the nearest edge (0 where not valid).
+        edge: ``(B, P)`` index of the nearest edge (0 where not valid).
     """
 
     distance: Tensor
     valid: Tensor
-    index: Tensor
+    edge: Tensor
 
 
 def signed_distance_to_edges(

@@ -2,7 +2,12 @@
 
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges, agent_frame_transform
 from ontrack.maps.centerlines import Centerlines, wrap_angle
-from ontrack.maps.queries import NearestCenterline, contains, nearest_centerline_point, signed_distance
+from ontrack.maps.queries import (
+    NearestCenterline,
+    contains,
+    nearest_centerline_point,
+    signed_distance,
+)
 
 __all__ = [
     "Centerlines",

@@ -157,7 +157,9 @@ class OrientedBoundary:
         fields.update(tensors)
         return type(self)(**fields)
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Self:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> Self:
         """Move to a device and/or floating dtype (the mask stays boolean)."""
         return self._replace(
             start=self.start.to(device=device, dtype=dtype),
@@ -247,7 +249,7 @@ class OrientedBoundary:
         )
 
     def to_agent_frame(self, origin: Tensor, yaw: Tensor) -> Self:
-        """Express the map in agent frames: origin at ``origin`` ``(B, 2)``, +x along ``yaw`` ``(B,)``."""
+        """Express the map in agent frames (origin ``(B, 2)``, +x along ``yaw`` ``(B,)``)."""
         rotation, translation = agent_frame_transform(origin.to(self.dtype), yaw.to(self.dtype))
         return self.transform(rotation, translation)
 
@@ -367,7 +369,9 @@ class DrivableArea(OrientedBoundary):
                 name = f"rings[{b}][{k}]"
                 points = _drop_repeats(_as_points(ring, name), closed=True)
                 if len(points) < 3:
-                    raise ValueError(f"{name}: expected at least 3 distinct points, got {len(points)}")
+                    raise ValueError(
+                        f"{name}: expected at least 3 distinct points, got {len(points)}"
+                    )
                 if abs(_signed_area(points)) <= 1e-12:
                     raise ValueError(f"{name}: ring has zero area")
                 cleaned.append(points)
@@ -416,7 +420,8 @@ class DrivableArea(OrientedBoundary):
                 ]
             else:
                 raise ValueError(
-                    f"geometries[{b}]: expected a shapely (Multi)Polygon, got {type(geometry).__name__}"
+                    f"geometries[{b}]: expected a shapely (Multi)Polygon, "
+                    f"got {type(geometry).__name__}"
                 )
             parts = []
             for polygon in polygons:

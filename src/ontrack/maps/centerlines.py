@@ -122,7 +122,9 @@ class Centerlines:
             mask=torch.as_tensor(mask, device=device),
         )
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Self:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> Self:
         """Move to a device and/or floating dtype."""
         return type(self)(
             points=self.points.to(device=device, dtype=dtype),

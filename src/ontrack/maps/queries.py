@@ -110,14 +110,14 @@ class NearestCenterline(NamedTuple):
         point: ``(B, ..., 2)`` that nearest point (on a segment between centreline points).
         yaw: ``(B, ...)`` traffic direction there: the two end yaws interpolated along the
             shorter arc.
-        index: ``(B, ...)`` index of the centreline point that starts the nearest segment.
+        point_index: ``(B, ...)`` index of the centreline point that starts the nearest segment.
         valid: ``(B, ...)`` False for masked points and scenes without centrelines.
     """
 
     distance: Tensor
     point: Tensor
     yaw: Tensor
-    index: Tensor
+    point_index: Tensor
     valid: Tensor
 
 
@@ -155,6 +155,6 @@ def nearest_centerline_point(
         distance=distance.reshape(shape),
         point=torch.where(found.unsqueeze(-1), nearest, 0.0).reshape(*shape, 2),
         yaw=torch.where(found, yaw, 0.0).reshape(shape),
-        index=index.reshape(shape),
+        point_index=index.reshape(shape),
         valid=found.reshape(shape),
     )

@@ -1,0 +1,199 @@
+"""The combined objective ``w_orig L_orig + alpha (w_off L_off + w_dir L_dir - w_div L_div)``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from ontrack.losses.direction import direction_terms
+from ontrack.losses.diversity import diversity_loss, feasible_modes
+from ontrack.losses.offroad import offroad_terms
+from ontrack.maps.boundary import OrientedBoundary
+from ontrack.maps.centerlines import Centerlines
+
+AuxKind = Literal["none", "offroad", "direction", "diversity", "all"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the combined objective.
+
+    Attributes:
+        original: ``w_orig``, weight of the model's own loss.
+        alpha: ``alpha``, weight of the auxiliary sum.
+        offroad: ``w_off``.
+        direction: ``w_dir``.
+        diversity: ``w_div`` (the diversity enters with a minus sign).
+    """
+
+    original: float = 1.0
+    alpha: float = 1.0
+    offroad: float = 0.0
+    direction: float = 0.0
+    diversity: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("original", "alpha", "offroad", "direction", "diversity"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"weights.{name}: expected a finite number >= 0, got {value!r}")
+
+
+def _single(original: float, alpha: float, kind: str) -> LossWeights:
+    return LossWeights(original=original, alpha=alpha, **{kind: 1.0})
+
+
+#: The paper's weights (from its released configuration): ``(dataset, model, kind) -> weights``.
+#: Single losses are given as (w_orig, alpha); the combination as (w_off, w_dir, w_div) with
+#: w_orig = alpha = 1. Diversity and "all" are meant for fine-tuning a trained baseline.
+PAPER_WEIGHTS: dict[tuple[str, str, str], LossWeights] = {
+    ("nuscenes", "autobots", "offroad"): _single(0.01, 1, "offroad"),
+    ("nuscenes", "autobots", "direction"): _single(0.01, 1, "direction"),
+    ("nuscenes", "autobots", "diversity"): _single(1, 10, "diversity"),
+    ("av2", "autobots", "offroad"): _single(0.003, 1, "offroad"),
+    ("av2", "autobots", "direction"): _single(0.003, 1, "direction"),
+    ("av2", "autobots", "diversity"): _single(1, 3, "diversity"),
+    ("nuscenes", "wayformer", "offroad"): _single(0.03, 1, "offroad"),
+    ("nuscenes", "wayformer", "direction"): _single(0.3, 1, "direction"),
+    ("nuscenes", "wayformer", "diversity"): _single(1, 0.5, "diversity"),
+    ("av2", "wayformer", "offroad"): _single(1, 1, "offroad"),
+    ("av2", "wayformer", "direction"): _single(1, 1, "direction"),
+    ("av2", "wayformer", "diversity"): _single(1, 1, "diversity"),
+    ("nuscenes", "autobots", "all"): LossWeights(1, 1, 333, 100, 6),
+    ("av2", "autobots", "all"): LossWeights(1, 1, 3333, 333, 3),
+    ("nuscenes", "wayformer", "all"): LossWeights(1, 1, 33, 33, 1.5),
+    ("av2", "wayformer", "all"): LossWeights(1, 1, 333, 33, 1),
+}
+
+
+def paper_weights(dataset: str, model: str, kind: AuxKind) -> LossWeights:
+    """Weights the paper used for ``kind`` on ``dataset`` (nuscenes, av2) with ``model``.
+
+    Raises:
+        ValueError: listing the known combinations.
+    """
+    if kind == "none":
+        return LossWeights()
+    key = (dataset.lower(), model.lower(), kind)
+    if key not in PAPER_WEIGHTS:
+        known = ", ".join("/".join(k) for k in sorted(PAPER_WEIGHTS))
+        raise ValueError(f"no paper weights for {'/'.join(key)}; known: {known}")
+    return PAPER_WEIGHTS[key]
+
+
+class AuxiliaryLossOutput(NamedTuple):
+    """Scalars of one evaluation of :class:`AuxiliaryLoss` (means over the batch).
+
+    Attributes:
+        total: ``w_orig * original + alpha * (w_off off + w_dir dir - w_div div)``.
+        offroad: mean offroad loss per mode (0 when not computed).
+        direction: mean direction-consistency loss per mode (0 when not computed).
+        diversity: mean diversity per scene (0 when not computed).
+    """
+
+    total: Tensor
+    offroad: Tensor
+    direction: Tensor
+    diversity: Tensor
+
+
+class AuxiliaryLoss(nn.Module):
+    """The paper's auxiliary objective, applied to all modes, for any model.
+
+    Terms whose weight is 0 are not computed, except the offroad score when diversity needs it
+    to decide which modes are feasible.
+    """
+
+    def __init__(
+        self,
+        weights: LossWeights | None = None,
+        *,
+        offroad_margin: float = 0.5,
+        distance_margin: float = 2.0,
+        yaw_margin: float = math.pi / 3,
+        min_step: float = 0.05,
+        feasibility_threshold: float = 2.0,
+        max_diversity_distance: float | None = None,
+    ) -> None:
+        super().__init__()
+        self.weights = weights if weights is not None else LossWeights()
+        self.offroad_margin = offroad_margin
+        self.distance_margin = distance_margin
+        self.yaw_margin = yaw_margin
+        self.min_step = min_step
+        self.feasibility_threshold = feasibility_threshold
+        self.max_diversity_distance = max_diversity_distance
+
+    @classmethod
+    def from_paper(cls, dataset: str, model: str, kind: AuxKind) -> AuxiliaryLoss:
+        """The configuration of :func:`paper_weights` with the paper's margins."""
+        return cls(paper_weights(dataset, model, kind))
+
+    def forward(
+        self,
+        pred: Tensor,
+        *,
+        area: OrientedBoundary | None = None,
+        centerlines: Centerlines | None = None,
+        start: Tensor | None = None,
+        valid: Tensor | None = None,
+        original_loss: Tensor | None = None,
+    ) -> AuxiliaryLossOutput:
+        """Evaluate the objective.
+
+        Args:
+            pred: ``(B, M, T, 2)`` predictions in the maps' frame.
+            area: drivable area (needed for the offroad term and the diversity gate).
+            centerlines: centrelines (needed for the direction term).
+            start: ``(B, 2)`` current agent positions (heading of the first step).
+            valid: optional mask broadcastable to ``(B, M, T)``.
+            original_loss: the model's own scalar loss, weighted by ``w_orig`` into ``total``.
+
+        Raises:
+            ValueError: if a weighted term lacks the map it needs.
+        """
+        w = self.weights
+        zero = pred.new_zeros(())
+        offroad = direction = diversity = zero
+        feasible = None
+        if w.offroad > 0 or (w.diversity > 0 and area is not None):
+            if area is None:
+                raise ValueError("area: the offroad term has a weight but no drivable area")
+            terms = offroad_terms(pred, area, self.offroad_margin, valid=valid)
+            per_mode = terms.penalty.sum(-1)
+            counted = terms.valid.any(-1)
+            offroad = torch.where(counted, per_mode, 0.0).sum() / counted.sum().clamp_min(1)
+            feasible = feasible_modes(per_mode, self.feasibility_threshold)
+        if w.direction > 0:
+            if centerlines is None:
+                raise ValueError("centerlines: the direction term has a weight but no centrelines")
+            dterms = direction_terms(
+                pred,
+                centerlines,
+                start,
+                self.distance_margin,
+                self.yaw_margin,
+                self.min_step,
+                valid=valid,
+            )
+            counted = dterms.valid.any(-1)
+            direction = torch.where(
+                counted, dterms.cost.sum(-1), 0.0
+            ).sum() / counted.sum().clamp_min(1)
+        if w.diversity > 0:
+            diversity = diversity_loss(
+                pred,
+                feasible,
+                valid=valid,
+                max_distance=self.max_diversity_distance,
+                reduction="mean",
+            )
+        auxiliary = w.offroad * offroad + w.direction * direction - w.diversity * diversity
+        total = w.alpha * auxiliary
+        if original_loss is not None:
+            total = total + w.original * original_loss
+        return AuxiliaryLossOutput(total, offroad, direction, diversity)

@@ -1,0 +1,234 @@
+"""Direction-consistency loss: every predicted mode follows the traffic direction."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from ontrack._validation import check_same_batch, check_tensor
+from ontrack.geometry.search import nearest_elements
+from ontrack.geometry.segments import safe_norm
+from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.maps.centerlines import Centerlines, wrap_angle
+
+
+class Headings(NamedTuple):
+    """Heading of every predicted point, see :func:`step_headings`.
+
+    Attributes:
+        heading: ``(B, M, T)`` radians, direction of the step into each point (0 where undefined).
+        defined: ``(B, M, T)`` True where the step is at least ``min_step`` long and both of its
+            ends are valid.
+    """
+
+    heading: Tensor
+    defined: Tensor
+
+
+def step_headings(
+    pred: Tensor, valid: Tensor, start: Tensor | None = None, min_step: float = 0.05
+) -> Headings:
+    """Headings of predicted points from their displacement.
+
+    The heading of point ``t`` is the direction of the step from point ``t - 1``; the first step
+    starts at ``start`` (the agent's current position, ``(B, 2)``). Without ``start`` the first
+    point takes the second step's heading. A step shorter than ``min_step`` metres (a stopped
+    vehicle) has no heading; its gradient is exactly 0, never NaN.
+
+    Args:
+        pred: ``(B, M, T, 2)``.
+        valid: ``(B, M, T)`` validity of the points.
+        start: optional ``(B, 2)`` current positions.
+        min_step: shortest step, metres, that defines a heading.
+    """
+    B, M, T, _ = pred.shape
+    if start is not None:
+        check_tensor("start", start, ndim=2, last_dim=2)
+        check_same_batch("start", start, B, "pred")
+        origin = start.to(pred.dtype).view(B, 1, 1, 2).expand(B, M, 1, 2)
+        steps = pred - torch.cat([origin, pred[:, :, :-1]], 2)
+        step_valid = valid & torch.cat([valid[:, :, :1], valid[:, :, :-1]], 2)
+    elif T >= 2:
+        diff = pred[:, :, 1:] - pred[:, :, :-1]
+        steps = torch.cat([diff[:, :, :1], diff], 2)
+        pair_valid = valid[:, :, 1:] & valid[:, :, :-1]
+        step_valid = torch.cat([pair_valid[:, :, :1], pair_valid], 2) & valid
+    else:
+        zeros = torch.zeros_like(pred[..., 0])
+        return Headings(zeros, torch.zeros_like(valid))
+    length_sq = (steps * steps).sum(-1)
+    defined = step_valid & (length_sq >= min_step * min_step)
+    safe = torch.where(defined.unsqueeze(-1), steps, torch.tensor([1.0, 0.0], dtype=pred.dtype))
+    heading = torch.where(defined, torch.atan2(safe[..., 1], safe[..., 0]), 0.0)
+    return Headings(heading, defined)
+
+
+class DirectionTerms(NamedTuple):
+    """Per-point pieces of the direction-consistency loss.
+
+    Attributes:
+        cost: ``(B, M, T)`` ``min_c delta(c, p)``; 0 where not valid.
+        yaw_error: ``(B, M, T)`` ``|wrap(yaw_c - heading)|`` at the minimising centreline point
+            (0 where the heading is undefined).
+        heading_defined: ``(B, M, T)`` points that have a heading.
+        valid: ``(B, M, T)`` points that count (valid input in a scene with centrelines).
+        scene_valid: ``(B,)`` scenes that have centrelines.
+        centerline_index: ``(B, M, T)`` index of the minimising centreline point.
+    """
+
+    cost: Tensor
+    yaw_error: Tensor
+    heading_defined: Tensor
+    valid: Tensor
+    scene_valid: Tensor
+    centerline_index: Tensor
+
+
+def direction_terms(
+    pred: Tensor,
+    centerlines: Centerlines,
+    start: Tensor | None = None,
+    distance_margin: float = 2.0,
+    yaw_margin: float = math.pi / 3,
+    min_step: float = 0.05,
+    *,
+    valid: Tensor | None = None,
+) -> DirectionTerms:
+    """Per-point direction-consistency costs, see :func:`direction_consistency_loss`."""
+    pred, mask = check_prediction(pred, valid)
+    check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
+    if pred.dtype != centerlines.dtype:
+        raise ValueError(
+            f"pred: dtype {pred.dtype} differs from the centrelines' {centerlines.dtype}; "
+            "move them with .to(dtype=...)"
+        )
+    for name, value in (
+        ("distance_margin", distance_margin),
+        ("yaw_margin", yaw_margin),
+        ("min_step", min_step),
+    ):
+        if not value >= 0:
+            raise ValueError(f"{name}: expected a non-negative number, got {value}")
+    B, M, T, _ = pred.shape
+    headings = step_headings(pred, mask, start, min_step)
+    flat = pred.reshape(B, M * T, 2)
+    flat_mask = mask.reshape(B, M * T)
+    flat_heading = headings.heading.detach().reshape(-1)
+    flat_defined = headings.defined.reshape(-1)
+    centre_yaw = centerlines.yaw.reshape(-1)
+
+    def pair_cost(dist_sq: Tensor, point_flat: Tensor, cand_flat: Tensor) -> Tensor:
+        position = torch.relu(dist_sq.sqrt() - distance_margin)
+        error = wrap_angle(centre_yaw[cand_flat] - flat_heading[point_flat])
+        yaw = torch.relu(error.abs() - yaw_margin)
+        return position + torch.where(flat_defined[point_flat], yaw, 0.0)
+
+    index, found = nearest_elements(
+        flat,
+        flat_mask,
+        centerlines.points,
+        centerlines.points,
+        centerlines.mask,
+        dead_zone=distance_margin,
+        slack=max(math.pi - yaw_margin, 0.0),
+        pair_cost=pair_cost,
+    )
+    nearest = centerlines.points.gather(1, index.unsqueeze(-1).expand(B, M * T, 2))
+    yaw_c = centerlines.yaw.gather(1, index).reshape(B, M, T)
+    position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
+    yaw_error = torch.where(headings.defined, wrap_angle(yaw_c - headings.heading).abs(), 0.0)
+    cost = position + torch.relu(yaw_error - yaw_margin)
+    found = found.reshape(B, M, T)
+    cost = torch.where(found, cost, 0.0)
+    return DirectionTerms(
+        cost=cost,
+        yaw_error=torch.where(found, yaw_error, 0.0),
+        heading_defined=headings.defined & found,
+        valid=found,
+        scene_valid=centerlines.has_points,
+        centerline_index=index.reshape(B, M, T),
+    )
+
+
+def direction_consistency_loss(
+    pred: Tensor,
+    centerlines: Centerlines,
+    start: Tensor | None = None,
+    distance_margin: float = 2.0,
+    yaw_margin: float = math.pi / 3,
+    min_step: float = 0.05,
+    *,
+    valid: Tensor | None = None,
+    reduction: Reduction = "none",
+) -> Tensor:
+    """Direction-consistency loss of every predicted mode.
+
+    For each predicted point ``p`` with heading ``gamma`` (direction of the step into it, see
+    :func:`step_headings`), the cost is the minimum over all centreline points ``c = (x, y,
+    theta)``, connectors included, of
+    ``max(|p - c| - distance_margin, 0) + max(|wrap(theta - gamma)| - yaw_margin, 0)``; it is
+    summed over time. A point without a heading (step shorter than ``min_step``) only pays the
+    distance part. Matching any centreline point, not only the nearest one, lets a point at an
+    intersection pick the lane whose direction it follows.
+
+    Args:
+        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``centerlines``.
+        centerlines: :class:`~ontrack.Centerlines` of ``B`` scenes.
+        start: optional ``(B, 2)`` current position of the agent (heading of the first step).
+        distance_margin: metres of free lateral offset from a centreline point.
+        yaw_margin: radians of free heading deviation.
+        min_step: shortest step, metres, that defines a heading.
+        valid: optional boolean mask broadcastable to ``(B, M, T)``.
+        reduction: ``"none"`` -> ``(B, M)``; ``"sum"``; ``"mean"`` over valid modes of scenes
+            with centrelines.
+
+    Returns:
+        The loss (units: metres plus radians, per step, summed over time). Scenes without
+        centrelines contribute 0 and are left out of the mean.
+    """
+    check_reduction(reduction)
+    terms = direction_terms(
+        pred, centerlines, start, distance_margin, yaw_margin, min_step, valid=valid
+    )
+    return reduce(terms.cost.sum(-1), terms.valid.any(-1), reduction)
+
+
+class DirectionConsistencyLoss(nn.Module):
+    """Module form of :func:`direction_consistency_loss`."""
+
+    def __init__(
+        self,
+        distance_margin: float = 2.0,
+        yaw_margin: float = math.pi / 3,
+        min_step: float = 0.05,
+        reduction: Reduction = "mean",
+    ) -> None:
+        super().__init__()
+        check_reduction(reduction)
+        self.distance_margin = distance_margin
+        self.yaw_margin = yaw_margin
+        self.min_step = min_step
+        self.reduction: Reduction = reduction
+
+    def forward(
+        self,
+        pred: Tensor,
+        centerlines: Centerlines,
+        start: Tensor | None = None,
+        *,
+        valid: Tensor | None = None,
+    ) -> Tensor:
+        """See :func:`direction_consistency_loss`."""
+        return direction_consistency_loss(
+            pred,
+            centerlines,
+            start,
+            self.distance_margin,
+            self.yaw_margin,
+            self.min_step,
+            valid=valid,
+            reduction=self.reduction,
+        )

@@ -1,0 +1,109 @@
+"""Mode-diversity loss: spread the feasible modes apart."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ontrack._validation import check_mask
+from ontrack.geometry.segments import safe_norm
+from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+
+
+def feasible_modes(offroad_per_mode: Tensor, threshold: float = 2.0) -> Tensor:
+    """Modes whose offroad score (``offroad_loss(..., reduction="none")``) is below ``threshold``.
+
+    Args:
+        offroad_per_mode: ``(B, M)`` offroad loss per mode, metre-steps.
+        threshold: largest accepted score (the paper's default 2.0).
+
+    Returns:
+        ``(B, M)`` bool, detached (feasibility is a selection, not a differentiable quantity).
+    """
+    return offroad_per_mode.detach() < threshold
+
+
+def pairwise_mode_distance(pred: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Time-averaged distance between every two modes.
+
+    Args:
+        pred: ``(B, M, T, 2)``.
+        valid: ``(B, M, T)`` validity.
+
+    Returns:
+        ``distance`` ``(B, M, M)``: mean over the steps valid in both modes of
+        ``|y_i(t) - y_j(t)|`` (gradient 0, not NaN, where two modes coincide), and ``pair_valid``
+        ``(B, M, M)``: the two modes share at least one valid step.
+    """
+    diff = pred.unsqueeze(2) - pred.unsqueeze(1)
+    both = valid.unsqueeze(2) & valid.unsqueeze(1)
+    dist = torch.where(both, safe_norm(diff), 0.0)
+    steps = both.sum(-1)
+    mean = dist.sum(-1) / steps.clamp_min(1).to(pred.dtype)
+    return mean, steps > 0
+
+
+def diversity_loss(
+    pred: Tensor,
+    feasible: Tensor | None = None,
+    *,
+    valid: Tensor | None = None,
+    max_distance: float | None = None,
+    reduction: Reduction = "none",
+) -> Tensor:
+    """Mode diversity: sum over feasible mode pairs ``i < j`` of ``mean_t |y_i(t) - y_j(t)|``.
+
+    Larger is more diverse, so it enters an objective with a negative sign. It is unbounded above:
+    on its own it would push modes apart without limit. It is kept in check by (1) the
+    feasibility gate (a mode that leaves the road stops counting, see :func:`feasible_modes`),
+    (2) applying it by fine-tuning a trained model with a small weight next to the model's own
+    loss, and optionally (3) ``max_distance``, which caps each pair's contribution (no gradient
+    beyond the cap).
+
+    Args:
+        pred: ``(B, M, T, 2)`` predicted positions.
+        feasible: optional ``(B, M)`` bool, the modes that count (default: all).
+        valid: optional boolean mask broadcastable to ``(B, M, T)``; a pair is averaged over the
+            steps valid in both modes; a masked-out mode never counts.
+        max_distance: optional cap, metres, on each pair's time-averaged distance.
+        reduction: ``"none"`` -> ``(B,)``; ``"sum"``; ``"mean"`` over scenes with at least one
+            valid mode.
+
+    Returns:
+        The diversity, metres (summed over pairs).
+    """
+    check_reduction(reduction)
+    pred, mask = check_prediction(pred, valid)
+    B, M = pred.shape[:2]
+    feasible = check_mask("feasible", feasible, (B, M), pred.device)
+    distance, pair_valid = pairwise_mode_distance(pred, mask)
+    if max_distance is not None:
+        if not max_distance > 0:
+            raise ValueError(f"max_distance: expected a positive number, got {max_distance}")
+        distance = distance.clamp_max(max_distance)
+    upper = torch.ones(M, M, dtype=torch.bool, device=pred.device).triu(1)
+    counts = pair_valid & upper & feasible.unsqueeze(2) & feasible.unsqueeze(1)
+    per_scene = torch.where(counts, distance, 0.0).sum((1, 2))
+    return reduce(per_scene, mask.any(-1).any(-1), reduction)
+
+
+class DiversityLoss(nn.Module):
+    """Module form of :func:`diversity_loss` (returns the diversity; negate it in an objective)."""
+
+    def __init__(self, max_distance: float | None = None, reduction: Reduction = "mean") -> None:
+        super().__init__()
+        check_reduction(reduction)
+        self.max_distance = max_distance
+        self.reduction: Reduction = reduction
+
+    def forward(
+        self, pred: Tensor, feasible: Tensor | None = None, *, valid: Tensor | None = None
+    ) -> Tensor:
+        """See :func:`diversity_loss`."""
+        return diversity_loss(
+            pred,
+            feasible,
+            valid=valid,
+            max_distance=self.max_distance,
+            reduction=self.reduction,
+        )

@@ -1,0 +1,90 @@
+"""Offroad loss: keep every predicted mode inside the drivable area."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from ontrack._validation import check_same_batch
+from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.maps.boundary import OrientedBoundary
+from ontrack.maps.queries import signed_distance
+
+
+class OffroadTerms(NamedTuple):
+    """Per-point pieces of the offroad loss.
+
+    Attributes:
+        signed_distance: ``(B, M, T)`` signed distance of each predicted point (negative inside).
+        penalty: ``(B, M, T)`` ``max(phi + margin, 0)``; 0 where not valid.
+        valid: ``(B, M, T)`` points that count (valid input and a scene with a drivable area).
+        scene_valid: ``(B,)`` scenes that have a drivable area.
+    """
+
+    signed_distance: Tensor
+    penalty: Tensor
+    valid: Tensor
+    scene_valid: Tensor
+
+
+def offroad_terms(
+    pred: Tensor, area: OrientedBoundary, margin: float = 0.5, *, valid: Tensor | None = None
+) -> OffroadTerms:
+    """Per-point offroad penalties, see :func:`offroad_loss`."""
+    pred, mask = check_prediction(pred, valid)
+    check_same_batch("pred", pred, area.batch_size, "the drivable area")
+    if margin < 0:
+        raise ValueError(f"margin: expected a non-negative number of metres, got {margin}")
+    distance, found = signed_distance(pred, area, mask=mask, return_valid=True)
+    penalty = torch.where(found, torch.relu(distance + margin), 0.0)
+    return OffroadTerms(distance, penalty, found, area.has_edges)
+
+
+def offroad_loss(
+    pred: Tensor,
+    area: OrientedBoundary,
+    margin: float = 0.5,
+    *,
+    valid: Tensor | None = None,
+    reduction: Reduction = "none",
+) -> Tensor:
+    """Offroad loss of every predicted mode.
+
+    ``sum over t of max(phi(y_t) + margin, 0)`` with ``phi`` the signed distance to the drivable
+    area (negative inside): 0 for a mode that stays at least ``margin`` metres inside the area,
+    growing linearly (gradient = outward normal) as it leaves. Units: metre-steps.
+
+    Args:
+        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``area``.
+        area: :class:`~ontrack.DrivableArea` (or :class:`~ontrack.RoadEdges`) of ``B`` scenes.
+        margin: buffer in metres that a point must keep from the boundary.
+        valid: optional boolean mask broadcastable to ``(B, M, T)`` (invalid modes / steps).
+        reduction: ``"none"`` -> ``(B, M)``; ``"sum"``; ``"mean"`` over modes that have at least
+            one valid point in a scene with a drivable area (the paper's mean over modes, then
+            over the batch).
+
+    Returns:
+        The loss. A scene without drivable area contributes 0 and is left out of the mean.
+    """
+    check_reduction(reduction)
+    terms = offroad_terms(pred, area, margin, valid=valid)
+    per_mode = terms.penalty.sum(-1)
+    return reduce(per_mode, terms.valid.any(-1), reduction)
+
+
+class OffroadLoss(nn.Module):
+    """Module form of :func:`offroad_loss`."""
+
+    def __init__(self, margin: float = 0.5, reduction: Reduction = "mean") -> None:
+        super().__init__()
+        check_reduction(reduction)
+        self.margin = margin
+        self.reduction: Reduction = reduction
+
+    def forward(
+        self, pred: Tensor, area: OrientedBoundary, *, valid: Tensor | None = None
+    ) -> Tensor:
+        """See :func:`offroad_loss`."""
+        return offroad_loss(pred, area, self.margin, valid=valid, reduction=self.reduction)

@@ -1,0 +1,98 @@
+"""torchmetrics wrappers: per-sample metrics averaged over valid samples, across processes.
+
+Each metric keeps a sum and a count per name (``dist_reduce_fx="sum"``), so the value after a
+distributed sync equals the value of a single process that saw every sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+from torchmetrics import Metric
+
+from ontrack.metrics.functional import METRICS, PAPER_METRICS, compute_metrics
+
+
+class TrajectoryMetrics(Metric):
+    """Several trajectory metrics computed together (shared map terms computed once).
+
+    Args:
+        names: metric names from :data:`ontrack.metrics.functional.METRICS`.
+        **options: keyword options of :func:`ontrack.metrics.compute_metrics` (margins,
+            thresholds).
+
+    ``update`` takes the keyword inputs of :func:`~ontrack.metrics.compute_metrics`; ``compute``
+    returns ``{name: mean over valid samples}`` (NaN-free: a metric that saw no valid sample
+    reports 0 and ``counts()`` tells so).
+    """
+
+    total: Tensor
+    count: Tensor
+    full_state_update = False
+    higher_is_better = None
+    is_differentiable = False
+
+    def __init__(self, names: Sequence[str] = PAPER_METRICS, **options: Any) -> None:
+        super().__init__()
+        unknown = [n for n in names if n not in METRICS]
+        if unknown:
+            raise ValueError(f"names: unknown metrics {unknown}; known: {sorted(METRICS)}")
+        self.names = tuple(names)
+        self.options = options
+        self.add_state(
+            "total", default=torch.zeros(len(self.names), dtype=torch.float64), dist_reduce_fx="sum"
+        )
+        self.add_state(
+            "count", default=torch.zeros(len(self.names), dtype=torch.float64), dist_reduce_fx="sum"
+        )
+
+    def update(self, pred: Tensor, **inputs: Any) -> None:
+        """Add a batch; ``inputs`` are those of :func:`~ontrack.metrics.compute_metrics`."""
+        results = compute_metrics(self.names, pred, **inputs, **self.options)
+        totals = []
+        counts = []
+        for name in self.names:
+            value, valid = results[name]
+            totals.append(torch.where(valid, value, 0.0).sum().to(torch.float64))
+            counts.append(valid.sum().to(torch.float64))
+        self.total += torch.stack(totals).to(self.total.device)
+        self.count += torch.stack(counts).to(self.count.device)
+
+    def compute(self) -> dict[str, Tensor]:
+        """Mean of each metric over the valid samples seen so far."""
+        mean = self.total / self.count.clamp_min(1)
+        return {name: mean[i] for i, name in enumerate(self.names)}
+
+    def counts(self) -> dict[str, int]:
+        """Number of valid samples behind each metric."""
+        return {name: int(self.count[i]) for i, name in enumerate(self.names)}
+
+
+def _single(name: str, doc: str) -> type[TrajectoryMetrics]:
+    """A one-metric subclass whose ``compute`` returns a tensor instead of a dict."""
+
+    class _One(TrajectoryMetrics):
+        def __init__(self, **options: Any) -> None:
+            super().__init__((name,), **options)
+
+        def compute(self) -> Tensor:  # type: ignore[override]
+            return super().compute()[name]
+
+    _One.__name__ = _One.__qualname__ = "".join(p.capitalize() for p in name.split("_"))
+    _One.__doc__ = doc
+    return _One
+
+
+MinADE = _single("min_ade", "minADE over valid samples (metres).")
+MinFDE = _single("min_fde", "minFDE over valid samples (metres).")
+MissRate = _single("miss_rate", "Fraction of samples whose best final error exceeds the threshold.")
+BrierMinFDE = _single("brier_min_fde", "brier-minFDE over valid samples.")
+Offroad = _single("offroad", "Paper-compatible offroad metric (metre-steps per mode).")
+DirectionConsistency = _single("direction", "Paper-compatible direction metric per mode.")
+Diversity = _single("diversity", "Paper-compatible diversity (sum over feasible mode pairs).")
+OffroadPointRate = _single("offroad_point_rate", "Fraction of predicted points off the road.")
+OffroadModeRate = _single("offroad_mode_rate", "Fraction of modes that leave the road.")
+WrongDirectionRate = _single("wrong_direction_rate", "Fraction of points against traffic.")

@@ -1,0 +1,360 @@
+"""Accuracy and map-compliance metrics as plain functions of batched predictions.
+
+Every function returns a ``(B,)`` tensor. A sample that a metric cannot score (no valid ground
+truth step, no valid mode, no map) gets 0 there; :func:`compute_metrics` returns the matching
+validity mask, and the metric classes of :mod:`ontrack.metrics.classes` leave such samples out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from ontrack._validation import check_mask, check_same_batch, check_tensor
+from ontrack.geometry.segments import safe_norm
+from ontrack.losses._common import check_prediction
+from ontrack.losses.direction import DirectionTerms, direction_terms
+from ontrack.losses.diversity import diversity_loss, feasible_modes
+from ontrack.losses.offroad import OffroadTerms, offroad_terms
+from ontrack.maps.boundary import OrientedBoundary
+from ontrack.maps.centerlines import Centerlines
+
+
+class MetricResult(NamedTuple):
+    """A per-sample metric value with the samples it is defined for.
+
+    Attributes:
+        value: ``(B,)`` values (0 where not valid).
+        valid: ``(B,)`` bool.
+    """
+
+    value: Tensor
+    valid: Tensor
+
+
+def _accuracy_inputs(
+    pred: Tensor, gt: Tensor, gt_valid: Tensor | None, mode_valid: Tensor | None
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Validate; return ``error (B, M, T)``, ``gt_valid``, ``mode_valid`` and sample validity."""
+    check_prediction(pred, None)
+    check_tensor("gt", gt, ndim=3, last_dim=2)
+    B, M, T, _ = pred.shape
+    if tuple(gt.shape[:2]) != (B, T):
+        raise ValueError(f"gt: expected shape ({B}, {T}, 2) to match pred, got {tuple(gt.shape)}")
+    steps = check_mask("gt_valid", gt_valid, (B, T), pred.device)
+    modes = check_mask("mode_valid", mode_valid, (B, M), pred.device)
+    error = safe_norm(pred - gt.unsqueeze(1).to(pred.dtype))
+    sample_valid = steps.any(1) & modes.any(1)
+    return error, steps, modes, sample_valid
+
+
+def _last_valid_step(steps: Tensor) -> Tensor:
+    """``(B,)`` index of the last valid step (0 when none)."""
+    T = steps.shape[1]
+    positions = torch.arange(T, device=steps.device).expand_as(steps)
+    return torch.where(steps, positions, -1).amax(1).clamp_min(0)
+
+
+def _final_errors(error: Tensor, steps: Tensor) -> Tensor:
+    """``(B, M)`` displacement at the last valid ground-truth step."""
+    last = _last_valid_step(steps)
+    return error.gather(2, last.view(-1, 1, 1).expand(-1, error.shape[1], 1)).squeeze(2)
+
+
+def _min_over_modes(values: Tensor, modes: Tensor) -> tuple[Tensor, Tensor]:
+    masked = torch.where(modes, values, torch.inf)
+    best, index = masked.min(1)
+    return torch.where(torch.isfinite(best), best, 0.0), index
+
+
+def min_ade(
+    pred: Tensor, gt: Tensor, gt_valid: Tensor | None = None, mode_valid: Tensor | None = None
+) -> Tensor:
+    """Minimum over modes of the average displacement error (metres).
+
+    Args:
+        pred: ``(B, M, T, 2)`` predictions.
+        gt: ``(B, T, 2)`` ground truth in the same frame.
+        gt_valid: optional ``(B, T)`` ground-truth validity; the average runs over valid steps.
+        mode_valid: optional ``(B, M)`` modes that count.
+
+    Returns:
+        ``(B,)``; 0 for samples without a valid step or mode.
+    """
+    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    w = steps.unsqueeze(1).to(error.dtype)
+    ade = (error * w).sum(2) / w.sum(2).clamp_min(1)
+    return _min_over_modes(ade, modes)[0]
+
+
+def min_fde(
+    pred: Tensor, gt: Tensor, gt_valid: Tensor | None = None, mode_valid: Tensor | None = None
+) -> Tensor:
+    """Minimum over modes of the displacement at the last valid ground-truth step (metres)."""
+    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    return _min_over_modes(_final_errors(error, steps), modes)[0]
+
+
+def miss_rate(
+    pred: Tensor,
+    gt: Tensor,
+    threshold: float = 2.0,
+    gt_valid: Tensor | None = None,
+    mode_valid: Tensor | None = None,
+    *,
+    variant: str = "final",
+) -> Tensor:
+    """Per-sample miss indicator (1.0 = miss); its batch mean is the miss rate.
+
+    Args:
+        pred: ``(B, M, T, 2)``.
+        gt: ``(B, T, 2)``.
+        threshold: metres.
+        gt_valid: optional ``(B, T)``.
+        mode_valid: optional ``(B, M)``.
+        variant: ``"final"`` (Argoverse: the best-FDE mode's final error exceeds ``threshold``)
+            or ``"max"`` (nuScenes: every mode's largest pointwise error over valid steps
+            exceeds ``threshold``).
+    """
+    if variant not in ("final", "max"):
+        raise ValueError(f"variant: expected 'final' or 'max', got {variant!r}")
+    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    if variant == "final":
+        per_mode = _final_errors(error, steps)
+    else:
+        per_mode = torch.where(steps.unsqueeze(1), error, 0.0).amax(2)
+    return (_min_over_modes(per_mode, modes)[0] > threshold).to(pred.dtype)
+
+
+def brier_min_fde(
+    pred: Tensor,
+    gt: Tensor,
+    prob: Tensor,
+    gt_valid: Tensor | None = None,
+    mode_valid: Tensor | None = None,
+) -> Tensor:
+    """The minFDE plus ``(1 - p)^2`` for the probability ``p`` of the best-FDE mode.
+
+    Args:
+        pred: ``(B, M, T, 2)``.
+        gt: ``(B, T, 2)``.
+        prob: ``(B, M)`` mode probabilities (not renormalised).
+        gt_valid: optional ``(B, T)``.
+        mode_valid: optional ``(B, M)``.
+    """
+    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    check_tensor("prob", prob, ndim=2)
+    if tuple(prob.shape) != tuple(pred.shape[:2]):
+        raise ValueError(f"prob: expected shape {tuple(pred.shape[:2])}, got {tuple(prob.shape)}")
+    best, index = _min_over_modes(_final_errors(error, steps), modes)
+    p = prob.to(pred.dtype).gather(1, index.unsqueeze(1)).squeeze(1)
+    return best + (1 - p) ** 2
+
+
+def _per_mode_mean(per_mode: Tensor, counted: Tensor) -> Tensor:
+    """Mean over counted modes of a ``(B, M)`` quantity (0 where none counts)."""
+    total = torch.where(counted, per_mode, 0.0).sum(1)
+    return total / counted.sum(1).clamp_min(1).to(per_mode.dtype)
+
+
+@dataclass
+class _Context:
+    """Inputs of :func:`compute_metrics`, with the shared map terms computed once."""
+
+    pred: Tensor
+    gt: Tensor | None
+    prob: Tensor | None
+    area: OrientedBoundary | None
+    centerlines: Centerlines | None
+    start: Tensor | None
+    gt_valid: Tensor | None
+    mode_valid: Tensor | None
+    offroad_margin: float
+    distance_margin: float
+    yaw_margin: float
+    min_step: float
+    miss_threshold: float
+    feasibility_threshold: float
+    _offroad: OffroadTerms | None = None
+    _direction: DirectionTerms | None = None
+
+    def require(self, what: str) -> None:
+        if getattr(self, what) is None:
+            raise ValueError(f"{what}: required by the requested metrics but not given")
+
+    @property
+    def point_valid(self) -> Tensor | None:
+        return None if self.mode_valid is None else self.mode_valid.unsqueeze(-1)
+
+    def offroad(self) -> OffroadTerms:
+        if self._offroad is None:
+            self.require("area")
+            assert self.area is not None
+            self._offroad = offroad_terms(
+                self.pred, self.area, self.offroad_margin, valid=self.point_valid
+            )
+        return self._offroad
+
+    def direction(self) -> DirectionTerms:
+        if self._direction is None:
+            self.require("centerlines")
+            assert self.centerlines is not None
+            self._direction = direction_terms(
+                self.pred,
+                self.centerlines,
+                self.start,
+                self.distance_margin,
+                self.yaw_margin,
+                self.min_step,
+                valid=self.point_valid,
+            )
+        return self._direction
+
+    def accuracy(self, fn: Callable[..., Tensor], **kwargs: object) -> MetricResult:
+        self.require("gt")
+        for name, value in kwargs.items():
+            if value is None:
+                self.require(name)
+        assert self.gt is not None
+        _, _, _, valid = _accuracy_inputs(self.pred, self.gt, self.gt_valid, self.mode_valid)
+        return MetricResult(
+            fn(self.pred, self.gt, gt_valid=self.gt_valid, mode_valid=self.mode_valid, **kwargs),
+            valid,
+        )
+
+
+def _offroad_metric(ctx: _Context) -> MetricResult:
+    terms = ctx.offroad()
+    counted = terms.valid.any(-1)
+    return MetricResult(_per_mode_mean(terms.penalty.sum(-1), counted), counted.any(1))
+
+
+def _direction_metric(ctx: _Context) -> MetricResult:
+    terms = ctx.direction()
+    counted = terms.valid.any(-1)
+    return MetricResult(_per_mode_mean(terms.cost.sum(-1), counted), counted.any(1))
+
+
+def _diversity_metric(ctx: _Context) -> MetricResult:
+    feasible = None
+    if ctx.area is not None:
+        terms = ctx.offroad()
+        feasible = feasible_modes(terms.penalty.sum(-1), ctx.feasibility_threshold)
+    valid_modes = (
+        torch.ones(ctx.pred.shape[:2], dtype=torch.bool, device=ctx.pred.device)
+        if ctx.mode_valid is None
+        else ctx.mode_valid
+    )
+    value = diversity_loss(ctx.pred, feasible, valid=ctx.point_valid)
+    return MetricResult(value, valid_modes.any(1))
+
+
+def _offroad_point_rate(ctx: _Context) -> MetricResult:
+    terms = ctx.offroad()
+    outside = (terms.signed_distance > 0) & terms.valid
+    count = terms.valid.sum((1, 2))
+    rate = outside.sum((1, 2)).to(ctx.pred.dtype) / count.clamp_min(1).to(ctx.pred.dtype)
+    return MetricResult(rate, count > 0)
+
+
+def _offroad_mode_rate(ctx: _Context) -> MetricResult:
+    terms = ctx.offroad()
+    counted = terms.valid.any(-1)
+    leaves = ((terms.signed_distance > 0) & terms.valid).any(-1)
+    return MetricResult(_per_mode_mean(leaves.to(ctx.pred.dtype), counted), counted.any(1))
+
+
+def _wrong_direction_rate(ctx: _Context) -> MetricResult:
+    terms = ctx.direction()
+    scored = terms.heading_defined
+    wrong = scored & (terms.yaw_error > ctx.yaw_margin)
+    count = scored.sum((1, 2))
+    rate = wrong.sum((1, 2)).to(ctx.pred.dtype) / count.clamp_min(1).to(ctx.pred.dtype)
+    return MetricResult(rate, count > 0)
+
+
+#: Metric name -> function of the shared context. Names are what configs and reports use.
+METRICS: dict[str, Callable[[_Context], MetricResult]] = {
+    "min_ade": lambda c: c.accuracy(min_ade),
+    "min_fde": lambda c: c.accuracy(min_fde),
+    "miss_rate": lambda c: c.accuracy(miss_rate, threshold=c.miss_threshold),
+    "miss_rate_max": lambda c: c.accuracy(miss_rate, threshold=c.miss_threshold, variant="max"),
+    "brier_min_fde": lambda c: c.accuracy(brier_min_fde, prob=c.prob),
+    "offroad": _offroad_metric,
+    "direction": _direction_metric,
+    "diversity": _diversity_metric,
+    "offroad_point_rate": _offroad_point_rate,
+    "offroad_mode_rate": _offroad_mode_rate,
+    "wrong_direction_rate": _wrong_direction_rate,
+}
+
+#: The paper's Table I columns.
+PAPER_METRICS = ("min_ade", "min_fde", "miss_rate", "offroad", "direction", "diversity")
+
+
+def compute_metrics(
+    names: Sequence[str],
+    pred: Tensor,
+    *,
+    gt: Tensor | None = None,
+    prob: Tensor | None = None,
+    area: OrientedBoundary | None = None,
+    centerlines: Centerlines | None = None,
+    start: Tensor | None = None,
+    gt_valid: Tensor | None = None,
+    mode_valid: Tensor | None = None,
+    offroad_margin: float = 0.5,
+    distance_margin: float = 2.0,
+    yaw_margin: float = math.pi / 3,
+    min_step: float = 0.05,
+    miss_threshold: float = 2.0,
+    feasibility_threshold: float = 2.0,
+) -> dict[str, MetricResult]:
+    """Compute metrics by name; map terms shared by several metrics are computed once.
+
+    Metrics (see :data:`METRICS`):
+        - ``min_ade``, ``min_fde``, ``miss_rate`` (final point), ``miss_rate_max`` (nuScenes
+          max-pointwise), ``brier_min_fde``: need ``gt`` (and ``prob``);
+        - ``offroad``, ``direction``, ``diversity``: paper-compatible values, i.e. the loss values
+          (margins included, summed over time, mean over modes; diversity gated by feasibility
+          when ``area`` is given);
+        - ``offroad_point_rate`` (fraction of points outside the area, no margin),
+          ``offroad_mode_rate`` (fraction of modes with any point outside),
+          ``wrong_direction_rate`` (fraction of points with a heading whose best-matching
+          centreline point differs in direction by more than ``yaw_margin``).
+
+    Returns:
+        name -> :class:`MetricResult` with ``(B,)`` values and validity.
+
+    Raises:
+        ValueError: for an unknown name or a missing input a requested metric needs.
+    """
+    unknown = [n for n in names if n not in METRICS]
+    if unknown:
+        raise ValueError(f"names: unknown metrics {unknown}; known: {sorted(METRICS)}")
+    check_prediction(pred, None)
+    if start is not None:
+        check_same_batch("start", start, pred.shape[0], "pred")
+    ctx = _Context(
+        pred.detach(),
+        gt,
+        prob,
+        area,
+        centerlines,
+        start,
+        gt_valid,
+        mode_valid,
+        offroad_margin,
+        distance_margin,
+        yaw_margin,
+        min_step,
+        miss_threshold,
+        feasibility_threshold,
+    )
+    with torch.no_grad():
+        return {name: METRICS[name](ctx) for name in names}
