@@ -1,0 +1,28 @@
+"""Shared fixtures: the real sample data location (never skipped silently)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+def sample_data_root() -> Path:
+    """The directory named by ``ONTRACK_SAMPLE_DATA``; fails the test if it is missing."""
+    value = os.environ.get("ONTRACK_SAMPLE_DATA")
+    if not value:
+        pytest.fail(
+            "ONTRACK_SAMPLE_DATA is not set: point it at the shared sample data "
+            "(e.g. export ONTRACK_SAMPLE_DATA=../shared/data); real-data tests must not be skipped"
+        )
+    root = Path(value)
+    if not (root / "nuscenes-prediction-samples").is_dir():
+        pytest.fail(f"ONTRACK_SAMPLE_DATA={value} does not contain nuscenes-prediction-samples/")
+    return root
+
+
+@pytest.fixture(scope="session")
+def sample_data() -> Path:
+    """Root of the real nuScenes / Argoverse 2 samples."""
+    return sample_data_root()
