@@ -65,7 +65,9 @@ def _build(area: RealArea, how: str, dtype: torch.dtype) -> DrivableArea:
 
 
 @pytest.fixture(scope="module")
-def oracle_cases(sample_data: Path) -> list[tuple[RealArea, str, np.ndarray, np.ndarray, np.ndarray]]:
+def oracle_cases(
+    sample_data: Path,
+) -> list[tuple[RealArea, str, np.ndarray, np.ndarray, np.ndarray]]:
     cases = []
     for i, (area, how) in enumerate(_all_areas(sample_data)):
         per_target = 1500 if how == "rings" else 800
@@ -78,14 +80,22 @@ def oracle_cases(sample_data: Path) -> list[tuple[RealArea, str, np.ndarray, np.
 def test_every_source_is_covered(oracle_cases: list) -> None:
     names = [case[0].name for case in oracle_cases]
     assert sum(n.startswith("sd_nuscenes") for n in names) == 43
-    assert {"boston_drivable_area", "onenorth_drivable_area", "holland_village_drivable_area"} <= set(names)
-    assert len([n for n in names if not n.startswith(("sd_", "boston", "onenorth", "holland"))]) == 4
+    assert {
+        "boston_drivable_area",
+        "onenorth_drivable_area",
+        "holland_village_drivable_area",
+    } <= set(names)
+    assert (
+        len([n for n in names if not n.startswith(("sd_", "boston", "onenorth", "holland"))]) == 4
+    )
     total = sum(np.isfinite(case[3]).sum() for case in oracle_cases)
     assert total >= 100_000
 
 
 @pytest.mark.parametrize(("dtype", "tolerance"), [(torch.float64, 1e-4), (torch.float32, 2e-3)])
-def test_signed_distance_matches_shapely(oracle_cases: list, dtype: torch.dtype, tolerance: float) -> None:
+def test_signed_distance_matches_shapely(
+    oracle_cases: list, dtype: torch.dtype, tolerance: float
+) -> None:
     worst = 0.0
     sign_errors = 0
     for area, how, points, expected, inside in oracle_cases:
