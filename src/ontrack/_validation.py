@@ -52,7 +52,9 @@ def check_tensor(
     return value
 
 
-def check_mask(name: str, mask: Tensor | None, shape: tuple[int, ...], device: torch.device) -> Tensor:
+def check_mask(
+    name: str, mask: Tensor | None, shape: tuple[int, ...], device: torch.device
+) -> Tensor:
     """Validate an optional boolean mask broadcastable to ``shape``; return it expanded.
 
     A missing mask means "all valid".

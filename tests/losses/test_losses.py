@@ -169,7 +169,7 @@ def test_first_heading_without_start_uses_second_step() -> None:
 def test_direction_gradcheck() -> None:
     rng = np.random.default_rng(1)
     steps = rng.normal([1.0, 0.3], 0.4, (2, 2, 6, 2))
-    pred = torch.tensor(np.cumsum(steps, 2) + [10.0, 2.5], requires_grad=True)
+    pred = torch.tensor(np.cumsum(steps, 2) + np.array([10.0, 2.5]), requires_grad=True)
     start = torch.tensor([[10.0, 2.5], [10.0, 2.5]], dtype=torch.float64)
     lanes = x_axis_lane(2)
     assert torch.autograd.gradcheck(

@@ -1,0 +1,388 @@
+"""Small numpy/shapely helpers shared by the readers.
+
+Conventions (see ``DESIGN.md``): metres, yaw = ``atan2(dy, dx)`` wrapped to (-pi, pi]; rings are
+stored *open* (no repeated closing point) and their even-odd fill is the drivable area.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike
+from shapely.geometry.base import BaseGeometry
+
+from ontrack.data.scene import FloatArray
+
+__all__ = [
+    "EdgeOrientation",
+    "centerline_with_yaw",
+    "drop_repeated_points",
+    "even_odd_geometry",
+    "midpoint_centerline",
+    "open_ring",
+    "orient_road_edges",
+    "polygons_to_rings",
+    "polyline_yaw",
+    "resample_polyline",
+    "rings_from_geometry",
+    "wrap_angle",
+]
+
+#: Points closer than this (metres) are treated as repeated points.
+_DUP_EPS = 1e-6
+
+
+def wrap_angle(angle: ArrayLike) -> FloatArray:
+    """Wrap angles to (-pi, pi].
+
+    Args:
+        angle: any shape, radians.
+
+    Returns:
+        float64 array of the same shape; ``pi`` and ``-pi`` both map to ``pi``.
+    """
+    a = np.asarray(angle, dtype=np.float64)
+    return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi), dtype=np.float64)
+
+
+def drop_repeated_points(xy: FloatArray, eps: float = _DUP_EPS) -> FloatArray:
+    """Remove consecutive points closer than ``eps`` (keeps the first of each run).
+
+    Args:
+        xy: ``(N, D)`` points (only the first two columns are compared).
+        eps: distance threshold in metres.
+
+    Returns:
+        ``(M, D)`` with ``M <= N``; an empty input stays empty.
+    """
+    if len(xy) < 2:
+        return xy
+    step = np.linalg.norm(np.diff(xy[:, :2], axis=0), axis=1)
+    keep = np.concatenate([[True], step > eps])
+    return np.asarray(xy[keep], dtype=np.float64)
+
+
+def polyline_yaw(xy: FloatArray) -> FloatArray:
+    """Heading of a polyline at each of its points.
+
+    Point ``i`` takes the direction of the segment leaving it, ``atan2(y[i+1]-y[i], x[i+1]-x[i])``;
+    the last point takes the direction of the segment arriving at it. Zero-length segments must
+    have been removed first (:func:`drop_repeated_points`); a single point has no direction.
+
+    Args:
+        xy: ``(N, 2)`` points, ``N >= 2``.
+
+    Returns:
+        ``(N,)`` yaw in (-pi, pi].
+
+    Raises:
+        ValueError: if ``N < 2``.
+    """
+    if len(xy) < 2:
+        raise ValueError(f"a polyline needs at least 2 points for a heading, got {len(xy)}")
+    d = np.diff(xy[:, :2], axis=0)
+    seg = np.arctan2(d[:, 1], d[:, 0])
+    return wrap_angle(np.concatenate([seg, seg[-1:]]))
+
+
+def centerline_with_yaw(xy: FloatArray) -> FloatArray | None:
+    """Turn a centreline polyline into ``(N, 3)`` rows of (x, y, yaw).
+
+    Only the x and y columns of the input are used (a third column, whether elevation or a stored
+    heading, is ignored and the yaw recomputed from the geometry by :func:`polyline_yaw`).
+    Consecutive repeated points are dropped first.
+
+    Args:
+        xy: ``(N, 2)`` or ``(N, 3)`` points.
+
+    Returns:
+        ``(M, 3)`` float64, or None when fewer than two distinct points remain.
+    """
+    pts = drop_repeated_points(np.asarray(xy, dtype=np.float64)[:, :2])
+    if len(pts) < 2:
+        return None
+    return np.column_stack([pts, polyline_yaw(pts)])
+
+
+def open_ring(xy: FloatArray) -> FloatArray | None:
+    """Normalise a closed ring: drop repeated points and the closing point.
+
+    Args:
+        xy: ``(N, 2)`` ring, closing point optional.
+
+    Returns:
+        ``(M, 2)`` open ring, or None when it has fewer than 3 distinct vertices (no area).
+    """
+    pts = drop_repeated_points(np.asarray(xy, dtype=np.float64)[:, :2])
+    if len(pts) >= 2 and np.linalg.norm(pts[0] - pts[-1]) <= _DUP_EPS:
+        pts = pts[:-1]
+    if len(pts) < 3:
+        return None
+    return pts
+
+
+def rings_from_geometry(geom: BaseGeometry) -> tuple[FloatArray, ...]:
+    """All rings (exteriors and interiors) of the polygons in a geometry, as open rings.
+
+    For a valid (Multi)Polygon the even-odd fill of the returned rings is the geometry itself.
+    Non-areal parts (lines, points left over by an intersection) are ignored.
+
+    Exteriors come out counter-clockwise and interiors clockwise (shapely's ``orient``), so that
+    walking along any ring the area is on the left.
+
+    Args:
+        geom: any shapely geometry.
+
+    Returns:
+        Tuple of ``(N, 2)`` float64 rings.
+    """
+    rings: list[FloatArray] = []
+    for poly in _iter_polygons(geom):
+        poly = shapely.geometry.polygon.orient(poly, sign=1.0)
+        for ring in [poly.exterior, *poly.interiors]:
+            r = open_ring(np.asarray(ring.coords, dtype=np.float64))
+            if r is not None:
+                rings.append(r)
+    return tuple(rings)
+
+
+def _iter_polygons(geom: BaseGeometry) -> Iterable[shapely.Polygon]:
+    if geom.is_empty:
+        return
+    if isinstance(geom, shapely.Polygon):
+        yield geom
+    elif isinstance(geom, shapely.MultiPolygon | shapely.GeometryCollection):
+        for g in geom.geoms:
+            yield from _iter_polygons(g)
+
+
+def polygons_to_rings(polygons: Sequence[FloatArray]) -> tuple[FloatArray, ...]:
+    """Union possibly overlapping simple polygons and return the rings of the union.
+
+    This is the conversion the design asks for where a source gives several overlapping
+    drivable polygons (Argoverse 2): parity over the raw rings would mark overlaps as off-road,
+    parity over the rings of the union does not. Invalid (e.g. self-touching) polygons are repaired
+    with ``buffer(0)`` before the union.
+
+    Args:
+        polygons: ``(N, 2)`` exterior rings, closing point optional.
+
+    Returns:
+        Rings of the union, see :func:`rings_from_geometry`.
+    """
+    polys = []
+    for p in polygons:
+        r = open_ring(p)
+        if r is None:
+            continue
+        poly = shapely.Polygon(r)
+        if not poly.is_valid:
+            poly = poly.buffer(0)
+        polys.append(poly)
+    if not polys:
+        return ()
+    return rings_from_geometry(shapely.unary_union(polys))
+
+
+def even_odd_geometry(rings: Sequence[FloatArray]) -> BaseGeometry:
+    """The even-odd fill of a set of rings as a shapely geometry.
+
+    Computed as the symmetric difference of the ring polygons (a point is inside iff it is inside
+    an odd number of rings), reduced pairwise as a balanced tree so that the cost stays near
+    ``O(n log n)`` overlays instead of ``n`` overlays against an ever larger accumulator. Each ring
+    polygon is repaired with ``buffer(0)`` if invalid.
+
+    Args:
+        rings: ``(N, 2)`` rings, closing point optional.
+
+    Returns:
+        A (possibly empty) shapely geometry.
+    """
+    polys: list[BaseGeometry] = []
+    for ring in rings:
+        r = open_ring(ring)
+        if r is None:
+            continue
+        poly = shapely.Polygon(r)
+        if not poly.is_valid:
+            poly = poly.buffer(0)
+        polys.append(poly)
+    if not polys:
+        return shapely.Polygon()
+    while len(polys) > 1:
+        polys = [
+            polys[i].symmetric_difference(polys[i + 1]) if i + 1 < len(polys) else polys[i]
+            for i in range(0, len(polys), 2)
+        ]
+    return polys[0]
+
+
+def resample_polyline(xy: FloatArray, num: int) -> FloatArray:
+    """Resample a polyline at ``num`` points equally spaced in arc length.
+
+    The first and last points are kept exactly; intermediate points are linear interpolations on
+    the original segments (so corners may be cut by at most one resampling step).
+
+    Args:
+        xy: ``(N, D)`` points, ``N >= 1``.
+        num: number of output points, ``>= 2``.
+
+    Returns:
+        ``(num, D)`` float64. A polyline of zero length gives ``num`` copies of its first point.
+    """
+    pts = np.asarray(xy, dtype=np.float64)
+    seg = np.linalg.norm(np.diff(pts[:, :2], axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if len(pts) < 2 or s[-1] <= 0.0:
+        return np.repeat(pts[:1], num, axis=0)
+    t = np.linspace(0.0, s[-1], num)
+    cols = [np.interp(t, s, pts[:, k]) for k in range(pts.shape[1])]
+    return np.column_stack(cols)
+
+
+def midpoint_centerline(left: FloatArray, right: FloatArray, spacing: float = 1.0) -> FloatArray:
+    """Centreline of a lane from its left and right boundaries.
+
+    Rule: both boundaries (oriented in the driving direction, as Argoverse 2 stores them) are
+    resampled to the same number ``n`` of points equally spaced in *normalised* arc length
+    (fractions ``0, 1/(n-1), ..., 1`` of each boundary's own length), and the centreline is the
+    pointwise average. ``n = max(2, ceil(max(len_left, len_right) / spacing) + 1)``, so the
+    centreline has roughly ``spacing`` metres between points. Pairing by arc-length fraction
+    rather than by index makes the result independent of how densely each boundary was digitised.
+
+    Args:
+        left: ``(N, 2+)`` left boundary.
+        right: ``(M, 2+)`` right boundary.
+        spacing: target point spacing in metres.
+
+    Returns:
+        ``(n, 2)`` centreline points (x, y).
+    """
+    lengths = [
+        float(np.linalg.norm(np.diff(np.asarray(b, dtype=np.float64)[:, :2], axis=0), axis=1).sum())
+        for b in (left, right)
+    ]
+    n = max(2, math.ceil(max(lengths) / spacing) + 1)
+    lr = resample_polyline(np.asarray(left, dtype=np.float64)[:, :2], n)
+    rr = resample_polyline(np.asarray(right, dtype=np.float64)[:, :2], n)
+    return np.asarray(0.5 * (lr + rr), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class EdgeOrientation:
+    """Outcome of :func:`orient_road_edges` for one polyline.
+
+    Attributes:
+        reversed: True if the polyline was reversed to put the road on its left.
+        left_fraction: length-weighted fraction of its segments whose nearest centreline point
+            lies on the left *after* orientation (1.0 = unanimous; near 0.5 = ambiguous, e.g. a
+            median with lanes on both sides).
+        decided: False when no centreline point was within reach: the source orientation is
+            kept as is.
+    """
+
+    reversed: bool
+    left_fraction: float
+    decided: bool
+
+
+def orient_road_edges(
+    edges: Sequence[FloatArray],
+    centerlines: Sequence[FloatArray],
+    max_distance: float = 30.0,
+    candidates: int = 8,
+) -> tuple[tuple[FloatArray, ...], tuple[EdgeOrientation, ...]]:
+    """Orient road-edge polylines so that the road is on their left.
+
+    Rule: every segment of an edge (midpoint ``m``, direction ``d``) looks for the nearest lane
+    centreline point ``c`` (connectors included) within ``max_distance`` that it can *see*: the
+    straight line from ``m`` to ``c`` must not cross any road edge (a lane behind another edge
+    belongs to another road). Up to ``candidates`` nearest centreline points are tried in order
+    of distance. The segment votes "left" when ``cross(d, c - m) > 0`` and "right" when it is
+    negative, weighted by the segment length; segments that see no lane do not vote. If the right
+    votes outweigh the left votes the whole polyline is reversed (a polyline is oriented as a
+    whole, never split). An edge with no vote keeps its source orientation and is reported as
+    undecided.
+
+    Args:
+        edges: ``(N, 2)`` polylines.
+        centerlines: ``(M, 2+)`` centrelines (only x, y used).
+        max_distance: search radius in metres.
+        candidates: centreline points tried per segment.
+
+    Returns:
+        The oriented edges (same order, repeated points dropped) and one
+        :class:`EdgeOrientation` per edge.
+    """
+    clean = [drop_repeated_points(np.asarray(e, dtype=np.float64)[:, :2]) for e in edges]
+    cl = [np.asarray(c, dtype=np.float64)[:, :2] for c in centerlines if len(c) > 0]
+    pts = np.concatenate(cl, axis=0) if cl else np.zeros((0, 2))
+    undecided = EdgeOrientation(False, float("nan"), False)
+    usable = [i for i, e in enumerate(clean) if len(e) >= 2]
+    if len(pts) == 0 or not usable:
+        return tuple(clean), tuple(undecided for _ in clean)
+
+    # all segments of all edges, flattened
+    seg_edge = np.concatenate([np.full(len(clean[i]) - 1, i) for i in usable])
+    a = np.concatenate([clean[i][:-1] for i in usable])
+    b = np.concatenate([clean[i][1:] for i in usable])
+    mid = 0.5 * (a + b)
+    d = b - a
+    w = np.linalg.norm(d, axis=1)
+    edge_tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+    pt_tree = shapely.STRtree(shapely.points(pts))
+
+    # candidate lane points per segment, nearest first (brute force within the search radius)
+    pairs = pt_tree.query(shapely.points(mid), predicate="dwithin", distance=max_distance)
+    s_idx, p_idx = np.asarray(pairs[0]), np.asarray(pairs[1])
+    dist = np.linalg.norm(pts[p_idx] - mid[s_idx], axis=1)
+    order = np.lexsort((dist, s_idx))
+    s_idx, p_idx, dist = s_idx[order], p_idx[order], dist[order]
+    first = np.searchsorted(s_idx, s_idx, side="left")
+    rank = np.arange(len(s_idx)) - first
+    sel = rank < candidates
+    s_idx, p_idx, dist = s_idx[sel], p_idx[sel], dist[sel]
+
+    vote = np.zeros(len(mid))  # +1 left, -1 right, 0 none
+    done = np.zeros(len(mid), dtype=bool)
+    for r in range(candidates):
+        at = np.flatnonzero((rank[sel] == r) & ~done[s_idx])
+        if len(at) == 0:
+            break
+        si, pi = s_idx[at], p_idx[at]
+        direction = (pts[pi] - mid[si]) / np.maximum(dist[at], 1e-12)[:, None]
+        start = mid[si] + 1e-3 * direction
+        sight = shapely.linestrings(np.stack([start, pts[pi]], axis=1))
+        hit = edge_tree.query(sight, predicate="intersects")
+        blocked = np.zeros(len(at), dtype=bool)
+        blocked[np.asarray(hit[0], dtype=np.int64)] = True
+        ok = ~blocked
+        rel = pts[pi[ok]] - mid[si[ok]]
+        cross = d[si[ok], 0] * rel[:, 1] - d[si[ok], 1] * rel[:, 0]
+        vote[si[ok]] = np.sign(cross)
+        done[si[ok]] = True
+
+    out: list[FloatArray] = []
+    info: list[EdgeOrientation] = []
+    left_w = np.bincount(seg_edge, weights=w * (vote > 0), minlength=len(clean))
+    right_w = np.bincount(seg_edge, weights=w * (vote < 0), minlength=len(clean))
+    for i, e in enumerate(clean):
+        total = float(left_w[i] + right_w[i])
+        if total <= 0.0:
+            out.append(e)
+            info.append(undecided)
+            continue
+        flip = bool(right_w[i] > left_w[i])
+        out.append(np.ascontiguousarray(e[::-1]) if flip else e)
+        info.append(EdgeOrientation(flip, float(max(left_w[i], right_w[i]) / total), True))
+    return tuple(out), tuple(info)
+
+
+def as_float_array(value: Any) -> FloatArray:
+    """``np.asarray(value, dtype=float64)`` (lists of lists and arrays alike)."""
+    return np.asarray(value, dtype=np.float64)
