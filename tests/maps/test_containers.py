@@ -176,3 +176,16 @@ def test_bad_queries_raise() -> None:
         area.crop(torch.zeros(1, 2), 0.0)
     with pytest.raises(ValueError, match=r"polylines\[0\]\[0\]: a polyline without yaw"):
         Centerlines.from_polylines([[np.array([[1.0, 1.0], [1.0, 1.0]])]])
+
+
+def test_edge_arrays_round_trip() -> None:
+    area = DrivableArea.from_rings([[SQUARE, HOLE], [SQUARE]], dtype=torch.float64)
+    arrays = [area.edge_arrays(0), area.edge_arrays(1)]
+    assert arrays[0].shape == (8, 4, 2)
+    again = DrivableArea.from_edge_arrays(arrays, dtype=torch.float64)
+    points = torch.cat([PROBES, PROBES])
+    torch.testing.assert_close(signed_distance(points, again), signed_distance(points, area))
+    empty = DrivableArea.from_edge_arrays([np.zeros((0, 4, 2))])
+    assert not bool(empty.has_edges[0])
+    with pytest.raises(ValueError, match=r"arrays\[0\]: expected shape"):
+        DrivableArea.from_edge_arrays([np.zeros((3, 2))])

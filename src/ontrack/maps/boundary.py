@@ -277,6 +277,41 @@ class OrientedBoundary:
             mask=mask,
         )
 
+    def edge_arrays(self, index: int) -> FloatArray:
+        """Real edges of one scene as a numpy ``(E_i, 4, 2)`` array, for caches and collation.
+
+        Rows are ``[start, end, start_normal, end_normal]``; :meth:`from_edge_arrays` inverts it.
+        """
+        keep = self.mask[index].cpu().numpy()
+        parts = [self.start, self.end, self.start_normal, self.end_normal]
+        stacked = torch.stack([t[index] for t in parts], 1).detach().cpu().double().numpy()
+        return stacked[keep]
+
+    @classmethod
+    def from_edge_arrays(
+        cls,
+        arrays: Sequence[ArrayLike],
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> Self:
+        """Batch per-scene ``(E_i, 4, 2)`` arrays written by :meth:`edge_arrays`.
+
+        Raises:
+            ValueError: naming ``arrays[b]`` for a wrong shape or non-finite values.
+        """
+        scenes = []
+        for b, value in enumerate(arrays):
+            array = np.asarray(value, dtype=np.float64)
+            if array.size == 0:
+                array = array.reshape(0, 4, 2)
+            if array.ndim != 3 or array.shape[1:] != (4, 2):
+                raise ValueError(f"arrays[{b}]: expected shape (E, 4, 2), got {array.shape}")
+            if not np.isfinite(array).all():
+                raise ValueError(f"arrays[{b}]: contains NaN or infinite values")
+            scenes.append(_SceneEdges(array[:, 0], array[:, 1], array[:, 2], array[:, 3]))
+        return cls._from_scene_edges(scenes, dtype, device)
+
     def scene_edges(self, index: int) -> tuple[FloatArray, FloatArray]:
         """Real edges of one scene as numpy ``(E_i, 2)`` starts and ends (for plots and tests)."""
         keep = self.mask[index].cpu().numpy()
