@@ -1,0 +1,97 @@
+"""The batch contract between the data layer and the models / training.
+
+An :class:`AgentBatch` holds ``B`` agent-centric samples: origin at the target agent's current
+position, +x along its current heading (metres, radians, 10 Hz by default). Agent index 0 is
+always the target. Everything is padded with explicit masks; padded entries hold zeros, never
+sentinel coordinates. Models build their own input features from these raw fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Self
+
+import torch
+from torch import Tensor
+
+from ontrack.maps.boundary import DrivableArea
+from ontrack.maps.centerlines import Centerlines
+
+#: Agent type ids used in ``agent_type`` (index into :data:`ontrack.data.scene.OBJECT_TYPES`).
+AGENT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
+
+#: Map polyline type ids used in ``polyline_type``.
+POLYLINE_TYPES = ("LANE", "LANE_CONNECTOR", "ROAD_LINE", "ROAD_EDGE", "CROSSWALK", "OTHER")
+
+
+@dataclass(frozen=True)
+class AgentBatch:
+    """A padded batch of agent-centric samples.
+
+    Attributes:
+        agent_position: ``(B, N, H, 2)`` history positions of the target (index 0) and its
+            ``N - 1`` nearest agents; the last history step is the current one.
+        agent_heading: ``(B, N, H)`` headings.
+        agent_velocity: ``(B, N, H, 2)`` velocities, m/s.
+        agent_size: ``(B, N, 2)`` box length and width, metres.
+        agent_type: ``(B, N)`` int64 ids into :data:`AGENT_TYPES`.
+        agent_valid: ``(B, N, H)`` bool.
+        polyline_position: ``(B, L, S, 2)`` map polylines (lanes, road lines, edges, crosswalks)
+            resampled and split into pieces of ``S`` points, nearest ``L`` kept.
+        polyline_direction: ``(B, L, S, 2)`` unit direction of each polyline point.
+        polyline_type: ``(B, L)`` int64 ids into :data:`POLYLINE_TYPES`.
+        polyline_valid: ``(B, L, S)`` bool.
+        future: ``(B, T, 2)`` ground-truth future of the target.
+        future_valid: ``(B, T)`` bool.
+        area: drivable area of each sample (agent frame, cropped).
+        centerlines: centrelines with headings, connectors included (agent frame, cropped).
+        origin: ``(B, 2)`` world position of the agent frame's origin.
+        yaw: ``(B,)`` world heading of the agent frame's +x axis.
+        scenario_id: ``B`` scenario identifiers.
+        track_id: ``B`` target track identifiers.
+        extras: free per-sample metadata (e.g. synthetic manoeuvre endpoints in the agent frame).
+    """
+
+    agent_position: Tensor
+    agent_heading: Tensor
+    agent_velocity: Tensor
+    agent_size: Tensor
+    agent_type: Tensor
+    agent_valid: Tensor
+    polyline_position: Tensor
+    polyline_direction: Tensor
+    polyline_type: Tensor
+    polyline_valid: Tensor
+    future: Tensor
+    future_valid: Tensor
+    area: DrivableArea
+    centerlines: Centerlines
+    origin: Tensor
+    yaw: Tensor
+    scenario_id: tuple[str, ...]
+    track_id: tuple[str, ...]
+    extras: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+
+    @property
+    def batch_size(self) -> int:
+        """Number of samples ``B``."""
+        return int(self.future.shape[0])
+
+    @property
+    def start(self) -> Tensor:
+        """``(B, 2)`` current position of the target in the agent frame (the origin)."""
+        return self.agent_position[:, 0, -1]
+
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> Self:
+        """Move every tensor (floating ones also to ``dtype``) and the maps."""
+        changes: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, Tensor):
+                cast = dtype if value.is_floating_point() else None
+                changes[f.name] = value.to(device=device, dtype=cast)
+            elif isinstance(value, DrivableArea | Centerlines):
+                changes[f.name] = value.to(device=device, dtype=dtype)
+        return replace(self, **changes)
