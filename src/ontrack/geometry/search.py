@@ -14,6 +14,12 @@ never materialises all point-segment pairs of a batch:
 3. The exact cost is evaluated only between each point and its group's candidates, in chunks of
    at most ``budget`` pairs.
 
+Costs have the form ``max(d - dead_zone, 0) + extra`` with ``d`` the point-segment distance. The
+``extra`` part is either bounded by a constant ``slack`` (any ``pair_cost``), or the built-in
+heading term of :class:`HeadingTerm`, whose bounds per group come from the arc that encloses the
+group's headings: a segment is kept for a group iff its lower bound over the group does not
+exceed the smallest upper bound of any segment.
+
 The search returns indices and runs without autograd: callers recompute the winning cost
 differentiably, so the gradient of a minimum flows through the winning element only.
 """
@@ -21,12 +27,36 @@ differentiably, so the gradient of a minimum flows through the winning element o
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 from ontrack.geometry.segments import segment_terms, squared_distance_xy
+
+
+def _wrap(angle: Tensor) -> Tensor:
+    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
+
+
+class HeadingTerm(NamedTuple):
+    """Heading part of a cost: ``max(|wrap(segment_heading - point_heading)| - margin, 0)``.
+
+    It is 0 for points whose heading is not ``defined``.
+
+    Attributes:
+        point_heading: ``(B, P)`` radians.
+        point_defined: ``(B, P)`` bool.
+        segment_heading: ``(B, E)`` radians.
+        margin: free deviation, radians.
+    """
+
+    point_heading: Tensor
+    point_defined: Tensor
+    segment_heading: Tensor
+    margin: float
 
 #: ``pair_cost(dist_sq, point_flat, segment_flat) -> cost``: ``dist_sq`` is ``(N, g)`` squared
 #: point-segment distances for ``N`` candidate pairs of ``g`` points each; ``point_flat`` ``(N, g)``
@@ -80,16 +110,19 @@ def nearest_elements(
     dead_zone: float = 0.0,
     slack: float = 0.0,
     pair_cost: PairCost | None = None,
+    heading: HeadingTerm | None = None,
     group_sizes: tuple[int, ...] = (64, 8),
     budget: int = 1 << 20,
 ) -> tuple[Tensor, Tensor]:
     """Index of the segment minimising a distance-based cost, for every query point.
 
-    The cost of a (point, segment) pair must lie in ``[f(d), f(d) + slack]`` where ``d`` is their
-    Euclidean distance and ``f(d) = max(d - dead_zone, 0)``; the plain distance (the default,
-    ``pair_cost=None`` ranks by squared distance) has ``dead_zone = slack = 0``. Under that
-    assumption the candidate culling is exact: the returned index is a true minimiser (ties are
-    broken arbitrarily).
+    Three cost models, all exact (the returned index is a true minimiser; ties are broken
+    arbitrarily):
+
+    - default: the Euclidean distance (ranked by its square);
+    - ``heading``: ``max(d - dead_zone, 0) + heading term`` (see :class:`HeadingTerm`);
+    - ``pair_cost``: any cost that lies in ``[f(d), f(d) + slack]`` with
+      ``f(d) = max(d - dead_zone, 0)``.
 
     Culling is hierarchical: the points of a whole scene first, then groups of
     ``group_sizes[0]`` Morton-ordered points, then groups of ``group_sizes[1]`` inside those, and
@@ -102,8 +135,9 @@ def nearest_elements(
         seg_end: ``(B, E, 2)`` segment ends; zero-length segments are points.
         seg_mask: ``(B, E)`` validity of the segments.
         dead_zone: distance below which the cost's distance part is 0.
-        slack: largest cost not explained by the distance.
+        slack: largest cost of ``pair_cost`` not explained by the distance.
         pair_cost: optional exact cost, see :data:`PairCost`.
+        heading: optional built-in heading term (exclusive with ``pair_cost``).
         group_sizes: decreasing group sizes, each dividing the previous one.
         budget: largest number of pairs held at once per level (bounds peak memory).
 
@@ -114,6 +148,8 @@ def nearest_elements(
     sizes = tuple(int(g) for g in group_sizes)
     if not sizes or any(g < 1 for g in sizes) or any(a % b for a, b in itertools.pairwise(sizes)):
         raise ValueError(f"group_sizes: expected decreasing divisors, got {group_sizes}")
+    if pair_cost is not None and heading is not None:
+        raise ValueError("pair_cost and heading are exclusive")
     with torch.no_grad():
         search = _Search(
             points.detach(),
@@ -124,10 +160,23 @@ def nearest_elements(
             dead_zone,
             slack,
             pair_cost,
+            heading,
             sizes,
             budget,
         )
         return search.run()
+
+
+class _Level(NamedTuple):
+    """Bounds of every group of one level: ball, occupancy and enclosing heading arc."""
+
+    centre: Tensor
+    radius: Tensor
+    occupied: Tensor
+    arc_centre: Tensor
+    arc_half_width: Tensor
+    any_defined: Tensor
+    any_undefined: Tensor
 
 
 class _Search:
@@ -149,6 +198,7 @@ class _Search:
         dead_zone: float,
         slack: float,
         pair_cost: PairCost | None,
+        heading: HeadingTerm | None,
         group_sizes: tuple[int, ...],
         budget: int,
     ) -> None:
@@ -166,9 +216,8 @@ class _Search:
         B, P = self.B, self.P
         # Work relative to a per-scene origin: float32 keeps its precision in city coordinates.
         seg_count = seg_mask.sum(1, keepdim=True).clamp_min(1).unsqueeze(-1)
-        origin = (
-            torch.where(seg_mask.unsqueeze(-1), seg_start, 0.0).sum(1, keepdim=True) / seg_count
-        )
+        origin = torch.where(seg_mask.unsqueeze(-1), seg_start, 0.0).sum(1, keepdim=True)
+        origin = origin / seg_count
         points = points - origin
         seg_start = seg_start - origin
         seg_end = seg_end - origin
@@ -179,25 +228,44 @@ class _Search:
         order = morton_order(points, point_mask)
         unit = group_sizes[0]
         padded = -(-P // unit) * unit
-        pts = points.gather(1, order.unsqueeze(-1).expand(B, P, 2))
-        mask = point_mask.gather(1, order)
+        pad = padded - P
+
+        def arrange(values: Tensor, fill: float | bool) -> Tensor:
+            """Sort per scene along the Morton order and pad to a multiple of the group size."""
+            index = order.view(B, P, *([1] * (values.dim() - 2))).expand_as(values)
+            arranged = values.gather(1, index)
+            if pad:
+                shape = (B, pad, *values.shape[2:])
+                arranged = torch.cat([arranged, arranged.new_full(shape, fill)], 1)
+            return arranged
+
+        pts = arrange(points, 0.0)
+        mask = arrange(point_mask, False)
+        # Sorted position j of scene b holds original point order[b, j].
         flat = order + torch.arange(B, device=self.device).unsqueeze(1) * P
-        if padded > P:
-            pad = padded - P
-            pts = torch.cat([pts, pts.new_zeros(B, pad, 2)], 1)
-            mask = torch.cat([mask, mask.new_zeros(B, pad)], 1)
+        if pad:
             flat = torch.cat([flat, flat.new_zeros(B, pad)], 1)
+        self.heading = heading
+        if heading is not None:
+            angle = arrange(heading.point_heading.to(points.dtype), 0.0)
+            defined = arrange(heading.point_defined, False) & mask
+            self.point_heading = angle.reshape(-1)
+            self.point_defined = defined.reshape(-1)
+            self.segment_heading = heading.segment_heading.to(points.dtype).reshape(-1)
+        else:
+            angle = torch.zeros_like(pts[..., 0])
+            defined = torch.zeros_like(mask)
         self.sizes = (padded, *group_sizes)
         self.points = pts.reshape(-1, 2)
         self.mask = mask.reshape(-1)
         self.flat = flat.reshape(-1)
-        self.levels = [self._row_balls(pts, mask, n) for n in self.sizes]
+        self.levels = [self._bounds(pts, mask, angle, defined, n) for n in self.sizes]
         numel = B * P
         self.best_cost = torch.full((numel,), torch.inf, dtype=points.dtype, device=self.device)
         self.best_index = torch.zeros(numel, dtype=torch.int64, device=self.device)
 
-    def _row_balls(self, pts: Tensor, mask: Tensor, n: int) -> tuple[Tensor, Tensor, Tensor]:
-        """Bounding ball (centre, radius) and occupancy of every group of ``n`` sorted points."""
+    def _bounds(self, pts: Tensor, mask: Tensor, angle: Tensor, defined: Tensor, n: int) -> _Level:
+        """Bounding ball, occupancy and heading arc of every group of ``n`` sorted points."""
         grouped = pts.reshape(-1, n, 2)
         inside = mask.reshape(-1, n)
         big = torch.finfo(pts.dtype).max
@@ -206,7 +274,20 @@ class _Search:
         occupied = inside.any(1)
         centre = torch.where(occupied.unsqueeze(-1), (low + high) / 2, 0.0)
         radius = torch.where(inside, (grouped - centre.unsqueeze(1)).norm(dim=-1), 0.0).amax(1)
-        return centre, radius, occupied
+        has = defined.reshape(-1, n)
+        theta = angle.reshape(-1, n)
+        weight = has.to(pts.dtype)
+        mean = torch.atan2((theta.sin() * weight).sum(1), (theta.cos() * weight).sum(1))
+        spread = torch.where(has, _wrap(theta - mean.unsqueeze(1)).abs(), 0.0).amax(1)
+        return _Level(
+            centre,
+            radius,
+            occupied,
+            mean,
+            spread,
+            has.any(1),
+            (inside & ~has).any(1),
+        )
 
     def run(self) -> tuple[Tensor, Tensor]:
         index = torch.zeros(self.B, self.P, dtype=torch.int64, device=self.device)
@@ -224,9 +305,8 @@ class _Search:
         fan_out = self.sizes[-1] if last else self.sizes[level] // self.sizes[level + 1]
         step = max(1, self.budget // fan_out)
         for p0 in range(0, row.shape[0], self.budget):
-            kept_row, kept_cand = self._cull(
-                level, row[p0 : p0 + self.budget], cand[p0 : p0 + self.budget]
-            )
+            chunk = slice(p0, p0 + self.budget)
+            kept_row, kept_cand = self._cull(level, row[chunk], cand[chunk])
             for s0 in range(0, kept_row.shape[0], step):
                 r = kept_row[s0 : s0 + step]
                 c = kept_cand[s0 : s0 + step]
@@ -238,17 +318,33 @@ class _Search:
                     level + 1, children.reshape(-1), c.unsqueeze(1).expand(-1, fan_out).reshape(-1)
                 )
 
+    def _extra_bounds(self, bounds: _Level, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
+        """Lower and upper bound of the non-distance part of the cost over each row's points."""
+        if self.heading is None:
+            zero = torch.zeros(row.shape, dtype=self.best_cost.dtype, device=self.device)
+            return zero, zero + self.slack
+        margin = self.heading.margin
+        gap = _wrap(self.segment_heading[cand] - bounds.arc_centre[row]).abs()
+        width = bounds.arc_half_width[row]
+        lower = torch.where(bounds.any_undefined[row], 0.0, torch.relu(gap - width - margin))
+        upper = torch.where(
+            bounds.any_defined[row], torch.relu((gap + width).clamp_max(math.pi) - margin), 0.0
+        )
+        return lower, upper
+
     def _cull(self, level: int, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
         """Keep the pairs whose segment can minimise the cost for some point of the row."""
-        centre, radius, occupied = self.levels[level]
-        keep = occupied[row]
+        bounds = self.levels[level]
+        keep = bounds.occupied[row]
         row, cand = row[keep], cand[keep]
-        c = centre[row]
+        c = bounds.centre[row]
         dist = squared_distance_xy(c[:, 0], c[:, 1], *(t[cand] for t in self.terms)).sqrt_()
-        nearest = torch.full_like(radius, torch.inf).scatter_reduce_(0, row, dist, "amin")
-        r = radius[row]
-        threshold = torch.clamp(nearest[row] + r, min=self.dead_zone) + r + self.slack
-        keep = dist <= threshold + self.tolerance
+        r = bounds.radius[row]
+        extra_low, extra_high = self._extra_bounds(bounds, row, cand)
+        lower = torch.relu(dist - r - self.dead_zone) + extra_low
+        upper = torch.relu(dist + r - self.dead_zone) + extra_high
+        best = torch.full_like(bounds.radius, torch.inf).scatter_reduce_(0, row, upper, "amin")
+        keep = lower <= best[row] + self.tolerance
         return row[keep], cand[keep]
 
     def _evaluate(self, row: Tensor, cand: Tensor) -> None:
@@ -260,9 +356,14 @@ class _Search:
             pts[..., 0], pts[..., 1], *(t[cand].unsqueeze(1) for t in self.terms)
         )
         flat = self.flat[point]
-        cost = (
-            dist_sq if self.pair_cost is None else self.pair_cost(dist_sq, flat, cand.unsqueeze(1))
-        )
+        if self.heading is not None:
+            yaw = _wrap(self.segment_heading[cand].unsqueeze(1) - self.point_heading[point]).abs()
+            yaw = torch.where(self.point_defined[point], torch.relu(yaw - self.heading.margin), 0.0)
+            cost = torch.relu(dist_sq.sqrt() - self.dead_zone) + yaw
+        elif self.pair_cost is not None:
+            cost = self.pair_cost(dist_sq, flat, cand.unsqueeze(1))
+        else:
+            cost = dist_sq
         cost = torch.where(self.mask[point], cost, torch.inf)
         target = flat.reshape(-1)
         cost = cost.reshape(-1)

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch, check_tensor
-from ontrack.geometry.search import nearest_elements
+from ontrack.geometry.search import HeadingTerm, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.maps.centerlines import Centerlines, wrap_angle
@@ -116,16 +116,6 @@ def direction_terms(
     headings = step_headings(pred, mask, start, min_step)
     flat = pred.reshape(B, M * T, 2)
     flat_mask = mask.reshape(B, M * T)
-    flat_heading = headings.heading.detach().reshape(-1)
-    flat_defined = headings.defined.reshape(-1)
-    centre_yaw = centerlines.yaw.reshape(-1)
-
-    def pair_cost(dist_sq: Tensor, point_flat: Tensor, cand_flat: Tensor) -> Tensor:
-        position = torch.relu(dist_sq.sqrt() - distance_margin)
-        error = wrap_angle(centre_yaw[cand_flat] - flat_heading[point_flat])
-        yaw = torch.relu(error.abs() - yaw_margin)
-        return position + torch.where(flat_defined[point_flat], yaw, 0.0)
-
     index, found = nearest_elements(
         flat,
         flat_mask,
@@ -133,8 +123,12 @@ def direction_terms(
         centerlines.points,
         centerlines.mask,
         dead_zone=distance_margin,
-        slack=max(math.pi - yaw_margin, 0.0),
-        pair_cost=pair_cost,
+        heading=HeadingTerm(
+            headings.heading.detach().reshape(B, M * T),
+            headings.defined.reshape(B, M * T),
+            centerlines.yaw,
+            yaw_margin,
+        ),
     )
     nearest = centerlines.points.gather(1, index.unsqueeze(-1).expand(B, M * T, 2))
     yaw_c = centerlines.yaw.gather(1, index).reshape(B, M, T)
