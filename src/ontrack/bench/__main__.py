@@ -1,0 +1,25 @@
+"""``python -m ontrack.bench NAME [options]``; names: ``losses``."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Dispatch to a benchmark by name."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0 if args else 2
+    name, rest = args[0], args[1:]
+    if name == "losses":
+        from ontrack.bench.losses import main as losses_main
+
+        return losses_main(rest)
+    print(f"unknown benchmark {name!r}; known: losses", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

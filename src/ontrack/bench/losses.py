@@ -1,0 +1,310 @@
+"""Benchmark of the three losses on real nuScenes drivable areas.
+
+``python -m ontrack.bench losses [--data DIR] [--sizes 1 8 32 128] [--repeats 5]`` builds batches
+from the nuScenes prediction samples (targets' true futures plus per-mode random-walk offsets, six
+modes of 60 steps), with the drivable area clipped to a 200 m box around each target and, as a
+second case, the whole map the sample carries (every boundary ring within 500 m). For each batch
+size it times forward and forward+backward (median of ``--repeats`` after one warm-up) and
+measures peak additional memory (torch CPU allocator, through the profiler) of each loss, of the
+three together, and of a plain all-pairs broadcast formulation of the offroad loss in the same
+run. All-pairs sizes whose estimated memory passes ``--max-all-pairs-gb`` are skipped and
+reported as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import shapely
+import torch
+from shapely.geometry import Polygon, box
+from torch import Tensor
+
+from ontrack.data.readers import read_scenes
+from ontrack.data.scene import Scene
+from ontrack.losses import (
+    AuxiliaryLoss,
+    LossWeights,
+    direction_consistency_loss,
+    diversity_loss,
+    offroad_loss,
+)
+from ontrack.maps import Centerlines, DrivableArea, OrientedBoundary
+
+BOX_HALF_SIZE = 100.0
+
+
+@dataclass(frozen=True)
+class Case:
+    """Inputs of one benchmark row."""
+
+    name: str
+    pred: Tensor
+    area: DrivableArea
+    centerlines: Centerlines
+    start: Tensor
+
+
+@dataclass
+class Row:
+    """One printed row: timings in milliseconds, memory in MiB."""
+
+    case: str
+    batch: int
+    loss: str
+    edges_per_scene: float
+    forward_ms: float
+    forward_backward_ms: float
+    peak_mib: float
+    note: str = ""
+
+
+def _even_odd_fill(rings: Sequence[np.ndarray]) -> shapely.Geometry:
+    polygons = [Polygon(r).buffer(0) for r in rings]
+    fill = polygons[0]
+    for polygon in polygons[1:]:
+        fill = shapely.symmetric_difference(fill, polygon)
+    return fill
+
+
+def load_nuscenes_samples(root: Path) -> list[Scene]:
+    """The nuScenes prediction samples of the shared data, through the ScenarioNet reader."""
+    scenes = list(read_scenes(root / "nuscenes-prediction-samples"))
+    if not scenes:
+        raise FileNotFoundError(f"{root}: no nuScenes prediction samples found")
+    return scenes
+
+
+def build_cases(scenes: list[Scene], batch: int, seed: int = 0) -> list[Case]:
+    """The boxed and the whole-map case for ``batch`` samples (scenes reused cyclically)."""
+    rng = np.random.default_rng(seed)
+    chosen = [scenes[i % len(scenes)] for i in range(batch)]
+    futures, starts, boxed, whole, lanes = [], [], [], [], []
+    for scene in chosen:
+        target = int(scene.target_indices[0])
+        now = scene.current_index if scene.current_index is not None else 0
+        position = scene.tracks.position[target]
+        futures.append(position[now + 1 : now + 61])
+        starts.append(position[now])
+        cx, cy = position[now]
+        window = box(cx - BOX_HALF_SIZE, cy - BOX_HALF_SIZE, cx + BOX_HALF_SIZE, cy + BOX_HALF_SIZE)
+        boxed.append(shapely.intersection(_even_odd_fill(scene.map.drivable_rings), window))
+        whole.append(list(scene.map.drivable_rings))
+        lanes.append(
+            [
+                c
+                for c in scene.map.centerlines
+                if np.abs(c[:, :2] - [cx, cy]).max() < 2 * BOX_HALF_SIZE
+            ]
+        )
+    future = np.stack(futures)[:, None]
+    walk = rng.normal(0.0, 0.25, (batch, 6, 60, 2)).cumsum(2)
+    pred = torch.as_tensor(future + walk, dtype=torch.float32)
+    start = torch.as_tensor(np.stack(starts), dtype=torch.float32)
+    centerlines = Centerlines.from_polylines(lanes)
+    return [
+        Case("200 m box", pred, DrivableArea.from_shapely(boxed), centerlines, start),
+        Case("whole map", pred, DrivableArea.from_rings(whole), centerlines, start),
+    ]
+
+
+def all_pairs_offroad(pred: Tensor, area: OrientedBoundary, margin: float = 0.5) -> Tensor:
+    """Reference formulation: every point against every edge, as one broadcast.
+
+    Distance to all ``E`` edges ``(B, P, E)``, minimum, and an even-odd ray-casting parity over
+    all edges; autograd keeps every intermediate ``(B, P, E)`` tensor for the backward pass.
+    """
+    B, M, T, _ = pred.shape
+    p = pred.reshape(B, M * T, 1, 2)
+    a = area.start.unsqueeze(1)
+    b = area.end.unsqueeze(1)
+    edge = b - a
+    length_sq = (edge * edge).sum(-1).clamp_min(1e-12)
+    t = (((p - a) * edge).sum(-1) / length_sq).clamp(0, 1)
+    closest = a + t.unsqueeze(-1) * edge
+    dist = ((p - closest) ** 2).sum(-1).clamp_min(1e-12).sqrt()
+    valid = area.mask.unsqueeze(1)
+    dist = torch.where(valid, dist, torch.inf).amin(-1)
+    ay, by = a[..., 1], b[..., 1]
+    py = p[..., 1]
+    straddles = (ay > py) != (by > py)
+    x_cross = a[..., 0] + (py - ay) * edge[..., 0] / torch.where(by != ay, by - ay, 1.0)
+    crossings = (straddles & (x_cross > p[..., 0]) & valid).sum(-1)
+    phi = torch.where(crossings % 2 == 1, -dist, dist)
+    return torch.relu(phi + margin).reshape(B, M, T).sum(-1).mean()
+
+
+def _all_pairs_bytes(case: Case) -> float:
+    """Estimated peak of :func:`all_pairs_offroad`: ~20 live float32 (B, P, E) tensors."""
+    B, M, T, _ = case.pred.shape
+    return 20.0 * 4 * B * M * T * case.area.start.shape[1]
+
+
+def _median_ms(fn: Callable[[], None], repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - begin)
+    return 1000 * statistics.median(times)
+
+
+def peak_memory_mib(fn: Callable[[], None]) -> float:
+    """Peak additional memory of ``fn`` on the torch CPU allocator, MiB."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        fn()
+    with tempfile.TemporaryDirectory() as tmp:
+        trace = os.path.join(tmp, "trace.json")
+        prof.export_chrome_trace(trace)
+        with open(trace) as handle:
+            events = json.load(handle)["traceEvents"]
+    memory = [e["args"] for e in events if e.get("name") == "[memory]"]
+    if not memory:
+        return 0.0
+    base = memory[0]["Total Allocated"] - memory[0]["Bytes"]
+    return max(m["Total Allocated"] for m in memory) - base if memory else 0.0
+
+
+def _loss_functions(case: Case) -> dict[str, Callable[[Tensor], Tensor]]:
+    both = AuxiliaryLoss(LossWeights(offroad=1.0, direction=1.0, diversity=1.0))
+    return {
+        "offroad": lambda p: offroad_loss(p, case.area, reduction="mean"),
+        "direction": lambda p: direction_consistency_loss(
+            p, case.centerlines, case.start, reduction="mean"
+        ),
+        "diversity": lambda p: diversity_loss(p, reduction="mean"),
+        "all three": lambda p: (
+            both(p, area=case.area, centerlines=case.centerlines, start=case.start).total
+        ),
+        "offroad all-pairs": lambda p: all_pairs_offroad(p, case.area),
+    }
+
+
+def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
+    """Time and memory of every loss on one case."""
+    rows = []
+    batch = case.pred.shape[0]
+    edges = float(case.area.num_edges.double().mean())
+    for name, fn in _loss_functions(case).items():
+        if name.endswith("all-pairs") and _all_pairs_bytes(case) > max_all_pairs_gb * 2**30:
+            estimate = _all_pairs_bytes(case) / 2**30
+            rows.append(
+                Row(
+                    case.name,
+                    batch,
+                    name,
+                    edges,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    f"skipped: ~{estimate:.0f} GB > {max_all_pairs_gb:.0f} GB",
+                )
+            )
+            continue
+        pred = case.pred.clone().requires_grad_(True)
+
+        def forward(fn: Callable[[Tensor], Tensor] = fn, pred: Tensor = pred) -> None:
+            with torch.no_grad():
+                fn(pred)
+
+        def forward_backward(fn: Callable[[Tensor], Tensor] = fn, pred: Tensor = pred) -> None:
+            pred.grad = None
+            torch.autograd.backward(fn(pred))
+
+        slow = name.endswith("all-pairs") and _all_pairs_bytes(case) > 2**30
+        reps = 1 if slow else repeats
+        rows.append(
+            Row(
+                case.name,
+                batch,
+                name,
+                edges,
+                _median_ms(forward, reps),
+                _median_ms(forward_backward, reps),
+                peak_memory_mib(forward_backward) / 2**20,
+                f"median of {reps}" if reps != repeats else "",
+            )
+        )
+    return rows
+
+
+def print_table(rows: list[Row]) -> None:
+    """Print the rows with the speed-up and memory ratio against the all-pairs offroad."""
+    from rich.console import Console
+    from rich.table import Table
+
+    reference = {(r.case, r.batch): r for r in rows if r.loss == "offroad all-pairs"}
+    table = Table(title="ontrack losses: (B, 6, 60, 2) predictions on real nuScenes drivable areas")
+    for column in (
+        "case",
+        "B",
+        "loss",
+        "edges/scene",
+        "fwd ms",
+        "fwd+bwd ms",
+        "peak MiB",
+        "x faster",
+        "x less memory",
+        "note",
+    ):
+        table.add_column(column, justify="left" if column in ("case", "loss", "note") else "right")
+    for r in rows:
+        ref = reference.get((r.case, r.batch))
+        faster = less = ""
+        if r.loss == "offroad" and ref is not None and not math.isnan(ref.forward_backward_ms):
+            faster = f"{ref.forward_backward_ms / r.forward_backward_ms:.0f}"
+            less = f"{ref.peak_mib / max(r.peak_mib, 1e-9):.0f}"
+        table.add_row(
+            r.case,
+            str(r.batch),
+            r.loss,
+            f"{r.edges_per_scene:.0f}",
+            f"{r.forward_ms:.1f}",
+            f"{r.forward_backward_ms:.1f}",
+            f"{r.peak_mib:.1f}",
+            faster,
+            less,
+            r.note,
+        )
+    Console(width=160).print(table)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog="python -m ontrack.bench losses", description=__doc__)
+    parser.add_argument(
+        "--data", type=Path, default=Path(os.environ.get("ONTRACK_SAMPLE_DATA", "../shared/data"))
+    )
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 8, 32, 128])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--max-all-pairs-gb", type=float, default=16.0)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: leave as is)")
+    parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    scenes = load_nuscenes_samples(args.data)
+    rows: list[Row] = []
+    for batch in args.sizes:
+        for case in build_cases(scenes, batch):
+            rows.extend(measure(case, args.repeats, args.max_all_pairs_gb))
+    print_table(rows)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, CPU")
+    if args.out:
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+        os.replace(tmp, args.out)
+    return 0
