@@ -28,6 +28,37 @@ def test_loss_benchmark_smoke(
     assert code == 0
     rows = json.loads(out.read_text())
     losses = {r["loss"] for r in rows}
-    assert {"offroad", "direction", "diversity", "all three", "offroad all-pairs"} <= losses
+    assert {
+        "offroad",
+        "direction",
+        "diversity",
+        "all three",
+        "offroad all-pairs",
+        "offroad ring-padded",
+    } <= losses
     assert {r["case"] for r in rows} == {"200 m box", "whole map"}
     assert "x faster" in capsys.readouterr().out
+
+
+def test_offroad_formulations_agree(sample_data: Path) -> None:
+    """Our culled search, the all-pairs broadcast and the ring-padded broadcast give one value."""
+    import torch
+
+    from ontrack.bench.losses import (
+        all_pairs_offroad,
+        build_cases,
+        load_nuscenes_samples,
+        ring_padded_offroad,
+    )
+    from ontrack.losses import offroad_loss
+
+    torch.manual_seed(0)
+    boxed, whole = build_cases(load_nuscenes_samples(sample_data), 4)
+    for case in (boxed, whole):
+        pred = case.pred + torch.randn_like(case.pred).cumsum(2) * 0.5
+        ours = offroad_loss(pred, case.area, reduction="mean")
+        assert ours > 0
+        torch.testing.assert_close(ours, all_pairs_offroad(pred, case.area), rtol=1e-5, atol=1e-4)
+        if case is boxed:  # the padded layout of the whole map would need ~40 GB
+            padded = ring_padded_offroad(pred, case.rings, case.ring_mask)
+            torch.testing.assert_close(ours, padded, rtol=1e-5, atol=1e-4)

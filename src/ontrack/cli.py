@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--steps", type=int, default=40)
     demo.add_argument("--json", action="store_true", help="print the metrics as JSON")
     demo.set_defaults(handler=_demo)
+    from ontrack.data.commands import add_data_commands
+
+    add_data_commands(commands)
     bench = commands.add_parser("bench", help="benchmarks (see python -m ontrack.bench -h)")
     bench.add_argument("rest", nargs=argparse.REMAINDER)
     bench.set_defaults(handler=_bench)

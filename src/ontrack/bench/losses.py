@@ -53,6 +53,37 @@ class Case:
     area: DrivableArea
     centerlines: Centerlines
     start: Tensor
+    rings: Tensor
+    ring_mask: Tensor
+
+
+def pad_rings(rings_per_scene: Sequence[Sequence[np.ndarray]]) -> tuple[Tensor, Tensor]:
+    """Rings as one ``(B, K, N, 2)`` tensor (closing point repeated) and its ``(B, K, N)`` mask.
+
+    This is the padded ring layout of the reference implementation of the paper: every ring is
+    padded to the longest ring of the batch.
+    """
+    closed = [[np.vstack([r, r[:1]]) for r in scene] for scene in rings_per_scene]
+    K = max(len(scene) for scene in closed)
+    N = max(len(r) for scene in closed for r in scene)
+    out = np.zeros((len(closed), K, N, 2), dtype=np.float32)
+    mask = np.zeros((len(closed), K, N), dtype=bool)
+    for b, scene in enumerate(closed):
+        for k, ring in enumerate(scene):
+            out[b, k, : len(ring)] = ring
+            mask[b, k, : len(ring)] = True
+    return torch.as_tensor(out), torch.as_tensor(mask)
+
+
+def _shapely_rings(geometry: shapely.Geometry) -> list[np.ndarray]:
+    polygons = getattr(geometry, "geoms", [geometry])
+    rings = []
+    for polygon in polygons:
+        if polygon.is_empty or polygon.geom_type != "Polygon":
+            continue
+        for ring in [polygon.exterior, *polygon.interiors]:
+            rings.append(np.asarray(ring.coords)[:-1, :2])
+    return rings
 
 
 @dataclass
@@ -112,9 +143,11 @@ def build_cases(scenes: list[Scene], batch: int, seed: int = 0) -> list[Case]:
     pred = torch.as_tensor(future + walk, dtype=torch.float32)
     start = torch.as_tensor(np.stack(starts), dtype=torch.float32)
     centerlines = Centerlines.from_polylines(lanes)
+    boxed_rings = pad_rings([_shapely_rings(g) for g in boxed])
+    whole_rings = pad_rings(whole)
     return [
-        Case("200 m box", pred, DrivableArea.from_shapely(boxed), centerlines, start),
-        Case("whole map", pred, DrivableArea.from_rings(whole), centerlines, start),
+        Case("200 m box", pred, DrivableArea.from_shapely(boxed), centerlines, start, *boxed_rings),
+        Case("whole map", pred, DrivableArea.from_rings(whole), centerlines, start, *whole_rings),
     ]
 
 
@@ -142,6 +175,39 @@ def all_pairs_offroad(pred: Tensor, area: OrientedBoundary, margin: float = 0.5)
     crossings = (straddles & (x_cross > p[..., 0]) & valid).sum(-1)
     phi = torch.where(crossings % 2 == 1, -dist, dist)
     return torch.relu(phi + margin).reshape(B, M, T).sum(-1).mean()
+
+
+def ring_padded_offroad(
+    pred: Tensor, rings: Tensor, ring_mask: Tensor, margin: float = 0.5
+) -> Tensor:
+    """Reference in the padded ring layout: a ``(B, K, M, T, N, 2)`` broadcast.
+
+    Every predicted point against every edge of every padded ring (``N - 1`` edges per ring),
+    distances and ray-casting crossings, as the paper's reference code materialises them.
+    """
+    p = pred.unsqueeze(1).unsqueeze(4)  # (B, 1, M, T, 1, 2)
+    a = rings[:, :, :-1].unsqueeze(2).unsqueeze(2)  # (B, K, 1, 1, N-1, 2)
+    b = rings[:, :, 1:].unsqueeze(2).unsqueeze(2)
+    valid = (ring_mask[:, :, :-1] & ring_mask[:, :, 1:]).unsqueeze(2).unsqueeze(2)
+    edge = b - a
+    length_sq = (edge * edge).sum(-1).clamp_min(1e-12)
+    t = (((p - a) * edge).sum(-1) / length_sq).clamp(0, 1)
+    dist = ((p - a - t.unsqueeze(-1) * edge) ** 2).sum(-1).clamp_min(1e-12).sqrt()
+    dist = torch.where(valid, dist, torch.inf).amin(-1).amin(1)  # (B, M, T)
+    py = p[..., 1]
+    straddles = (a[..., 1] > py) != (b[..., 1] > py)
+    dy = torch.where(b[..., 1] != a[..., 1], b[..., 1] - a[..., 1], 1.0)
+    x_cross = a[..., 0] + (py - a[..., 1]) * edge[..., 0] / dy
+    crossings = (straddles & (x_cross > p[..., 0]) & valid).sum(-1).sum(1)
+    phi = torch.where(crossings % 2 == 1, -dist, dist)
+    return torch.relu(phi + margin).sum(-1).mean()
+
+
+def _ring_padded_bytes(case: Case) -> float:
+    """Estimated peak of :func:`ring_padded_offroad`: ~20 live float32 (B, K, M, T, N) tensors."""
+    B, M, T, _ = case.pred.shape
+    K, N = case.rings.shape[1:3]
+    return 20.0 * 4 * B * M * T * K * N
 
 
 def _all_pairs_bytes(case: Case) -> float:
@@ -190,6 +256,7 @@ def _loss_functions(case: Case) -> dict[str, Callable[[Tensor], Tensor]]:
             both(p, area=case.area, centerlines=case.centerlines, start=case.start).total
         ),
         "offroad all-pairs": lambda p: all_pairs_offroad(p, case.area),
+        "offroad ring-padded": lambda p: ring_padded_offroad(p, case.rings, case.ring_mask),
     }
 
 
@@ -198,9 +265,14 @@ def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
     rows = []
     batch = case.pred.shape[0]
     edges = float(case.area.num_edges.double().mean())
+    estimates = {
+        "offroad all-pairs": _all_pairs_bytes(case),
+        "offroad ring-padded": _ring_padded_bytes(case),
+    }
     for name, fn in _loss_functions(case).items():
-        if name.endswith("all-pairs") and _all_pairs_bytes(case) > max_all_pairs_gb * 2**30:
-            estimate = _all_pairs_bytes(case) / 2**30
+        needed = estimates.get(name, 0.0)
+        if needed > max_all_pairs_gb * 2**30:
+            estimate = needed / 2**30
             rows.append(
                 Row(
                     case.name,
@@ -224,7 +296,7 @@ def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
             pred.grad = None
             torch.autograd.backward(fn(pred))
 
-        slow = name.endswith("all-pairs") and _all_pairs_bytes(case) > 2**30
+        slow = needed > 2**30
         reps = 1 if slow else repeats
         rows.append(
             Row(
@@ -247,6 +319,7 @@ def print_table(rows: list[Row]) -> None:
     from rich.table import Table
 
     reference = {(r.case, r.batch): r for r in rows if r.loss == "offroad all-pairs"}
+    padded = {(r.case, r.batch): r for r in rows if r.loss == "offroad ring-padded"}
     table = Table(title="ontrack losses: (B, 6, 60, 2) predictions on real nuScenes drivable areas")
     for column in (
         "case",
@@ -263,10 +336,15 @@ def print_table(rows: list[Row]) -> None:
         table.add_column(column, justify="left" if column in ("case", "loss", "note") else "right")
     for r in rows:
         ref = reference.get((r.case, r.batch))
-        faster = less = ""
+        faster = less = versus = ""
         if r.loss == "offroad" and ref is not None and not math.isnan(ref.forward_backward_ms):
             faster = f"{ref.forward_backward_ms / r.forward_backward_ms:.0f}"
             less = f"{ref.peak_mib / max(r.peak_mib, 1e-9):.0f}"
+        ring = padded.get((r.case, r.batch))
+        if r.loss == "offroad" and ring is not None and not math.isnan(ring.forward_backward_ms):
+            time_ratio = ring.forward_backward_ms / r.forward_backward_ms
+            memory_ratio = ring.peak_mib / max(r.peak_mib, 1e-9)
+            versus = f"{time_ratio:.0f}x / {memory_ratio:.0f}x"
         table.add_row(
             r.case,
             str(r.batch),
@@ -277,9 +355,10 @@ def print_table(rows: list[Row]) -> None:
             f"{r.peak_mib:.1f}",
             faster,
             less,
+            versus,
             r.note,
         )
-    Console(width=160).print(table)
+    Console(width=180).print(table)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

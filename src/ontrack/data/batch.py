@@ -82,15 +82,32 @@ class AgentBatch:
         """``(B, 2)`` current position of the target in the agent frame (the origin)."""
         return self.agent_position[:, 0, -1]
 
+    def to_world(self, points: Tensor) -> Tensor:
+        """Map agent-frame points ``(B, ..., 2)`` to world coordinates, in float64.
+
+        ``points`` are e.g. predictions ``(B, M, T, 2)``; see :func:`ontrack.data.samples.to_world`.
+        """
+        from ontrack.data.samples import to_world
+
+        o = self.origin.to(device=points.device, dtype=torch.float64)
+        y = self.yaw.to(device=points.device, dtype=torch.float64)
+        return to_world(points.to(torch.float64), o, y)
+
     def to(
         self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
     ) -> Self:
-        """Move every tensor (floating ones also to ``dtype``) and the maps."""
+        """Move every tensor (floating ones also to ``dtype``) and the maps.
+
+        ``origin`` and ``yaw`` keep their dtype (float64 from
+        :func:`~ontrack.data.samples.collate_samples`): they locate the agent frame in city
+        coordinates, where float32 would lose millimetres to centimetres.
+        """
         changes: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, Tensor):
-                cast = dtype if value.is_floating_point() else None
+                keep = f.name in ("origin", "yaw")
+                cast = dtype if value.is_floating_point() and not keep else None
                 changes[f.name] = value.to(device=device, dtype=cast)
             elif isinstance(value, DrivableArea | Centerlines):
                 changes[f.name] = value.to(device=device, dtype=dtype)

@@ -58,6 +58,7 @@ class HeadingTerm(NamedTuple):
     segment_heading: Tensor
     margin: float
 
+
 #: ``pair_cost(dist_sq, point_flat, segment_flat) -> cost``: ``dist_sq`` is ``(N, g)`` squared
 #: point-segment distances for ``N`` candidate pairs of ``g`` points each; ``point_flat`` ``(N, g)``
 #: indexes the flattened ``(B * P)`` points and ``segment_flat`` ``(N, 1)`` the flattened

@@ -285,7 +285,7 @@ class OrientedBoundary:
         keep = self.mask[index].cpu().numpy()
         parts = [self.start, self.end, self.start_normal, self.end_normal]
         stacked = torch.stack([t[index] for t in parts], 1).detach().cpu().double().numpy()
-        return stacked[keep]
+        return np.asarray(stacked[keep], dtype=np.float64)
 
     @classmethod
     def from_edge_arrays(

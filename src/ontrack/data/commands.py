@@ -1,0 +1,360 @@
+"""The ``data`` command line: ``data prepare`` (build a sample cache) and ``data inspect``.
+
+Wire it into a top-level parser with :func:`add_data_commands`; each subcommand sets
+``handler``, a function of the parsed :class:`argparse.Namespace` returning an exit code.
+:func:`main_for_tests` runs ``data ...`` argument lists directly.
+
+``data inspect SOURCE [--json] [--plot OUT.png]`` reads a raw source (or a prepared cache
+directory, recognised by its ``manifest.json``), extracts the samples and reports the windows,
+the skipped candidates by reason, and the fraction of the targets' valid ground-truth future
+points that lie inside the sample's own (agent-frame, cropped) drivable area, measured with
+:func:`ontrack.contains`; overall and per source.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ontrack.data.cache import (
+    CacheError,
+    ReaderOptions,
+    SampleDataset,
+    SourceSampleCounts,
+    iter_unit_samples,
+    list_units,
+    prepare_cache,
+    read_manifest,
+)
+from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
+from ontrack.maps.queries import contains
+
+__all__ = [
+    "add_data_commands",
+    "future_on_drivable",
+    "inspect_source",
+    "main_for_tests",
+    "plot_sample",
+]
+
+_FORMATS = ("auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic")
+
+
+def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple[int, int]:
+    """(inside, total) valid future points of the targets, against each sample's own area.
+
+    Points are tested with :func:`ontrack.contains` (strictly inside) in float64, in the
+    agent frame, on the cropped drivable area stored with the sample.
+    """
+    inside = total = 0
+    for start in range(0, len(samples), chunk):
+        batch = collate_samples(samples[start : start + chunk], dtype=torch.float64)
+        hit = contains(batch.future, batch.area, mask=batch.future_valid)
+        inside += int(hit.sum())
+        total += int(batch.future_valid.sum())
+    return inside, total
+
+
+def _config_from_args(args: argparse.Namespace) -> SampleConfig:
+    kwargs: dict[str, Any] = {}
+    for name in (
+        "history_steps",
+        "future_steps",
+        "window_stride",
+        "num_agents",
+        "map_radius",
+        "target_selection",
+        "max_future_centerline_distance",
+        "polyline_spacing",
+        "max_polylines",
+    ):
+        value = getattr(args, name, None)
+        if value is not None:
+            kwargs[name] = value
+    return SampleConfig(**kwargs)
+
+
+def _reader_options(args: argparse.Namespace) -> ReaderOptions:
+    root = getattr(args, "nuscenes_map_root", None)
+    return ReaderOptions(nuscenes_map_root=str(Path(root).resolve()) if root else None)
+
+
+def _add_sample_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--format", choices=_FORMATS, default="auto", help="source format")
+    p.add_argument("--nuscenes-map-root", help="directory of nuScenes *_drivable_area.json")
+    g = p.add_argument_group("sample settings (defaults: SampleConfig)")
+    g.add_argument("--history-steps", type=int)
+    g.add_argument("--future-steps", type=int)
+    g.add_argument("--window-stride", type=int, help="steps between windows of whole logs")
+    g.add_argument("--num-agents", type=int)
+    g.add_argument("--map-radius", type=float, help="area/centreline crop radius, metres")
+    g.add_argument("--target-selection", choices=("auto", "dataset", "moving_vehicles"))
+    g.add_argument(
+        "--max-future-centerline-distance",
+        type=float,
+        help="skip moving vehicles whose future leaves the map coverage (metres from lanes)",
+    )
+    g.add_argument("--polyline-spacing", type=float)
+    g.add_argument("--max-polylines", type=int)
+
+
+def _prepare(args: argparse.Namespace) -> int:
+    try:
+        result = prepare_cache(
+            args.source,
+            args.out,
+            _config_from_args(args),
+            format=args.format,
+            options=_reader_options(args),
+            workers=args.workers,
+            shard_index=args.shard_index,
+            num_shards=args.num_shards,
+            units_per_shard=args.units_per_shard,
+            progress=not args.json,
+        )
+    except (FileNotFoundError, ValueError, CacheError) as exc:
+        print(f"ontrack data prepare: error: {exc}", file=sys.stderr)
+        return 2
+    out: dict[str, Any] = {
+        "path": str(result.path),
+        "key": result.key,
+        "complete": result.complete,
+        "shards_written": result.shards_written,
+        "shards_reused": result.shards_reused,
+        "samples_written": result.samples_written,
+        "seconds": round(result.seconds, 3),
+        "windows_per_second": round(result.samples_written / result.seconds, 2)
+        if result.seconds > 0
+        else None,
+    }
+    if result.manifest is not None:
+        out["windows"] = result.manifest["num_samples"]
+        out["skipped"] = result.manifest["skipped"]
+        out["sources"] = result.manifest["sources"]
+    if args.json:
+        print(json.dumps(out, sort_keys=True))
+    else:
+        print(f"cache: {result.path}")
+        print(
+            f"shards written {result.shards_written}, reused {result.shards_reused}, "
+            f"{result.samples_written} samples in {result.seconds:.1f} s"
+        )
+        if result.manifest is None:
+            print("incomplete: other shard jobs have not finished (no manifest yet)")
+        else:
+            print(f"windows: {out['windows']}")
+            for reason, n in out["skipped"].items():
+                print(f"  skipped {reason}: {n}")
+    return 0
+
+
+def _group(samples: Iterable[AgentSample]) -> dict[str, list[AgentSample]]:
+    groups: dict[str, list[AgentSample]] = {}
+    for s in samples:
+        groups.setdefault(str(s.extras.get("source_name", s.extras.get("source"))), []).append(s)
+    return groups
+
+
+def inspect_source(
+    source: str,
+    config: SampleConfig | None = None,
+    *,
+    format: str = "auto",
+    options: ReaderOptions | None = None,
+) -> tuple[dict[str, Any], list[AgentSample]]:
+    """Everything ``data inspect`` reports, and the samples.
+
+    Args:
+        source: a raw source (path or ``"synthetic:N[:SEED]"``) or a prepared cache directory.
+        config: sample settings for raw sources.
+        format: force a source format.
+        options: reader options.
+
+    Returns:
+        ``(report, samples)``; the report has ``windows``, ``skipped``,
+        ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per source).
+    """
+    cfg = config or SampleConfig()
+    per: dict[str, SourceSampleCounts] = {}
+    samples: list[AgentSample] = []
+    listing: list[list[str]] = []
+    path = Path(source)
+    if path.is_dir() and (path / "manifest.json").is_file():
+        manifest = read_manifest(path)
+        per = {k: SourceSampleCounts.from_dict(v) for k, v in manifest["sources"].items()}
+        ds = SampleDataset(path)
+        samples = [ds[i] for i in range(len(ds))]
+        listing = manifest.get("listing_skipped", [])
+    else:
+        units, skips, map_root = list_units(source, format, options)  # type: ignore[arg-type]
+        for name, reason, _ in skips:
+            per.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
+        listing = [list(s) for s in skips]
+        for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+            per.setdefault(unit.source, SourceSampleCounts()).add(counts)
+            samples.extend(got)
+    skipped: Counter[str] = Counter()
+    for c in per.values():
+        skipped.update(c.skipped)
+    inside, total = future_on_drivable(samples)
+    sources: dict[str, Any] = {}
+    groups = _group(samples)
+    for name, c in sorted(per.items()):
+        entry = c.to_dict()
+        i, t = future_on_drivable(groups.get(name, []))
+        entry["future_points"] = t
+        entry["future_on_drivable_fraction"] = i / t if t else None
+        sources[name] = entry
+    report = {
+        "source": source,
+        "windows": len(samples),
+        "scenes": sum(c.scenes for c in per.values()),
+        "distinct_windows": len({(s.scenario_id, s.extras.get("current_index")) for s in samples}),
+        "skipped": dict(sorted(skipped.items())),
+        "future_points": total,
+        "future_on_drivable_fraction": inside / total if total else None,
+        "sources": sources,
+        "listing_skipped": listing,
+    }
+    return report, samples
+
+
+def plot_sample(sample: AgentSample, out: str | Path) -> None:
+    """Draw one sample (agent frame) to an image with matplotlib's Agg backend.
+
+    Shows the drivable-area edges, centrelines with direction arrows, the other agents'
+    histories, the target's history and its ground-truth future.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    e = sample.area_edges
+    if len(e):
+        ax.add_collection(
+            LineCollection(
+                list(e[:, :2]), colors="0.25", linewidths=0.8, label="drivable area edge"
+            )
+        )
+    pts, yaw, pid = sample.centerline_points, sample.centerline_yaw, sample.centerline_polyline
+    for k in np.unique(pid):
+        sel = pid == k
+        ax.plot(pts[sel, 0], pts[sel, 1], color="tab:blue", lw=0.6, alpha=0.6)
+    if len(pts):
+        step = max(1, len(pts) // 150)
+        ax.quiver(
+            pts[::step, 0],
+            pts[::step, 1],
+            np.cos(yaw[::step]),
+            np.sin(yaw[::step]),
+            color="tab:blue",
+            alpha=0.6,
+            scale=60,
+            width=0.002,
+        )
+    for a in range(1, len(sample.agent_valid)):
+        v = sample.agent_valid[a]
+        if v.any():
+            ax.plot(*sample.agent_position[a, v].T, color="tab:gray", lw=1.2)
+            ax.plot(*sample.agent_position[a, v][-1], "o", color="tab:gray", ms=3)
+    v0 = sample.agent_valid[0]
+    ax.plot(*sample.agent_position[0, v0].T, color="tab:orange", lw=2.0, label="target history")
+    fv = sample.future_valid
+    ax.plot(*sample.future[fv].T, color="tab:green", lw=2.0, label="ground-truth future")
+    ax.plot(0, 0, "*", color="tab:red", ms=10)
+    ax.set_aspect("equal")
+    ax.set_xlim(-60, 100)
+    ax.set_ylim(-80, 80)
+    ax.set_title(f"{sample.scenario_id[:48]} / {sample.track_id[:16]} (agent frame, m)")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    try:
+        report, samples = inspect_source(
+            args.source, _config_from_args(args), format=args.format, options=_reader_options(args)
+        )
+    except (FileNotFoundError, ValueError, CacheError) as exc:
+        print(f"ontrack data inspect: error: {exc}", file=sys.stderr)
+        return 2
+    if args.plot:
+        if not samples:
+            print("ontrack data inspect: error: no sample to plot", file=sys.stderr)
+            return 1
+        index = min(max(args.sample, 0), len(samples) - 1)
+        plot_sample(samples[index], args.plot)
+        report["plot"] = {"path": str(args.plot), "sample": index}
+    if args.json:
+        print(json.dumps(report, sort_keys=True))
+        return 0
+    frac = report["future_on_drivable_fraction"]
+    print(f"{report['windows']} windows from {report['scenes']} scenes")
+    print(
+        "future on drivable area: "
+        + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
+    )
+    for reason, n in report["skipped"].items():
+        print(f"  skipped {reason}: {n}")
+    for name, entry in report["sources"].items():
+        f = entry["future_on_drivable_fraction"]
+        print(
+            f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
+            + (f", on drivable {f:.4f}" if f is not None else "")
+        )
+    return 0
+
+
+def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``data prepare`` and ``data inspect`` to a parser's subcommands.
+
+    Args:
+        subparsers: the object returned by ``parser.add_subparsers()``.
+    """
+    data = subparsers.add_parser("data", help="prepare and inspect agent-centric samples")
+    sub = data.add_subparsers(dest="data_command", required=True)
+
+    p = sub.add_parser("prepare", help="preprocess a source into a sample cache")
+    p.add_argument("source", help="data path, or synthetic:N[:SEED]")
+    p.add_argument("--out", required=True, help="cache root (the cache goes to OUT/<key>)")
+    p.add_argument("--workers", type=int, default=0, help="worker processes (0: in-process)")
+    p.add_argument("--shard-index", type=int, default=0, help="this job's index")
+    p.add_argument("--num-shards", type=int, default=1, help="number of parallel jobs")
+    p.add_argument("--units-per-shard", type=int, default=32, help="source units per shard")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_sample_arguments(p)
+    p.set_defaults(handler=_prepare)
+
+    q = sub.add_parser("inspect", help="count windows and check ground truth against the map")
+    q.add_argument("source", help="data path, synthetic:N[:SEED], or a cache directory")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--plot", help="draw one sample to this image file")
+    q.add_argument("--sample", type=int, default=0, help="which sample --plot draws")
+    _add_sample_arguments(q)
+    q.set_defaults(handler=_inspect)
+
+
+def main_for_tests(argv: Sequence[str]) -> int:
+    """Parse ``argv`` (starting with ``"data"``) and run the handler; returns the exit code."""
+    parser = argparse.ArgumentParser(prog="ontrack")
+    add_data_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(list(argv))
+    code: int = args.handler(args)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main_for_tests(sys.argv[1:]))

@@ -1,0 +1,56 @@
+"""The Lightning data module: split by recording, batches, offline default, cache path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from ontrack.data.batch import AgentBatch
+from ontrack.data.datamodule import SampleDataModule, assign_split, split_indices
+
+
+def test_offline_synthetic_split_by_scene() -> None:
+    dm = SampleDataModule(synthetic_scenes=24, val_fraction=0.3, batch_size=4)
+    dm.prepare_data()
+    dm.setup("fit")
+    assert dm.train_set is not None and dm.val_set is not None
+    assert len(dm.train_set) > 0 and len(dm.val_set) > 0  # type: ignore[arg-type]
+    assert not dm.train_keys & dm.val_keys
+    batch = next(iter(dm.train_dataloader()))
+    assert isinstance(batch, AgentBatch) and batch.batch_size == 4
+    assert batch.future.dtype == torch.float32
+    moved = dm.transfer_batch_to_device(batch, torch.device("cpu"), 0)
+    assert isinstance(moved, AgentBatch)
+
+
+def test_cached_split_no_recording_in_both(tmp_path: Path) -> None:
+    dm = SampleDataModule("synthetic:20:4", tmp_path, val_fraction=0.5, batch_size=8)
+    dm.prepare_data()
+    dm.setup("fit")
+    assert dm.cache_path().is_dir()
+    train = {s.extras["split_key"] for s in dm.train_set}  # type: ignore[union-attr]
+    val = {s.extras["split_key"] for s in dm.val_set}  # type: ignore[union-attr]
+    assert train and val and not train & val
+    assert train == dm.train_keys and val == dm.val_keys
+    n = sum(b.batch_size for b in dm.val_dataloader())
+    assert n == len(dm.val_set)  # type: ignore[arg-type]
+
+
+def test_real_windows_of_one_recording_stay_together(sample_data: Path) -> None:
+    dm = SampleDataModule(sample_data / "argoverse2" / "logs", val_fraction=0.5, split_seed=1)
+    dm.setup()
+    train = {s.scenario_id for s in dm.train_set}  # type: ignore[union-attr]
+    val = {s.scenario_id for s in dm.val_set}  # type: ignore[union-attr]
+    assert not train & val and len(train | val) == 3
+
+
+def test_assign_split_is_stable_and_fraction_roughly_right() -> None:
+    keys = [f"av2/log{i}" for i in range(4000)]
+    _, val = split_indices(keys, 0.2, seed=3)
+    assert abs(len(val) / len(keys) - 0.2) < 0.03
+    assert assign_split("av2/log7", 0.2, 3) == assign_split("av2/log7", 0.2, 3)
+    assert split_indices(keys, 0.0)[1] == [] and split_indices(keys, 1.0)[0] == []
+    with pytest.raises(ValueError, match="val_fraction"):
+        assign_split("x", 1.5)
