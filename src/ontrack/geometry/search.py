@@ -168,16 +168,18 @@ def nearest_elements(
         return search.run()
 
 
-class _Level(NamedTuple):
-    """Bounds of every group of one level: ball, occupancy and enclosing heading arc."""
-
-    centre: Tensor
-    radius: Tensor
-    occupied: Tensor
-    arc_centre: Tensor
-    arc_half_width: Tensor
-    any_defined: Tensor
-    any_undefined: Tensor
+#: Columns of a level's bound table, one row per group: ball centre and radius, the arc that
+#: encloses the group's headings, and flags (1.0 / 0.0).
+_LEVEL_COLUMNS = (
+    "centre_x",
+    "centre_y",
+    "radius",
+    "arc_centre",
+    "arc_half_width",
+    "any_heading_defined",
+    "any_heading_undefined",
+    "occupied",
+)
 
 
 class _Search:
@@ -222,7 +224,14 @@ class _Search:
         points = points - origin
         seg_start = seg_start - origin
         seg_end = seg_end - origin
-        self.terms = tuple(t.reshape(-1) for t in segment_terms(seg_start, seg_end))
+        seg_heading = (
+            heading.segment_heading.to(points.dtype)
+            if heading is not None
+            else torch.zeros_like(seg_start[..., 0])
+        )
+        # One row per segment: ax, ay, dx, dy, 1/|d|^2, heading (one gather fetches them all).
+        self.segments = torch.stack([*segment_terms(seg_start, seg_end), seg_heading], -1)
+        self.segments = self.segments.reshape(-1, 6)
         extent = float(seg_start.abs().max()) + float(points.abs().max())
         self.tolerance = 1e-3 + 1e-5 * extent
 
@@ -250,23 +259,22 @@ class _Search:
         if heading is not None:
             angle = arrange(heading.point_heading.to(points.dtype), 0.0)
             defined = arrange(heading.point_defined, False) & mask
-            self.point_heading = angle.reshape(-1)
-            self.point_defined = defined.reshape(-1)
-            self.segment_heading = heading.segment_heading.to(points.dtype).reshape(-1)
         else:
             angle = torch.zeros_like(pts[..., 0])
             defined = torch.zeros_like(mask)
         self.sizes = (padded, *group_sizes)
-        self.points = pts.reshape(-1, 2)
-        self.mask = mask.reshape(-1)
+        # One row per sorted point: x, y, heading, heading defined, valid.
+        self.point_table = torch.stack(
+            [pts[..., 0], pts[..., 1], angle, defined.to(pts.dtype), mask.to(pts.dtype)], -1
+        ).reshape(-1, 5)
         self.flat = flat.reshape(-1)
         self.levels = [self._bounds(pts, mask, angle, defined, n) for n in self.sizes]
         numel = B * P
         self.best_cost = torch.full((numel,), torch.inf, dtype=points.dtype, device=self.device)
         self.best_index = torch.zeros(numel, dtype=torch.int64, device=self.device)
 
-    def _bounds(self, pts: Tensor, mask: Tensor, angle: Tensor, defined: Tensor, n: int) -> _Level:
-        """Bounding ball, occupancy and heading arc of every group of ``n`` sorted points."""
+    def _bounds(self, pts: Tensor, mask: Tensor, angle: Tensor, defined: Tensor, n: int) -> Tensor:
+        """Per group of ``n`` sorted points: one row of :data:`_LEVEL_COLUMNS` bounds."""
         grouped = pts.reshape(-1, n, 2)
         inside = mask.reshape(-1, n)
         big = torch.finfo(pts.dtype).max
@@ -280,15 +288,16 @@ class _Search:
         weight = has.to(pts.dtype)
         mean = torch.atan2((theta.sin() * weight).sum(1), (theta.cos() * weight).sum(1))
         spread = torch.where(has, _wrap(theta - mean.unsqueeze(1)).abs(), 0.0).amax(1)
-        return _Level(
-            centre,
+        flags = [has.any(1), (inside & ~has).any(1), occupied]
+        columns = [
+            centre[:, 0],
+            centre[:, 1],
             radius,
-            occupied,
             mean,
             spread,
-            has.any(1),
-            (inside & ~has).any(1),
-        )
+            *(f.to(pts.dtype) for f in flags),
+        ]
+        return torch.stack(columns, 1)
 
     def run(self) -> tuple[Tensor, Tensor]:
         index = torch.zeros(self.B, self.P, dtype=torch.int64, device=self.device)
@@ -319,62 +328,71 @@ class _Search:
                     level + 1, children.reshape(-1), c.unsqueeze(1).expand(-1, fan_out).reshape(-1)
                 )
 
-    def _extra_bounds(self, bounds: _Level, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
+    def _extra_bounds(self, level: Tensor, seg: Tensor) -> tuple[Tensor | float, Tensor | float]:
         """Lower and upper bound of the non-distance part of the cost over each row's points."""
         if self.heading is None:
-            zero = torch.zeros(row.shape, dtype=self.best_cost.dtype, device=self.device)
-            return zero, zero + self.slack
+            return 0.0, self.slack
         margin = self.heading.margin
-        gap = _wrap(self.segment_heading[cand] - bounds.arc_centre[row]).abs()
-        width = bounds.arc_half_width[row]
-        lower = torch.where(bounds.any_undefined[row], 0.0, torch.relu(gap - width - margin))
+        gap = _wrap(seg[:, 5] - level[:, 3]).abs()
+        width = level[:, 4]
+        lower = torch.where(level[:, 6] > 0, 0.0, torch.relu(gap - width - margin))
         upper = torch.where(
-            bounds.any_defined[row], torch.relu((gap + width).clamp_max(math.pi) - margin), 0.0
+            level[:, 5] > 0, torch.relu((gap + width).clamp_max(math.pi) - margin), 0.0
         )
         return lower, upper
 
     def _cull(self, level: int, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
         """Keep the pairs whose segment can minimise the cost for some point of the row."""
-        bounds = self.levels[level]
-        keep = bounds.occupied[row]
-        row, cand = row[keep], cand[keep]
-        c = bounds.centre[row]
-        dist = squared_distance_xy(c[:, 0], c[:, 1], *(t[cand] for t in self.terms)).sqrt_()
-        r = bounds.radius[row]
-        extra_low, extra_high = self._extra_bounds(bounds, row, cand)
-        lower = torch.relu(dist - r - self.dead_zone) + extra_low
-        upper = torch.relu(dist + r - self.dead_zone) + extra_high
-        best = torch.full_like(bounds.radius, torch.inf).scatter_reduce_(0, row, upper, "amin")
-        keep = lower <= best[row] + self.tolerance
-        return row[keep], cand[keep]
+        table = self.levels[level]
+        bounds = table.index_select(0, row)
+        seg = self.segments.index_select(0, cand)
+        dist = squared_distance_xy(
+            bounds[:, 0], bounds[:, 1], seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3], seg[:, 4]
+        ).sqrt_()
+        radius = bounds[:, 2]
+        extra_low, extra_high = self._extra_bounds(bounds, seg)
+        lower = torch.relu(dist - radius - self.dead_zone) + extra_low
+        upper = torch.relu(dist + radius - self.dead_zone) + extra_high
+        best = torch.full_like(table[:, 0], torch.inf).scatter_reduce_(0, row, upper, "amin")
+        keep = (lower <= best.index_select(0, row) + self.tolerance) & (bounds[:, 7] > 0)
+        index = keep.nonzero().squeeze(1)
+        return row.index_select(0, index), cand.index_select(0, index)
 
     def _evaluate(self, row: Tensor, cand: Tensor) -> None:
         """Exact cost between the points of each row and the pair's segment; merge the minima."""
         g = self.sizes[-1]
-        point = (row * g).unsqueeze(1) + torch.arange(g, device=self.device)
-        pts = self.points[point]
+        point = ((row * g).unsqueeze(1) + torch.arange(g, device=self.device)).reshape(-1)
+        pts = self.point_table.index_select(0, point).view(-1, g, 5)
+        seg = self.segments.index_select(0, cand).unsqueeze(1)
         dist_sq = squared_distance_xy(
-            pts[..., 0], pts[..., 1], *(t[cand].unsqueeze(1) for t in self.terms)
+            pts[..., 0],
+            pts[..., 1],
+            seg[..., 0],
+            seg[..., 1],
+            seg[..., 2],
+            seg[..., 3],
+            seg[..., 4],
         )
-        flat = self.flat[point]
+        target = self.flat.index_select(0, point)
         if self.heading is not None:
-            yaw = _wrap(self.segment_heading[cand].unsqueeze(1) - self.point_heading[point]).abs()
-            yaw = torch.where(self.point_defined[point], torch.relu(yaw - self.heading.margin), 0.0)
+            yaw = _wrap(seg[..., 5] - pts[..., 2]).abs()
+            yaw = torch.relu(yaw - self.heading.margin) * pts[..., 3]
             cost = torch.relu(dist_sq.sqrt() - self.dead_zone) + yaw
         elif self.pair_cost is not None:
-            cost = self.pair_cost(dist_sq, flat, cand.unsqueeze(1))
+            cost = self.pair_cost(dist_sq, target.view(-1, g), cand.unsqueeze(1))
         else:
             cost = dist_sq
-        cost = torch.where(self.mask[point], cost, torch.inf)
-        target = flat.reshape(-1)
-        cost = cost.reshape(-1)
+        cost = torch.where(pts[..., 4] > 0, cost, torch.inf).reshape(-1)
         chunk_best = torch.full_like(self.best_cost, torch.inf).scatter_reduce_(
             0, target, cost, "amin"
         )
-        winner = cost == chunk_best[target]
-        winner &= torch.isfinite(cost)
+        winner = ((cost == chunk_best.index_select(0, target)) & torch.isfinite(cost)).nonzero()
+        winner = winner.squeeze(1)
         chunk_index = torch.full_like(self.best_index, -1).scatter_reduce_(
-            0, target[winner], cand.unsqueeze(1).expand(-1, g).reshape(-1)[winner], "amax"
+            0,
+            target.index_select(0, winner),
+            cand.repeat_interleave(g).index_select(0, winner),
+            "amax",
         )
         better = (chunk_best < self.best_cost) & (chunk_index >= 0)
         self.best_cost = torch.where(better, chunk_best, self.best_cost)
