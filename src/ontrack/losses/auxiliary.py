@@ -6,10 +6,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
-import torch
 from torch import Tensor, nn
 
-from ontrack.losses.direction import direction_terms
+from ontrack.losses._common import reduce
+from ontrack.losses.direction import direction_consistency_loss
 from ontrack.losses.diversity import diversity_loss, feasible_modes
 from ontrack.losses.offroad import offroad_terms
 from ontrack.maps.boundary import OrientedBoundary
@@ -165,13 +165,12 @@ class AuxiliaryLoss(nn.Module):
                 raise ValueError("area: the offroad term has a weight but no drivable area")
             terms = offroad_terms(pred, area, self.offroad_margin, valid=valid)
             per_mode = terms.penalty.sum(-1)
-            counted = terms.valid.any(-1)
-            offroad = torch.where(counted, per_mode, 0.0).sum() / counted.sum().clamp_min(1)
+            offroad = reduce(per_mode, terms.valid.any(-1), "mean")
             feasible = feasible_modes(per_mode, self.feasibility_threshold)
         if w.direction > 0:
             if centerlines is None:
                 raise ValueError("centerlines: the direction term has a weight but no centrelines")
-            dterms = direction_terms(
+            direction = direction_consistency_loss(
                 pred,
                 centerlines,
                 start,
@@ -179,11 +178,8 @@ class AuxiliaryLoss(nn.Module):
                 self.yaw_margin,
                 self.min_step,
                 valid=valid,
+                reduction="mean",
             )
-            counted = dterms.valid.any(-1)
-            direction = torch.where(
-                counted, dterms.cost.sum(-1), 0.0
-            ).sum() / counted.sum().clamp_min(1)
         if w.diversity > 0:
             diversity = diversity_loss(
                 pred,

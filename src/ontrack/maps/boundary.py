@@ -16,7 +16,7 @@ follows from its nearest edge alone (Baerentzen and Aanaes' angle-weighted pseud
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Self
 
 import numpy as np
@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from torch import Tensor
 
 from ontrack.geometry.parity import even_odd_contains
+from ontrack.maps._container import PaddedContainer
 
 FloatArray = NDArray[np.float64]
 
@@ -104,7 +105,7 @@ def _concat(parts: Sequence[_SceneEdges]) -> _SceneEdges:
 
 
 @dataclass(frozen=True)
-class OrientedBoundary:
+class OrientedBoundary(PaddedContainer):
     """Padded batch of oriented edges (road on the left) with vertex pseudo-normals.
 
     Attributes:
@@ -122,11 +123,6 @@ class OrientedBoundary:
     mask: Tensor
 
     @property
-    def batch_size(self) -> int:
-        """Number of scenes ``B``."""
-        return int(self.mask.shape[0])
-
-    @property
     def num_edges(self) -> Tensor:
         """``(B,)`` number of real edges per scene."""
         return self.mask.sum(1)
@@ -135,51 +131,6 @@ class OrientedBoundary:
     def has_edges(self) -> Tensor:
         """``(B,)`` True for scenes with at least one edge."""
         return self.mask.any(1)
-
-    @property
-    def dtype(self) -> torch.dtype:
-        """Floating dtype of the coordinates."""
-        return self.start.dtype
-
-    @property
-    def device(self) -> torch.device:
-        """Device of the tensors."""
-        return self.start.device
-
-    def _replace(self, **tensors: Tensor) -> Self:
-        fields = {
-            "start": self.start,
-            "end": self.end,
-            "start_normal": self.start_normal,
-            "end_normal": self.end_normal,
-            "mask": self.mask,
-        }
-        fields.update(tensors)
-        return type(self)(**fields)
-
-    def to(
-        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
-    ) -> Self:
-        """Move to a device and/or floating dtype (the mask stays boolean)."""
-        return self._replace(
-            start=self.start.to(device=device, dtype=dtype),
-            end=self.end.to(device=device, dtype=dtype),
-            start_normal=self.start_normal.to(device=device, dtype=dtype),
-            end_normal=self.end_normal.to(device=device, dtype=dtype),
-            mask=self.mask.to(device=device),
-        )
-
-    def __getitem__(self, index: int | slice | Tensor) -> Self:
-        """Select scenes (keeps the batch dimension for ints too)."""
-        if isinstance(index, int):
-            index = slice(index, index + 1)
-        return self._replace(
-            start=self.start[index],
-            end=self.end[index],
-            start_normal=self.start_normal[index],
-            end_normal=self.end_normal[index],
-            mask=self.mask[index],
-        )
 
     def crop(self, center: Tensor | ArrayLike, radius: float) -> Self:
         """Keep the edges that come within ``radius`` of each scene's ``center``.
@@ -208,22 +159,6 @@ class OrientedBoundary:
         keep = self.mask & (dist_sq <= radius * radius)
         return self._compact(keep)
 
-    def _compact(self, keep: Tensor) -> Self:
-        counts = keep.sum(1)
-        width = int(counts.max()) if keep.numel() else 0
-        order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :width]
-
-        def take(t: Tensor) -> Tensor:
-            return t.gather(1, order.unsqueeze(-1).expand(-1, -1, t.shape[-1]))
-
-        return self._replace(
-            start=take(self.start),
-            end=take(self.end),
-            start_normal=take(self.start_normal),
-            end_normal=take(self.end_normal),
-            mask=torch.arange(width, device=self.device).unsqueeze(0) < counts.unsqueeze(1),
-        )
-
     def transform(self, rotation: Tensor, translation: Tensor) -> Self:
         """Apply ``x -> rotation @ x + translation`` per scene.
 
@@ -241,7 +176,8 @@ class OrientedBoundary:
         def apply(t: Tensor) -> Tensor:
             return t @ rot.transpose(1, 2)
 
-        return self._replace(
+        return replace(
+            self,
             start=apply(self.start) + shift,
             end=apply(self.end) + shift,
             start_normal=apply(self.start_normal),

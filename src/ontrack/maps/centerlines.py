@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Self
 
 import numpy as np
@@ -12,6 +12,7 @@ import torch
 from numpy.typing import ArrayLike
 from torch import Tensor
 
+from ontrack.maps._container import PaddedContainer
 from ontrack.maps.boundary import _as_points, agent_frame_transform
 
 
@@ -22,7 +23,7 @@ def wrap_angle(angle: Tensor) -> Tensor:
 
 
 @dataclass(frozen=True)
-class Centerlines:
+class Centerlines(PaddedContainer):
     """Lane centrelines of a batch of scenes, intersection connectors included.
 
     Attributes:
@@ -38,24 +39,9 @@ class Centerlines:
     mask: Tensor
 
     @property
-    def batch_size(self) -> int:
-        """Number of scenes ``B``."""
-        return int(self.mask.shape[0])
-
-    @property
     def has_points(self) -> Tensor:
         """``(B,)`` True for scenes with at least one centreline point."""
         return self.mask.any(1)
-
-    @property
-    def dtype(self) -> torch.dtype:
-        """Floating dtype."""
-        return self.points.dtype
-
-    @property
-    def device(self) -> torch.device:
-        """Device of the tensors."""
-        return self.points.device
 
     @classmethod
     def from_polylines(
@@ -122,25 +108,6 @@ class Centerlines:
             mask=torch.as_tensor(mask, device=device),
         )
 
-    def to(
-        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
-    ) -> Self:
-        """Move to a device and/or floating dtype."""
-        return type(self)(
-            points=self.points.to(device=device, dtype=dtype),
-            yaw=self.yaw.to(device=device, dtype=dtype),
-            polyline=self.polyline.to(device=device),
-            mask=self.mask.to(device=device),
-        )
-
-    def __getitem__(self, index: int | slice | Tensor) -> Self:
-        """Select scenes (keeps the batch dimension for ints too)."""
-        if isinstance(index, int):
-            index = slice(index, index + 1)
-        return type(self)(
-            self.points[index], self.yaw[index], self.polyline[index], self.mask[index]
-        )
-
     def crop(self, center: Tensor | ArrayLike, radius: float) -> Self:
         """Keep the points within ``radius`` of each scene's ``center`` ``(B, 2)``.
 
@@ -155,25 +122,16 @@ class Centerlines:
                 f"center: expected shape ({self.batch_size}, 2), got {tuple(centre.shape)}"
             )
         keep = self.mask & ((self.points - centre.unsqueeze(1)).norm(dim=-1) <= radius)
-        counts = keep.sum(1)
-        width = int(counts.max()) if keep.numel() else 0
-        order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :width]
-        return type(self)(
-            points=self.points.gather(1, order.unsqueeze(-1).expand(-1, -1, 2)),
-            yaw=self.yaw.gather(1, order),
-            polyline=self.polyline.gather(1, order),
-            mask=torch.arange(width, device=self.device).unsqueeze(0) < counts.unsqueeze(1),
-        )
+        return self._compact(keep)
 
     def transform(self, rotation: Tensor, translation: Tensor) -> Self:
         """Apply the rigid motion ``x -> rotation @ x + translation`` per scene (yaw follows)."""
         rot = rotation.to(self.dtype)
         angle = torch.atan2(rot[:, 1, 0], rot[:, 0, 0]).unsqueeze(1)
-        return type(self)(
+        return replace(
+            self,
             points=self.points @ rot.transpose(1, 2) + translation.to(self.dtype).unsqueeze(1),
             yaw=wrap_angle(self.yaw + angle),
-            polyline=self.polyline,
-            mask=self.mask,
         )
 
     def to_agent_frame(self, origin: Tensor, yaw: Tensor) -> Self:
