@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -182,6 +183,74 @@ _LEVEL_COLUMNS = (
 )
 
 
+def _bound_kernel(
+    bounds: Tensor, seg: Tensor, dead_zone: float, slack: float, margin: float, heading: bool
+) -> tuple[Tensor, Tensor]:
+    """Lower and upper bound of the cost of each (group, segment) pair over the group's points.
+
+    ``bounds`` rows follow :data:`_LEVEL_COLUMNS`; ``seg`` rows are ``ax, ay, dx, dy, 1/|d|^2,
+    heading``. The distance part is bounded with the group's ball, the heading part with the arc
+    enclosing the group's headings (or by ``[0, slack]`` for a generic cost).
+    """
+    dist = squared_distance_xy(
+        bounds[:, 0], bounds[:, 1], seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3], seg[:, 4]
+    ).sqrt()
+    radius = bounds[:, 2]
+    lower = torch.relu(dist - radius - dead_zone)
+    upper = torch.relu(dist + radius - dead_zone)
+    if not heading:
+        return lower, upper + slack
+    gap = _wrap(seg[:, 5] - bounds[:, 3]).abs()
+    width = bounds[:, 4]
+    lower = lower + torch.where(bounds[:, 6] > 0, 0.0, torch.relu(gap - width - margin))
+    upper = upper + torch.where(
+        bounds[:, 5] > 0, torch.relu((gap + width).clamp_max(math.pi) - margin), 0.0
+    )
+    return lower, upper
+
+
+def _cost_kernel(
+    pts: Tensor, seg: Tensor, dead_zone: float, margin: float, heading: bool
+) -> Tensor:
+    """Exact cost of ``(N, g)`` point-segment pairs; ``inf`` for padding points.
+
+    ``pts`` rows are ``x, y, heading, heading defined, valid``; ``seg`` is ``(N, 1, 6)``. Without a
+    heading term the cost is the squared distance (same order as the distance).
+    """
+    dist_sq = squared_distance_xy(
+        pts[..., 0], pts[..., 1], seg[..., 0], seg[..., 1], seg[..., 2], seg[..., 3], seg[..., 4]
+    )
+    if heading:
+        yaw = torch.relu(_wrap(seg[..., 5] - pts[..., 2]).abs() - margin) * pts[..., 3]
+        cost = torch.relu(dist_sq.sqrt() - dead_zone) + yaw
+    else:
+        cost = dist_sq
+    return torch.where(pts[..., 4] > 0, cost, torch.inf)
+
+
+_EAGER_KERNELS: dict[str, Callable[..., Any]] = {"bounds": _bound_kernel, "cost": _cost_kernel}
+_KERNELS: dict[str, Callable[..., Any]] = dict(_EAGER_KERNELS)
+
+
+def use_compiled_kernels(enabled: bool = True) -> None:
+    """Fuse the search's elementwise kernels with ``torch.compile`` (off by default).
+
+    The first search per process then compiles (tens of seconds on CPU, needs a C++ compiler);
+    ``dynamic=True`` keeps varying batch sizes and candidate counts from recompiling. Setting the
+    environment variable ``ONTRACK_COMPILE=1`` enables it at import. Results are identical up to
+    floating-point rounding.
+    """
+    if enabled:
+        for name, kernel in _EAGER_KERNELS.items():
+            _KERNELS[name] = torch.compile(kernel, dynamic=True)
+    else:
+        _KERNELS.update(_EAGER_KERNELS)
+
+
+if os.environ.get("ONTRACK_COMPILE", "") not in ("", "0"):
+    use_compiled_kernels(True)
+
+
 class _Search:
     """State of one hierarchical search (see :func:`nearest_elements`).
 
@@ -328,31 +397,15 @@ class _Search:
                     level + 1, children.reshape(-1), c.unsqueeze(1).expand(-1, fan_out).reshape(-1)
                 )
 
-    def _extra_bounds(self, level: Tensor, seg: Tensor) -> tuple[Tensor | float, Tensor | float]:
-        """Lower and upper bound of the non-distance part of the cost over each row's points."""
-        if self.heading is None:
-            return 0.0, self.slack
-        margin = self.heading.margin
-        gap = _wrap(seg[:, 5] - level[:, 3]).abs()
-        width = level[:, 4]
-        lower = torch.where(level[:, 6] > 0, 0.0, torch.relu(gap - width - margin))
-        upper = torch.where(
-            level[:, 5] > 0, torch.relu((gap + width).clamp_max(math.pi) - margin), 0.0
-        )
-        return lower, upper
-
     def _cull(self, level: int, row: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
         """Keep the pairs whose segment can minimise the cost for some point of the row."""
         table = self.levels[level]
         bounds = table.index_select(0, row)
         seg = self.segments.index_select(0, cand)
-        dist = squared_distance_xy(
-            bounds[:, 0], bounds[:, 1], seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3], seg[:, 4]
-        ).sqrt_()
-        radius = bounds[:, 2]
-        extra_low, extra_high = self._extra_bounds(bounds, seg)
-        lower = torch.relu(dist - radius - self.dead_zone) + extra_low
-        upper = torch.relu(dist + radius - self.dead_zone) + extra_high
+        margin = self.heading.margin if self.heading is not None else 0.0
+        lower, upper = _KERNELS["bounds"](
+            bounds, seg, self.dead_zone, self.slack, margin, self.heading is not None
+        )
         best = torch.full_like(table[:, 0], torch.inf).scatter_reduce_(0, row, upper, "amin")
         keep = (lower <= best.index_select(0, row) + self.tolerance) & (bounds[:, 7] > 0)
         index = keep.nonzero().squeeze(1)
@@ -364,25 +417,17 @@ class _Search:
         point = ((row * g).unsqueeze(1) + torch.arange(g, device=self.device)).reshape(-1)
         pts = self.point_table.index_select(0, point).view(-1, g, 5)
         seg = self.segments.index_select(0, cand).unsqueeze(1)
-        dist_sq = squared_distance_xy(
-            pts[..., 0],
-            pts[..., 1],
-            seg[..., 0],
-            seg[..., 1],
-            seg[..., 2],
-            seg[..., 3],
-            seg[..., 4],
-        )
         target = self.flat.index_select(0, point)
-        if self.heading is not None:
-            yaw = _wrap(seg[..., 5] - pts[..., 2]).abs()
-            yaw = torch.relu(yaw - self.heading.margin) * pts[..., 3]
-            cost = torch.relu(dist_sq.sqrt() - self.dead_zone) + yaw
-        elif self.pair_cost is not None:
-            cost = self.pair_cost(dist_sq, target.view(-1, g), cand.unsqueeze(1))
+        if self.pair_cost is None:
+            margin = self.heading.margin if self.heading is not None else 0.0
+            cost = _KERNELS["cost"](pts, seg, self.dead_zone, margin, self.heading is not None)
         else:
-            cost = dist_sq
-        cost = torch.where(pts[..., 4] > 0, cost, torch.inf).reshape(-1)
+            dist_sq = squared_distance_xy(
+                pts[..., 0], pts[..., 1], *(seg[..., c] for c in range(5))
+            )
+            cost = self.pair_cost(dist_sq, target.view(-1, g), cand.unsqueeze(1))
+            cost = torch.where(pts[..., 4] > 0, cost, torch.inf)
+        cost = cost.reshape(-1)
         chunk_best = torch.full_like(self.best_cost, torch.inf).scatter_reduce_(
             0, target, cost, "amin"
         )
