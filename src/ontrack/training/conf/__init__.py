@@ -1,0 +1,1 @@
+"""Hydra configuration of ``ontrack train`` / ``ontrack finetune`` (package data, see README)."""

@@ -1,0 +1,7 @@
+# + Diversity (apply by fine-tuning a baseline: `ontrack finetune CKPT aux=diversity`).
+# max_diversity_distance clamps each mode pair's time-averaged distance: the term is unbounded.
+type: diversity
+preset: null
+weights: {original: 1.0, alpha: 0.05, offroad: 0.0, direction: 0.0, diversity: 1.0}
+margins: {offroad: 0.5, distance: 2.0, yaw: 1.0471975511965976, min_step: 0.05, feasibility: 2.0}
+max_diversity_distance: 20.0

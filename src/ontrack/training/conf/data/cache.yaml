@@ -1,0 +1,13 @@
+# A prepared sample cache (`ontrack data prepare`): set data.source and data.cache_dir.
+# data.dataset (nuscenes / av2) selects the paper weight presets.
+dataset: nuscenes
+source: ???
+cache_dir: ???
+format: auto
+batch_size: 32
+num_workers: 2
+val_fraction: 0.2
+split_seed: 0
+synthetic_scenes: 64
+synthetic_seed: 0
+sample: {}

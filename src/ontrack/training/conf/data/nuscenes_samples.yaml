@@ -1,0 +1,15 @@
+# The nuScenes prediction samples (ScenarioNet pickles) of the shared sample data.
+dataset: nuscenes
+source: ${oc.env:ONTRACK_SAMPLE_DATA,../shared/data}/nuscenes-prediction-samples
+cache_dir: null
+format: auto
+batch_size: 32
+num_workers: 0
+val_fraction: 0.2
+split_seed: 0
+synthetic_scenes: 64
+synthetic_seed: 0
+sample:
+  num_agents: 16
+  max_polylines: 256
+  polyline_points: 20

@@ -1,0 +1,447 @@
+"""Training runs: compose the configuration, validate it, train, write the run directory.
+
+:func:`compose_config` builds the configuration with Hydra's compose API from the package's own
+``ontrack/training/conf`` (so it works from an installed wheel, from any working directory);
+:func:`prepare_run` validates it into :class:`~ontrack.training.settings.RunSettings` before
+anything is built; :func:`train` runs it.
+
+A run directory holds::
+
+    config.yaml          the resolved configuration (evaluation settings included)
+    checkpoints/last.ckpt  every ``trainer.checkpoint_every_n_steps`` steps and at the end
+    checkpoints/best.ckpt  the best ``eval.monitor`` seen at validation
+    logs/metrics.csv     Lightning CSV logs (appended to on resume)
+    metrics.json         final validation metrics, with the evaluation settings that made them
+
+Without ``run_dir`` the directory is ``runs/<model>-<aux>-<hash>`` with a hash of the resolved
+configuration, so rerunning the same command resumes the same run (``resume=auto``): a run killed
+at any point (even with SIGKILL) continues from its last checkpoint with the step counter,
+optimiser, schedule and callbacks restored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import Callback, LearningRateMonitor, ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+from ontrack.models.base import TrajectoryModel
+from ontrack.models.registry import build_model
+from ontrack.training.data import TrainingDataModule, build_datamodule
+from ontrack.training.module import TrajectoryLightningModule, load_model_weights
+from ontrack.training.settings import ConfigError, RunSettings, parse_settings
+
+__all__ = [
+    "RunResult",
+    "build_module",
+    "build_trainer",
+    "compose_config",
+    "evaluate",
+    "prepare_run",
+    "train",
+]
+
+_CONF_MODULE = "ontrack.training.conf"
+
+
+def compose_config(overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """The resolved configuration for Hydra-style ``key=value`` overrides, as plain containers.
+
+    Raises:
+        ConfigError: for an unknown group option or key, a malformed override or a missing
+            mandatory value (``???``), naming the key.
+    """
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+    from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module(config_module=_CONF_MODULE, version_base="1.3"):
+            cfg = compose("config", overrides=list(overrides))
+    except Exception as exc:  # hydra's composition / override errors
+        key = _override_key(str(exc), overrides)
+        message = " ".join(str(exc).split("Config search path")[0].split())
+        raise ConfigError(key, message) from exc
+    try:
+        plain = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    except MissingMandatoryValue as exc:
+        key = str(getattr(exc, "full_key", "") or "config")
+        raise ConfigError(key, f"a value is required (set {key}=...)") from exc
+    except OmegaConfBaseException as exc:
+        key = str(getattr(exc, "full_key", "") or "config")
+        raise ConfigError(key, " ".join(str(exc).split())) from exc
+    assert isinstance(plain, dict)
+    return {str(k): v for k, v in plain.items()}
+
+
+def _override_key(message: str, overrides: Sequence[str]) -> str:
+    for item in overrides:
+        key = item.split("=", 1)[0].lstrip("+~")
+        if key and (f"'{key}'" in message or f"'{key}/" in message or f"{key}/" in message):
+            return key
+    return "overrides"
+
+
+def _run_name(cfg: Mapping[str, Any]) -> str:
+    body = {k: v for k, v in cfg.items() if k not in ("resume", "run_dir")}
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+    model = cfg.get("model", {}) or {}
+    aux = cfg.get("aux", {}) or {}
+    width = (model.get("kwargs") or {}).get("d_model")
+    size = f"d{width}" if width else str(model.get("preset", ""))
+    stem = f"{model.get('name', 'model')}-{size}-{aux.get('type', 'none')}"
+    if (cfg.get("finetune") or {}).get("checkpoint"):
+        stem += "-ft"
+    return f"{stem}-{digest[:8]}"
+
+
+def prepare_run(
+    overrides: Sequence[str] = (), *, finetune_from: str | os.PathLike[str] | None = None
+) -> tuple[RunSettings, dict[str, Any]]:
+    """Compose and validate a run; nothing is built or trained.
+
+    Args:
+        overrides: ``key=value`` overrides.
+        finetune_from: for ``ontrack finetune``: the checkpoint whose model weights start the
+            run. Unless an override names ``model``, the model configuration is the checkpoint's.
+
+    Returns:
+        The validated settings and the resolved configuration (plain containers).
+
+    Raises:
+        ConfigError: naming the first invalid key.
+    """
+    overrides = list(overrides)
+    if finetune_from is not None:
+        ckpt = Path(finetune_from)
+        if not ckpt.is_file():
+            raise ConfigError("finetune.checkpoint", f"checkpoint {ckpt} does not exist")
+        overrides.append(f"finetune.checkpoint={ckpt.resolve()}")
+    cfg = compose_config(overrides)
+    if finetune_from is not None and not any(o.lstrip("+~").startswith("model") for o in overrides):
+        saved = _checkpoint_config(Path(finetune_from))
+        if isinstance(saved.get("model"), dict):
+            cfg["model"] = saved["model"]
+    if cfg.get("run_dir") in (None, ""):
+        cfg["run_dir"] = str(Path("runs") / _run_name(cfg))
+    settings = parse_settings(cfg, finetune=finetune_from is not None)
+    cfg["run_dir"] = str(settings.run_dir)
+    return settings, cfg
+
+
+def _checkpoint_config(path: Path) -> dict[str, Any]:
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise ConfigError("finetune.checkpoint", f"cannot read {path}: {exc}") from exc
+    hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
+    return dict(hp) if isinstance(hp, Mapping) else {}
+
+
+# ------------------------------------------------------------------------------------ build
+
+
+def build_module(
+    settings: RunSettings, config: Mapping[str, Any] | None = None
+) -> TrajectoryLightningModule:
+    """The model wrapped in a :class:`TrajectoryLightningModule` for ``settings``."""
+    m = settings.model
+    try:
+        model: TrajectoryModel = build_model(m.name, m.preset, **m.kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("model.kwargs", str(exc)) from exc
+    return TrajectoryLightningModule(
+        model,
+        settings.aux,
+        settings.optim,
+        miss_threshold=settings.eval.miss_threshold,
+        coverage_threshold=settings.eval.coverage_threshold,
+        train_metrics=settings.eval.train_metrics,
+        config=config,
+    )
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Checkpoint writes that a kill cannot tear: write ``<path>.tmp``, then rename over ``path``.
+
+    Lightning's default writes the file in place, so a process killed while ``last.ckpt`` is
+    being rewritten would leave a truncated file and lose the run; here the previous checkpoint
+    stays valid until the new one is complete.
+    """
+
+    def save_checkpoint(
+        self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None
+    ) -> None:
+        """Save ``checkpoint`` to ``path`` atomically (local filesystems)."""
+        target = Path(os.fspath(path))
+        tmp = target.with_name(target.name + ".tmp")
+        super().save_checkpoint(checkpoint, tmp, storage_options)
+        os.replace(tmp, target)
+
+
+class _FinalCheckpoint(Callback):
+    """Writes ``last.ckpt`` when training ends (the step callback writes it every N steps)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        trainer.save_checkpoint(self.path)
+
+
+def build_trainer(
+    settings: RunSettings, *, logger: bool = True, callbacks: Sequence[Callback] = ()
+) -> L.Trainer:
+    """The Lightning ``Trainer`` of ``settings`` (checkpoints and CSV logs in the run dir)."""
+    t = settings.trainer
+    ckpt_dir = settings.run_dir / "checkpoints"
+    monitor = settings.eval.monitor
+    all_callbacks: list[Callback] = [
+        ModelCheckpoint(
+            dirpath=ckpt_dir,
+            every_n_train_steps=t.checkpoint_every_n_steps,
+            save_top_k=0,
+            save_last=True,
+            enable_version_counter=False,
+        ),
+        ModelCheckpoint(
+            dirpath=ckpt_dir,
+            filename="best",
+            monitor=monitor,
+            mode="max" if monitor.endswith("coverage") else "min",
+            save_top_k=1,
+            enable_version_counter=False,
+            auto_insert_metric_name=False,
+        ),
+        _FinalCheckpoint(ckpt_dir / "last.ckpt"),
+        *callbacks,
+    ]
+    loggers: Any = False
+    if logger:
+        all_callbacks.append(LearningRateMonitor(logging_interval="step"))
+        loggers = CSVLogger(
+            save_dir=str(settings.run_dir),
+            name="",
+            version="logs",
+            flush_logs_every_n_steps=t.checkpoint_every_n_steps,
+        )
+    vci: Any = t.val_check_interval
+    return L.Trainer(
+        accelerator=t.accelerator,
+        devices=t.devices,
+        num_nodes=t.num_nodes,
+        strategy=t.strategy,
+        precision=t.precision,  # type: ignore[arg-type]
+        max_epochs=t.max_epochs,
+        max_steps=t.max_steps,
+        val_check_interval=vci,
+        check_val_every_n_epoch=None if vci is not None else t.check_val_every_n_epoch,
+        limit_val_batches=t.limit_val_batches,
+        log_every_n_steps=t.log_every_n_steps,
+        gradient_clip_val=settings.optim.clip if settings.optim.clip > 0 else None,
+        deterministic=t.deterministic,
+        enable_progress_bar=t.enable_progress_bar,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        default_root_dir=str(settings.run_dir),
+        logger=loggers,
+        callbacks=all_callbacks,
+        plugins=[AtomicCheckpointIO()],
+    )
+
+
+def _datamodule(settings: RunSettings, model: TrajectoryModel) -> TrainingDataModule:
+    dtype = torch.float64 if settings.trainer.precision.startswith("64") else torch.float32
+    return build_datamodule(settings.data, future_steps=model.future_steps, dtype=dtype)
+
+
+# -------------------------------------------------------------------------------------- run
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`train` produced.
+
+    Attributes:
+        run_dir: the run directory.
+        metrics: final validation metrics of the trained model.
+        global_step: optimiser steps taken in total (resumed runs included).
+        resumed_from: the checkpoint the run resumed from, if any.
+        best_checkpoint: path of ``best.ckpt`` (empty if no validation ran).
+        seconds: wall time of this invocation.
+        module: the trained module (final weights).
+    """
+
+    run_dir: Path
+    metrics: dict[str, float]
+    global_step: int
+    resumed_from: str | None
+    best_checkpoint: str
+    seconds: float
+    module: TrajectoryLightningModule = field(repr=False, compare=False)
+
+
+def evaluate(
+    module: TrajectoryLightningModule,
+    datamodule: L.LightningDataModule,
+    trainer: L.Trainer | None = None,
+) -> dict[str, float]:
+    """Validation metrics of ``module`` on ``datamodule``'s validation set (one pass)."""
+    if trainer is None:
+        trainer = L.Trainer(
+            accelerator="cpu",
+            devices=1,
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            enable_checkpointing=False,
+        )
+    trainer.validate(module, datamodule=datamodule, verbose=False)
+    return module.last_validation
+
+
+def _diff(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out: list[str] = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += _diff(a, b, name + ".")
+        elif a != b:
+            out.append(f"{name}: {a!r} -> {b!r}")
+    return out
+
+
+def train(
+    settings: RunSettings,
+    config: Mapping[str, Any],
+    *,
+    callbacks: Sequence[Callback] = (),
+    print_summary: bool = True,
+) -> RunResult:
+    """Run a validated training (or fine-tuning) run and write its run directory.
+
+    Args:
+        settings: from :func:`prepare_run`.
+        config: the resolved configuration (saved as ``config.yaml`` and in checkpoints).
+        callbacks: extra Lightning callbacks.
+        print_summary: print the metrics table at the end.
+    """
+    from omegaconf import OmegaConf
+
+    start = time.perf_counter()
+    run_dir = settings.run_dir
+    last = settings.last_checkpoint
+    resume = settings.resume == "true" or (settings.resume == "auto" and last.is_file())
+    L.seed_everything(settings.seed, workers=True, verbose=False)
+    if settings.trainer.num_threads > 0:
+        torch.set_num_threads(settings.trainer.num_threads)
+    module = build_module(settings, config)
+    if settings.finetune.checkpoint is not None and not resume:
+        load_model_weights(module.model, settings.finetune.checkpoint)
+    datamodule = _datamodule(settings, module.model)
+    trainer = build_trainer(settings, callbacks=callbacks)
+    if trainer.is_global_zero:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        saved = run_dir / "config.yaml"
+        if resume and saved.is_file():
+            old = OmegaConf.to_container(OmegaConf.load(saved), resolve=False)
+            previous = {str(k): v for k, v in old.items()} if isinstance(old, dict) else {}
+            changes = _diff(previous, dict(config))
+            changes = [c for c in changes if not c.startswith(("resume", "run_dir"))]
+            if changes:
+                print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
+        saved.write_text(to_yaml(config))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=str(last) if resume else None)
+    metrics = evaluate(module, datamodule, trainer)
+    best = ""
+    for cb in trainer.checkpoint_callbacks:
+        if isinstance(cb, ModelCheckpoint) and cb.monitor is not None:
+            best = cb.best_model_path
+    result = RunResult(
+        run_dir=run_dir,
+        metrics=metrics,
+        global_step=int(trainer.global_step),
+        resumed_from=str(last) if resume else None,
+        best_checkpoint=best,
+        seconds=time.perf_counter() - start,
+        module=module,
+    )
+    if trainer.is_global_zero:
+        payload = {
+            "metrics": metrics,
+            "global_step": result.global_step,
+            "epoch": int(trainer.current_epoch),
+            "resumed_from": result.resumed_from,
+            "best_checkpoint": best,
+            "last_checkpoint": str(last),
+            "seconds": result.seconds,
+            "model": asdict(settings.model),
+            "aux": _json_ready(asdict(settings.aux)),
+            "evaluation": _json_ready(
+                {
+                    **asdict(settings.eval),
+                    "offroad_margin": settings.aux.offroad_margin,
+                    "distance_margin": settings.aux.distance_margin,
+                    "yaw_margin": settings.aux.yaw_margin,
+                    "min_step": settings.aux.min_step,
+                    "feasibility_threshold": settings.aux.feasibility_threshold,
+                    "data": asdict(settings.data),
+                }
+            ),
+        }
+        (run_dir / "metrics.json").write_text(json.dumps(payload, indent=2) + "\n")
+        if print_summary:
+            print_metrics(metrics, title=f"{run_dir} (step {result.global_step})")
+    return result
+
+
+def to_yaml(config: Mapping[str, Any]) -> str:
+    """The configuration as YAML text."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.create(_json_ready(dict(config))))
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def print_metrics(metrics: Mapping[str, float], title: str = "metrics") -> None:
+    """Print a metrics table with rich."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for name, value in metrics.items():
+        table.add_row(name, f"{value:.4f}")
+    Console().print(table)
+
+
+def with_overrides(settings: RunSettings, **changes: Any) -> RunSettings:
+    """A copy of ``settings`` with top-level fields replaced (for scripts)."""
+    return replace(settings, **changes)

@@ -1,0 +1,110 @@
+"""Configuration: composition from the package, presets, validation before training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ontrack.cli import main
+from ontrack.training.run import compose_config, prepare_run
+from ontrack.training.settings import ConfigError
+
+
+def test_default_config_composes_from_any_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    cfg = compose_config()
+    assert cfg["model"]["name"] == "autobots" and cfg["data"]["dataset"] == "synthetic"
+    assert cfg["trainer"]["accelerator"] == "cpu" and cfg["aux"]["type"] == "none"
+    settings, resolved = prepare_run()
+    assert settings.run_dir.parts[0] == "runs" and resolved["run_dir"] == str(settings.run_dir)
+    again, _ = prepare_run()
+    assert again.run_dir == settings.run_dir  # same config -> same run dir (auto-resume)
+    other, _ = prepare_run(["seed=1"])
+    assert other.run_dir != settings.run_dir
+
+
+@pytest.mark.parametrize(
+    ("model", "optim", "schedule"),
+    [("autobots", "adam", "multistep"), ("wayformer", "adamw", "onecycle")],
+)
+def test_model_groups_bring_their_optimiser(model: str, optim: str, schedule: str) -> None:
+    settings, _ = prepare_run([f"model={model}", "run_dir=x"])
+    assert settings.model.name == model and settings.model.preset == "paper"
+    assert settings.optim.name == optim and settings.optim.schedule == schedule
+    assert settings.optim.clip == 5.0
+
+
+def test_aux_types_select_their_terms_and_paper_presets() -> None:
+    s, _ = prepare_run(["aux=offroad", "aux.weights.direction=3", "run_dir=x"])
+    assert s.aux.weights.offroad > 0 and s.aux.weights.direction == 0  # not selected
+    s, _ = prepare_run(["aux=all", "aux.preset=nuscenes/autobots", "run_dir=x"])
+    w = s.aux.weights
+    assert (w.original, w.alpha, w.offroad, w.direction, w.diversity) == (1, 1, 333, 100, 6)
+    s, _ = prepare_run(["data=nuscenes_samples", "aux=offroad", "aux.preset=paper", "run_dir=x"])
+    assert (s.aux.weights.original, s.aux.weights.offroad) == (0.01, 1)
+    s, _ = prepare_run(["trainer.max_steps=7", "run_dir=x"])
+    assert s.trainer.max_steps == 7 and s.trainer.max_epochs == -1
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        (["model=nonexistent"], "model"),
+        (["model.name=nonexistent"], "model.name"),
+        (["model.kwargs.bogus=1"], "model.kwargs.bogus"),
+        (["aux=offroad", "aux.weights.offroad=-1"], "aux.weights.offroad"),
+        (["aux.weights.alpha=-0.5"], "aux.weights.alpha"),
+        (["aux=bogus"], "aux"),
+        (["aux.type=bogus"], "aux.type"),
+        (["aux=direction", "aux.weights.direction=0"], "aux.weights.direction"),
+        (["aux=offroad", "aux.preset=synthetic/autobots"], "aux.preset"),
+        (["unknown_key=1"], "unknown_key"),
+        (["trainer.precision=16-mixed"], "trainer.precision"),
+        (["trainer.devices=0"], "trainer.devices"),
+        (["data=av2"], "data.source"),
+        (["data.source=/does/not/exist"], "data.source"),
+        (["data.sample.num_agents=0"], "data.sample.num_agents"),
+        (["optim.lr=0"], "optim.lr"),
+        (["resume=true"], "resume"),
+        (["finetune.checkpoint=/x.ckpt"], "finetune.checkpoint"),
+    ],
+)
+def test_invalid_overrides_fail_before_training(
+    overrides: list[str], key: str, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        prepare_run([*overrides, f"run_dir={tmp_path / 'run'}"])
+    assert info.value.key == key
+    assert str(info.value).startswith(f"{key}: ")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        (["model=nonexistent"], "model"),
+        (["aux=offroad", "aux.weights.offroad=-1"], "aux.weights.offroad"),
+        (["aux.type=bogus"], "aux.type"),
+    ],
+)
+def test_cli_exits_2_naming_the_key(
+    overrides: list[str], key: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["train", *overrides, f"run_dir={tmp_path / 'run'}"]) == 2
+    err = capsys.readouterr().err
+    assert "configuration error" in err and key in err
+    assert not (tmp_path / "run").exists()  # nothing was started
+
+
+def test_finetune_missing_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["finetune", str(tmp_path / "missing.ckpt")]) == 2
+    err = capsys.readouterr().err
+    assert "finetune.checkpoint" in err and "does not exist" in err
+
+
+def test_show_prints_resolved_config(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--show", "aux=diversity", "run_dir=x"]) == 0
+    out = capsys.readouterr().out
+    assert "type: diversity" in out and "max_diversity_distance: 20.0" in out
