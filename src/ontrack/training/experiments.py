@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -42,9 +44,9 @@ SAMPLE_CONFIG = SampleConfig(
     num_agents=8, polyline_spacing=2.0, polyline_points=10, max_polylines=64
 )
 
-#: Offroad weights of the loss-weight study besides ``offroad_alpha`` (0.01, selected from it:
-#: the largest reduction of the Offroad metric with minADE within the baseline's noise).
-ALPHAS = (0.003, 0.03, 0.1)
+#: Offroad weights of the loss-weight study besides ``offroad_alpha`` (0.03, selected from it:
+#: the largest reduction of the Offroad metric, -75%, with minADE within the baseline's noise).
+ALPHAS = (0.003, 0.01, 0.1)
 
 _TERMS = ("offroad", "direction", "diversity")
 
@@ -99,7 +101,7 @@ def paper_table(
     steps: int = 600,
     finetune_steps: int = 200,
     alphas: Sequence[float] = ALPHAS,
-    offroad_alpha: float = 0.01,
+    offroad_alpha: float = 0.03,
     direction_alpha: float = 0.05,
     diversity_alpha: float = 0.05,
     include_wayformer: bool = True,
@@ -361,6 +363,20 @@ def _train_step(model: Any, opt: torch.optim.Optimizer, aux: Any, batch: Any) ->
     opt.step()
 
 
+def _aux_only_seconds(model: Any, aux: Any, batch: Any, repeats: int) -> float:
+    """Fastest forward + backward of the auxiliary losses alone on the model's predictions."""
+    with torch.no_grad():
+        pred = model(batch).trajectories
+    best = math.inf
+    for _ in range(repeats + 1):
+        leaf = pred.clone().requires_grad_(True)
+        t0 = time.perf_counter()
+        out = aux(leaf, area=batch.area, centerlines=batch.centerlines, start=batch.start)
+        out.total.backward()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def throughput(
     out: Path | None = None,
     *,
@@ -372,7 +388,10 @@ def throughput(
 
     One optimiser step = forward, model loss (+ the three auxiliary losses), backward, Adam step,
     on a synthetic batch with the papers' input sizes (16 agents, 256 polylines of 20 points,
-    6 modes x 60 steps). The median of ``repeats`` steps after two warm-up steps.
+    6 modes x 60 steps). Steps with and without the auxiliary losses are interleaved and the
+    fastest of ``repeats`` is kept (the machine may be shared: the minimum is the robust
+    estimate); the auxiliary losses are also timed alone (forward + backward on the model's
+    predictions), which is their cost inside a step.
     """
     from ontrack.data.datamodule import SampleDataModule
     from ontrack.losses.auxiliary import AuxiliaryLoss, LossWeights
@@ -403,50 +422,51 @@ def throughput(
                 torch.manual_seed(0)
                 model = build_model("autobots", **kwargs)
                 opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-                for use_aux in (False, True, False, True):
-                    times = []
-                    for i in range(repeats + 2):
+                for _ in range(2):  # warm-up
+                    _train_step(model, opt, aux, batch)
+                times: dict[bool, list[float]] = {False: [], True: []}
+                for _ in range(repeats):  # interleaved, so load changes hit both alike
+                    for use_aux in (False, True):
                         t0 = time.perf_counter()
                         _train_step(model, opt, aux if use_aux else None, batch)
-                        if i >= 2:
-                            times.append(time.perf_counter() - t0)
-                    med = sorted(times)[len(times) // 2]
-                    rows.append(
-                        {
-                            "threads": n_threads,
-                            "size": size,
-                            "parameters": model.num_parameters(),
-                            "aux": use_aux,
-                            "step_s": med,
-                            "samples_per_s": batch_size / med,
-                        }
-                    )
-                    _log(f"threads={n_threads} {size} aux={use_aux}: {med * 1e3:.0f} ms/step")
+                        times[use_aux].append(time.perf_counter() - t0)
+                aux_only = _aux_only_seconds(model, aux, batch, repeats)
+                row: dict[str, Any] = {
+                    "threads": n_threads,
+                    "size": size,
+                    "parameters": model.num_parameters(),
+                    "step_s": min(times[False]),
+                    "step_aux_s": min(times[True]),
+                    "step_s_median": statistics.median(times[False]),
+                    "step_aux_s_median": statistics.median(times[True]),
+                    "aux_only_s": aux_only,
+                }
+                rows.append(row)
+                _log(
+                    f"threads={n_threads} {size}: {row['step_s'] * 1e3:.0f} ms/step, "
+                    f"{row['step_aux_s'] * 1e3:.0f} with aux (aux alone {aux_only * 1e3:.0f} ms)"
+                )
     finally:
         torch.set_num_threads(before)
-    # Interleaved repeats (off, on, off, on): keep the faster of each pair (load noise).
-    best: dict[tuple[int, str, bool], dict[str, Any]] = {}
-    for r in rows:
-        key = (r["threads"], r["size"], r["aux"])
-        if key not in best or r["step_s"] < best[key]["step_s"]:
-            best[key] = r
     lines = [
-        f"AutoBots training throughput, batch {batch_size}, CPU",
+        f"AutoBots training throughput, batch {batch_size}, CPU (fastest of {repeats} "
+        "interleaved steps; the aux losses alone: forward + backward on the predictions)",
         "",
-        "| threads | size | params | no aux (samples/s) | + 3 aux (samples/s) | aux overhead |",
-        "|---:|---|---:|---:|---:|---:|",
+        "| threads | size | params | samples/s | samples/s + 3 aux | step overhead "
+        "| aux alone (ms) | aux alone / step |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for n_threads in threads:
-        for size in sizes:
-            off, on = best[(n_threads, size, False)], best[(n_threads, size, True)]
-            overhead = 100 * (on["step_s"] / off["step_s"] - 1)
-            lines.append(
-                f"| {n_threads} | {size} | {off['parameters']} | {off['samples_per_s']:.1f} | "
-                f"{on['samples_per_s']:.1f} | {overhead:+.0f}% |"
-            )
+    for r in rows:
+        overhead = 100 * (r["step_aux_s"] / r["step_s"] - 1)
+        share = 100 * r["aux_only_s"] / r["step_s"]
+        lines.append(
+            f"| {r['threads']} | {r['size']} | {r['parameters']} | "
+            f"{batch_size / r['step_s']:.1f} | {batch_size / r['step_aux_s']:.1f} | "
+            f"{overhead:+.0f}% | {r['aux_only_s'] * 1e3:.0f} | {share:.0f}% |"
+        )
     text = "\n".join(lines) + "\n"
     print(text)
-    result = {"rows": rows, "best": [best[k] for k in sorted(best)], "table": text}
+    result = {"rows": rows, "table": text}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "throughput.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -465,8 +485,9 @@ def _two_jobs(args: argparse.Namespace, argv: list[str]) -> int:
     _log("preparing the sample caches")
     for source in (f"synthetic:{args.scenes}:0", f"synthetic:{args.test_scenes}:100003"):
         prepare_cache(source, out / "cache", SAMPLE_CONFIG, workers=2)
-    base = [a for a in argv if a not in ("--jobs", "2", "--jobs=2")]
-    base = _strip_option(_strip_option(base, "--parts"), "--results-name")
+    base = [a for a in argv if not a.startswith("--jobs=")]
+    for option in ("--jobs", "--parts", "--results-name"):
+        base = _strip_option(base, option)
     groups = (("autobots", "finetune"), ("wayformer", "sweep"))
     procs = [
         subprocess.Popen(
@@ -475,6 +496,8 @@ def _two_jobs(args: argparse.Namespace, argv: list[str]) -> int:
                 "-m",
                 "ontrack.training.experiments",
                 *base,
+                "--jobs",
+                "1",
                 "--parts",
                 *group,
                 "--results-name",
@@ -519,7 +542,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     table.add_argument("--steps", type=int, default=600)
     table.add_argument("--finetune-steps", type=int, default=200)
     table.add_argument("--alphas", type=float, nargs="*", default=list(ALPHAS))
-    table.add_argument("--offroad-alpha", type=float, default=0.01)
+    table.add_argument("--offroad-alpha", type=float, default=0.03)
     table.add_argument("--direction-alpha", type=float, default=0.05)
     table.add_argument("--diversity-alpha", type=float, default=0.05)
     table.add_argument("--no-wayformer", action="store_true")

@@ -1,5 +1,7 @@
 # + Diversity (apply by fine-tuning a baseline: `ontrack finetune CKPT aux=diversity`).
 # max_diversity_distance clamps each mode pair's time-averaged distance: the term is unbounded.
+# Measured (small AutoBots, synthetic): alpha 0.05 raises Diversity 47 -> 121 against the
+# fine-tuned control but also Offroad 9.6 -> 43; a smaller alpha is likely better.
 type: diversity
 preset: null
 weights: {original: 1.0, alpha: 0.05, offroad: 0.0, direction: 0.0, diversity: 1.0}

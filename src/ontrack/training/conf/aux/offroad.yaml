@@ -1,8 +1,8 @@
 # + Offroad loss on all modes. Weights tuned for the small models on synthetic scenes
-# (alpha 0.01: Offroad -41%, minADE -4% vs the baseline in `python -m
-# ontrack.training.experiments paper-table`); aux.preset=paper for the paper's weights.
+# (alpha 0.03: Offroad -75%, minADE -3% vs the baseline in `python -m
+# ontrack.training.experiments paper-table`; 0.1: -93% but minADE +15%); aux.preset=paper for the paper's weights.
 type: offroad
 preset: null
-weights: {original: 1.0, alpha: 0.01, offroad: 1.0, direction: 0.0, diversity: 0.0}
+weights: {original: 1.0, alpha: 0.03, offroad: 1.0, direction: 0.0, diversity: 0.0}
 margins: {offroad: 0.5, distance: 2.0, yaw: 1.0471975511965976, min_step: 0.05, feasibility: 2.0}
 max_diversity_distance: null
