@@ -331,6 +331,7 @@ def print_table(rows: list[Row]) -> None:
         "peak MiB",
         "x faster",
         "x less memory",
+        "vs ring-padded (time / memory)",
         "note",
     ):
         table.add_column(column, justify="left" if column in ("case", "loss", "note") else "right")
