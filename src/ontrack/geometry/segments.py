@@ -65,10 +65,8 @@ def squared_distance_to_segments(points: Tensor, a: Tensor, b: Tensor) -> Tensor
         ``(...)`` squared distances in m^2. A zero-length segment gives the squared distance to
         its point. Exact up to floating-point rounding; differentiable almost everywhere.
     """
-    t = projection_parameter(points, a, b)
-    closest = a + t.unsqueeze(-1) * (b - a)
-    diff = points - closest
-    return (diff * diff).sum(-1)
+    ax, ay, dx, dy, inverse = segment_terms(a, b)
+    return squared_distance_xy(points[..., 0], points[..., 1], ax, ay, dx, dy, inverse)
 
 
 def segment_terms(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
@@ -93,7 +91,7 @@ def squared_distance_xy(
     """
     wx = px - ax
     wy = py - ay
-    t = ((wx * dx + wy * dy) * inverse).clamp_(0.0, 1.0)
+    t = ((wx * dx + wy * dy) * inverse).clamp(0.0, 1.0)
     cx = wx - t * dx
     cy = wy - t * dy
     return cx * cx + cy * cy

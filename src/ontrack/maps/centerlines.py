@@ -82,7 +82,7 @@ class Centerlines(PaddedContainer):
                         raise ValueError(f"{name}: yaw contains NaN or infinite values")
                     yaw = np.arctan2(np.sin(array[:, 2]), np.cos(array[:, 2]))
                 else:
-                    yaw = _directions(xy, name)
+                    yaw = polyline_directions(xy, name)
                 xy_parts.append(xy)
                 yaw_parts.append(yaw)
                 id_parts.append(np.full(len(xy), k, dtype=np.int64))
@@ -157,8 +157,15 @@ class Centerlines(PaddedContainer):
         return self.points, end, has_next
 
 
-def _directions(xy: np.ndarray, name: str) -> np.ndarray:
-    """Yaw of the segment leaving each point (last point: previous segment's)."""
+def polyline_directions(xy: np.ndarray, name: str = "polyline") -> np.ndarray:
+    """Yaw of the segment leaving each point of an ``(N, 2)`` polyline, radians.
+
+    The last point takes the previous segment's yaw; repeated points borrow the next real
+    segment's direction (else the previous one's).
+
+    Raises:
+        ValueError: naming ``name`` when the polyline has fewer than 2 distinct points.
+    """
     step = np.diff(xy, axis=0)
     moving = np.any(step != 0, axis=1)
     if not moving.any():

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike
 from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.scene import FloatArray
+from ontrack.maps.centerlines import polyline_directions
 
 __all__ = [
     "EdgeOrientation",
@@ -85,9 +86,7 @@ def polyline_yaw(xy: FloatArray) -> FloatArray:
     """
     if len(xy) < 2:
         raise ValueError(f"a polyline needs at least 2 points for a heading, got {len(xy)}")
-    d = np.diff(xy[:, :2], axis=0)
-    seg = np.arctan2(d[:, 1], d[:, 0])
-    return wrap_angle(np.concatenate([seg, seg[-1:]]))
+    return wrap_angle(polyline_directions(np.asarray(xy, dtype=np.float64)[:, :2]))
 
 
 def centerline_with_yaw(xy: FloatArray) -> FloatArray | None:
