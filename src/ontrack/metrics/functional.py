@@ -37,6 +37,15 @@ class MetricResult(NamedTuple):
     valid: Tensor
 
 
+class _Errors(NamedTuple):
+    """Displacements ``(B, M, T)`` with step, mode and sample validity, shared by the metrics."""
+
+    error: Tensor
+    steps: Tensor
+    modes: Tensor
+    valid: Tensor
+
+
 def _accuracy_inputs(
     pred: Tensor, gt: Tensor, gt_valid: Tensor | None, mode_valid: Tensor | None
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -86,18 +95,24 @@ def min_ade(
     Returns:
         ``(B,)``; 0 for samples without a valid step or mode.
     """
-    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
-    w = steps.unsqueeze(1).to(error.dtype)
-    ade = (error * w).sum(2) / w.sum(2).clamp_min(1)
-    return _min_over_modes(ade, modes)[0]
+    return _min_ade(_Errors(*_accuracy_inputs(pred, gt, gt_valid, mode_valid)))
+
+
+def _min_ade(e: _Errors) -> Tensor:
+    w = e.steps.unsqueeze(1).to(e.error.dtype)
+    ade = (e.error * w).sum(2) / w.sum(2).clamp_min(1)
+    return _min_over_modes(ade, e.modes)[0]
 
 
 def min_fde(
     pred: Tensor, gt: Tensor, gt_valid: Tensor | None = None, mode_valid: Tensor | None = None
 ) -> Tensor:
     """Minimum over modes of the displacement at the last valid ground-truth step (metres)."""
-    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
-    return _min_over_modes(_final_errors(error, steps), modes)[0]
+    return _min_fde(_Errors(*_accuracy_inputs(pred, gt, gt_valid, mode_valid)))
+
+
+def _min_fde(e: _Errors) -> Tensor:
+    return _min_over_modes(_final_errors(e.error, e.steps), e.modes)[0]
 
 
 def miss_rate(
@@ -123,12 +138,15 @@ def miss_rate(
     """
     if variant not in ("final", "max"):
         raise ValueError(f"variant: expected 'final' or 'max', got {variant!r}")
-    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    return _miss(_Errors(*_accuracy_inputs(pred, gt, gt_valid, mode_valid)), threshold, variant)
+
+
+def _miss(e: _Errors, threshold: float, variant: str) -> Tensor:
     if variant == "final":
-        per_mode = _final_errors(error, steps)
+        per_mode = _final_errors(e.error, e.steps)
     else:
-        per_mode = torch.where(steps.unsqueeze(1), error, 0.0).amax(2)
-    return (_min_over_modes(per_mode, modes)[0] > threshold).to(pred.dtype)
+        per_mode = torch.where(e.steps.unsqueeze(1), e.error, 0.0).amax(2)
+    return (_min_over_modes(per_mode, e.modes)[0] > threshold).to(e.error.dtype)
 
 
 def brier_min_fde(
@@ -147,12 +165,15 @@ def brier_min_fde(
         gt_valid: optional ``(B, T)``.
         mode_valid: optional ``(B, M)``.
     """
-    error, steps, modes, _ = _accuracy_inputs(pred, gt, gt_valid, mode_valid)
+    return _brier(_Errors(*_accuracy_inputs(pred, gt, gt_valid, mode_valid)), prob)
+
+
+def _brier(e: _Errors, prob: Tensor) -> Tensor:
     check_tensor("prob", prob, ndim=2)
-    if tuple(prob.shape) != tuple(pred.shape[:2]):
-        raise ValueError(f"prob: expected shape {tuple(pred.shape[:2])}, got {tuple(prob.shape)}")
-    best, index = _min_over_modes(_final_errors(error, steps), modes)
-    p = prob.to(pred.dtype).gather(1, index.unsqueeze(1)).squeeze(1)
+    if tuple(prob.shape) != tuple(e.modes.shape):
+        raise ValueError(f"prob: expected shape {tuple(e.modes.shape)}, got {tuple(prob.shape)}")
+    best, index = _min_over_modes(_final_errors(e.error, e.steps), e.modes)
+    p = prob.to(e.error.dtype).gather(1, index.unsqueeze(1)).squeeze(1)
     return best + (1 - p) ** 2
 
 
@@ -182,6 +203,7 @@ class _Context:
     feasibility_threshold: float
     _offroad: OffroadTerms | None = None
     _direction: DirectionTerms | None = None
+    _errors: _Errors | None = None
 
     def require(self, what: str) -> None:
         if getattr(self, what) is None:
@@ -215,17 +237,24 @@ class _Context:
             )
         return self._direction
 
-    def accuracy(self, fn: Callable[..., Tensor], **kwargs: object) -> MetricResult:
-        self.require("gt")
-        for name, value in kwargs.items():
-            if value is None:
-                self.require(name)
-        assert self.gt is not None
-        _, _, _, valid = _accuracy_inputs(self.pred, self.gt, self.gt_valid, self.mode_valid)
-        return MetricResult(
-            fn(self.pred, self.gt, gt_valid=self.gt_valid, mode_valid=self.mode_valid, **kwargs),
-            valid,
-        )
+    def errors(self) -> _Errors:
+        if self._errors is None:
+            self.require("gt")
+            assert self.gt is not None
+            self._errors = _Errors(
+                *_accuracy_inputs(self.pred, self.gt, self.gt_valid, self.mode_valid)
+            )
+        return self._errors
+
+    def accuracy(self, fn: Callable[[_Errors], Tensor]) -> MetricResult:
+        errors = self.errors()
+        return MetricResult(fn(errors), errors.valid)
+
+    def brier(self) -> MetricResult:
+        self.require("prob")
+        assert self.prob is not None
+        prob = self.prob
+        return self.accuracy(lambda e: _brier(e, prob))
 
 
 def _offroad_metric(ctx: _Context) -> MetricResult:
@@ -280,11 +309,11 @@ def _wrong_direction_rate(ctx: _Context) -> MetricResult:
 
 #: Metric name -> function of the shared context. Names are what configs and reports use.
 METRICS: dict[str, Callable[[_Context], MetricResult]] = {
-    "min_ade": lambda c: c.accuracy(min_ade),
-    "min_fde": lambda c: c.accuracy(min_fde),
-    "miss_rate": lambda c: c.accuracy(miss_rate, threshold=c.miss_threshold),
-    "miss_rate_max": lambda c: c.accuracy(miss_rate, threshold=c.miss_threshold, variant="max"),
-    "brier_min_fde": lambda c: c.accuracy(brier_min_fde, prob=c.prob),
+    "min_ade": lambda c: c.accuracy(_min_ade),
+    "min_fde": lambda c: c.accuracy(_min_fde),
+    "miss_rate": lambda c: c.accuracy(lambda e: _miss(e, c.miss_threshold, "final")),
+    "miss_rate_max": lambda c: c.accuracy(lambda e: _miss(e, c.miss_threshold, "max")),
+    "brier_min_fde": lambda c: c.brier(),
     "offroad": _offroad_metric,
     "direction": _direction_metric,
     "diversity": _diversity_metric,
