@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -47,9 +49,23 @@ def check_tensor(
         )
     if floating and not value.is_floating_point():
         raise ValueError(f"{name}: expected a floating dtype, got {value.dtype}")
-    if finite and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+    if finite and value.is_floating_point() and not all_finite(value):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return value
+
+
+def all_finite(value: Tensor) -> bool:
+    """Whether every element of a floating tensor is finite (no NaN, no inf).
+
+    One float64 sum decides in the common case: any NaN or inf makes it non-finite, and a sum of
+    finite float32 / float16 values cannot overflow float64. Only a non-finite sum (a bad value,
+    or float64 values near the overflow limit) runs the elementwise check.
+    """
+    if value.numel() == 0:
+        return True
+    if math.isfinite(float(value.detach().sum(dtype=torch.float64))):
+        return True
+    return bool(torch.isfinite(value).all())
 
 
 def check_mask(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import shapely
 import torch
 from hypothesis import HealthCheck, assume, given, settings
@@ -51,9 +52,12 @@ def test_random_polygons_with_holes_match_shapely(case: tuple, seed: int) -> Non
     np.testing.assert_allclose(ours, expected, atol=1e-9)
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.integers(1, 3), st.integers(1, 200), st.integers(1, 300))
-def test_search_equals_brute_force(seed: int, batch: int, n_points: int, n_segments: int) -> None:
+def test_search_equals_brute_force(
+    backend: str, seed: int, batch: int, n_points: int, n_segments: int
+) -> None:
     rng = np.random.default_rng(seed)
     points = torch.as_tensor(rng.uniform(-100, 100, (batch, n_points, 2)))
     start = torch.as_tensor(rng.uniform(-100, 100, (batch, n_segments, 2)))
@@ -61,7 +65,15 @@ def test_search_equals_brute_force(seed: int, batch: int, n_points: int, n_segme
     end[:, ::7] = start[:, ::7]  # some zero-length segments
     point_mask = torch.as_tensor(rng.uniform(size=(batch, n_points)) < 0.9)
     seg_mask = torch.as_tensor(rng.uniform(size=(batch, n_segments)) < 0.8)
-    index, found = nearest_elements(points, point_mask, start, end, seg_mask, budget=4096)
+    index, found = nearest_elements(
+        points,
+        point_mask,
+        start,
+        end,
+        seg_mask,
+        budget=4096,
+        backend=backend,  # type: ignore[arg-type]
+    )
     brute = squared_distance_to_segments(points.unsqueeze(2), start.unsqueeze(1), end.unsqueeze(1))
     brute = torch.where(seg_mask.unsqueeze(1), brute, torch.inf)
     best = brute.min(2).values

@@ -92,10 +92,16 @@ def test_every_source_is_covered(oracle_cases: list) -> None:
     assert total >= 100_000
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize(("dtype", "tolerance"), [(torch.float64, 1e-4), (torch.float32, 2e-3)])
 def test_signed_distance_matches_shapely(
-    oracle_cases: list, dtype: torch.dtype, tolerance: float
+    oracle_cases: list,
+    dtype: torch.dtype,
+    tolerance: float,
+    backend: str,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    monkeypatch.setenv("ONTRACK_SEARCH_BACKEND", backend)
     worst = 0.0
     sign_errors = 0
     for area, how, points, expected, inside in oracle_cases:
@@ -109,7 +115,7 @@ def test_signed_distance_matches_shapely(
         sign_errors += int(((ours[clear] < 0) != inside[clear]).sum())
         assert error.max() <= tolerance, f"{area.name}: max error {error.max():.2e} m"
     assert sign_errors == 0
-    print(f"{dtype}: worst |error| {worst:.2e} m")
+    print(f"{backend}, {dtype}: worst |error| {worst:.2e} m")
 
 
 def test_road_edges_agree_with_polygon_version(oracle_cases: list) -> None:

@@ -5,15 +5,18 @@ from the nuScenes prediction samples (targets' true futures plus per-mode random
 modes of 60 steps), with the drivable area clipped to a 200 m box around each target and, as a
 second case, the whole map the sample carries (every boundary ring within 500 m). For each batch
 size it times forward and forward+backward (median of ``--repeats`` after one warm-up) and
-measures peak additional memory (torch CPU allocator, through the profiler) of each loss, of the
-three together, and of a plain all-pairs broadcast formulation of the offroad loss in the same
-run. All-pairs sizes whose estimated memory passes ``--max-all-pairs-gb`` are skipped and
+measures peak additional memory (torch CPU allocator, through the profiler, plus an upper bound of
+the numba kernels' own workspace) of each loss, of the three together, of the offroad and
+direction losses on the torch backend, and of a plain all-pairs broadcast formulation of the
+offroad loss in the same run. The first call's cost (compilation or cache load) is printed
+first. All-pairs sizes whose estimated memory passes ``--max-all-pairs-gb`` are skipped and
 reported as such.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -32,6 +35,7 @@ from torch import Tensor
 
 from ontrack.data.readers import read_scenes
 from ontrack.data.scene import Scene
+from ontrack.geometry._numba_kernels import workspace_bytes
 from ontrack.losses import (
     AuxiliaryLoss,
     LossWeights,
@@ -244,13 +248,37 @@ def peak_memory_mib(fn: Callable[[], None]) -> float:
     return max(m["Total Allocated"] for m in memory) - base if memory else 0.0
 
 
+def _with_backend(backend: str, fn: Callable[[Tensor], Tensor]) -> Callable[[Tensor], Tensor]:
+    """``fn`` run with the search backend forced through ``ONTRACK_SEARCH_BACKEND``."""
+
+    def run(pred: Tensor) -> Tensor:
+        previous = os.environ.get("ONTRACK_SEARCH_BACKEND")
+        os.environ["ONTRACK_SEARCH_BACKEND"] = backend
+        try:
+            return fn(pred)
+        finally:
+            if previous is None:
+                del os.environ["ONTRACK_SEARCH_BACKEND"]
+            else:
+                os.environ["ONTRACK_SEARCH_BACKEND"] = previous
+
+    return run
+
+
 def _loss_functions(case: Case) -> dict[str, Callable[[Tensor], Tensor]]:
     both = AuxiliaryLoss(LossWeights(offroad=1.0, direction=1.0, diversity=1.0))
+    offroad = functools.partial(offroad_loss, area=case.area, reduction="mean")
+    direction = functools.partial(
+        direction_consistency_loss,
+        centerlines=case.centerlines,
+        start=case.start,
+        reduction="mean",
+    )
     return {
-        "offroad": lambda p: offroad_loss(p, case.area, reduction="mean"),
-        "direction": lambda p: direction_consistency_loss(
-            p, case.centerlines, case.start, reduction="mean"
-        ),
+        "offroad": offroad,
+        "offroad (torch backend)": _with_backend("torch", offroad),
+        "direction": direction,
+        "direction (torch backend)": _with_backend("torch", direction),
         "diversity": lambda p: diversity_loss(p, reduction="mean"),
         "all three": lambda p: (
             both(p, area=case.area, centerlines=case.centerlines, start=case.start).total
@@ -258,6 +286,15 @@ def _loss_functions(case: Case) -> dict[str, Callable[[Tensor], Tensor]]:
         "offroad all-pairs": lambda p: all_pairs_offroad(p, case.area),
         "offroad ring-padded": lambda p: ring_padded_offroad(p, case.rings, case.ring_mask),
     }
+
+
+def _workspace_mib(case: Case, loss: str) -> float:
+    """Memory the numba kernels take outside the torch allocator (upper bound), MiB."""
+    area = workspace_bytes(case.area.start, case.area.end, case.area.mask)
+    points = case.centerlines.points
+    lanes = workspace_bytes(points, points, case.centerlines.mask)
+    needed = {"offroad": area, "direction": lanes, "all three": max(area, lanes)}.get(loss, 0)
+    return needed / 2**20
 
 
 def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
@@ -306,7 +343,7 @@ def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
                 edges,
                 _median_ms(forward, reps),
                 _median_ms(forward_backward, reps),
-                peak_memory_mib(forward_backward) / 2**20,
+                peak_memory_mib(forward_backward) / 2**20 + _workspace_mib(case, name),
                 f"median of {reps}" if reps != repeats else "",
             )
         )
@@ -338,11 +375,12 @@ def print_table(rows: list[Row]) -> None:
     for r in rows:
         ref = reference.get((r.case, r.batch))
         faster = less = versus = ""
-        if r.loss == "offroad" and ref is not None and not math.isnan(ref.forward_backward_ms):
+        ours = r.loss in ("offroad", "offroad (torch backend)")
+        if ours and ref is not None and not math.isnan(ref.forward_backward_ms):
             faster = f"{ref.forward_backward_ms / r.forward_backward_ms:.0f}"
             less = f"{ref.peak_mib / max(r.peak_mib, 1e-9):.0f}"
         ring = padded.get((r.case, r.batch))
-        if r.loss == "offroad" and ring is not None and not math.isnan(ring.forward_backward_ms):
+        if ours and ring is not None and not math.isnan(ring.forward_backward_ms):
             time_ratio = ring.forward_backward_ms / r.forward_backward_ms
             memory_ratio = ring.peak_mib / max(r.peak_mib, 1e-9)
             versus = f"{time_ratio:.0f}x / {memory_ratio:.0f}x"
@@ -377,6 +415,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     scenes = load_nuscenes_samples(args.data)
+    first = build_cases(scenes, 2)[0]
+    for name in ("offroad", "direction"):
+        begin = time.perf_counter()
+        _loss_functions(first)[name](first.pred.clone().requires_grad_(True)).backward()
+        print(
+            f"first {name} call in this process: {time.perf_counter() - begin:.2f} s "
+            "(numba compiles once per environment, then loads its on-disk cache)"
+        )
     rows: list[Row] = []
     for batch in args.sizes:
         for case in build_cases(scenes, batch):

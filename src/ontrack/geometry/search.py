@@ -20,6 +20,10 @@ heading term of :class:`HeadingTerm`, whose bounds per group come from the arc t
 group's headings: a segment is kept for a group iff its lower bound over the group does not
 exceed the smallest upper bound of any segment.
 
+That is the ``"torch"`` backend (any device). On CPU the default is the ``"numba"`` backend: the
+same bounds fused into one compiled kernel per scene, over a box tree of the segments
+(:mod:`ontrack.geometry._numba_kernels`).
+
 The search returns indices and runs without autograd: callers recompute the winning cost
 differentiably, so the gradient of a minimum flows through the winning element only.
 """
@@ -30,11 +34,12 @@ import itertools
 import math
 import os
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import torch
 from torch import Tensor
 
+from ontrack.geometry._numba_kernels import numba_nearest_elements
 from ontrack.geometry.segments import segment_terms, squared_distance_xy
 
 
@@ -66,6 +71,9 @@ class HeadingTerm(NamedTuple):
 #: ``(B * E)`` segments, so a cost can gather per-point and per-segment features. Entries of
 #: padding points are masked afterwards.
 PairCost = Callable[[Tensor, Tensor, Tensor], Tensor]
+
+#: Implementation of :func:`nearest_elements`.
+Backend = Literal["auto", "numba", "torch"]
 
 _MORTON_BITS = 10
 
@@ -115,6 +123,7 @@ def nearest_elements(
     heading: HeadingTerm | None = None,
     group_sizes: tuple[int, ...] = (64, 8),
     budget: int = 1 << 20,
+    backend: Backend = "auto",
 ) -> tuple[Tensor, Tensor]:
     """Index of the segment minimising a distance-based cost, for every query point.
 
@@ -126,9 +135,19 @@ def nearest_elements(
     - ``pair_cost``: any cost that lies in ``[f(d), f(d) + slack]`` with
       ``f(d) = max(d - dead_zone, 0)``.
 
-    Culling is hierarchical: the points of a whole scene first, then groups of
-    ``group_sizes[0]`` Morton-ordered points, then groups of ``group_sizes[1]`` inside those, and
-    so on; each level only looks at the candidates its parent kept.
+    Two backends give the same minimum:
+
+    - ``"numba"``: CPU only, built-in cost models only. One compiled kernel per scene builds a
+      box tree over the segments and applies the same bounds to blocks of consecutive points
+      (:mod:`ontrack.geometry._numba_kernels`); nothing of size points x segments is held;
+    - ``"torch"``: tensor operations on any device. Culling is hierarchical: the points of a
+      whole scene first, then groups of ``group_sizes[0]`` Morton-ordered points, then groups of
+      ``group_sizes[1]`` inside those, and so on; each level only looks at the candidates its
+      parent kept.
+
+    ``"auto"`` takes ``"numba"`` for CPU tensors without ``pair_cost`` and ``"torch"``
+    otherwise; the environment variable ``ONTRACK_SEARCH_BACKEND`` (``torch`` or ``numba``)
+    overrides it.
 
     Args:
         points: ``(B, P, 2)`` query points (metres).
@@ -140,8 +159,10 @@ def nearest_elements(
         slack: largest cost of ``pair_cost`` not explained by the distance.
         pair_cost: optional exact cost, see :data:`PairCost`.
         heading: optional built-in heading term (exclusive with ``pair_cost``).
-        group_sizes: decreasing group sizes, each dividing the previous one.
-        budget: largest number of pairs held at once per level (bounds peak memory).
+        group_sizes: decreasing group sizes, each dividing the previous one (torch backend).
+        budget: largest number of pairs held at once per level (torch backend; bounds peak
+            memory).
+        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
 
     Returns:
         ``index`` ``(B, P)`` int64 into ``E`` (0 where not found) and ``found`` ``(B, P)`` bool,
@@ -152,6 +173,20 @@ def nearest_elements(
         raise ValueError(f"group_sizes: expected decreasing divisors, got {group_sizes}")
     if pair_cost is not None and heading is not None:
         raise ValueError("pair_cost and heading are exclusive")
+    chosen = resolve_backend(backend, points.device, custom_cost=pair_cost is not None)
+    if chosen == "numba":
+        return numba_nearest_elements(
+            points,
+            point_mask,
+            seg_start,
+            seg_end,
+            seg_mask,
+            dead_zone=dead_zone,
+            point_heading=None if heading is None else heading.point_heading,
+            point_defined=None if heading is None else heading.point_defined,
+            segment_heading=None if heading is None else heading.segment_heading,
+            margin=0.0 if heading is None else heading.margin,
+        )
     with torch.no_grad():
         search = _Search(
             points.detach(),
@@ -167,6 +202,26 @@ def nearest_elements(
             budget,
         )
         return search.run()
+
+
+def resolve_backend(
+    backend: str, device: torch.device, *, custom_cost: bool = False
+) -> Literal["numba", "torch"]:
+    """The backend that ``backend`` means for tensors on ``device`` (see :func:`nearest_elements`).
+
+    Raises:
+        ValueError: for an unknown name, or ``"numba"`` off the CPU or with a custom cost.
+    """
+    requested = os.environ.get("ONTRACK_SEARCH_BACKEND", "") if backend == "auto" else backend
+    if requested not in ("", "auto", "torch", "numba"):
+        raise ValueError(f"backend: expected 'auto', 'torch' or 'numba', got {requested!r}")
+    if requested == "numba":
+        if device.type != "cpu" or custom_cost:
+            raise ValueError("backend 'numba' needs CPU tensors and a built-in cost model")
+        return "numba"
+    if requested == "torch" or device.type != "cpu" or custom_cost:
+        return "torch"
+    return "numba"
 
 
 #: Columns of a level's bound table, one row per group: ball centre and radius, the arc that

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
-from ontrack.geometry.search import nearest_elements
+from ontrack.geometry._numba_kernels import numba_signed_distance
+from ontrack.geometry.search import Backend, nearest_elements, resolve_backend
 from ontrack.geometry.segments import cross2, projection_parameter, safe_norm
 
 
@@ -36,6 +37,7 @@ def signed_distance_to_edges(
     edge_mask: Tensor,
     *,
     group_sizes: tuple[int, ...] = (64, 8),
+    backend: Backend = "auto",
 ) -> EdgeDistance:
     """Signed distance from points to oriented edges with vertex pseudo-normals.
 
@@ -49,7 +51,11 @@ def signed_distance_to_edges(
           nearest point is interior (also on the boundary itself), ``sign * (p - v) / |p - v|``
           at a vertex, 0 exactly on a vertex; never NaN. Edges are not differentiated;
         - zero-length edges never win over their neighbours and produce no NaN;
-        - memory grows with points + edges (see :mod:`ontrack.geometry.search`).
+        - memory grows with points + edges (see :mod:`ontrack.geometry.search`);
+        - backends (see :func:`~ontrack.geometry.search.nearest_elements`): the numba CPU
+          backend computes the distance and its gradient in one kernel and hands them to
+          autograd through a custom function; the torch backend recomputes the winning edge's
+          distance with tensor operations. Both give the same values and gradients.
 
     Args:
         points: ``(B, P, 2)`` query points.
@@ -59,13 +65,19 @@ def signed_distance_to_edges(
         start_normal: ``(B, E, 2)`` pseudo-normals at the starts.
         end_normal: ``(B, E, 2)`` pseudo-normals at the ends.
         edge_mask: ``(B, E)`` validity of the edges.
-        group_sizes: culling group sizes of the search.
+        group_sizes: culling group sizes of the search (torch backend).
+        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
 
     Returns:
         :class:`EdgeDistance`.
     """
+    if resolve_backend(backend, points.device) == "numba":
+        distance, valid, index = _NumbaSignedDistance.apply(  # type: ignore[no-untyped-call]
+            points, point_mask, start, end, start_normal, end_normal, edge_mask
+        )
+        return EdgeDistance(distance, valid, index)
     index, valid = nearest_elements(
-        points, point_mask, start, end, edge_mask, group_sizes=group_sizes
+        points, point_mask, start, end, edge_mask, group_sizes=group_sizes, backend="torch"
     )
     gather = index.unsqueeze(-1).expand(*index.shape, 2)
     a = start.gather(1, gather)
@@ -90,3 +102,32 @@ def signed_distance_to_edges(
     distance = torch.where(interior, perpendicular, vertex_distance)
     distance = torch.where(valid, distance, 0.0)
     return EdgeDistance(distance, valid, index)
+
+
+class _NumbaSignedDistance(torch.autograd.Function):
+    """Signed distance whose gradient w.r.t. the points comes out of the same kernel."""
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        points: Tensor,
+        point_mask: Tensor,
+        start: Tensor,
+        end: Tensor,
+        start_normal: Tensor,
+        end_normal: Tensor,
+        edge_mask: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        distance, gradient, valid, index = numba_signed_distance(
+            points, point_mask, start, end, start_normal, end_normal, edge_mask
+        )
+        ctx.save_for_backward(gradient)
+        ctx.mark_non_differentiable(valid, index)
+        return distance, valid, index
+
+    @staticmethod
+    def backward(
+        ctx: Any, grad_distance: Tensor, _grad_valid: Tensor, _grad_index: Tensor
+    ) -> tuple[Tensor | None, ...]:
+        (gradient,) = ctx.saved_tensors
+        return (grad_distance.unsqueeze(-1) * gradient, None, None, None, None, None, None)

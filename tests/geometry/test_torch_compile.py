@@ -1,8 +1,9 @@
-"""The opt-in torch.compile kernels give the eager results."""
+"""The opt-in torch.compile kernels of the torch backend give the eager results."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from ontrack import Centerlines, DrivableArea
@@ -10,7 +11,8 @@ from ontrack.geometry.search import use_compiled_kernels
 from ontrack.losses import direction_consistency_loss, offroad_loss
 
 
-def test_compiled_kernels_match_eager() -> None:
+def test_compiled_kernels_match_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ONTRACK_SEARCH_BACKEND", "torch")
     rng = np.random.default_rng(0)
     square = [[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]]
     area = DrivableArea.from_rings([[square]] * 3)

@@ -1,0 +1,797 @@
+"""Compiled CPU backend of the nearest-element search and of the signed distance (numba).
+
+Same contract as :func:`ontrack.geometry.search.nearest_elements` for its two built-in cost
+models (Euclidean distance, and distance plus :class:`~ontrack.geometry.search.HeadingTerm`), and
+the same culling idea as the torch backend, but fused into one kernel per scene so that no pair
+list is ever materialised and every scene's data stays in one core's cache:
+
+1. Index: every valid segment is cut into pieces no longer than :data:`PIECE_LENGTH` (the
+   distance to a segment is the minimum over its pieces, so this is exact; long edges would
+   otherwise make loose boxes). Pieces are sorted along a Z-order curve of their midpoints (a
+   counting sort on a ``2^k x 2^k`` grid, linear time) and an implicit ``FANOUT``-ary tree is laid
+   over the sorted positions: leaf ``j`` holds positions ``[8j, 8j + 8)``, node ``j`` of level
+   ``l + 1`` holds nodes ``[8j, 8j + 8)`` of level ``l``; every node stores the box of its pieces.
+2. Query: points are taken in blocks of ``block`` consecutive indices (consecutive points of a
+   trajectory are neighbours). For a block with bounding ball ``(c, r)`` (and, with a heading
+   term, the arc that encloses its headings), every piece ``q`` has bounds
+   ``lower_q <= cost(p, q) <= upper_q`` for all points ``p`` of the block, and
+   ``U = min_q upper_q`` bounds each point's minimum, so only pieces with ``lower_q <= U`` can
+   win. The tree is pruned level by level with the same test on box distances (``U`` also takes
+   the boxes' far distances and the previous block's winner), and the surviving pieces are
+   evaluated exactly against every point of the block.
+
+Arithmetic is float64 whatever the input dtype, so the result is the minimiser for the input
+coordinates up to float64 rounding. Memory: outputs plus, per thread, the index of the scene it
+works on (:func:`workspace_bytes`); nothing grows with points x segments.
+
+Threads: the kernels are serial, release the GIL and take a range of scenes; a call splits its
+scenes over ``torch.get_num_threads()`` threads (the caller's thread and a small pool that is
+re-created after a fork, so DataLoader workers are safe). numba's own parallel layers are not
+used: the fork-safe one costs ~0.1 ms per call and the OpenMP one aborts on fork. The first call
+in a fresh environment compiles the kernels (a few seconds); they are cached on disk afterwards.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+
+FANOUT = 8
+MODE_DISTANCE = 0
+MODE_HEADING = 1
+#: Longest piece, metres, that a segment is cut into for the index.
+PIECE_LENGTH = 4.0
+_MAX_PIECES_PER_SEGMENT = 256
+_MAX_GRID_BITS = 7
+_BLOCK = 8
+#: float64 values held per piece by the index (6 in the table, 1 edge id, 1 key, ~1/7 of boxes).
+_WORDS_PER_PIECE = 9
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_OWNER = (0, 0)
+
+
+@numba.njit(cache=True, inline="always")
+def _spread(v: int) -> int:  # pragma: no cover - numba
+    """Insert a zero bit between the low 8 bits of ``v``."""
+    v &= 0xFF
+    v = (v | (v << 4)) & 0x0F0F
+    v = (v | (v << 2)) & 0x3333
+    v = (v | (v << 1)) & 0x5555
+    return v
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap(angle: float) -> float:  # pragma: no cover - numba
+    if -math.pi <= angle <= math.pi:
+        return angle
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap_near(angle: float) -> float:  # pragma: no cover - numba
+    """:func:`_wrap` for angles in ``[-3 pi, 3 pi]`` (sums of wrapped angles), no division."""
+    if angle > math.pi:
+        return angle - 2.0 * math.pi
+    if angle < -math.pi:
+        return angle + 2.0 * math.pi
+    return angle
+
+
+@numba.njit(cache=True, inline="always")
+def _pieces_of(length: float) -> int:  # pragma: no cover - numba
+    return min(max(math.ceil(length / PIECE_LENGTH), 1), _MAX_PIECES_PER_SEGMENT)
+
+
+@numba.njit(cache=True, inline="always")
+def _distance_sq(table: np.ndarray, q: int, x: float, y: float) -> float:
+    # pragma: no cover - numba
+    dx = table[q, 2]
+    dy = table[q, 3]
+    wx = x - table[q, 0]
+    wy = y - table[q, 1]
+    t = min(max((wx * dx + wy * dy) * table[q, 4], 0.0), 1.0)
+    cx = wx - t * dx
+    cy = wy - t * dy
+    return float(cx * cx + cy * cy)
+
+
+@numba.njit(cache=True, inline="always")
+def _cost(
+    table: np.ndarray,
+    q: int,
+    x: float,
+    y: float,
+    heading: float,
+    has_heading: bool,
+    heading_model: bool,
+    dead_zone: float,
+    margin: float,
+) -> float:  # pragma: no cover - numba
+    """Cost of piece ``q`` for a point: squared distance, or the heading model's cost."""
+    squared = _distance_sq(table, q, x, y)
+    if not heading_model:
+        return squared
+    cost = max(math.sqrt(squared) - dead_zone, 0.0)
+    if has_heading:
+        cost += max(abs(_wrap_near(table[q, 5] - heading)) - margin, 0.0)
+    return cost
+
+
+@numba.njit(cache=True, inline="always")
+def _arc_bounds(
+    centre: float,
+    width: float,
+    arc: float,
+    arc_width: float,
+    margin: float,
+    any_defined: bool,
+    any_undefined: bool,
+) -> tuple[float, float]:  # pragma: no cover - numba
+    """Bounds of ``max(|wrap(theta - gamma)| - margin, 0)`` over two arcs of angles.
+
+    ``theta`` within ``width`` of ``centre`` (a tree node), ``gamma`` within ``arc_width`` of
+    ``arc`` (the block's defined headings); points without heading pay 0, hence the flags.
+    """
+    if not any_defined:
+        return 0.0, 0.0
+    gap = abs(_wrap_near(centre - arc))
+    spread = width + arc_width
+    high = max(min(gap + spread, math.pi) - margin, 0.0)
+    low = 0.0 if any_undefined else max(gap - spread - margin, 0.0)
+    return low, high
+
+
+@numba.njit(cache=True, inline="always")
+def _box_gaps(boxes: np.ndarray, row: int, x: float, y: float) -> tuple[float, float]:
+    # pragma: no cover - numba
+    """Squared smallest and largest distance from ``(x, y)`` to a node's box."""
+    x0 = boxes[row, 0]
+    y0 = boxes[row, 1]
+    x1 = boxes[row, 2]
+    y1 = boxes[row, 3]
+    gap_x = max(x0 - x, 0.0, x - x1)
+    gap_y = max(y0 - y, 0.0, y - y1)
+    far_x = max(abs(x - x0), abs(x - x1))
+    far_y = max(abs(y - y0), abs(y - y1))
+    return gap_x * gap_x + gap_y * gap_y, far_x * far_x + far_y * far_y
+
+
+@numba.njit(cache=True)
+def _build_index(
+    start: np.ndarray, end: np.ndarray, valid: np.ndarray, heading: np.ndarray, with_heading: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    """Index of one scene's segments (``(E, 2)`` starts and ends, ``(E,)`` validity, heading).
+
+    Returns ``table`` ``(Q, 6)`` sorted pieces (ax, ay, dx, dy, 1/|d|^2 or 0, heading),
+    ``edge`` ``(Q,)`` the segment of each piece, ``boxes`` ``(nodes, 6)`` (x0, y0, x1, y1 and,
+    ``with_heading``, the centre and half-width of an arc enclosing the pieces' headings) and
+    the tree's level sizes and offsets (leaves first).
+    """
+    E = valid.shape[0]
+    n = 0
+    for e in range(E):
+        if valid[e]:
+            dx = np.float64(end[e, 0]) - np.float64(start[e, 0])
+            dy = np.float64(end[e, 1]) - np.float64(start[e, 1])
+            n += _pieces_of(math.sqrt(dx * dx + dy * dy))
+    raw = np.empty((n, 6), np.float64)
+    raw_edge = np.empty(n, np.int64)
+    low_x = np.inf
+    low_y = np.inf
+    high_x = -np.inf
+    high_y = -np.inf
+    q = 0
+    for e in range(E):
+        if not valid[e]:
+            continue
+        ax = np.float64(start[e, 0])
+        ay = np.float64(start[e, 1])
+        dx = np.float64(end[e, 0]) - ax
+        dy = np.float64(end[e, 1]) - ay
+        k = _pieces_of(math.sqrt(dx * dx + dy * dy))
+        for i in range(k):
+            piece_x = ax + dx * (i / k)
+            piece_y = ay + dy * (i / k)
+            px = ax + dx * ((i + 1) / k) - piece_x
+            py = ay + dy * ((i + 1) / k) - piece_y
+            length_sq = px * px + py * py
+            raw[q, 0] = piece_x
+            raw[q, 1] = piece_y
+            raw[q, 2] = px
+            raw[q, 3] = py
+            raw[q, 4] = 1.0 / length_sq if length_sq > 0.0 else 0.0
+            raw[q, 5] = _wrap(np.float64(heading[e]))
+            raw_edge[q] = e
+            low_x = min(low_x, piece_x + 0.5 * px)
+            low_y = min(low_y, piece_y + 0.5 * py)
+            high_x = max(high_x, piece_x + 0.5 * px)
+            high_y = max(high_y, piece_y + 0.5 * py)
+            q += 1
+
+    bits = 0
+    while bits < _MAX_GRID_BITS and (1 << (2 * bits)) < n:
+        bits += 1
+    cells = 1 << bits
+    scale_x = cells / max(high_x - low_x, 1e-9)
+    scale_y = cells / max(high_y - low_y, 1e-9)
+    keys = np.empty(n, np.int64)
+    starts = np.zeros(cells * cells + 1, np.int64)
+    for q in range(n):
+        qx = min(int((raw[q, 0] + 0.5 * raw[q, 2] - low_x) * scale_x), cells - 1)
+        qy = min(int((raw[q, 1] + 0.5 * raw[q, 3] - low_y) * scale_y), cells - 1)
+        keys[q] = _spread(qx) | (_spread(qy) << 1)
+        starts[keys[q] + 1] += 1
+    for key in range(cells * cells):
+        starts[key + 1] += starts[key]
+    table = np.empty((n, 6), np.float64)
+    edge = np.empty(n, np.int64)
+    for q in range(n):
+        pos = starts[keys[q]]
+        starts[keys[q]] += 1
+        table[pos] = raw[q]
+        edge[pos] = raw_edge[q]
+
+    levels = 1
+    size = -(-max(n, 1) // FANOUT)
+    while size > 1:
+        size = -(-size // FANOUT)
+        levels += 1
+    level_sizes = np.empty(levels, np.int64)
+    level_offsets = np.zeros(levels, np.int64)
+    size = -(-max(n, 1) // FANOUT)
+    for level in range(levels):
+        level_sizes[level] = size
+        if level + 1 < levels:
+            level_offsets[level + 1] = level_offsets[level] + size
+        size = -(-size // FANOUT)
+    boxes = np.zeros((level_offsets[-1] + level_sizes[-1], 6), np.float64)
+    for leaf in range(level_sizes[0]):
+        x0 = np.inf
+        y0 = np.inf
+        x1 = -np.inf
+        y1 = -np.inf
+        for q in range(leaf * FANOUT, min(leaf * FANOUT + FANOUT, n)):
+            ax = table[q, 0]
+            ay = table[q, 1]
+            x0 = min(x0, ax, ax + table[q, 2])
+            y0 = min(y0, ay, ay + table[q, 3])
+            x1 = max(x1, ax, ax + table[q, 2])
+            y1 = max(y1, ay, ay + table[q, 3])
+        boxes[leaf, 0] = x0
+        boxes[leaf, 1] = y0
+        boxes[leaf, 2] = x1
+        boxes[leaf, 3] = y1
+    for level in range(1, levels):
+        below = level_offsets[level - 1]
+        for node in range(level_sizes[level]):
+            row = level_offsets[level] + node
+            boxes[row, 0] = np.inf
+            boxes[row, 1] = np.inf
+            boxes[row, 2] = -np.inf
+            boxes[row, 3] = -np.inf
+            first = node * FANOUT
+            for child in range(first, min(first + FANOUT, level_sizes[level - 1])):
+                boxes[row, 0] = min(boxes[row, 0], boxes[below + child, 0])
+                boxes[row, 1] = min(boxes[row, 1], boxes[below + child, 1])
+                boxes[row, 2] = max(boxes[row, 2], boxes[below + child, 2])
+                boxes[row, 3] = max(boxes[row, 3], boxes[below + child, 3])
+    if with_heading:
+        # Heading arc of every node, from the contiguous run of pieces it covers.
+        span = FANOUT
+        for level in range(levels):
+            for node in range(level_sizes[level]):
+                first = node * span
+                if first >= n:
+                    continue
+                reference = table[first, 5]
+                low = 0.0
+                high = 0.0
+                for q in range(first, min(first + span, n)):
+                    offset = _wrap_near(table[q, 5] - reference)
+                    low = min(low, offset)
+                    high = max(high, offset)
+                row = level_offsets[level] + node
+                boxes[row, 4] = _wrap_near(reference + 0.5 * (low + high))
+                boxes[row, 5] = 0.5 * (high - low)
+            span *= FANOUT
+    return table, edge, boxes, level_sizes, level_offsets
+
+
+@numba.njit(cache=True)
+def _query_scene(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    point_heading: np.ndarray,
+    point_defined: np.ndarray,
+    table: np.ndarray,
+    edge: np.ndarray,
+    boxes: np.ndarray,
+    level_sizes: np.ndarray,
+    level_offsets: np.ndarray,
+    heading_model: bool,
+    dead_zone: float,
+    margin: float,
+    block: int,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Minimiser for every point of one scene (``(P, 2)`` points), see the module docstring.
+
+    ``U`` is kept as a cost; where no heading term is involved distances are compared squared.
+    """
+    P = point_valid.shape[0]
+    n = table.shape[0]
+    levels = level_sizes.shape[0]
+    zone = dead_zone if heading_model else 0.0
+    frontier = np.empty(level_sizes[0], np.int64)
+    survivors = np.empty(level_sizes[0], np.int64)
+    near_sq = np.empty(level_sizes[0], np.float64)
+    candidates = np.empty(n, np.int64)
+    lower = np.empty(n, np.float64)
+    xs = np.empty(block, np.float64)
+    ys = np.empty(block, np.float64)
+    hs = np.empty(block, np.float64)
+    hd = np.empty(block, np.bool_)
+    ids = np.empty(block, np.int64)
+    warm = -1
+    for first_point in range(0, P, block):
+        k = 0
+        for i in range(first_point, min(first_point + block, P)):
+            if point_valid[i]:
+                xs[k] = np.float64(points[i, 0])
+                ys[k] = np.float64(points[i, 1])
+                hs[k] = _wrap(np.float64(point_heading[i])) if heading_model else 0.0
+                hd[k] = heading_model and point_defined[i]
+                ids[k] = i
+                k += 1
+        if k == 0:
+            continue
+        x0 = xs[0]
+        x1 = xs[0]
+        y0 = ys[0]
+        y1 = ys[0]
+        for j in range(k):
+            x0 = min(x0, xs[j])
+            x1 = max(x1, xs[j])
+            y0 = min(y0, ys[j])
+            y1 = max(y1, ys[j])
+        cx = 0.5 * (x0 + x1)
+        cy = 0.5 * (y0 + y1)
+        radius_sq = 0.0
+        for j in range(k):
+            radius_sq = max(radius_sq, (xs[j] - cx) ** 2 + (ys[j] - cy) ** 2)
+        radius = math.sqrt(radius_sq)
+        arc = 0.0
+        arc_width = 0.0
+        any_defined = False
+        any_undefined = False
+        if heading_model:
+            # Enclosing arc: offsets from the first heading, in [-pi, pi], span [low, high].
+            low = 0.0
+            high = 0.0
+            for j in range(k):
+                if not hd[j]:
+                    any_undefined = True
+                    continue
+                if not any_defined:
+                    arc = hs[j]
+                    any_defined = True
+                offset = _wrap_near(hs[j] - arc)
+                low = min(low, offset)
+                high = max(high, offset)
+            arc = _wrap_near(arc + 0.5 * (low + high))
+            arc_width = 0.5 * (high - low)
+        tolerance = 1e-9 * (1.0 + abs(cx) + abs(cy) + radius)
+
+        bound = np.inf
+        if warm >= 0:
+            reach = math.sqrt(_distance_sq(table, warm, cx, cy)) + radius
+            _, yaw_high = _arc_bounds(
+                table[warm, 5], 0.0, arc, arc_width, margin, any_defined, any_undefined
+            )
+            bound = max(reach - zone, 0.0) + yaw_high
+        size = 1
+        frontier[0] = 0
+        for level in range(levels - 1, 0, -1):
+            child_offset = level_offsets[level - 1]
+            child_count = level_sizes[level - 1]
+            kept = 0
+            far_min = np.inf
+            for f in range(size):
+                first = frontier[f] * FANOUT
+                for child in range(first, min(first + FANOUT, child_count)):
+                    row = child_offset + child
+                    near, far = _box_gaps(boxes, row, cx, cy)
+                    if not far < np.inf:
+                        continue
+                    if heading_model:
+                        yaw_low, yaw_high = _arc_bounds(
+                            boxes[row, 4],
+                            boxes[row, 5],
+                            arc,
+                            arc_width,
+                            margin,
+                            any_defined,
+                            any_undefined,
+                        )
+                        high = max(math.sqrt(far) + radius - zone, 0.0) + yaw_high
+                        bound = min(bound, high)
+                        near = max(math.sqrt(near) - radius - zone, 0.0) + yaw_low
+                    else:
+                        far_min = min(far_min, far)
+                    survivors[kept] = child
+                    near_sq[kept] = near
+                    kept += 1
+            # A node can hold a winner iff its lower bound is <= U (squared test without heading).
+            if heading_model:
+                threshold = bound + tolerance
+            else:
+                if far_min < np.inf:
+                    bound = min(bound, math.sqrt(far_min) + radius)
+                threshold = (bound + radius + tolerance) ** 2
+            size = 0
+            for f in range(kept):
+                if near_sq[f] <= threshold:
+                    frontier[size] = survivors[f]
+                    size += 1
+        kept = 0
+        centre_min = np.inf
+        for f in range(size):
+            first = frontier[f] * FANOUT
+            for q in range(first, min(first + FANOUT, n)):
+                centre_sq = _distance_sq(table, q, cx, cy)
+                candidates[kept] = q
+                if heading_model:
+                    centre = math.sqrt(centre_sq)
+                    yaw_low, yaw_high = _arc_bounds(
+                        table[q, 5], 0.0, arc, arc_width, margin, any_defined, any_undefined
+                    )
+                    bound = min(bound, max(centre + radius - zone, 0.0) + yaw_high)
+                    lower[kept] = max(centre - radius - zone, 0.0) + yaw_low
+                else:
+                    centre_min = min(centre_min, centre_sq)
+                    lower[kept] = centre_sq
+                kept += 1
+        if heading_model:
+            threshold = bound + tolerance
+        else:
+            bound = min(bound, math.sqrt(centre_min) + radius)
+            threshold = (bound + radius + tolerance) ** 2
+        chosen = 0
+        for c in range(kept):
+            if lower[c] <= threshold:
+                candidates[chosen] = candidates[c]
+                chosen += 1
+        for j in range(k):
+            # Start from the previous point's winner: a valid upper bound, often already optimal,
+            # and a cost of 0 cannot be beaten.
+            best_q = warm
+            best = np.inf
+            if warm >= 0:
+                best = _cost(table, warm, xs[j], ys[j], hs[j], hd[j], heading_model, zone, margin)
+            for c in range(chosen):
+                if best <= 0.0:
+                    break
+                q = candidates[c]
+                cost = _cost(table, q, xs[j], ys[j], hs[j], hd[j], heading_model, zone, margin)
+                if cost < best:
+                    best = cost
+                    best_q = q
+            if best_q >= 0:
+                out_index[ids[j]] = edge[best_q]
+                out_found[ids[j]] = True
+                warm = best_q
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_scenes(
+    first: int,
+    last: int,
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    point_heading: np.ndarray,
+    point_defined: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    seg_valid: np.ndarray,
+    seg_heading: np.ndarray,
+    heading_model: bool,
+    dead_zone: float,
+    margin: float,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Minimiser for every point of scenes ``first <= b < last``."""
+    for b in range(first, last):
+        table, edge, boxes, level_sizes, level_offsets = _build_index(
+            start[b], end[b], seg_valid[b], seg_heading[b], heading_model
+        )
+        if table.shape[0] == 0:
+            continue
+        _query_scene(
+            points[b],
+            point_valid[b],
+            point_heading[b],
+            point_defined[b],
+            table,
+            edge,
+            boxes,
+            level_sizes,
+            level_offsets,
+            heading_model,
+            dead_zone,
+            margin,
+            _BLOCK,
+            out_index[b],
+            out_found[b],
+        )
+
+
+def _numpy(tensor: Tensor) -> np.ndarray:
+    return tensor.detach().contiguous().numpy()
+
+
+def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
+    """Run ``kernel(first, last, *args)`` over all scenes, split across the torch threads."""
+    global _POOL, _POOL_OWNER
+    threads = max(1, min(torch.get_num_threads(), batch))
+    if threads == 1:
+        kernel(0, batch, *args)
+        return
+    owner = (os.getpid(), threads)
+    if _POOL is None or owner != _POOL_OWNER:
+        # A pool inherited through fork has no threads: make a new one.
+        _POOL = ThreadPoolExecutor(threads - 1, thread_name_prefix="ontrack")
+        _POOL_OWNER = owner
+    bounds = [round(batch * k / threads) for k in range(threads + 1)]
+    futures = [_POOL.submit(kernel, bounds[k], bounds[k + 1], *args) for k in range(1, threads)]
+    kernel(bounds[0], bounds[1], *args)
+    for future in futures:
+        future.result()
+
+
+def workspace_bytes(seg_start: Tensor, seg_end: Tensor, seg_mask: Tensor) -> int:
+    """Largest transient memory of the compiled search outside the torch allocator.
+
+    Each thread holds the index of one scene at a time; this is the size of the largest, times
+    the number of threads.
+    """
+    length = torch.where(seg_mask, (seg_end - seg_start).norm(dim=-1), 0.0)
+    pieces = torch.where(
+        seg_mask, (length / PIECE_LENGTH).ceil().clamp(1, _MAX_PIECES_PER_SEGMENT), 0.0
+    )
+    largest = int(pieces.sum(1).max()) if pieces.numel() else 0
+    threads = min(torch.get_num_threads(), max(int(seg_mask.shape[0]), 1))
+    return 8 * _WORDS_PER_PIECE * largest * threads
+
+
+def numba_nearest_elements(
+    points: Tensor,
+    point_mask: Tensor,
+    seg_start: Tensor,
+    seg_end: Tensor,
+    seg_mask: Tensor,
+    *,
+    dead_zone: float = 0.0,
+    point_heading: Tensor | None = None,
+    point_defined: Tensor | None = None,
+    segment_heading: Tensor | None = None,
+    margin: float = 0.0,
+) -> tuple[Tensor, Tensor]:
+    """Index of the minimising segment per point; see :mod:`ontrack.geometry._numba_kernels`.
+
+    Args:
+        points: ``(B, P, 2)`` CPU tensor, float32 or float64.
+        point_mask: ``(B, P)`` bool.
+        seg_start: ``(B, E, 2)``, same dtype as ``points``.
+        seg_end: ``(B, E, 2)``.
+        seg_mask: ``(B, E)`` bool.
+        dead_zone: distance free of cost (heading cost model only).
+        point_heading: ``(B, P)`` radians; given together with ``point_defined`` and
+            ``segment_heading`` it selects the heading cost model.
+        point_defined: ``(B, P)`` bool.
+        segment_heading: ``(B, E)`` radians.
+        margin: free heading deviation, radians.
+
+    Returns:
+        ``index`` ``(B, P)`` int64 into ``E`` (0 where not found) and ``found`` ``(B, P)`` bool.
+    """
+    B, P = point_mask.shape
+    E = seg_mask.shape[1]
+    index = torch.zeros(B, P, dtype=torch.int64)
+    found = torch.zeros(B, P, dtype=torch.bool)
+    if B == 0 or P == 0 or E == 0:
+        return index, found
+    heading_model = point_heading is not None
+    if heading_model:
+        if point_defined is None or segment_heading is None:
+            raise ValueError("point_heading needs point_defined and segment_heading")
+        headings = torch.as_tensor(point_heading).to(points.dtype)
+        defined = point_defined & point_mask
+        seg_heading = segment_heading.to(points.dtype)
+    else:
+        headings = points.new_zeros(B, P)
+        defined = torch.zeros_like(point_mask)
+        seg_heading = points.new_zeros(B, E)
+    _over_scenes(
+        _nearest_scenes,
+        B,
+        _numpy(points),
+        _numpy(point_mask),
+        _numpy(headings),
+        _numpy(defined),
+        _numpy(seg_start),
+        _numpy(seg_end),
+        _numpy(seg_mask),
+        _numpy(seg_heading),
+        heading_model,
+        float(dead_zone),
+        float(margin),
+        index.numpy(),
+        found.numpy(),
+    )
+    return index, found
+
+
+@numba.njit(cache=True)
+def _signed_distance_scene(
+    points: np.ndarray,
+    index: np.ndarray,
+    found: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    start_normal: np.ndarray,
+    end_normal: np.ndarray,
+    distance: np.ndarray,
+    gradient: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Signed distance to each point's edge and its gradient, see ``signed_distance_to_edges``."""
+    for i in range(found.shape[0]):
+        distance[i] = 0.0
+        gradient[i, 0] = 0.0
+        gradient[i, 1] = 0.0
+        if not found[i]:
+            continue
+        e = index[i]
+        x = np.float64(points[i, 0])
+        y = np.float64(points[i, 1])
+        ax = np.float64(start[e, 0])
+        ay = np.float64(start[e, 1])
+        dx = np.float64(end[e, 0]) - ax
+        dy = np.float64(end[e, 1]) - ay
+        wx = x - ax
+        wy = y - ay
+        length_sq = dx * dx + dy * dy
+        t = 0.0
+        if length_sq > 0.0:
+            t = min(max((wx * dx + wy * dy) / length_sq, 0.0), 1.0)
+        if 0.0 < t < 1.0:
+            length = math.sqrt(length_sq)
+            ux = dx / length
+            uy = dy / length
+            # Right of the edge (away from the road) is positive; the gradient is that normal.
+            distance[i] = uy * wx - ux * wy
+            gradient[i, 0] = uy
+            gradient[i, 1] = -ux
+            continue
+        if t <= 0.0:
+            vx = wx
+            vy = wy
+            nx = np.float64(start_normal[e, 0])
+            ny = np.float64(start_normal[e, 1])
+        else:
+            vx = x - np.float64(end[e, 0])
+            vy = y - np.float64(end[e, 1])
+            nx = np.float64(end_normal[e, 0])
+            ny = np.float64(end_normal[e, 1])
+        sign = -1.0 if vx * nx + vy * ny < 0.0 else 1.0
+        norm = math.sqrt(vx * vx + vy * vy)
+        distance[i] = sign * norm
+        if norm > 0.0:
+            gradient[i, 0] = sign * vx / norm
+            gradient[i, 1] = sign * vy / norm
+
+
+@numba.njit(cache=True, nogil=True)
+def _signed_distance_scenes(
+    first: int,
+    last: int,
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    start_normal: np.ndarray,
+    end_normal: np.ndarray,
+    edge_valid: np.ndarray,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+    out_distance: np.ndarray,
+    out_gradient: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Nearest edge, signed distance and its gradient for every point of scenes in a range."""
+    no_heading = np.zeros(point_valid.shape[1], np.float64)
+    no_definition = np.zeros(point_valid.shape[1], np.bool_)
+    no_edge_heading = np.zeros(edge_valid.shape[1], np.float64)
+    for b in range(first, last):
+        table, edge, boxes, level_sizes, level_offsets = _build_index(
+            start[b], end[b], edge_valid[b], no_edge_heading, False
+        )
+        if table.shape[0] > 0:
+            _query_scene(
+                points[b],
+                point_valid[b],
+                no_heading,
+                no_definition,
+                table,
+                edge,
+                boxes,
+                level_sizes,
+                level_offsets,
+                False,
+                0.0,
+                0.0,
+                _BLOCK,
+                out_index[b],
+                out_found[b],
+            )
+        _signed_distance_scene(
+            points[b],
+            out_index[b],
+            out_found[b],
+            start[b],
+            end[b],
+            start_normal[b],
+            end_normal[b],
+            out_distance[b],
+            out_gradient[b],
+        )
+
+
+def numba_signed_distance(
+    points: Tensor,
+    point_mask: Tensor,
+    start: Tensor,
+    end: Tensor,
+    start_normal: Tensor,
+    end_normal: Tensor,
+    edge_mask: Tensor,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Signed distance to oriented edges with its gradient, computed together on CPU.
+
+    Same contract as :func:`ontrack.geometry.signed_distance.signed_distance_to_edges`.
+
+    Returns:
+        ``distance`` ``(B, P)`` (dtype of ``points``), ``gradient`` ``(B, P, 2)`` of the distance
+        w.r.t. the points, ``valid`` ``(B, P)`` and ``edge`` ``(B, P)``.
+    """
+    B, P = point_mask.shape
+    index = torch.zeros(B, P, dtype=torch.int64)
+    found = torch.zeros(B, P, dtype=torch.bool)
+    distance = torch.zeros(B, P, dtype=points.dtype)
+    gradient = torch.zeros(B, P, 2, dtype=points.dtype)
+    if B and P and start.shape[1]:
+        _over_scenes(
+            _signed_distance_scenes,
+            B,
+            _numpy(points),
+            _numpy(point_mask),
+            _numpy(start),
+            _numpy(end),
+            _numpy(start_normal),
+            _numpy(end_normal),
+            _numpy(edge_mask),
+            index.numpy(),
+            found.numpy(),
+            distance.numpy(),
+            gradient.numpy(),
+        )
+    return distance, gradient, found, index
