@@ -18,6 +18,7 @@ from ontrack.geometry import _numba_kernels, nearest_elements
 from ontrack.geometry.search import HeadingTerm, resolve_backend
 from ontrack.geometry.signed_distance import signed_distance_to_edges
 from ontrack.losses import direction_consistency_loss, offroad_loss
+from ontrack.losses.offroad import offroad_terms
 from tests.real_maps import load_nuscenes_sample, nuscenes_sample_area, nuscenes_sample_files
 
 BACKENDS = ("numba", "torch")
@@ -234,3 +235,26 @@ def test_backend_choice_errors() -> None:
         resolve_backend("numba", torch.device("meta"))
     with pytest.raises(ValueError, match="numba"):
         resolve_backend("numba", torch.device("cpu"), custom_cost=True)
+
+
+def test_fused_offroad_equals_per_point_terms_with_masks(
+    real_batch: tuple[DrivableArea, Centerlines, torch.Tensor], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The fused numba offroad sums equal the per-point penalties summed, on both backends."""
+    area, _, pred = real_batch
+    rng = np.random.default_rng(3)
+    valid = torch.as_tensor(rng.uniform(size=pred.shape[:3]) < 0.8)
+    valid[0, 1] = False  # a fully masked mode
+    values, grads = [], []
+    for backend in BACKENDS:
+        monkeypatch.setenv("ONTRACK_SEARCH_BACKEND", backend)
+        points = pred.clone().requires_grad_(True)
+        loss = offroad_loss(points, area, margin=0.5, valid=valid, reduction="none")
+        loss.sum().backward()
+        terms = offroad_terms(pred, area, margin=0.5, valid=valid)
+        torch.testing.assert_close(loss.detach(), terms.penalty.sum(-1), atol=1e-9, rtol=1e-9)
+        values.append(loss.detach())
+        grads.append(points.grad)
+    assert float(values[0][0, 1]) == 0.0 and bool((values[0] > 0).any())
+    torch.testing.assert_close(values[0], values[1], atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-9, rtol=1e-9)

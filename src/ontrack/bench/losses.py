@@ -418,7 +418,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     first = build_cases(scenes, 2)[0]
     for name in ("offroad", "direction"):
         begin = time.perf_counter()
-        _loss_functions(first)[name](first.pred.clone().requires_grad_(True)).backward()
+        torch.autograd.backward(
+            _loss_functions(first)[name](first.pred.clone().requires_grad_(True))
+        )
         print(
             f"first {name} call in this process: {time.perf_counter() - begin:.2f} s "
             "(numba compiles once per environment, then loads its on-disk cache)"

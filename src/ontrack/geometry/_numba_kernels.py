@@ -51,7 +51,10 @@ MODE_HEADING = 1
 PIECE_LENGTH = 4.0
 _MAX_PIECES_PER_SEGMENT = 256
 _MAX_GRID_BITS = 7
-_BLOCK = 8
+#: Points per block (consecutive indices): larger blocks share more culling work, smaller ones
+#: evaluate fewer pairs; the heading model has more candidates per block.
+_BLOCK = 16
+_HEADING_BLOCK = 8
 #: float64 values held per piece by the index (6 in the table, 1 edge id, 1 key, ~1/7 of boxes).
 _WORDS_PER_PIECE = 9
 
@@ -337,6 +340,9 @@ def _query_scene(
     near_sq = np.empty(level_sizes[0], np.float64)
     candidates = np.empty(n, np.int64)
     lower = np.empty(n, np.float64)
+    # The surviving pieces, copied contiguously (one column each) so the pair loop vectorises.
+    columns = np.empty((6, n), np.float64)
+    costs = np.empty(n, np.float64)
     xs = np.empty(block, np.float64)
     ys = np.empty(block, np.float64)
     hs = np.empty(block, np.float64)
@@ -469,23 +475,42 @@ def _query_scene(
         chosen = 0
         for c in range(kept):
             if lower[c] <= threshold:
-                candidates[chosen] = candidates[c]
+                q = candidates[c]
+                candidates[chosen] = q
+                for column in range(6):
+                    columns[column, chosen] = table[q, column]
                 chosen += 1
+        ax = columns[0, :chosen]
+        ay = columns[1, :chosen]
+        dx = columns[2, :chosen]
+        dy = columns[3, :chosen]
+        inverse = columns[4, :chosen]
+        yaw = columns[5, :chosen]
         for j in range(k):
-            # Start from the previous point's winner: a valid upper bound, often already optimal,
-            # and a cost of 0 cannot be beaten.
+            x = xs[j]
+            y = ys[j]
+            for c in range(chosen):
+                wx = x - ax[c]
+                wy = y - ay[c]
+                t = min(max((wx * dx[c] + wy * dy[c]) * inverse[c], 0.0), 1.0)
+                ex = wx - t * dx[c]
+                ey = wy - t * dy[c]
+                costs[c] = ex * ex + ey * ey
+            if heading_model:
+                for c in range(chosen):
+                    cost = max(math.sqrt(costs[c]) - zone, 0.0)
+                    if hd[j]:
+                        cost += max(abs(_wrap_near(yaw[c] - hs[j])) - margin, 0.0)
+                    costs[c] = cost
+            # Start from the previous point's winner: a valid upper bound, often optimal.
             best_q = warm
             best = np.inf
             if warm >= 0:
-                best = _cost(table, warm, xs[j], ys[j], hs[j], hd[j], heading_model, zone, margin)
+                best = _cost(table, warm, x, y, hs[j], hd[j], heading_model, zone, margin)
             for c in range(chosen):
-                if best <= 0.0:
-                    break
-                q = candidates[c]
-                cost = _cost(table, q, xs[j], ys[j], hs[j], hd[j], heading_model, zone, margin)
-                if cost < best:
-                    best = cost
-                    best_q = q
+                if costs[c] < best:
+                    best = costs[c]
+                    best_q = candidates[c]
             if best_q >= 0:
                 out_index[ids[j]] = edge[best_q]
                 out_found[ids[j]] = True
@@ -530,7 +555,7 @@ def _nearest_scenes(
             heading_model,
             dead_zone,
             margin,
-            _BLOCK,
+            _HEADING_BLOCK if heading_model else _BLOCK,
             out_index[b],
             out_found[b],
         )
@@ -795,3 +820,128 @@ def numba_signed_distance(
             gradient.numpy(),
         )
     return distance, gradient, found, index
+
+
+@numba.njit(cache=True, nogil=True)
+def _hinge_sums_scenes(
+    first: int,
+    last: int,
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    margin: float,
+    start: np.ndarray,
+    end: np.ndarray,
+    start_normal: np.ndarray,
+    end_normal: np.ndarray,
+    edge_valid: np.ndarray,
+    out_sum: np.ndarray,
+    out_valid: np.ndarray,
+    out_gradient: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """``sum_t max(phi + margin, 0)`` per ``(scene, group)`` and its gradient per point.
+
+    ``points`` is ``(B, G, T, 2)``; each scene's ``G * T`` points are searched like
+    :func:`_signed_distance_scenes` (groups are trajectories, so consecutive points are close).
+    """
+    G = point_valid.shape[1]
+    T = point_valid.shape[2]
+    index = np.zeros(G * T, np.int64)
+    found = np.zeros(G * T, np.bool_)
+    distance = np.zeros(G * T, np.float64)
+    gradient = np.zeros((G * T, 2), np.float64)
+    no_heading = np.zeros(G * T, np.float64)
+    no_definition = np.zeros(G * T, np.bool_)
+    no_edge_heading = np.zeros(edge_valid.shape[1], np.float64)
+    for b in range(first, last):
+        flat_points = points[b].reshape(G * T, 2)
+        flat_valid = point_valid[b].reshape(G * T)
+        found[:] = False
+        table, edge, boxes, level_sizes, level_offsets = _build_index(
+            start[b], end[b], edge_valid[b], no_edge_heading, False
+        )
+        if table.shape[0] > 0:
+            _query_scene(
+                flat_points,
+                flat_valid,
+                no_heading,
+                no_definition,
+                table,
+                edge,
+                boxes,
+                level_sizes,
+                level_offsets,
+                False,
+                0.0,
+                0.0,
+                _BLOCK,
+                index,
+                found,
+            )
+        _signed_distance_scene(
+            flat_points,
+            index,
+            found,
+            start[b],
+            end[b],
+            start_normal[b],
+            end_normal[b],
+            distance,
+            gradient,
+        )
+        for g in range(G):
+            total = 0.0
+            any_found = False
+            for t in range(T):
+                i = g * T + t
+                hinge = distance[i] + margin
+                active = found[i] and hinge > 0.0
+                if active:
+                    total += hinge
+                any_found = any_found or found[i]
+                out_gradient[b, g, t, 0] = gradient[i, 0] if active else 0.0
+                out_gradient[b, g, t, 1] = gradient[i, 1] if active else 0.0
+            out_sum[b, g] = total
+            out_valid[b, g] = any_found
+
+
+def numba_hinge_sums(
+    points: Tensor,
+    point_mask: Tensor,
+    margin: float,
+    start: Tensor,
+    end: Tensor,
+    start_normal: Tensor,
+    end_normal: Tensor,
+    edge_mask: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``sum over T of max(phi + margin, 0)`` for ``(B, G, T, 2)`` points, on CPU.
+
+    ``phi`` is the signed distance of
+    :func:`~ontrack.geometry.signed_distance.signed_distance_to_edges`; masked points and
+    scenes without edges add 0.
+
+    Returns:
+        ``sums`` ``(B, G)`` (dtype of ``points``), ``valid`` ``(B, G)`` (some point of the group
+        has a distance) and ``gradient`` ``(B, G, T, 2)`` of each sum w.r.t. the points.
+    """
+    B, G, T = point_mask.shape
+    sums = torch.zeros(B, G, dtype=torch.float64)
+    valid = torch.zeros(B, G, dtype=torch.bool)
+    gradient = torch.zeros(B, G, T, 2, dtype=points.dtype)
+    if B and G and T and start.shape[1]:
+        _over_scenes(
+            _hinge_sums_scenes,
+            B,
+            _numpy(points),
+            _numpy(point_mask),
+            float(margin),
+            _numpy(start),
+            _numpy(end),
+            _numpy(start_normal),
+            _numpy(end_normal),
+            _numpy(edge_mask),
+            sums.numpy(),
+            valid.numpy(),
+            gradient.numpy(),
+        )
+    return sums.to(points.dtype), valid, gradient

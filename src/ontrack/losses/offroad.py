@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch
+from ontrack.geometry._numba_kernels import numba_hinge_sums
+from ontrack.geometry.search import resolve_backend
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.queries import signed_distance
@@ -29,14 +31,27 @@ class OffroadTerms(NamedTuple):
     scene_valid: Tensor
 
 
+def _check_inputs(
+    pred: Tensor, area: OrientedBoundary, margin: float, valid: Tensor | None
+) -> Tensor:
+    """Validate the offroad arguments; return the ``(B, M, T)`` validity mask."""
+    pred, mask = check_prediction(pred, valid)
+    check_same_batch("pred", pred, area.batch_size, "the drivable area")
+    if not margin >= 0:
+        raise ValueError(f"margin: expected a non-negative number of metres, got {margin}")
+    if pred.dtype != area.dtype:
+        raise ValueError(
+            f"pred: dtype {pred.dtype} differs from the map's {area.dtype}; "
+            "move the map with .to(dtype=...)"
+        )
+    return mask
+
+
 def offroad_terms(
     pred: Tensor, area: OrientedBoundary, margin: float = 0.5, *, valid: Tensor | None = None
 ) -> OffroadTerms:
     """Per-point offroad penalties, see :func:`offroad_loss`."""
-    pred, mask = check_prediction(pred, valid)
-    check_same_batch("pred", pred, area.batch_size, "the drivable area")
-    if margin < 0:
-        raise ValueError(f"margin: expected a non-negative number of metres, got {margin}")
+    mask = _check_inputs(pred, area, margin, valid)
     distance, found = signed_distance(pred, area, mask=mask, return_valid=True)
     penalty = torch.where(found, torch.relu(distance + margin), 0.0)
     return OffroadTerms(distance, penalty, found, area.has_edges)
@@ -69,9 +84,44 @@ def offroad_loss(
         The loss. A scene without drivable area contributes 0 and is left out of the mean.
     """
     check_reduction(reduction)
+    mask = _check_inputs(pred, area, margin, valid)
+    if resolve_backend("auto", pred.device) == "numba":
+        # Fused: search, signed distance, hinge and sum over time in one kernel, gradient kept.
+        per_mode, mode_valid = _NumbaHingeSums.apply(  # type: ignore[no-untyped-call]
+            pred, mask, margin, area.start, area.end, area.start_normal, area.end_normal, area.mask
+        )
+        return reduce(per_mode, mode_valid, reduction)
     terms = offroad_terms(pred, area, margin, valid=valid)
     per_mode = terms.penalty.sum(-1)
     return reduce(per_mode, terms.valid.any(-1), reduction)
+
+
+class _NumbaHingeSums(torch.autograd.Function):
+    """Per-mode offroad sums whose gradient w.r.t. ``pred`` comes out of the same kernel."""
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        pred: Tensor,
+        mask: Tensor,
+        margin: float,
+        start: Tensor,
+        end: Tensor,
+        start_normal: Tensor,
+        end_normal: Tensor,
+        edge_mask: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        sums, valid, gradient = numba_hinge_sums(
+            pred, mask, margin, start, end, start_normal, end_normal, edge_mask
+        )
+        ctx.save_for_backward(gradient)
+        ctx.mark_non_differentiable(valid)
+        return sums, valid
+
+    @staticmethod
+    def backward(ctx: Any, grad_sums: Tensor, _grad_valid: Tensor) -> tuple[Tensor | None, ...]:
+        (gradient,) = ctx.saved_tensors
+        return (grad_sums[..., None, None] * gradient, *([None] * 7))
 
 
 class OffroadLoss(nn.Module):
