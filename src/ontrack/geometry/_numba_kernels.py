@@ -517,6 +517,47 @@ def _query_scene(
                 warm = best_q
 
 
+@numba.njit(cache=True)
+def _nearest_in_scene(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    point_heading: np.ndarray,
+    point_defined: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    seg_valid: np.ndarray,
+    seg_heading: np.ndarray,
+    heading_model: bool,
+    dead_zone: float,
+    margin: float,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Index one scene's segments and find every point's minimiser (``out_found`` preset)."""
+    table, edge, boxes, level_sizes, level_offsets = _build_index(
+        start, end, seg_valid, seg_heading, heading_model
+    )
+    if table.shape[0] == 0:
+        return
+    _query_scene(
+        points,
+        point_valid,
+        point_heading,
+        point_defined,
+        table,
+        edge,
+        boxes,
+        level_sizes,
+        level_offsets,
+        heading_model,
+        dead_zone,
+        margin,
+        _HEADING_BLOCK if heading_model else _BLOCK,
+        out_index,
+        out_found,
+    )
+
+
 @numba.njit(cache=True, nogil=True)
 def _nearest_scenes(
     first: int,
@@ -537,25 +578,18 @@ def _nearest_scenes(
 ) -> None:  # pragma: no cover - numba
     """Minimiser for every point of scenes ``first <= b < last``."""
     for b in range(first, last):
-        table, edge, boxes, level_sizes, level_offsets = _build_index(
-            start[b], end[b], seg_valid[b], seg_heading[b], heading_model
-        )
-        if table.shape[0] == 0:
-            continue
-        _query_scene(
+        _nearest_in_scene(
             points[b],
             point_valid[b],
             point_heading[b],
             point_defined[b],
-            table,
-            edge,
-            boxes,
-            level_sizes,
-            level_offsets,
+            start[b],
+            end[b],
+            seg_valid[b],
+            seg_heading[b],
             heading_model,
             dead_zone,
             margin,
-            _HEADING_BLOCK if heading_model else _BLOCK,
             out_index[b],
             out_found[b],
         )
@@ -726,6 +760,50 @@ def _signed_distance_scene(
             gradient[i, 1] = sign * vy / norm
 
 
+@numba.njit(cache=True)
+def _signed_distance_in_scene(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    start_normal: np.ndarray,
+    end_normal: np.ndarray,
+    edge_valid: np.ndarray,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+    out_distance: np.ndarray,
+    out_gradient: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Nearest edge, signed distance and its gradient for every point of one scene."""
+    out_found[:] = False
+    _nearest_in_scene(
+        points,
+        point_valid,
+        np.zeros(point_valid.shape[0], np.float64),
+        np.zeros(point_valid.shape[0], np.bool_),
+        start,
+        end,
+        edge_valid,
+        np.zeros(edge_valid.shape[0], np.float64),
+        False,
+        0.0,
+        0.0,
+        out_index,
+        out_found,
+    )
+    _signed_distance_scene(
+        points,
+        out_index,
+        out_found,
+        start,
+        end,
+        start_normal,
+        end_normal,
+        out_distance,
+        out_gradient,
+    )
+
+
 @numba.njit(cache=True, nogil=True)
 def _signed_distance_scenes(
     first: int,
@@ -742,40 +820,18 @@ def _signed_distance_scenes(
     out_distance: np.ndarray,
     out_gradient: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Nearest edge, signed distance and its gradient for every point of scenes in a range."""
-    no_heading = np.zeros(point_valid.shape[1], np.float64)
-    no_definition = np.zeros(point_valid.shape[1], np.bool_)
-    no_edge_heading = np.zeros(edge_valid.shape[1], np.float64)
+    """:func:`_signed_distance_in_scene` for scenes ``first <= b < last``."""
     for b in range(first, last):
-        table, edge, boxes, level_sizes, level_offsets = _build_index(
-            start[b], end[b], edge_valid[b], no_edge_heading, False
-        )
-        if table.shape[0] > 0:
-            _query_scene(
-                points[b],
-                point_valid[b],
-                no_heading,
-                no_definition,
-                table,
-                edge,
-                boxes,
-                level_sizes,
-                level_offsets,
-                False,
-                0.0,
-                0.0,
-                _BLOCK,
-                out_index[b],
-                out_found[b],
-            )
-        _signed_distance_scene(
+        _signed_distance_in_scene(
             points[b],
-            out_index[b],
-            out_found[b],
+            point_valid[b],
             start[b],
             end[b],
             start_normal[b],
             end_normal[b],
+            edge_valid[b],
+            out_index[b],
+            out_found[b],
             out_distance[b],
             out_gradient[b],
         )
@@ -849,42 +905,17 @@ def _hinge_sums_scenes(
     found = np.zeros(G * T, np.bool_)
     distance = np.zeros(G * T, np.float64)
     gradient = np.zeros((G * T, 2), np.float64)
-    no_heading = np.zeros(G * T, np.float64)
-    no_definition = np.zeros(G * T, np.bool_)
-    no_edge_heading = np.zeros(edge_valid.shape[1], np.float64)
     for b in range(first, last):
-        flat_points = points[b].reshape(G * T, 2)
-        flat_valid = point_valid[b].reshape(G * T)
-        found[:] = False
-        table, edge, boxes, level_sizes, level_offsets = _build_index(
-            start[b], end[b], edge_valid[b], no_edge_heading, False
-        )
-        if table.shape[0] > 0:
-            _query_scene(
-                flat_points,
-                flat_valid,
-                no_heading,
-                no_definition,
-                table,
-                edge,
-                boxes,
-                level_sizes,
-                level_offsets,
-                False,
-                0.0,
-                0.0,
-                _BLOCK,
-                index,
-                found,
-            )
-        _signed_distance_scene(
-            flat_points,
-            index,
-            found,
+        _signed_distance_in_scene(
+            points[b].reshape(G * T, 2),
+            point_valid[b].reshape(G * T),
             start[b],
             end[b],
             start_normal[b],
             end_normal[b],
+            edge_valid[b],
+            index,
+            found,
             distance,
             gradient,
         )
