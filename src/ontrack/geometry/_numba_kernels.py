@@ -562,6 +562,7 @@ def _nearest_in_scene(
 def _nearest_scenes(
     first: int,
     last: int,
+    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     point_heading: np.ndarray,
@@ -576,8 +577,8 @@ def _nearest_scenes(
     out_index: np.ndarray,
     out_found: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Minimiser for every point of scenes ``first <= b < last``."""
-    for b in range(first, last):
+    """Minimiser for every point of scenes ``first, first + step, ...`` below ``last``."""
+    for b in range(first, last, step):
         _nearest_in_scene(
             points[b],
             point_valid[b],
@@ -600,20 +601,23 @@ def _numpy(tensor: Tensor) -> np.ndarray:
 
 
 def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
-    """Run ``kernel(first, last, *args)`` over all scenes, split across the torch threads."""
+    """Run ``kernel(first, last, step, *args)`` over all scenes, split across the torch threads.
+
+    Thread ``k`` takes scenes ``k, k + threads, ...``: neighbouring scenes of a batch often come
+    from the same map, so interleaving balances the work better than contiguous halves.
+    """
     global _POOL, _POOL_OWNER
     threads = max(1, min(torch.get_num_threads(), batch))
     if threads == 1:
-        kernel(0, batch, *args)
+        kernel(0, batch, 1, *args)
         return
     owner = (os.getpid(), threads)
     if _POOL is None or owner != _POOL_OWNER:
         # A pool inherited through fork has no threads: make a new one.
         _POOL = ThreadPoolExecutor(threads - 1, thread_name_prefix="ontrack")
         _POOL_OWNER = owner
-    bounds = [round(batch * k / threads) for k in range(threads + 1)]
-    futures = [_POOL.submit(kernel, bounds[k], bounds[k + 1], *args) for k in range(1, threads)]
-    kernel(bounds[0], bounds[1], *args)
+    futures = [_POOL.submit(kernel, k, batch, threads, *args) for k in range(1, threads)]
+    kernel(0, batch, threads, *args)
     for future in futures:
         future.result()
 
@@ -808,6 +812,7 @@ def _signed_distance_in_scene(
 def _signed_distance_scenes(
     first: int,
     last: int,
+    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     start: np.ndarray,
@@ -820,8 +825,8 @@ def _signed_distance_scenes(
     out_distance: np.ndarray,
     out_gradient: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """:func:`_signed_distance_in_scene` for scenes ``first <= b < last``."""
-    for b in range(first, last):
+    """:func:`_signed_distance_in_scene` for scenes ``first, first + step, ...`` below ``last``."""
+    for b in range(first, last, step):
         _signed_distance_in_scene(
             points[b],
             point_valid[b],
@@ -882,6 +887,7 @@ def numba_signed_distance(
 def _hinge_sums_scenes(
     first: int,
     last: int,
+    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     margin: float,
@@ -905,7 +911,7 @@ def _hinge_sums_scenes(
     found = np.zeros(G * T, np.bool_)
     distance = np.zeros(G * T, np.float64)
     gradient = np.zeros((G * T, 2), np.float64)
-    for b in range(first, last):
+    for b in range(first, last, step):
         _signed_distance_in_scene(
             points[b].reshape(G * T, 2),
             point_valid[b].reshape(G * T),
