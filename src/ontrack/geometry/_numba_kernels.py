@@ -55,8 +55,9 @@ _MAX_GRID_BITS = 7
 #: evaluate fewer pairs; the heading model has more candidates per block.
 _BLOCK = 16
 _HEADING_BLOCK = 8
-#: float64 values held per piece by the index (6 in the table, 1 edge id, 1 key, ~1/7 of boxes).
-_WORDS_PER_PIECE = 9
+#: 8-byte words held per piece: table 6, edge id 1, key 1, boxes ~1, and the query's candidate
+#: id, bound, 6 copied columns and cost 9.
+_WORDS_PER_PIECE = 18
 
 _POOL: ThreadPoolExecutor | None = None
 _POOL_OWNER = (0, 0)
@@ -180,18 +181,32 @@ def _build_index(
     the tree's level sizes and offsets (leaves first).
     """
     E = valid.shape[0]
+    # Pass 1: piece count and the extent of the segments (which holds every piece midpoint).
     n = 0
-    for e in range(E):
-        if valid[e]:
-            dx = np.float64(end[e, 0]) - np.float64(start[e, 0])
-            dy = np.float64(end[e, 1]) - np.float64(start[e, 1])
-            n += _pieces_of(math.sqrt(dx * dx + dy * dy))
-    raw = np.empty((n, 6), np.float64)
-    raw_edge = np.empty(n, np.int64)
     low_x = np.inf
     low_y = np.inf
     high_x = -np.inf
     high_y = -np.inf
+    for e in range(E):
+        if valid[e]:
+            ax = np.float64(start[e, 0])
+            ay = np.float64(start[e, 1])
+            bx = np.float64(end[e, 0])
+            by = np.float64(end[e, 1])
+            n += _pieces_of(math.sqrt((bx - ax) ** 2 + (by - ay) ** 2))
+            low_x = min(low_x, ax, bx)
+            low_y = min(low_y, ay, by)
+            high_x = max(high_x, ax, bx)
+            high_y = max(high_y, ay, by)
+    bits = 0
+    while bits < _MAX_GRID_BITS and (1 << (2 * bits)) < n:
+        bits += 1
+    cells = 1 << bits
+    scale_x = cells / max(high_x - low_x, 1e-9)
+    scale_y = cells / max(high_y - low_y, 1e-9)
+    # Pass 2: Z-order key of every piece's midpoint, counted per key (a stable counting sort).
+    keys = np.empty(n, np.int64)
+    starts = np.zeros(cells * cells + 1, np.int64)
     q = 0
     for e in range(E):
         if not valid[e]:
@@ -202,46 +217,43 @@ def _build_index(
         dy = np.float64(end[e, 1]) - ay
         k = _pieces_of(math.sqrt(dx * dx + dy * dy))
         for i in range(k):
+            middle = (i + 0.5) / k
+            qx = min(int((ax + dx * middle - low_x) * scale_x), cells - 1)
+            qy = min(int((ay + dy * middle - low_y) * scale_y), cells - 1)
+            keys[q] = _spread(qx) | (_spread(qy) << 1)
+            starts[keys[q] + 1] += 1
+            q += 1
+    for key in range(cells * cells):
+        starts[key + 1] += starts[key]
+    # Pass 3: write every piece at its sorted position.
+    table = np.empty((n, 6), np.float64)
+    edge = np.empty(n, np.int64)
+    q = 0
+    for e in range(E):
+        if not valid[e]:
+            continue
+        ax = np.float64(start[e, 0])
+        ay = np.float64(start[e, 1])
+        dx = np.float64(end[e, 0]) - ax
+        dy = np.float64(end[e, 1]) - ay
+        yaw = _wrap(np.float64(heading[e]))
+        k = _pieces_of(math.sqrt(dx * dx + dy * dy))
+        for i in range(k):
+            pos = starts[keys[q]]
+            starts[keys[q]] += 1
             piece_x = ax + dx * (i / k)
             piece_y = ay + dy * (i / k)
             px = ax + dx * ((i + 1) / k) - piece_x
             py = ay + dy * ((i + 1) / k) - piece_y
             length_sq = px * px + py * py
-            raw[q, 0] = piece_x
-            raw[q, 1] = piece_y
-            raw[q, 2] = px
-            raw[q, 3] = py
-            raw[q, 4] = 1.0 / length_sq if length_sq > 0.0 else 0.0
-            raw[q, 5] = _wrap(np.float64(heading[e]))
-            raw_edge[q] = e
-            low_x = min(low_x, piece_x + 0.5 * px)
-            low_y = min(low_y, piece_y + 0.5 * py)
-            high_x = max(high_x, piece_x + 0.5 * px)
-            high_y = max(high_y, piece_y + 0.5 * py)
+            table[pos, 0] = piece_x
+            table[pos, 1] = piece_y
+            table[pos, 2] = px
+            table[pos, 3] = py
+            table[pos, 4] = 1.0 / length_sq if length_sq > 0.0 else 0.0
+            table[pos, 5] = yaw
+            edge[pos] = e
             q += 1
-
-    bits = 0
-    while bits < _MAX_GRID_BITS and (1 << (2 * bits)) < n:
-        bits += 1
-    cells = 1 << bits
-    scale_x = cells / max(high_x - low_x, 1e-9)
-    scale_y = cells / max(high_y - low_y, 1e-9)
-    keys = np.empty(n, np.int64)
-    starts = np.zeros(cells * cells + 1, np.int64)
-    for q in range(n):
-        qx = min(int((raw[q, 0] + 0.5 * raw[q, 2] - low_x) * scale_x), cells - 1)
-        qy = min(int((raw[q, 1] + 0.5 * raw[q, 3] - low_y) * scale_y), cells - 1)
-        keys[q] = _spread(qx) | (_spread(qy) << 1)
-        starts[keys[q] + 1] += 1
-    for key in range(cells * cells):
-        starts[key + 1] += starts[key]
-    table = np.empty((n, 6), np.float64)
-    edge = np.empty(n, np.int64)
-    for q in range(n):
-        pos = starts[keys[q]]
-        starts[keys[q]] += 1
-        table[pos] = raw[q]
-        edge[pos] = raw_edge[q]
 
     levels = 1
     size = -(-max(n, 1) // FANOUT)
