@@ -28,7 +28,8 @@ Threads: the kernels are serial, release the GIL and take a range of scenes; a c
 scenes over ``torch.get_num_threads()`` threads (the caller's thread and a small pool that is
 re-created after a fork, so DataLoader workers are safe). numba's own parallel layers are not
 used: the fork-safe one costs ~0.1 ms per call and the OpenMP one aborts on fork. The first call
-in a fresh environment compiles the kernels (a few seconds); they are cached on disk afterwards.
+in a fresh environment compiles the kernels (about 10 s per loss and dtype); they are cached on
+disk afterwards (about 0.3 s to load).
 """
 
 from __future__ import annotations
