@@ -217,10 +217,11 @@ def _build_index(
         dx = np.float64(end[e, 0]) - ax
         dy = np.float64(end[e, 1]) - ay
         k = _pieces_of(math.sqrt(dx * dx + dy * dy))
+        step_x = dx / k
+        step_y = dy / k
         for i in range(k):
-            middle = (i + 0.5) / k
-            qx = min(int((ax + dx * middle - low_x) * scale_x), cells - 1)
-            qy = min(int((ay + dy * middle - low_y) * scale_y), cells - 1)
+            qx = min(int((ax + step_x * (i + 0.5) - low_x) * scale_x), cells - 1)
+            qy = min(int((ay + step_y * (i + 0.5) - low_y) * scale_y), cells - 1)
             keys[q] = _spread(qx) | (_spread(qy) << 1)
             starts[keys[q] + 1] += 1
             q += 1
@@ -238,20 +239,20 @@ def _build_index(
         dx = np.float64(end[e, 0]) - ax
         dy = np.float64(end[e, 1]) - ay
         yaw = _wrap(np.float64(heading[e]))
-        k = _pieces_of(math.sqrt(dx * dx + dy * dy))
+        length_sq = dx * dx + dy * dy
+        k = _pieces_of(math.sqrt(length_sq))
+        # All pieces of a segment are equal: one division per segment, none per piece.
+        px = dx / k
+        py = dy / k
+        inverse = k * k / length_sq if length_sq > 0.0 else 0.0
         for i in range(k):
             pos = starts[keys[q]]
             starts[keys[q]] += 1
-            piece_x = ax + dx * (i / k)
-            piece_y = ay + dy * (i / k)
-            px = ax + dx * ((i + 1) / k) - piece_x
-            py = ay + dy * ((i + 1) / k) - piece_y
-            length_sq = px * px + py * py
-            table[pos, 0] = piece_x
-            table[pos, 1] = piece_y
+            table[pos, 0] = ax + px * i
+            table[pos, 1] = ay + py * i
             table[pos, 2] = px
             table[pos, 3] = py
-            table[pos, 4] = 1.0 / length_sq if length_sq > 0.0 else 0.0
+            table[pos, 4] = inverse
             table[pos, 5] = yaw
             edge[pos] = e
             q += 1
