@@ -972,8 +972,8 @@ def numba_hinge_sums(
     scenes without edges add 0.
 
     Returns:
-        ``sums`` ``(B, G)`` (dtype of ``points``), ``valid`` ``(B, G)`` (some point of the group
-        has a distance) and ``gradient`` ``(B, G, T, 2)`` of each sum w.r.t. the points.
+        ``sums`` ``(B, G)`` (dtype of ``points``), ``gradient`` ``(B, G, T, 2)`` of each sum
+        w.r.t. the points and ``valid`` ``(B, G)`` (some point of the group has a distance).
     """
     B, G, T = point_mask.shape
     sums = torch.zeros(B, G, dtype=torch.float64)
@@ -995,4 +995,4 @@ def numba_hinge_sums(
             valid.numpy(),
             gradient.numpy(),
         )
-    return sums.to(points.dtype), valid, gradient
+    return sums.to(points.dtype), gradient, valid

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 from ontrack.geometry._numba_kernels import numba_signed_distance
+from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.search import Backend, nearest_elements, resolve_backend
 from ontrack.geometry.segments import cross2, projection_parameter, safe_norm
 
@@ -72,8 +73,15 @@ def signed_distance_to_edges(
         :class:`EdgeDistance`.
     """
     if resolve_backend(backend, points.device) == "numba":
-        distance, valid, index = _NumbaSignedDistance.apply(  # type: ignore[no-untyped-call]
-            points, point_mask, start, end, start_normal, end_normal, edge_mask
+        distance, valid, index = with_precomputed_gradient(
+            numba_signed_distance,
+            points,
+            point_mask,
+            start,
+            end,
+            start_normal,
+            end_normal,
+            edge_mask,
         )
         return EdgeDistance(distance, valid, index)
     index, valid = nearest_elements(
@@ -102,32 +110,3 @@ def signed_distance_to_edges(
     distance = torch.where(interior, perpendicular, vertex_distance)
     distance = torch.where(valid, distance, 0.0)
     return EdgeDistance(distance, valid, index)
-
-
-class _NumbaSignedDistance(torch.autograd.Function):
-    """Signed distance whose gradient w.r.t. the points comes out of the same kernel."""
-
-    @staticmethod
-    def forward(
-        ctx: Any,
-        points: Tensor,
-        point_mask: Tensor,
-        start: Tensor,
-        end: Tensor,
-        start_normal: Tensor,
-        end_normal: Tensor,
-        edge_mask: Tensor,
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        distance, gradient, valid, index = numba_signed_distance(
-            points, point_mask, start, end, start_normal, end_normal, edge_mask
-        )
-        ctx.save_for_backward(gradient)
-        ctx.mark_non_differentiable(valid, index)
-        return distance, valid, index
-
-    @staticmethod
-    def backward(
-        ctx: Any, grad_distance: Tensor, _grad_valid: Tensor, _grad_index: Tensor
-    ) -> tuple[Tensor | None, ...]:
-        (gradient,) = ctx.saved_tensors
-        return (grad_distance.unsqueeze(-1) * gradient, None, None, None, None, None, None)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch
 from ontrack.geometry._numba_kernels import numba_hinge_sums
+from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.search import resolve_backend
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.maps.boundary import OrientedBoundary
@@ -87,41 +88,21 @@ def offroad_loss(
     mask = _check_inputs(pred, area, margin, valid)
     if resolve_backend("auto", pred.device) == "numba":
         # Fused: search, signed distance, hinge and sum over time in one kernel, gradient kept.
-        per_mode, mode_valid = _NumbaHingeSums.apply(  # type: ignore[no-untyped-call]
-            pred, mask, margin, area.start, area.end, area.start_normal, area.end_normal, area.mask
+        per_mode, mode_valid = with_precomputed_gradient(
+            numba_hinge_sums,
+            pred,
+            mask,
+            margin,
+            area.start,
+            area.end,
+            area.start_normal,
+            area.end_normal,
+            area.mask,
         )
         return reduce(per_mode, mode_valid, reduction)
     terms = offroad_terms(pred, area, margin, valid=valid)
     per_mode = terms.penalty.sum(-1)
     return reduce(per_mode, terms.valid.any(-1), reduction)
-
-
-class _NumbaHingeSums(torch.autograd.Function):
-    """Per-mode offroad sums whose gradient w.r.t. ``pred`` comes out of the same kernel."""
-
-    @staticmethod
-    def forward(
-        ctx: Any,
-        pred: Tensor,
-        mask: Tensor,
-        margin: float,
-        start: Tensor,
-        end: Tensor,
-        start_normal: Tensor,
-        end_normal: Tensor,
-        edge_mask: Tensor,
-    ) -> tuple[Tensor, Tensor]:
-        sums, valid, gradient = numba_hinge_sums(
-            pred, mask, margin, start, end, start_normal, end_normal, edge_mask
-        )
-        ctx.save_for_backward(gradient)
-        ctx.mark_non_differentiable(valid)
-        return sums, valid
-
-    @staticmethod
-    def backward(ctx: Any, grad_sums: Tensor, _grad_valid: Tensor) -> tuple[Tensor | None, ...]:
-        (gradient,) = ctx.saved_tensors
-        return (grad_sums[..., None, None] * gradient, *([None] * 7))
 
 
 class OffroadLoss(nn.Module):
