@@ -46,8 +46,6 @@ import torch
 from torch import Tensor
 
 FANOUT = 8
-MODE_DISTANCE = 0
-MODE_HEADING = 1
 #: Longest piece, metres, that a segment is cut into for the index.
 PIECE_LENGTH = 4.0
 _MAX_PIECES_PER_SEGMENT = 256

@@ -52,7 +52,10 @@ def offroad_terms(
     pred: Tensor, area: OrientedBoundary, margin: float = 0.5, *, valid: Tensor | None = None
 ) -> OffroadTerms:
     """Per-point offroad penalties, see :func:`offroad_loss`."""
-    mask = _check_inputs(pred, area, margin, valid)
+    return _terms(pred, area, margin, _check_inputs(pred, area, margin, valid))
+
+
+def _terms(pred: Tensor, area: OrientedBoundary, margin: float, mask: Tensor) -> OffroadTerms:
     distance, found = signed_distance(pred, area, mask=mask, return_valid=True)
     penalty = torch.where(found, torch.relu(distance + margin), 0.0)
     return OffroadTerms(distance, penalty, found, area.has_edges)
@@ -100,9 +103,8 @@ def offroad_loss(
             area.mask,
         )
         return reduce(per_mode, mode_valid, reduction)
-    terms = offroad_terms(pred, area, margin, valid=valid)
-    per_mode = terms.penalty.sum(-1)
-    return reduce(per_mode, terms.valid.any(-1), reduction)
+    terms = _terms(pred, area, margin, mask)
+    return reduce(terms.penalty.sum(-1), terms.valid.any(-1), reduction)
 
 
 class OffroadLoss(nn.Module):
