@@ -16,8 +16,8 @@ def test_detect_sources_on_sample_root(sample_data: Path) -> None:
     sources, unrecognised = detect_sources(sample_data)
     formats = Counter(s.format for s in sources)
     assert formats == Counter(
-        {"scenarionet": 6, "av2": 1, "av2-log": 3, "nuscenes-map": 1}
-    )  # prediction samples (1 indexed dir) + 5 mini-scene worker dirs
+        {"scenarionet": 7, "av2": 1, "av2-log": 3, "nuscenes-map": 1}
+    )  # prediction samples (1 indexed dir) + 5 mini-scene worker dirs + the Waymo dir
     assert [p.name for p in unrecognised] == ["README.md"]
 
 
@@ -25,15 +25,15 @@ def test_read_whole_sample_tree(sample_data: Path) -> None:
     report = ReadReport()
     scenes = list(read_scenes(sample_data, report=report))
     by_format = report.by_format()
-    assert by_format["scenarionet"].scenes_read == 43 + 8
+    assert by_format["scenarionet"].scenes_read == 43 + 8 + 2  # nuScenes samples, mini, Waymo
     assert by_format["av2"].scenes_read == 1
     assert by_format["av2-log"].scenes_read == 3
     assert by_format["other"].skipped == Counter({"unrecognised file": 1})
-    assert report.total_read == len(scenes) == 55
+    assert report.total_read == len(scenes) == 57
     assert not by_format["scenarionet"].warnings  # the GeoJSON map dir was found in the tree
     sources = Counter(s.attributes["drivable_area_source"] for s in scenes)
     assert sources == Counter(
-        {"boundary_rings": 43, "nuscenes-geojson": 8, "av2-drivable-areas-unioned": 4}
+        {"boundary_rings": 43, "nuscenes-geojson": 8, "av2-drivable-areas-unioned": 4, "none": 2}
     )
     print(report.summary())
 

@@ -78,6 +78,11 @@ class AgentBatch:
         return int(self.future.shape[0])
 
     @property
+    def sample_id(self) -> tuple[str, ...]:
+        """``B`` sample keys (see :func:`ontrack.data.samples.make_sample_id`)."""
+        return tuple(str(e["sample_id"]) for e in self.extras)
+
+    @property
     def start(self) -> Tensor:
         """``(B, 2)`` current position of the target in the agent frame (the origin)."""
         return self.agent_position[:, 0, -1]

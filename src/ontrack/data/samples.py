@@ -67,6 +67,7 @@ __all__ = [
     "SceneContext",
     "collate_samples",
     "extract_samples",
+    "make_sample_id",
     "resample_scene",
     "split_key",
     "to_agent",
@@ -204,8 +205,9 @@ class AgentSample:
         yaw: float64 world heading of the agent frame's +x axis.
         scenario_id: the scene's identifier.
         track_id: the target's track identifier.
-        extras: JSON-able metadata (numpy arrays allowed): always ``source``, ``map_name``,
-            ``split_key``, ``current_index`` and ``target_index``; synthetic scenes add
+        extras: JSON-able metadata (numpy arrays allowed): always ``sample_id``,
+            ``timestamp``, ``source``, ``map_name``, ``split_key``, ``current_index`` and
+            ``target_index``; synthetic scenes add
             ``maneuver_names``, ``maneuver_endpoints`` (``(K, 2)`` agent frame) and
             ``chosen_maneuver``.
     """
@@ -231,6 +233,26 @@ class AgentSample:
     scenario_id: str
     track_id: str
     extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def sample_id(self) -> str:
+        """Key unique within a source: ``"{scenario_id}/{track_id}@{current_index}"``."""
+        return str(self.extras["sample_id"])
+
+    @property
+    def timestamp(self) -> float:
+        """Seconds of the current step from the start of its scene."""
+        return float(self.extras["timestamp"])
+
+
+def make_sample_id(scenario_id: str, track_id: str, current_index: int) -> str:
+    """The key of one (window, target) sample, stable across runs and machines.
+
+    Sliding windows of one log differ in ``current_index`` (the step on the scene's
+    ``sample_rate_hz`` grid), so they never collide; two targets of one window differ in
+    ``track_id``.
+    """
+    return f"{scenario_id}/{track_id}@{current_index}"
 
 
 #: Fields of :class:`AgentSample` that are arrays.
@@ -777,6 +799,8 @@ def _make_sample(
     ppos, pdir, ptype, pvalid = _polylines(ctx, origin, yaw, cfg)
     cl_xy, cl_yaw, cl_id = _centerlines(ctx, origin, yaw, cfg.map_radius)
     extras: dict[str, Any] = {
+        "sample_id": make_sample_id(scene.scenario_id, str(tr.ids[target]), int(current)),
+        "timestamp": float(scene.timestamps[current]),
         "source": scene.source,
         "map_name": scene.map_name,
         "split_key": split_key(scene),
