@@ -58,6 +58,7 @@ from ontrack.data.readers.scenarionet import index_scenarionet_dir
 from ontrack.data.samples import AgentSample, SampleConfig, extract_samples
 from ontrack.data.scene import Scene
 from ontrack.data.synthetic import SyntheticConfig, generate_scene
+from ontrack.io import atomic_write_bytes
 
 __all__ = [
     "FORMAT_VERSION",
@@ -456,22 +457,9 @@ def cache_key(
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
-def _atomic_write_bytes(path: Path, write: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _atomic_write_json(path: Path, value: Any) -> None:
     data = (json.dumps(value, indent=1, sort_keys=True) + "\n").encode()
-    _atomic_write_bytes(path, lambda f: f.write(data))
+    atomic_write_bytes(path, lambda f: f.write(data))
 
 
 def write_npz(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
@@ -489,7 +477,7 @@ def write_npz(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
                 with zf.open(info, "w", force_zip64=True) as member:
                     np.lib.format.write_array(member, arr, allow_pickle=False)
 
-    _atomic_write_bytes(path, write)
+    atomic_write_bytes(path, write)
 
 
 def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
