@@ -27,14 +27,10 @@ import torch
 from ontrack.data.cache import (
     CacheError,
     ReaderOptions,
-    SampleDataset,
-    SourceSampleCounts,
-    iter_unit_samples,
-    list_units,
     prepare_cache,
-    read_manifest,
 )
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
+from ontrack.data.sources import is_cache_dir, load_samples
 from ontrack.maps.queries import contains
 
 __all__ = [
@@ -182,25 +178,9 @@ def inspect_source(
         ``(report, samples)``; the report has ``windows``, ``skipped``,
         ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per source).
     """
-    cfg = config or SampleConfig()
-    per: dict[str, SourceSampleCounts] = {}
-    samples: list[AgentSample] = []
-    listing: list[list[str]] = []
-    path = Path(source)
-    if path.is_dir() and (path / "manifest.json").is_file():
-        manifest = read_manifest(path)
-        per = {k: SourceSampleCounts.from_dict(v) for k, v in manifest["sources"].items()}
-        ds = SampleDataset(path)
-        samples = [ds[i] for i in range(len(ds))]
-        listing = manifest.get("listing_skipped", [])
-    else:
-        units, skips, map_root = list_units(source, format, options)  # type: ignore[arg-type]
-        for name, reason, _ in skips:
-            per.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
-        listing = [list(s) for s in skips]
-        for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
-            per.setdefault(unit.source, SourceSampleCounts()).add(counts)
-            samples.extend(got)
+    raw_config = None if is_cache_dir(source) else config  # a cache has its own settings
+    loaded = load_samples(source, raw_config, format=format, options=options)  # type: ignore[arg-type]
+    per, samples, listing = loaded.counts, loaded.samples, loaded.listing_skipped
     skipped: Counter[str] = Counter()
     for c in per.values():
         skipped.update(c.skipped)

@@ -1,0 +1,119 @@
+"""Samples of any source, in one call: raw datasets, prepared caches and synthetic scenes.
+
+:func:`load_samples` is what every command that works on a whole source uses (``data inspect``,
+``data export``, ``evaluate``, ``plot``), so that they all select exactly the same samples and
+count every skipped candidate the same way as ``data prepare``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ontrack.data.cache import (
+    ReaderOptions,
+    SampleDataset,
+    SourceFormat,
+    SourceSampleCounts,
+    iter_unit_samples,
+    list_units,
+    read_manifest,
+)
+from ontrack.data.samples import AgentSample, SampleConfig
+
+__all__ = ["LoadedSamples", "is_cache_dir", "load_samples"]
+
+
+@dataclass
+class LoadedSamples:
+    """The samples of a source with the counts of everything that did not become one.
+
+    Attributes:
+        samples: the samples, in the source's stable order.
+        counts: per source name (``"<format>:<path>"``): scenes, windows, skipped reasons.
+        listing_skipped: ``[source, reason, path]`` of every file that could not be read as a
+            unit (unrecognised, missing, not in a dataset index).
+        config: the sample settings the samples were cut with (a cache's own settings).
+    """
+
+    samples: list[AgentSample]
+    counts: dict[str, SourceSampleCounts] = field(default_factory=dict)
+    listing_skipped: list[list[str]] = field(default_factory=list)
+    config: SampleConfig = field(default_factory=SampleConfig)
+
+    @property
+    def skipped(self) -> Counter[str]:
+        """Reason -> candidates (or files) skipped, over all sources."""
+        total: Counter[str] = Counter()
+        for c in self.counts.values():
+            total.update(c.skipped)
+        return total
+
+
+def is_cache_dir(source: str | os.PathLike[str]) -> bool:
+    """True for a prepared cache directory (one with a ``manifest.json``)."""
+    path = Path(source)
+    return path.is_dir() and (path / "manifest.json").is_file()
+
+
+def load_samples(
+    source: str | os.PathLike[str],
+    config: SampleConfig | None = None,
+    *,
+    format: SourceFormat = "auto",
+    options: ReaderOptions | None = None,
+    limit: int | None = None,
+) -> LoadedSamples:
+    """Read a source and cut its samples.
+
+    Args:
+        source: a raw source (a path the readers accept, or ``"synthetic:N[:SEED]"``) or a
+            prepared cache directory (recognised by its ``manifest.json``; its own settings are
+            used and ``config`` must be None or equal to them).
+        config: sample settings for raw sources; the defaults when None.
+        format: force a raw source's format.
+        options: reader options for raw sources.
+        limit: stop after this many samples (the first ones in the source's order); counts
+            then cover only the units read.
+
+    Raises:
+        FileNotFoundError: if a path source does not exist.
+        ValueError: for a malformed source specification, or a ``config`` that differs from a
+            cache's own settings.
+        CacheError: for an incomplete cache.
+    """
+    if limit is not None and limit < 1:
+        raise ValueError(f"limit: expected a positive number of samples, got {limit}")
+    if is_cache_dir(source):
+        manifest = read_manifest(source)
+        cached = SampleConfig(**manifest["sample_config"])
+        if config is not None and config != cached:
+            raise ValueError(
+                f"{source}: the cache was prepared with other sample settings than requested "
+                f"({cached} != {config})"
+            )
+        dataset = SampleDataset(source)
+        count = len(dataset) if limit is None else min(limit, len(dataset))
+        return LoadedSamples(
+            samples=[dataset[i] for i in range(count)],
+            counts={
+                name: SourceSampleCounts.from_dict(entry)
+                for name, entry in manifest["sources"].items()
+            },
+            listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
+            config=cached,
+        )
+    cfg = config or SampleConfig()
+    units, skips, map_root = list_units(source, format, options)
+    loaded = LoadedSamples(samples=[], listing_skipped=[list(s) for s in skips], config=cfg)
+    for name, reason, _ in skips:
+        loaded.counts.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
+    for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+        loaded.counts.setdefault(unit.source, SourceSampleCounts()).add(counts)
+        loaded.samples.extend(got)
+        if limit is not None and len(loaded.samples) >= limit:
+            del loaded.samples[limit:]
+            break
+    return loaded
