@@ -33,7 +33,12 @@ def test_read_whole_sample_tree(sample_data: Path) -> None:
     assert not by_format["scenarionet"].warnings  # the GeoJSON map dir was found in the tree
     sources = Counter(s.attributes["drivable_area_source"] for s in scenes)
     assert sources == Counter(
-        {"boundary_rings": 43, "nuscenes-geojson": 8, "av2-drivable-areas-unioned": 4, "none": 2}
+        {
+            "boundary_rings": 43,
+            "nuscenes-geojson": 8,
+            "av2-drivable-areas-unioned": 4,
+            "road_edges": 2,  # Waymo: the road side of its oriented road edges
+        }
     )
     print(report.summary())
 

@@ -224,11 +224,15 @@ def test_skip_reasons_are_counted() -> None:
     valid2[0] = True
     s2, k2 = extract_samples(replace(short, tracks=replace(tr, valid=valid2)))
     assert not s2 and k2 == Counter({"future shorter than horizon": 1})
-    no_map = replace(scene, map=replace(scene.map, drivable_rings=()))
+    no_map = replace(scene, map=replace(scene.map, drivable_rings=(), road_edges=()))
     s3, k3 = extract_samples(no_map)
     assert not s3 and k3 == Counter({"no drivable area": 1})
     s4, _ = extract_samples(no_map, SampleConfig(require_drivable_area=False))
     assert len(s4) == 1 and s4[0].area_edges.shape == (0, 4, 2)
+    assert s4[0].extras["map_kind"] == "none"
+    edges_only = replace(scene, map=replace(scene.map, drivable_rings=()))
+    s4b, k4b = extract_samples(edges_only)  # the road edges stand in for the missing rings
+    assert [s.extras["map_kind"] for s in s4b] == ["road_edges"] and not k4b
     valid3 = tr.valid.copy()
     valid3[0, c + 1 :] = False
     s5, k5 = extract_samples(replace(scene, tracks=replace(tr, valid=valid3)))

@@ -14,7 +14,7 @@ from typing import Any, Self
 import torch
 from torch import Tensor
 
-from ontrack.maps.boundary import DrivableArea
+from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 
 #: Agent type ids used in ``agent_type`` (index into :data:`ontrack.data.scene.OBJECT_TYPES`).
@@ -43,7 +43,9 @@ class AgentBatch:
         polyline_valid: ``(B, L, S)`` bool.
         future: ``(B, T, 2)`` ground-truth future of the target.
         future_valid: ``(B, T)`` bool.
-        area: drivable area of each sample (agent frame, cropped).
+        area: map boundary of each sample (agent frame, cropped): a
+            :class:`~ontrack.maps.boundary.DrivableArea`, :class:`~ontrack.maps.boundary.RoadEdges`
+            or, for a batch mixing the two, their base class; see :attr:`map_kind`.
         centerlines: centrelines with headings, connectors included (agent frame, cropped).
         origin: ``(B, 2)`` world position of the agent frame's origin.
         yaw: ``(B,)`` world heading of the agent frame's +x axis.
@@ -64,7 +66,7 @@ class AgentBatch:
     polyline_valid: Tensor
     future: Tensor
     future_valid: Tensor
-    area: DrivableArea
+    area: OrientedBoundary
     centerlines: Centerlines
     origin: Tensor
     yaw: Tensor
@@ -76,6 +78,11 @@ class AgentBatch:
     def batch_size(self) -> int:
         """Number of samples ``B``."""
         return int(self.future.shape[0])
+
+    @property
+    def map_kind(self) -> tuple[str, ...]:
+        """``B`` map kinds (``"drivable_area"``, ``"road_edges"``, ``"none"``) of the samples."""
+        return tuple(str(e.get("map_kind", "drivable_area")) for e in self.extras)
 
     @property
     def sample_id(self) -> tuple[str, ...]:
@@ -114,6 +121,6 @@ class AgentBatch:
                 keep = f.name in ("origin", "yaw")
                 cast = dtype if value.is_floating_point() and not keep else None
                 changes[f.name] = value.to(device=device, dtype=cast)
-            elif isinstance(value, DrivableArea | Centerlines):
+            elif isinstance(value, OrientedBoundary | Centerlines):
                 changes[f.name] = value.to(device=device, dtype=dtype)
         return replace(self, **changes)

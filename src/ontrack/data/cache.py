@@ -75,7 +75,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the shard layout or the sample extraction changes meaning.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 SourceFormat = Literal["auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic"]
 

@@ -7,8 +7,10 @@ Wire it into a top-level parser with :func:`add_data_commands`; each subcommand 
 ``data inspect SOURCE [--json] [--plot OUT.png]`` reads a raw source (or a prepared cache
 directory, recognised by its ``manifest.json``), extracts the samples and reports the windows,
 the skipped candidates by reason, and the fraction of the targets' valid ground-truth future
-points that lie inside the sample's own (agent-frame, cropped) drivable area, measured with
-:func:`ontrack.contains`; overall and per source.
+points that lie inside the sample's own (agent-frame, cropped) drivable area or on the road
+side of its road edges, measured with :func:`ontrack.contains`; overall, by target type
+(pedestrians walk off the road) and per source. It also counts the samples per map kind
+(``extras["map_kind"]``) and those with a short history (padded and masked, not skipped).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ontrack.data.batch import AGENT_TYPES
 from ontrack.data.cache import (
     CacheError,
     ReaderOptions,
@@ -61,6 +64,30 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
         inside += int(hit.sum())
         total += int(batch.future_valid.sum())
     return inside, total
+
+
+def _map_compliance(samples: Sequence[AgentSample], cfg: SampleConfig) -> dict[str, Any]:
+    """Future-on-road fractions by target type, map kinds and short histories of samples."""
+    by_type: dict[str, Any] = {}
+    for name in AGENT_TYPES:
+        group = [s for s in samples if AGENT_TYPES[int(s.agent_type[0])] == name]
+        if group:
+            inside, total = future_on_drivable(group)
+            by_type[name] = {
+                "windows": len(group),
+                "future_points": total,
+                "future_on_drivable_fraction": inside / total if total else None,
+            }
+    kinds = Counter(str(s.extras.get("map_kind", "drivable_area")) for s in samples)
+    short = sum(
+        int(s.extras.get("history_steps_available", cfg.history_steps)) < cfg.history_steps
+        for s in samples
+    )
+    return {
+        "future_on_drivable_by_type": by_type,
+        "map_kinds": dict(sorted(kinds.items())),
+        "short_history": short,
+    }
 
 
 def _config_from_args(args: argparse.Namespace) -> SampleConfig:
@@ -180,7 +207,11 @@ def inspect_source(
 
     Returns:
         ``(report, samples)``; the report has ``windows``, ``skipped``,
-        ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per source).
+        ``future_on_drivable_fraction``, ``future_points``, ``future_on_drivable_by_type``
+        (target type -> ``windows``, ``future_points``, ``future_on_drivable_fraction``),
+        ``map_kinds`` (map kind -> windows), ``short_history`` (windows whose history starts
+        before the recording: padded and masked, not skipped) and ``sources`` (the same per
+        source).
     """
     cfg = config or SampleConfig()
     per: dict[str, SourceSampleCounts] = {}
@@ -212,6 +243,7 @@ def inspect_source(
         i, t = future_on_drivable(groups.get(name, []))
         entry["future_points"] = t
         entry["future_on_drivable_fraction"] = i / t if t else None
+        entry.update(_map_compliance(groups.get(name, []), cfg))
         sources[name] = entry
     report = {
         "source": source,
@@ -223,6 +255,7 @@ def inspect_source(
         "future_on_drivable_fraction": inside / total if total else None,
         "sources": sources,
         "listing_skipped": listing,
+        **_map_compliance(samples, cfg),
     }
     return report, samples
 
@@ -307,13 +340,21 @@ def _inspect(args: argparse.Namespace) -> int:
         "future on drivable area: "
         + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
     )
+    for kind, entry in report["future_on_drivable_by_type"].items():
+        f = entry["future_on_drivable_fraction"]
+        if f is not None:
+            print(f"  {kind} targets: {f:.4f} of {entry['future_points']} points")
     for reason, n in report["skipped"].items():
         print(f"  skipped {reason}: {n}")
+    if report["short_history"]:
+        print(f"  short history (padded, not skipped): {report['short_history']}")
     for name, entry in report["sources"].items():
         f = entry["future_on_drivable_fraction"]
+        kinds = ", ".join(f"{k} {n}" for k, n in entry["map_kinds"].items())
         print(
             f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
             + (f", on drivable {f:.4f}" if f is not None else "")
+            + (f", map {kinds}" if kinds else "")
         )
     return 0
 

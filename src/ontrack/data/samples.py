@@ -27,8 +27,22 @@ every candidate that did not become a sample, by reason (see :data:`SKIP_REASONS
 Scenes recorded at another rate than :attr:`SampleConfig.sample_rate_hz` are resampled first
 (:func:`resample_scene`, linear in position, velocity and size, shorter-arc in heading).
 
+Map kinds (:data:`MAP_KINDS`): the losses and metrics see one
+:class:`~ontrack.maps.boundary.OrientedBoundary` per sample, ``area_edges``: the drivable area
+(even-odd fill of the scene's rings) when the scene has rings, else its oriented road edges
+(Waymo), so that when a source has both the drivable area is used. The kind is recorded in
+``extras["map_kind"]`` and :func:`collate_samples` batches it as a
+:class:`~ontrack.maps.boundary.DrivableArea`, a :class:`~ontrack.maps.boundary.RoadEdges` or,
+for a batch mixing kinds, their common base.
+
+Short histories: a window whose history starts before the scene's first step (Waymo: 11 steps
+recorded, 21 asked for) is padded and masked, never skipped; ``extras["history_steps_available"]``
+says how many steps of the window lie inside the recording.
+
 Map polylines (model input): lanes, intersection connectors, road lines, road edges (the
-drivable-area rings when the source has no road edges) and crosswalks are resampled every
+drivable-area rings when the source has no road edges), crosswalks and the scene's
+``other_polylines`` (bike lanes, driveways, stop signs: type ``OTHER``; a single-point feature
+is one point with a zero direction) are resampled every
 ``polyline_spacing`` metres once per scene in the world frame; per sample the points inside a
 square window of half-size ``polyline_window_half_size`` centred ``polyline_window_ahead``
 metres ahead of the target are kept, split into contiguous pieces of ``polyline_points`` points,
@@ -52,7 +66,7 @@ from torch import Tensor
 
 from ontrack.data.batch import AGENT_TYPES, POLYLINE_TYPES, AgentBatch
 from ontrack.data.scene import Scene, Tracks
-from ontrack.maps.boundary import DrivableArea
+from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
 
 FloatArray = NDArray[np.float64]
@@ -61,6 +75,7 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 __all__ = [
+    "MAP_KINDS",
     "SKIP_REASONS",
     "AgentSample",
     "SampleConfig",
@@ -74,7 +89,12 @@ __all__ = [
     "to_world",
 ]
 
-#: Reasons under which :func:`extract_samples` counts candidates that did not become samples.
+#: What ``area_edges`` of a sample holds (``extras["map_kind"]``): the drivable area, the
+#: oriented road edges, or nothing (only with ``require_drivable_area=False``).
+MAP_KINDS = ("drivable_area", "road_edges", "none")
+
+#: Reasons under which :func:`extract_samples` counts candidates that did not become samples
+#: (``"no drivable area"``: the scene has neither drivable rings nor road edges near the target).
 SKIP_REASONS = (
     "target not valid at current step",
     "future shorter than horizon",
@@ -117,8 +137,9 @@ class SampleConfig:
             the current position over the future exceeds this, metres.
         require_full_history: ``"moving_vehicles"`` also requires every history step valid
             (steps before the scene start count as not observed).
-        require_drivable_area: skip samples whose cropped drivable area has no edge (reason
-            ``"no drivable area"``); when False they are kept with an empty area.
+        require_drivable_area: skip samples whose cropped map boundary (drivable area or road
+            edges) has no edge (reason ``"no drivable area"``); when False they are kept with
+            an empty one.
         min_valid_future_steps: ``"dataset"`` targets need at least this many valid future
             steps (reason ``"no valid future"``).
         max_future_centerline_distance: when set, ``"moving_vehicles"`` targets whose future
@@ -195,8 +216,9 @@ class AgentSample:
         polyline_valid: ``(L, S)`` bool.
         future: ``(T, 2)`` float32 ground-truth future of the target.
         future_valid: ``(T,)`` bool.
-        area_edges: ``(E, 4, 2)`` float32 drivable-area edges cropped to ``map_radius`` (rows
-            start, end, start pseudo-normal, end pseudo-normal; see
+        area_edges: ``(E, 4, 2)`` float32 edges of the map boundary (drivable area or road
+            edges, see ``extras["map_kind"]``) cropped to ``map_radius`` (rows start, end,
+            start pseudo-normal, end pseudo-normal; see
             :meth:`~ontrack.maps.boundary.OrientedBoundary.edge_arrays`).
         centerline_points: ``(C, 2)`` float32 centreline points within ``map_radius``.
         centerline_yaw: ``(C,)`` float32 traffic direction.
@@ -206,8 +228,9 @@ class AgentSample:
         scenario_id: the scene's identifier.
         track_id: the target's track identifier.
         extras: JSON-able metadata (numpy arrays allowed): always ``sample_id``,
-            ``timestamp``, ``source``, ``map_name``, ``split_key``, ``current_index`` and
-            ``target_index``; synthetic scenes add
+            ``timestamp``, ``source``, ``map_name``, ``split_key``, ``current_index``,
+            ``target_index``, ``map_kind`` (one of :data:`MAP_KINDS`) and
+            ``history_steps_available``; synthetic scenes add
             ``maneuver_names``, ``maneuver_endpoints`` (``(K, 2)`` agent frame) and
             ``chosen_maneuver``.
     """
@@ -391,6 +414,14 @@ def _interp_angle(t_new: FloatArray, t_old: FloatArray, angle: FloatArray) -> Fl
     return _wrap(np.interp(t_new, t_old, np.unwrap(angle)))
 
 
+#: A scene whose every timestamp lies within this fraction of a period of the uniform grid at
+#: the target rate (anchored at its current step) is on that grid already: its steps are the
+#: grid's steps, recorded with clock jitter. Waymo Open Motion stamps its 10 Hz steps with up to
+#: 0.74 ms of jitter on the sample data (median rate 10.001 Hz); resampling those would drop
+#: the last future step for nothing.
+ON_GRID_TOLERANCE = 0.05
+
+
 def resample_scene(scene: Scene, rate_hz: float) -> Scene:
     """Resample a scene's tracks onto a uniform grid at ``rate_hz``.
 
@@ -398,7 +429,8 @@ def resample_scene(scene: Scene, rate_hz: float) -> Scene:
     step stays on the grid), else at the first timestamp, and spans the old time range. A new
     step is valid when it falls on, or between, two consecutive valid old steps; positions,
     velocities and sizes are interpolated linearly, headings along the shorter arc. Scenes
-    already at ``rate_hz`` (within 1e-6 relative) are returned unchanged.
+    already at ``rate_hz`` (within 1e-6 relative), or whose every timestamp lies within
+    :data:`ON_GRID_TOLERANCE` of a period of that grid, are returned unchanged.
 
     Args:
         scene: the scene.
@@ -414,7 +446,11 @@ def resample_scene(scene: Scene, rate_hz: float) -> Scene:
         return scene
     t_old = np.asarray(scene.timestamps, dtype=np.float64)
     dt = 1.0 / rate_hz
-    anchor = t_old[scene.current_index] if scene.current_index is not None else t_old[0]
+    anchor_index = scene.current_index if scene.current_index is not None else 0
+    anchor = t_old[anchor_index]
+    grid = anchor + (np.arange(len(t_old)) - anchor_index) * dt
+    if float(np.abs(t_old - grid).max()) <= ON_GRID_TOLERANCE * dt:
+        return scene
     k_lo = math.ceil((t_old[0] - anchor) / dt - 1e-9)
     k_hi = math.floor((t_old[-1] - anchor) / dt + 1e-9)
     ks = np.arange(k_lo, k_hi + 1)
@@ -488,7 +524,7 @@ def _resample_polyline(
 def _rings_near(
     rings: Sequence[FloatArray], origins: FloatArray | None, radius: float
 ) -> Sequence[FloatArray]:
-    """The rings whose bounding box meets the box around ``origins`` grown by ``radius``."""
+    """The rings (or polylines) whose bounding box meets the box around ``origins`` + ``radius``."""
     if origins is None or len(origins) == 0 or not rings:
         return rings
     lo = origins.min(0) - radius
@@ -501,41 +537,61 @@ def _rings_near(
     return kept
 
 
-_AREA_CACHE: OrderedDict[tuple[bytes, float], tuple[DrivableArea, list[Any]]] = OrderedDict()
+_AREA_CACHE: OrderedDict[tuple[str, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
+    OrderedDict()
+)
 _AREA_CACHE_SIZE = 8
 
 
-def _area_and_ring_lines(
-    rings: Sequence[FloatArray], spacing: float
-) -> tuple[DrivableArea | None, list[tuple[FloatArray, FloatArray]]]:
-    """World drivable area of ``rings`` and the rings resampled as polylines, memoised.
+def _boundary_and_ring_lines(
+    kind: str, polylines: Sequence[FloatArray], spacing: float
+) -> tuple[OrientedBoundary | None, list[tuple[FloatArray, FloatArray]]]:
+    """World map boundary of one kind and, for rings, the rings resampled as polylines, memoised.
+
+    ``kind`` ``"drivable_area"``: ``polylines`` are rings (:meth:`DrivableArea.from_rings`);
+    ``"road_edges"``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`, which
+    already enter the model-input polylines as road edges, so no lines are returned).
 
     Scenes of one recording often share their map (the nuScenes prediction samples of one scene
-    carry the same 500 m of rings), so the last few results are kept, keyed by a digest of the
-    ring coordinates.
+    carry the same 500 m of rings), so the last few results are kept, keyed by the kind and a
+    digest of the coordinates.
     """
-    if not rings:
+    if not polylines:
         return None, []
     h = hashlib.blake2b(digest_size=16)
-    for r in rings:
+    for r in polylines:
         a = np.ascontiguousarray(np.asarray(r, dtype=np.float64)[:, :2])
         h.update(np.int64(len(a)).tobytes())
         h.update(a.tobytes())
-    key = (h.digest(), float(spacing))
+    key = (kind, h.digest(), float(spacing))
     hit = _AREA_CACHE.get(key)
     if hit is not None:
         _AREA_CACHE.move_to_end(key)
         return hit
-    area = DrivableArea.from_rings([list(rings)], dtype=torch.float64)
-    lines = [
-        res
-        for r in rings
-        if (res := _resample_polyline(np.asarray(r), spacing, closed=True)) is not None
-    ]
-    _AREA_CACHE[key] = (area, lines)
+    boundary: OrientedBoundary
+    lines: list[tuple[FloatArray, FloatArray]] = []
+    if kind == "road_edges":
+        boundary = RoadEdges.from_polylines([list(polylines)], dtype=torch.float64)
+    else:
+        boundary = DrivableArea.from_rings([list(polylines)], dtype=torch.float64)
+        lines = [
+            res
+            for r in polylines
+            if (res := _resample_polyline(np.asarray(r), spacing, closed=True)) is not None
+        ]
+    _AREA_CACHE[key] = (boundary, lines)
     while len(_AREA_CACHE) > _AREA_CACHE_SIZE:
         _AREA_CACHE.popitem(last=False)
-    return area, lines
+    return boundary, lines
+
+
+def _scene_map_kind(scene: Scene) -> str:
+    """The :data:`MAP_KINDS` entry a scene's samples get: rings win over road edges."""
+    if scene.map.drivable_rings:
+        return "drivable_area"
+    if scene.map.road_edges:
+        return "road_edges"
+    return "none"
 
 
 @dataclass(frozen=True)
@@ -543,7 +599,10 @@ class SceneContext:
     """World-frame map data of one scene, built once and shared by all its samples.
 
     Attributes:
-        area: the scene's drivable area (``B = 1``, float64, world frame), or None without rings.
+        area: the scene's map boundary (``B = 1``, float64, world frame): a
+            :class:`DrivableArea` when the scene has rings, else its :class:`RoadEdges`, else
+            None.
+        map_kind: which (:data:`MAP_KINDS`).
         centerline_xy: ``(P, 2)`` centreline points (world).
         centerline_yaw: ``(P,)`` traffic direction.
         centerline_id: ``(P,)`` index of the source centreline of each point.
@@ -553,7 +612,8 @@ class SceneContext:
         poly_type: ``(Q,)`` :data:`~ontrack.data.batch.POLYLINE_TYPES` id of each point.
     """
 
-    area: DrivableArea | None
+    area: OrientedBoundary | None
+    map_kind: str
     centerline_xy: FloatArray
     centerline_yaw: FloatArray
     centerline_id: IntArray
@@ -566,21 +626,24 @@ class SceneContext:
     def build(
         cls, scene: Scene, config: SampleConfig, origins: FloatArray | None = None
     ) -> SceneContext:
-        """Build the context of ``scene`` (drivable area, centrelines, resampled polylines).
+        """Build the context of ``scene`` (map boundary, centrelines, resampled polylines).
 
         Args:
             scene: the scene.
             config: sample settings.
             origins: optional ``(K, 2)`` world positions of the samples that will use the
-                context. Rings whose bounding box lies farther than ``config.map_radius`` from
-                the box around them are then left out of the drivable area. This is exact for
-                every sample: such a ring neither contains a kept ring nor any point of the
-                neighbourhood (so orientations and parity there are unchanged), and all its
-                edges would be cropped away anyway.
+                context. Rings (or road edges) whose bounding box lies farther than
+                ``config.map_radius`` from the box around them are then left out of the map
+                boundary. This is exact for every sample: such a ring neither contains a kept
+                ring nor any point of the neighbourhood (so orientations and parity there are
+                unchanged), a road edge's pseudo-normals are its own, and all their edges would
+                be cropped away anyway.
         """
         m = scene.map
-        rings = _rings_near(m.drivable_rings, origins, config.map_radius)
-        area, ring_lines = _area_and_ring_lines(rings, config.polyline_spacing)
+        kind = _scene_map_kind(scene)
+        source = m.drivable_rings if kind == "drivable_area" else m.road_edges
+        near = _rings_near(source, origins, config.map_radius)
+        area, ring_lines = _boundary_and_ring_lines(kind, near, config.polyline_spacing)
         cl_xy, cl_yaw, cl_id = [], [], []
         for k, line in enumerate(m.centerlines):
             arr = np.asarray(line, dtype=np.float64)
@@ -607,6 +670,13 @@ class SceneContext:
                 closed = len(e) > 3 and bool(np.array_equal(e[0, :2], e[-1, :2]))
                 kinds.append((_ROAD_EDGE, [edge], closed))
         kinds.append((_CROSSWALK, m.crosswalks, True))
+        for other in m.other_polylines:
+            o = np.asarray(other, dtype=np.float64)
+            if len(o) == 1:  # a point feature (stop sign): one point, no direction
+                resampled.append((_OTHER, (o[:, :2].copy(), np.zeros((1, 2)))))
+                continue
+            closed = len(o) > 3 and bool(np.array_equal(o[0, :2], o[-1, :2]))
+            kinds.append((_OTHER, [o], closed))
         for ptype, lines, closed in kinds:
             for line in lines:
                 res = _resample_polyline(np.asarray(line), config.polyline_spacing, closed)
@@ -626,6 +696,7 @@ class SceneContext:
 
         return cls(
             area=area,
+            map_kind=kind if area is not None else "none",
             centerline_xy=cat(cl_xy, (0, 2), np.float64),
             centerline_yaw=cat(cl_yaw, (0,), np.float64),
             centerline_id=cat(cl_id, (0,), np.int64),
@@ -807,6 +878,8 @@ def _make_sample(
         "current_index": int(current),
         "target_index": int(target),
         "num_agents_available": int(len(others) + 1),
+        "map_kind": ctx.map_kind if len(area_edges) else "none",
+        "history_steps_available": int(min(h, current + 1)),
     }
     if scene.source == "synthetic":
         extras.update(_synthetic_extras(scene, target, origin, yaw))
@@ -913,7 +986,7 @@ def extract_samples(
     cands = _candidates(scene, cfg, skipped)
     if not cands:
         return [], skipped
-    if cfg.require_drivable_area and not scene.map.drivable_rings:
+    if cfg.require_drivable_area and _scene_map_kind(scene) == "none":
         skipped["no drivable area"] += len(cands)
         return [], skipped
     if context is None:
@@ -946,6 +1019,16 @@ def extract_samples(
 # ------------------------------------------------------------------------------ collation
 
 
+def _boundary_class(samples: Sequence[AgentSample]) -> type[OrientedBoundary]:
+    """The container class of a batch's map boundary (see :func:`collate_samples`)."""
+    kinds = {str(s.extras.get("map_kind", "drivable_area")) for s in samples} - {"none"}
+    if kinds == {"road_edges"}:
+        return RoadEdges
+    if kinds <= {"drivable_area"}:
+        return DrivableArea
+    return OrientedBoundary
+
+
 def collate_samples(
     samples: Sequence[AgentSample],
     *,
@@ -954,10 +1037,15 @@ def collate_samples(
 ) -> AgentBatch:
     """Stack samples into an :class:`AgentBatch`.
 
-    Fixed-size fields are stacked; drivable areas are padded by
-    :meth:`DrivableArea.from_edge_arrays` and centrelines to the largest point count, with
-    masks. ``origin`` and ``yaw`` are float64 whatever ``dtype`` is, so that predictions map
-    back to city coordinates exactly (see :func:`to_world`).
+    Fixed-size fields are stacked; map boundaries are padded by
+    :meth:`~ontrack.maps.boundary.OrientedBoundary.from_edge_arrays` (which keeps every edge
+    and pseudo-normal exactly, the open ends of road edges included) and centrelines to the
+    largest point count, with masks. The boundary's class follows the samples'
+    ``extras["map_kind"]``: :class:`DrivableArea` when every sample has a drivable area,
+    :class:`RoadEdges` when every sample has road edges, their base
+    :class:`OrientedBoundary` for a mix (samples without the key count as drivable areas).
+    ``origin`` and ``yaw`` are float64 whatever ``dtype`` is, so that predictions map back to
+    city coordinates exactly (see :func:`to_world`).
 
     Args:
         samples: at least one sample, all cut with the same :class:`SampleConfig` shapes.
@@ -1000,7 +1088,7 @@ def collate_samples(
             "future_valid",
         )
     }
-    area = DrivableArea.from_edge_arrays(
+    area = _boundary_class(samples).from_edge_arrays(
         [s.area_edges for s in samples], dtype=dtype, device=device
     )
     width = max(len(s.centerline_points) for s in samples)

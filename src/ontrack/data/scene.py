@@ -67,6 +67,11 @@ class MapData:
         road_lines: painted lines / lane boundaries ``(N, 2)`` for model input.
         road_line_types: one type string per road line.
         crosswalks: crosswalk polygons ``(N, 2)``.
+        other_polylines: further map features kept for model input only (never for losses):
+            ``(N, 2)`` polylines (e.g. bike lanes), polygons whose last point repeats the
+            first (e.g. driveways) and single points ``(1, 2)`` (e.g. stop signs).
+        other_polyline_types: the source type of each of ``other_polylines`` (e.g.
+            ``"LANE_BIKE_LANE"``, ``"DRIVEWAY"``, ``"STOP_SIGN"``).
     """
 
     drivable_rings: tuple[FloatArray, ...] = ()
@@ -76,6 +81,8 @@ class MapData:
     road_lines: tuple[FloatArray, ...] = ()
     road_line_types: tuple[str, ...] = ()
     crosswalks: tuple[FloatArray, ...] = ()
+    other_polylines: tuple[FloatArray, ...] = ()
+    other_polyline_types: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

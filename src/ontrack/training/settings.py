@@ -612,6 +612,28 @@ def _parse_finetune(cfg: Mapping[str, Any], required: bool) -> FinetuneSettings:
     )
 
 
+def _horizon_from_data(model: ModelSettings, data: DataSettings) -> ModelSettings:
+    """The model predicts the horizon the data asks for (``data.sample.future_steps``).
+
+    A data config that cuts another horizon than the default 60 steps (Waymo's 8 s: 80) sets
+    the model's ``future_steps`` too, unless ``model.kwargs.future_steps`` is given; a model
+    horizon that contradicts the data's is an error (the data module otherwise follows the
+    model's horizon).
+    """
+    horizon = data.sample.get("future_steps")
+    if horizon is None:
+        return model
+    given = model.kwargs.get("future_steps")
+    if given is None:
+        return ModelSettings(model.name, model.preset, {**model.kwargs, "future_steps": horizon})
+    if int(given) != int(horizon):
+        raise ConfigError(
+            "model.kwargs.future_steps",
+            f"{given} differs from data.sample.future_steps={horizon}; set one of them",
+        )
+    return model
+
+
 def parse_settings(cfg: Mapping[str, Any], *, finetune: bool = False) -> RunSettings:
     """Validate a configuration tree (plain containers) into :class:`RunSettings`.
 
@@ -640,6 +662,7 @@ def parse_settings(cfg: Mapping[str, Any], *, finetune: bool = False) -> RunSett
     _known_keys("config", cfg, top)
     model = _parse_model(_mapping("model", cfg.get("model")))
     data = _parse_data(_mapping("data", cfg.get("data")))
+    model = _horizon_from_data(model, data)
     optim = _parse_optim(_mapping("optim", cfg.get("optim")))
     aux = _parse_aux(_mapping("aux", cfg.get("aux")), data.dataset, model.name)
     trainer = _parse_trainer(_mapping("trainer", cfg.get("trainer")))

@@ -23,19 +23,28 @@ How the map is built:
   used when ``use_boundary_rings`` allows (see :class:`ScenarioNetOptions`), or replaced by
   rings supplied by the caller.
 - road edges: ``ROAD_EDGE_*`` features with a ``polyline`` (Waymo-style sources, which have no
-  drivable polygons) are oriented with the road on their left at conversion time by
-  :func:`~ontrack.data.readers._geometry.orient_road_edges` (rule: the nearest lane-centreline
-  point to each edge segment must lie on the segment's left; a length-weighted majority vote
-  decides, per polyline, whether to reverse it). ``ROAD_EDGE_*`` features that only have a
-  ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
+  drivable polygons; Waymo's ``ROAD_EDGE_BOUNDARY`` and ``ROAD_EDGE_MEDIAN``). Their
+  orientation (road on the left) is fixed here, at conversion time, by one rule
+  (:func:`road_edge_orientation_rule`): sources in :data:`SOURCE_ORIENTED_DATASETS` (Waymo,
+  whose road edges are stored with the road on their left, the convention of Waymo's own
+  offroad metric) keep the stored orientation; any other source is oriented by
+  :func:`~ontrack.data.readers._geometry.orient_road_edges` (the nearest lane-centreline point
+  to each edge segment must lie on the segment's left; a length-weighted majority vote decides,
+  per polyline, whether to reverse it). On the Waymo sample scenarios the stored orientation
+  puts every valid future point of every vehicle target on the road side, and the vote would
+  reverse 2 of 147 polylines, one of them the middle piece of a chain of three whose ends
+  meet head to tail (so the vote, not the source, is wrong there). ``ROAD_EDGE_*`` features
+  that only have a ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
   ``scene.attributes["sidewalk_polygons"]``.
 - centrelines: ``LANE_SURFACE_STREET`` and ``LANE_FREEWAY`` polylines; yaw is recomputed from
   the xy geometry (a third column is never trusted as yaw: it is elevation for Waymo and a stored
   heading for nuScenes). ``LANE_SURFACE_UNSTRUCTURE`` (nuScenes lane connectors) are centrelines
   with ``centerline_is_connector=True``.
 - road lines: other ``ROAD_LINE_*`` polylines; crosswalks: ``CROSSWALK`` polygons.
-- anything else (bike lanes, speed bumps, stop signs, driveways, ...) is counted in
-  ``scene.attributes["ignored_map_features"]``.
+- model-input-only features (``MapData.other_polylines``, never used by the losses): bike
+  lanes (``LANE_BIKE_LANE`` polylines), driveways (``DRIVEWAY`` polygons, closed) and stop
+  signs (``STOP_SIGN`` positions, one point each).
+- anything else (speed bumps, ...) is counted in ``scene.attributes["ignored_map_features"]``.
 
 Security note: pickles can execute code when loaded. By default this reader unpickles with an
 allow-list (plain Python containers and numpy arrays only) and reports anything else as a
@@ -69,6 +78,7 @@ from ontrack.data.scene import OBJECT_TYPES, FloatArray, MapData, Scene, Tracks
 
 __all__ = [
     "SOURCE_NAME",
+    "SOURCE_ORIENTED_DATASETS",
     "ScenarioNetIndex",
     "ScenarioNetOptions",
     "convert_scenarionet_scenario",
@@ -78,6 +88,7 @@ __all__ = [
     "iter_scenarionet_dir",
     "load_scenarionet_pickle",
     "read_scenarionet_pickle",
+    "road_edge_orientation_rule",
     "with_drivable_rings",
 ]
 
@@ -91,6 +102,13 @@ INDEX_FILES = (SUMMARY_FILE, MAPPING_FILE)
 CENTERLINE_TYPES = frozenset({"LANE_SURFACE_STREET", "LANE_FREEWAY"})
 CONNECTOR_TYPES = frozenset({"LANE_SURFACE_UNSTRUCTURE"})
 CROSSWALK_TYPES = frozenset({"CROSSWALK"})
+OTHER_POLYLINE_TYPES = frozenset({"LANE_BIKE_LANE"})
+OTHER_POLYGON_TYPES = frozenset({"DRIVEWAY"})
+OTHER_POINT_TYPES = frozenset({"STOP_SIGN"})
+
+#: ``metadata.dataset`` values whose ``ROAD_EDGE_*`` polylines are stored road-on-left and are
+#: kept as they are (see the module docs for the measurement behind it).
+SOURCE_ORIENTED_DATASETS = frozenset({"waymo"})
 
 _OBJECT_TYPE_MAP = {t: t for t in OBJECT_TYPES}
 
@@ -152,7 +170,10 @@ class ScenarioNetOptions:
         nan_policy: what to do with a non-finite position, heading or velocity at a step marked
             valid: ``"invalidate"`` marks the step invalid and counts it in
             ``scene.attributes["repairs"]``; ``"raise"`` raises :class:`DataFormatError`.
-        orient_road_edges: orient ``ROAD_EDGE_*`` polylines road-on-left (see module docs).
+        orient_road_edges: how ``ROAD_EDGE_*`` polylines get the road on their left:
+            ``None`` (default) decides per file with :func:`road_edge_orientation_rule`;
+            ``True`` always applies the nearest-lane vote; ``False`` keeps the stored
+            orientation.
         road_edge_search_radius: metres within which a centreline point must lie to orient an
             edge.
         trusted: unpickle without the allow-list.
@@ -164,7 +185,7 @@ class ScenarioNetOptions:
     legacy_connectors: bool | None = None
     future_steps: int | None = None
     nan_policy: Literal["invalidate", "raise"] = "invalidate"
-    orient_road_edges: bool = True
+    orient_road_edges: bool | None = None
     road_edge_search_radius: float = 30.0
     trusted: bool = False
     source: str | None = None
@@ -270,6 +291,23 @@ def _legacy_nuscenes(raw: Mapping[str, Any]) -> bool:
     )
 
 
+def road_edge_orientation_rule(dataset: str, option: bool | None = None) -> str:
+    """The one place that decides how a source's road edges get the road on their left.
+
+    Args:
+        dataset: ``metadata.dataset`` of the file.
+        option: :attr:`ScenarioNetOptions.orient_road_edges`.
+
+    Returns:
+        ``"source"`` (keep the stored orientation: ``option`` is False, or ``option`` is None
+        and ``dataset`` is in :data:`SOURCE_ORIENTED_DATASETS`) or ``"nearest lane"``
+        (:func:`~ontrack.data.readers._geometry.orient_road_edges`).
+    """
+    if option is None:
+        return "source" if dataset.lower() in SOURCE_ORIENTED_DATASETS else "nearest lane"
+    return "nearest lane" if option else "source"
+
+
 def _convert_tracks(
     raw: Mapping[str, Any], path: Path, length: int, options: ScenarioNetOptions
 ) -> tuple[Tracks, tuple[str, ...], Counter[str]]:
@@ -339,8 +377,24 @@ def _polyline(feat: Mapping[str, Any], key: str, path: Path, where: str) -> Floa
     return a[:, :2]
 
 
+def _other_feature(
+    feat: Mapping[str, Any], ftype: str, path: Path, where: str
+) -> FloatArray | None:
+    """A model-input-only feature as a polyline, closed polygon or ``(1, 2)`` point."""
+    if ftype in OTHER_POINT_TYPES:
+        point = _array(_get(feat, "position", path, where), path, f"{where}.position", [(None,)])
+        if len(point) < 2:
+            raise DataFormatError(path, f"{where}.position", "shape (2|3,)", f"shape {point.shape}")
+        return point[None, :2].copy()
+    if ftype in OTHER_POLYGON_TYPES:
+        ring = open_ring(_polyline(feat, "polygon", path, where))
+        return None if ring is None else np.concatenate([ring, ring[:1]])
+    line = drop_repeated_points(_polyline(feat, "polyline", path, where))
+    return line if len(line) >= 2 else None
+
+
 def _convert_map(
-    raw: Mapping[str, Any], path: Path, options: ScenarioNetOptions, legacy: bool
+    raw: Mapping[str, Any], path: Path, options: ScenarioNetOptions, legacy: bool, dataset: str
 ) -> tuple[MapData, dict[str, Any]]:
     feats = _get(raw, "map_features", path, "")
     if not isinstance(feats, Mapping):
@@ -359,6 +413,8 @@ def _convert_map(
     lines: list[FloatArray] = []
     line_types: list[str] = []
     crosswalks: list[FloatArray] = []
+    others: list[FloatArray] = []
+    other_types: list[str] = []
     sidewalks: list[FloatArray] = []
     used: Counter[str] = Counter()
     ignored: Counter[str] = Counter()
@@ -411,11 +467,24 @@ def _convert_map(
                 continue
             crosswalks.append(cw)
             used["crosswalk"] += 1
+        elif ftype in OTHER_POLYLINE_TYPES | OTHER_POLYGON_TYPES | OTHER_POINT_TYPES:
+            shape = _other_feature(feat, ftype, path, where)
+            if shape is None:
+                ignored[f"degenerate_{ftype}"] += 1
+                continue
+            others.append(shape)
+            other_types.append(ftype)
+            used[ftype.lower()] += 1
         else:
             ignored[ftype] += 1
 
     attrs: dict[str, Any] = {}
-    if options.drivable_rings is not None:
+    if options.drivable_rings is None and not (use_rings and boundary) and edges:
+        attrs["drivable_area_source"] = "road_edges"  # the road side of the edges
+        if boundary:
+            ignored["boundary_ring_unused"] += len(boundary)
+        rings: tuple[FloatArray, ...] = ()
+    elif options.drivable_rings is not None:
         rings = tuple(options.drivable_rings)
         attrs["drivable_area_source"] = "external"
         if boundary:
@@ -431,12 +500,14 @@ def _convert_map(
             ignored["boundary_ring_unused"] += len(boundary)
 
     orientation: tuple[EdgeOrientation, ...] = ()
-    if edges and options.orient_road_edges:
+    rule = road_edge_orientation_rule(dataset, options.orient_road_edges)
+    if edges and rule == "nearest lane":
         edges_t, orientation = orient_road_edges(
             edges, centerlines, max_distance=options.road_edge_search_radius
         )
     else:
         edges_t = tuple(edges)
+    attrs["road_edge_orientation_rule"] = rule
     attrs["road_edge_orientation"] = orientation
     attrs["road_edges_undecided"] = sum(not o.decided for o in orientation)
     attrs["sidewalk_polygons"] = tuple(sidewalks)
@@ -451,6 +522,8 @@ def _convert_map(
         road_lines=tuple(lines),
         road_line_types=tuple(line_types),
         crosswalks=tuple(crosswalks),
+        other_polylines=tuple(others),
+        other_polyline_types=tuple(other_types),
     )
     return md, attrs
 
@@ -551,7 +624,7 @@ def convert_scenarionet_scenario(
     if current is not None and not 0 <= current < length:
         raise DataFormatError(p, "current_index", f"an index in [0, {length})", str(current))
 
-    map_data, map_attrs = _convert_map(raw, p, opts, legacy)
+    map_data, map_attrs = _convert_map(raw, p, opts, legacy, dataset)
     attributes: dict[str, Any] = {
         "format": SOURCE_NAME,
         "path": str(p),
