@@ -32,6 +32,7 @@ REQUIRED = (
     "nuscenes-drivable-area",
     "argoverse2/forecasting_scenarios",
     "argoverse2/logs",
+    "waymo-scenarionet",
 )
 
 

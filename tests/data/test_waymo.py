@@ -22,7 +22,7 @@ import torch
 from ontrack import RoadEdges, signed_distance
 from ontrack.data.cache import sample_from_arrays, samples_to_arrays
 from ontrack.data.commands import inspect_source
-from ontrack.data.readers._geometry import orient_road_edges
+from ontrack.data.readers._geometry import join_polyline_chains, orient_road_edges
 from ontrack.data.readers.scenarionet import read_scenarionet_pickle
 from ontrack.data.samples import (
     AgentSample,
@@ -74,6 +74,14 @@ def _raw_edges(scenario: dict[str, Any]) -> list[np.ndarray]:
         for f in scenario["map_features"].values()
         if f["type"] in EDGE_TYPES
     ]
+
+
+def _directed_segments(polylines: Any) -> Counter[tuple[float, ...]]:
+    return Counter(
+        tuple(np.concatenate([a, b]).tolist())
+        for p in polylines
+        for a, b in zip(np.asarray(p)[:-1], np.asarray(p)[1:], strict=True)
+    )
 
 
 # ------------------------------------------------------------------------------ the oracle
@@ -174,9 +182,12 @@ def test_reader_keeps_waymo_map_features(raw: list[dict[str, Any]], scenes: list
         assert scene.map.drivable_rings == ()
         assert scene.attributes["drivable_area_source"] == "road_edges"
         assert scene.attributes["road_edge_orientation_rule"] == "source"
-        assert len(scene.map.road_edges) == sum(types[t] for t in EDGE_TYPES)
-        for kept, stored in zip(scene.map.road_edges, _raw_edges(scenario), strict=True):
-            np.testing.assert_array_equal(kept, stored)  # Waymo's orientation is kept as is
+        stored = _raw_edges(scenario)
+        assert len(stored) == sum(types[t] for t in EDGE_TYPES)
+        merged = scene.attributes["road_edges_joined"]
+        assert merged > 0 and len(scene.map.road_edges) == len(stored) - merged
+        # joined head to tail, never reversed: the same directed segments as stored
+        assert _directed_segments(scene.map.road_edges) == _directed_segments(stored)
         others = Counter(scene.map.other_polyline_types)
         assert others == Counter(
             {t: types[t] for t in ("LANE_BIKE_LANE", "DRIVEWAY", "STOP_SIGN") if types[t]}
@@ -219,15 +230,14 @@ def test_source_orientation_puts_vehicle_futures_on_the_road(
 def test_nearest_lane_vote_would_break_a_chain(
     raw: list[dict[str, Any]], scenes: list[Scene]
 ) -> None:
-    """The vote reverses road edge 142 of scene 8a34..., the middle of a stored chain.
-
-    Its stored predecessor ends where it starts and its successor starts where it ends, so the
-    stored orientation is the consistent one. (The vote runs on the polylines within 30 m of it,
-    the reach of its sight lines, to keep the test fast: the whole map takes ~25 s.)
+    """On the stored polylines the vote reverses road edge 142 of scene 8a34..., the middle of
+    a stored chain: its predecessor ends where it starts and its successor starts where it
+    ends, so the stored orientation is the consistent one. (The vote runs on the polylines
+    within 30 m, the reach of its sight lines: the whole map takes ~20 s.)
     """
     scenario, scene = raw[0], scenes[0]
     ids = [k for k, f in scenario["map_features"].items() if f["type"] in EDGE_TYPES]
-    edges = list(scene.map.road_edges)
+    edges = _raw_edges(scenario)
     i = ids.index("142")
     assert any(np.array_equal(e[-1], edges[i][0]) for e in edges)
     assert any(np.array_equal(e[0], edges[i][-1]) for e in edges)
@@ -236,6 +246,40 @@ def test_nearest_lane_vote_would_break_a_chain(
     _, info = orient_road_edges([edges[i], *near], scene.map.centerlines, max_distance=30.0)
     assert info[0].decided and info[0].reversed
     assert info[0].left_fraction < 0.7  # a weak majority
+    # the reader keeps it as stored, inside the chain it was joined into
+    assert _directed_segments([edges[i]]) <= _directed_segments(scene.map.road_edges)
+
+
+def _side(points: np.ndarray, lines: list[np.ndarray]) -> np.ndarray:
+    edges = RoadEdges.from_polylines([lines], dtype=torch.float64)
+    return signed_distance(torch.as_tensor(points)[None], edges)[0].numpy()
+
+
+def test_joining_chains_fixes_the_sign_at_sharp_joints() -> None:
+    # a road edge turning left by 135 degrees at (10, 0), cut into two pieces at the corner
+    a = np.array([[0.0, 0.0], [10.0, 0.0]])
+    b = np.array([[10.0, 0.0], [10.0 - 5.0 * np.sqrt(0.5), 5.0 * np.sqrt(0.5)]])
+    probes = np.array([[10.5, -0.05], [10.3, 0.4], [11.0, 0.2]])  # off road, nearest the joint
+    (joined,), merged = join_polyline_chains([a, b])
+    assert merged == 1 and joined.shape == (3, 2)
+    truth = oracle_signed_distance(probes, [joined])
+    assert (truth > 0).all()
+    np.testing.assert_allclose(_side(probes, [joined]), truth, atol=1e-12)
+    # kept apart, the joint is two free ends and the tie decides the sign
+    apart = _side(probes, [a, b])
+    assert (np.sign(apart) != np.sign(truth)).any()
+
+
+def test_join_rules() -> None:
+    sq = [np.array(p, dtype=float) for p in ([[0, 0], [1, 0]], [[1, 0], [1, 1]], [[1, 1], [0, 1]])]
+    loop = [*sq, np.array([[0.0, 1.0], [0.0, 0.0]])]
+    (ring,), merged = join_polyline_chains(loop)
+    assert merged == 3 and len(ring) == 5 and np.array_equal(ring[0], ring[-1])  # closed
+    fork = [sq[0], np.array([[1.0, 0.0], [2.0, 0.0]]), np.array([[1.0, 0.0], [1.0, -1.0]])]
+    out, merged = join_polyline_chains(fork)
+    assert merged == 0 and len(out) == 3  # two successors: ambiguous, left apart
+    out, merged = join_polyline_chains([sq[1], sq[0]])  # order of the first piece kept
+    assert merged == 1 and np.array_equal(out[0], [[0, 0], [1, 0], [1, 1]])
 
 
 # ------------------------------------------------------------------------------ samples
@@ -303,7 +347,7 @@ def test_open_edges_survive_crop_frames_cache_and_collation(
             unit = (b - a) / np.linalg.norm(b - a)
             np.testing.assert_allclose(local[row, 2 + at], [[unit[1], -unit[0]]] * len(row))
             checked += 1
-    assert checked > 20
+    assert checked >= 8  # the open ends within the crop of this sample
     # the shard arrays and the collated batch carry the edges bit for bit
     cfg = SampleConfig(future_steps=80)
     back = [sample_from_arrays(samples_to_arrays(samples80, cfg), i) for i in range(16)]

@@ -24,6 +24,7 @@ __all__ = [
     "centerline_with_yaw",
     "drop_repeated_points",
     "even_odd_geometry",
+    "join_polyline_chains",
     "midpoint_centerline",
     "open_ring",
     "orient_road_edges",
@@ -380,6 +381,85 @@ def orient_road_edges(
         out.append(np.ascontiguousarray(e[::-1]) if flip else e)
         info.append(EdgeOrientation(flip, float(max(left_w[i], right_w[i]) / total), True))
     return tuple(out), tuple(info)
+
+
+def join_polyline_chains(
+    polylines: Sequence[FloatArray], eps: float = _DUP_EPS
+) -> tuple[tuple[FloatArray, ...], int]:
+    """Join polylines that continue each other head to tail into single polylines.
+
+    Sources cut one continuous road edge into several polylines (Waymo: ~30 joints per
+    scenario on the sample data), each starting where the previous one ends. Kept apart, each
+    piece ends with its own one-sided pseudo-normal, and past a joint whose turn exceeds 90
+    degrees the sign of the signed distance would depend on which piece wins the tie; joined,
+    the joint is an ordinary vertex. Rule: polyline ``a`` continues into ``b`` when ``a``'s
+    last point is within ``eps`` of ``b``'s first point and the link is unambiguous (``a`` has
+    no other such successor, ``b`` no other such predecessor). A chain that comes back to its
+    start is closed (its last point set to its first exactly, the closing convention of
+    :meth:`~ontrack.maps.boundary.RoadEdges.from_polylines`). Orientation is never changed:
+    only head-to-tail joints are followed.
+
+    Args:
+        polylines: ``(N, 2)`` polylines (open or closed).
+        eps: joint tolerance in metres.
+
+    Returns:
+        ``(joined, merged)``: the chains in the order of their first piece, and the number of
+        source polylines that were appended to another one.
+    """
+    lines = [np.asarray(p, dtype=np.float64)[:, :2] for p in polylines]
+    n = len(lines)
+
+    def closed(p: FloatArray) -> bool:
+        return len(p) > 3 and bool(np.all(p[0] == p[-1]))
+
+    open_ids = [i for i in range(n) if len(lines[i]) >= 2 and not closed(lines[i])]
+    if len(open_ids) < 2:
+        return tuple(lines), 0
+    heads = np.stack([lines[i][0] for i in open_ids])
+    tails = np.stack([lines[i][-1] for i in open_ids])
+    tree = shapely.STRtree(shapely.points(heads))
+    pairs = tree.query(shapely.points(tails), predicate="dwithin", distance=eps)
+    tail_k, head_k = np.asarray(pairs[0]), np.asarray(pairs[1])
+    keep = tail_k != head_k
+    tail_k, head_k = tail_k[keep], head_k[keep]
+    succ_count = np.bincount(tail_k, minlength=len(open_ids))
+    pred_count = np.bincount(head_k, minlength=len(open_ids))
+    successor: dict[int, int] = {}
+    for t, h in zip(tail_k.tolist(), head_k.tolist(), strict=True):
+        if succ_count[t] == 1 and pred_count[h] == 1:
+            successor[open_ids[t]] = open_ids[h]
+    has_pred = set(successor.values())
+    used = np.zeros(n, dtype=bool)
+    merged = 0
+
+    def chain_from(start: int) -> FloatArray:
+        nonlocal merged
+        parts = [lines[start]]
+        used[start] = True
+        cur = start
+        while cur in successor and not used[successor[cur]]:
+            cur = successor[cur]
+            parts.append(lines[cur][1:])
+            used[cur] = True
+            merged += 1
+        joined = np.concatenate(parts)
+        if successor.get(cur) == start:  # came back to its start: a closed ring
+            joined[-1] = joined[0]
+        return joined
+
+    out: list[FloatArray] = [np.zeros((0, 2))] * n  # placeholder per first piece
+    firsts: list[int] = []
+    for i in range(n):  # isolated polylines and chain heads (pieces without a predecessor)
+        if i not in has_pred:
+            out[i] = chain_from(i)
+            firsts.append(i)
+    for i in range(n):  # what is left are pure cycles
+        if not used[i]:
+            out[i] = chain_from(i)
+            firsts.append(i)
+    out = [out[i] for i in sorted(firsts)]
+    return tuple(out), merged
 
 
 def as_float_array(value: Any) -> FloatArray:

@@ -31,10 +31,15 @@ How the map is built:
   :func:`~ontrack.data.readers._geometry.orient_road_edges` (the nearest lane-centreline point
   to each edge segment must lie on the segment's left; a length-weighted majority vote decides,
   per polyline, whether to reverse it). On the Waymo sample scenarios the stored orientation
-  puts every valid future point of every vehicle target on the road side, and the vote would
-  reverse 2 of 147 polylines, one of them the middle piece of a chain of three whose ends
-  meet head to tail (so the vote, not the source, is wrong there). ``ROAD_EDGE_*`` features
-  that only have a ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
+  puts every valid future point of every vehicle target on the road side and the reverse puts
+  none there; the vote, on the stored polylines, would reverse 2 of 147, one of them (feature
+  142) the middle piece of a chain of three that meet head to tail, so there the vote and not
+  the source is wrong (on the joined chains it reverses 1 of 88, by a 0.52 majority, with no
+  vehicle within 10 m to tell). Before either, polylines that continue each other head to
+  tail are joined into one (:func:`~ontrack.data.readers._geometry.join_polyline_chains`;
+  count in ``scene.attributes["road_edges_joined"]``), so that a joint is an ordinary vertex
+  of the signed distance and not two free ends. ``ROAD_EDGE_*`` features that only have a
+  ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
   ``scene.attributes["sidewalk_polygons"]``.
 - centrelines: ``LANE_SURFACE_STREET`` and ``LANE_FREEWAY`` polylines; yaw is recomputed from
   the xy geometry (a third column is never trusted as yaw: it is elevation for Waymo and a stored
@@ -69,6 +74,7 @@ from ontrack.data.readers._geometry import (
     EdgeOrientation,
     centerline_with_yaw,
     drop_repeated_points,
+    join_polyline_chains,
     open_ring,
     orient_road_edges,
     wrap_angle,
@@ -501,12 +507,13 @@ def _convert_map(
 
     orientation: tuple[EdgeOrientation, ...] = ()
     rule = road_edge_orientation_rule(dataset, options.orient_road_edges)
-    if edges and rule == "nearest lane":
+    chains, attrs["road_edges_joined"] = join_polyline_chains(edges)
+    if chains and rule == "nearest lane":
         edges_t, orientation = orient_road_edges(
-            edges, centerlines, max_distance=options.road_edge_search_radius
+            chains, centerlines, max_distance=options.road_edge_search_radius
         )
     else:
-        edges_t = tuple(edges)
+        edges_t = chains
     attrs["road_edge_orientation_rule"] = rule
     attrs["road_edge_orientation"] = orientation
     attrs["road_edges_undecided"] = sum(not o.decided for o in orientation)
@@ -549,7 +556,8 @@ def convert_scenarionet_scenario(
     Returns:
         The scene. ``attributes`` holds ``format``, ``path``, ``version``, ``raw_object_types``,
         ``repairs`` (counts, e.g. ``{"nan_position": 2}``), ``drivable_area_source``,
-        ``map_feature_counts``, ``ignored_map_features``, ``road_edge_orientation``,
+        ``map_feature_counts``, ``ignored_map_features``, ``road_edge_orientation_rule``,
+        ``road_edge_orientation`` (one entry per joined road edge), ``road_edges_joined``,
         ``sidewalk_polygons``, ``current_index_rule`` and ``legacy_nuscenes_converter``.
 
     Raises:
