@@ -20,6 +20,7 @@ import shapely
 import torch
 
 from ontrack import RoadEdges, signed_distance
+from ontrack.data.batch import POLYLINE_TYPES
 from ontrack.data.cache import sample_from_arrays, samples_to_arrays
 from ontrack.data.commands import inspect_source
 from ontrack.data.readers._geometry import join_polyline_chains, orient_road_edges
@@ -27,6 +28,7 @@ from ontrack.data.readers.scenarionet import read_scenarionet_pickle
 from ontrack.data.samples import (
     AgentSample,
     SampleConfig,
+    SceneContext,
     collate_samples,
     extract_samples,
     to_agent,
@@ -299,6 +301,13 @@ def test_windows_short_history_and_horizons(
                 valid = np.asarray(scenario["tracks"][tid]["state"]["valid"]) > 0
                 expected_points += int(valid[c + 1 : c + 1 + cfg.future_steps].sum())
         assert sum(int(s.future_valid.sum()) for s in got) == expected_points
+    other = POLYLINE_TYPES.index("OTHER")
+    pieces = [(s.polyline_type == other) & s.polyline_valid.any(1) for s in samples80]
+    assert sum(int(k.sum()) for k in pieces) > 0  # bike lanes, driveways, stop signs
+    for scene in scenes:  # stop signs: one point each, no direction (none in a window here)
+        ctx = SceneContext.build(scene, SampleConfig())
+        pointlike = (np.abs(ctx.poly_dir).sum(1) == 0) & (ctx.poly_type == other)
+        assert int(pointlike.sum()) == scene.map.other_polyline_types.count("STOP_SIGN") > 0
     for s in samples80:
         assert s.extras["map_kind"] == "road_edges"
         assert s.extras["history_steps_available"] == 11

@@ -670,10 +670,11 @@ class SceneContext:
                 closed = len(e) > 3 and bool(np.array_equal(e[0, :2], e[-1, :2]))
                 kinds.append((_ROAD_EDGE, [edge], closed))
         kinds.append((_CROSSWALK, m.crosswalks, True))
+        point_features: list[FloatArray] = []
         for other in m.other_polylines:
             o = np.asarray(other, dtype=np.float64)
-            if len(o) == 1:  # a point feature (stop sign): one point, no direction
-                resampled.append((_OTHER, (o[:, :2].copy(), np.zeros((1, 2)))))
+            if len(o) == 1:
+                point_features.append(o[:, :2].copy())
                 continue
             closed = len(o) > 3 and bool(np.array_equal(o[0, :2], o[-1, :2]))
             kinds.append((_OTHER, [o], closed))
@@ -682,6 +683,8 @@ class SceneContext:
                 res = _resample_polyline(np.asarray(line), config.polyline_spacing, closed)
                 if res is not None:
                     resampled.append((ptype, res))
+        # a point feature (stop sign) is one point with no direction
+        resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in point_features)
         if not m.road_edges and config.edges_from_drivable_area:
             resampled.extend((_ROAD_EDGE, res) for res in ring_lines)
         xs, ds, ids, types = [], [], [], []
