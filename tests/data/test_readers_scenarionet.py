@@ -230,7 +230,9 @@ def test_road_edges_oriented_road_on_left_real(sample_data: Path, oracle: dict[s
     raw["map_features"] = feats
     scene = convert_scenarionet_scenario(raw, path, ScenarioNetOptions(use_boundary_rings=False))
     assert scene.map.drivable_rings == ()
-    assert len(scene.map.road_edges) == n
+    # pieces left head to tail by the scramble are joined again before the vote
+    assert len(scene.map.road_edges) == n - scene.attributes["road_edges_joined"] < n
+    assert scene.attributes["road_edge_orientation_rule"] == "nearest lane"
     info = scene.attributes["road_edge_orientation"]
     good = bad = 0.0
     decided = 0
@@ -250,7 +252,9 @@ def test_road_edges_oriented_road_on_left_real(sample_data: Path, oracle: dict[s
         bad += float(length[keep][clear & ~left].sum())
     frac = good / (good + bad)
     print(f"road-edge orientation: {frac:.4f} of edge length correct over {decided}/{n} pieces")
-    assert decided >= 50
+    print(f"decided length {good + bad:.0f} m")
+    assert decided >= 30  # chains: runs of pieces the scramble left head to tail count as one
+    assert good + bad >= 1000.0
     assert frac >= 0.95
 
 
