@@ -400,10 +400,17 @@ def test_sign_beyond_the_free_ends(scenes: list[Scene]) -> None:
         assert (np.sign(got[mine]) == np.asarray(expect)[mine]).all()
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_offroad_loss_and_metrics_equal_the_shapely_oracle(
-    scenes: list[Scene], samples80: list[AgentSample], dtype: torch.dtype
+    scenes: list[Scene],
+    samples80: list[AgentSample],
+    dtype: torch.dtype,
+    backend: str,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    """Numba is the CPU default; the torch backend is the path GPUs take."""
+    monkeypatch.setenv("ONTRACK_SEARCH_BACKEND", backend)
     modes, steps = 2, 80
     scene_of = {s.scenario_id: s for s in scenes}
     batch = collate_samples(samples80, dtype=dtype)
@@ -416,7 +423,7 @@ def test_offroad_loss_and_metrics_equal_the_shapely_oracle(
     phi = np.stack(oracles)
     got = signed_distance(pred, batch.area).detach().double().numpy()
     worst = float(np.abs(got - phi).max())
-    print(f"worst |signed distance - shapely oracle| ({dtype}): {worst:.2e} m")
+    print(f"worst |signed distance - shapely oracle| ({dtype}, {backend}): {worst:.2e} m")
     assert worst <= 1e-3
     margin = 0.5
     loss = offroad_loss(pred, batch.area, margin)
