@@ -2,16 +2,25 @@
 
 Differentiable offroad, direction-consistency and mode-diversity losses for every predicted mode,
 the same quantities as metrics, and the map tensors and geometry they need.
+
+The top-level names are loaded on first use (PEP 562), so that ``import ontrack`` (and the
+``ontrack`` command's help) does not pay for importing torch.
 """
 
-from ontrack.maps import (
-    Centerlines,
-    DrivableArea,
-    RoadEdges,
-    contains,
-    nearest_centerline_point,
-    signed_distance,
-)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ontrack.maps import (
+        Centerlines,
+        DrivableArea,
+        RoadEdges,
+        contains,
+        nearest_centerline_point,
+        signed_distance,
+    )
 
 __version__ = "0.1.0"
 
@@ -24,3 +33,18 @@ __all__ = [
     "nearest_centerline_point",
     "signed_distance",
 ]
+
+_LAZY = {name: "ontrack.maps" for name in __all__ if name != "__version__"}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ontrack' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,4 +1,10 @@
-"""Command line: ``ontrack demo``, ``ontrack bench losses``."""
+"""The ``ontrack`` command.
+
+Building the parser imports no torch, Lightning or Hydra: each package adds its commands with an
+``add_<x>_commands(subparsers)`` function whose parsers are plain ``argparse`` and whose handlers
+import what they need. So ``ontrack --help``, ``demo``, ``data`` and ``bench`` work on the base
+install; ``train`` / ``finetune`` need the ``train`` extra and say so.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,18 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
+
+_DESCRIPTION = """\
+Keep trajectory predictions on the road: map-compliance losses and metrics, data tools, training.
+
+start here:
+  ontrack demo                       15-second tour on synthetic scenes (no download)
+  ontrack data inspect DATA          windows, skipped files and reasons, GT on the drivable area
+  ontrack train                      train the main job (needs: pip install "ontrack[train]")
+
+'ontrack COMMAND -h' explains each command.
+"""
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -14,6 +32,10 @@ def _demo(args: argparse.Namespace) -> int:
 
     from ontrack.demo import run_demo
 
+    for name in ("scenes", "steps"):
+        if getattr(args, name) < 1:
+            print(f"ontrack demo: error: --{name} must be at least 1", file=sys.stderr)
+            return 2
     console = Console()
     with console.status("generating synthetic scenes, scoring and refining predictions"):
         results = run_demo(args.scenes, args.seed, args.steps)
@@ -34,36 +56,43 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench(args: argparse.Namespace) -> int:
-    from ontrack.bench.__main__ import main as bench_main
-
-    return bench_main(list(args.rest))
+def add_demo_commands(subparsers: Any) -> None:
+    """Register ``demo`` on an ``argparse`` subparsers object."""
+    demo = subparsers.add_parser(
+        "demo",
+        help="15-second tour: score and refine predictions on synthetic scenes",
+        description="Score constant-speed predictions (6 modes, 6 s) on synthetic roads and "
+        "intersections, then refine them by gradient descent on the auxiliary losses.",
+    )
+    demo.add_argument("--scenes", type=int, default=32, help="synthetic scenes (default 32)")
+    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    demo.add_argument("--steps", type=int, default=40, help="refinement steps (default 40)")
+    demo.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    demo.set_defaults(handler=_demo)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``ontrack`` command."""
-    parser = argparse.ArgumentParser(prog="ontrack", description=__doc__)
-    commands = parser.add_subparsers(dest="command", required=True)
-    demo = commands.add_parser("demo", help="offline quick start on synthetic scenes")
-    demo.add_argument("--scenes", type=int, default=32)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--steps", type=int, default=40)
-    demo.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    demo.set_defaults(handler=_demo)
+    """The argument parser of the ``ontrack`` command (imports no torch / Lightning / Hydra)."""
+    from ontrack.bench import add_bench_commands
     from ontrack.data.commands import add_data_commands
-
-    add_data_commands(commands)
     from ontrack.training.commands import add_training_commands
 
+    parser = argparse.ArgumentParser(
+        prog="ontrack",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    # One line per package; each add_<x>_commands builds parsers only (handlers import).
+    add_demo_commands(commands)
+    add_data_commands(commands)
     add_training_commands(commands)
-    bench = commands.add_parser("bench", help="benchmarks (see python -m ontrack.bench -h)")
-    bench.add_argument("rest", nargs=argparse.REMAINDER)
-    bench.set_defaults(handler=_bench)
+    add_bench_commands(commands)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``ontrack`` command."""
+    """Entry point of the ``ontrack`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = args.handler
     return handler(args)

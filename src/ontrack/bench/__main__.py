@@ -1,4 +1,4 @@
-"""``python -m ontrack.bench NAME [options]``; names: ``losses``."""
+"""``python -m ontrack.bench NAME [options]``: the same as ``ontrack bench NAME [options]``."""
 
 from __future__ import annotations
 
@@ -7,18 +7,10 @@ from collections.abc import Sequence
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Dispatch to a benchmark by name."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if not args or args[0] in ("-h", "--help"):
-        print(__doc__)
-        return 0 if args else 2
-    name, rest = args[0], args[1:]
-    if name == "losses":
-        from ontrack.bench.losses import main as losses_main
+    """Parse ``NAME [options]`` like ``ontrack bench`` and run the benchmark."""
+    from ontrack.cli import main as cli_main
 
-        return losses_main(rest)
-    print(f"unknown benchmark {name!r}; known: losses", file=sys.stderr)
-    return 2
+    return cli_main(["bench", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -402,7 +402,7 @@ def print_table(rows: list[Row]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point (see the module docstring)."""
-    parser = argparse.ArgumentParser(prog="python -m ontrack.bench losses", description=__doc__)
+    parser = argparse.ArgumentParser(prog="ontrack bench losses", description=__doc__)
     parser.add_argument(
         "--data", type=Path, default=Path(os.environ.get("ONTRACK_SAMPLE_DATA", "../shared/data"))
     )

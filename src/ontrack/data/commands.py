@@ -19,23 +19,12 @@ import sys
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import torch
-
-from ontrack.data.cache import (
-    CacheError,
-    ReaderOptions,
-    SampleDataset,
-    SourceSampleCounts,
-    iter_unit_samples,
-    list_units,
-    prepare_cache,
-    read_manifest,
-)
-from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
-from ontrack.maps.queries import contains
+if TYPE_CHECKING:
+    # The parsers are built without torch; the handlers import what they need.
+    from ontrack.data.cache import ReaderOptions
+    from ontrack.data.samples import AgentSample, SampleConfig
 
 __all__ = [
     "add_data_commands",
@@ -54,6 +43,11 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
     Points are tested with :func:`ontrack.contains` (strictly inside) in float64, in the
     agent frame, on the cropped drivable area stored with the sample.
     """
+    import torch
+
+    from ontrack.data.samples import collate_samples
+    from ontrack.maps.queries import contains
+
     inside = total = 0
     for start in range(0, len(samples), chunk):
         batch = collate_samples(samples[start : start + chunk], dtype=torch.float64)
@@ -64,6 +58,8 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
 
 
 def _config_from_args(args: argparse.Namespace) -> SampleConfig:
+    from ontrack.data.samples import SampleConfig
+
     kwargs: dict[str, Any] = {}
     for name in (
         "history_steps",
@@ -83,6 +79,8 @@ def _config_from_args(args: argparse.Namespace) -> SampleConfig:
 
 
 def _reader_options(args: argparse.Namespace) -> ReaderOptions:
+    from ontrack.data.cache import ReaderOptions
+
     root = getattr(args, "nuscenes_map_root", None)
     return ReaderOptions(nuscenes_map_root=str(Path(root).resolve()) if root else None)
 
@@ -107,6 +105,8 @@ def _add_sample_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _prepare(args: argparse.Namespace) -> int:
+    from ontrack.data.cache import CacheError, prepare_cache
+
     try:
         result = prepare_cache(
             args.source,
@@ -182,6 +182,15 @@ def inspect_source(
         ``(report, samples)``; the report has ``windows``, ``skipped``,
         ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per source).
     """
+    from ontrack.data.cache import (
+        SampleDataset,
+        SourceSampleCounts,
+        iter_unit_samples,
+        list_units,
+        read_manifest,
+    )
+    from ontrack.data.samples import SampleConfig
+
     cfg = config or SampleConfig()
     per: dict[str, SourceSampleCounts] = {}
     samples: list[AgentSample] = []
@@ -234,6 +243,7 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     histories, the target's history and its ground-truth future.
     """
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -284,6 +294,8 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
 
 
 def _inspect(args: argparse.Namespace) -> int:
+    from ontrack.data.cache import CacheError
+
     try:
         report, samples = inspect_source(
             args.source, _config_from_args(args), format=args.format, options=_reader_options(args)

@@ -204,6 +204,30 @@ def nearest_elements(
         return search.run()
 
 
+def gather_elements(values: Tensor, index: Tensor) -> Tensor:
+    """Per-point features of the elements :func:`nearest_elements` chose.
+
+    This is the one place that reads winners back, so that a batch in which no scene has any
+    element (``E == 0``: no centreline, an empty drivable area) works like a batch with some
+    empty scenes: the search marks those points not ``found`` and their features are zeros.
+
+    Args:
+        values: ``(B, E, *F)`` per-element features (coordinates, headings, flags).
+        index: ``(B, P)`` int64 element index per point, from :func:`nearest_elements`.
+
+    Returns:
+        ``(B, P, *F)``; zeros where ``E == 0``. Gradients flow to ``values`` through the
+        gathered entries.
+    """
+    if values.shape[1] == 0:
+        return values.new_zeros(*index.shape, *values.shape[2:])
+    feature_dims = values.shape[2:]
+    expanded = index.view(*index.shape, *([1] * len(feature_dims))).expand(
+        *index.shape, *feature_dims
+    )
+    return values.gather(1, expanded)
+
+
 def resolve_backend(
     backend: str, device: torch.device, *, custom_cost: bool = False
 ) -> Literal["numba", "torch"]:

@@ -9,7 +9,7 @@ from torch import Tensor
 
 from ontrack.geometry._numba_kernels import numba_signed_distance
 from ontrack.geometry._precomputed import with_precomputed_gradient
-from ontrack.geometry.search import Backend, nearest_elements, resolve_backend
+from ontrack.geometry.search import Backend, gather_elements, nearest_elements, resolve_backend
 from ontrack.geometry.segments import cross2, projection_parameter, safe_norm
 
 
@@ -87,9 +87,8 @@ def signed_distance_to_edges(
     index, valid = nearest_elements(
         points, point_mask, start, end, edge_mask, group_sizes=group_sizes, backend="torch"
     )
-    gather = index.unsqueeze(-1).expand(*index.shape, 2)
-    a = start.gather(1, gather)
-    b = end.gather(1, gather)
+    a = gather_elements(start, index)
+    b = gather_elements(end, index)
     # Relative coordinates keep float32 accurate far from the map origin.
     rel = points - a
     edge = b - a
@@ -99,7 +98,9 @@ def signed_distance_to_edges(
         interior = (t > 0) & (t < 1) & (length > 0)
         at_start = t <= 0
         vertex_normal = torch.where(
-            at_start.unsqueeze(-1), start_normal.gather(1, gather), end_normal.gather(1, gather)
+            at_start.unsqueeze(-1),
+            gather_elements(start_normal, index),
+            gather_elements(end_normal, index),
         )
     unit = edge / torch.where(length > 0, length, 1.0).unsqueeze(-1)
     perpendicular = -cross2(unit, rel)

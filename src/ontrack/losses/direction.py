@@ -9,7 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch, check_tensor
-from ontrack.geometry.search import HeadingTerm, nearest_elements
+from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.maps.centerlines import Centerlines, wrap_angle
@@ -130,8 +130,8 @@ def direction_terms(
             yaw_margin,
         ),
     )
-    nearest = centerlines.points.gather(1, index.unsqueeze(-1).expand(B, M * T, 2))
-    yaw_c = centerlines.yaw.gather(1, index).reshape(B, M, T)
+    nearest = gather_elements(centerlines.points, index)
+    yaw_c = gather_elements(centerlines.yaw, index).reshape(B, M, T)
     position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
     yaw_error = torch.where(headings.defined, wrap_angle(yaw_c - headings.heading).abs(), 0.0)
     cost = position + torch.relu(yaw_error - yaw_margin)

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from ontrack._validation import check_mask, check_same_batch, check_tensor
-from ontrack.geometry.search import nearest_elements
+from ontrack.geometry.search import gather_elements, nearest_elements
 from ontrack.geometry.segments import projection_parameter, safe_norm
 from ontrack.geometry.signed_distance import signed_distance_to_edges
 from ontrack.maps.boundary import OrientedBoundary
@@ -138,18 +138,17 @@ def nearest_centerline_point(
     flat, valid, shape = _flatten_points(points, mask, centerlines.batch_size, "the centrelines")
     start, end, has_next = centerlines.segments()
     index, found = nearest_elements(flat, valid, start, end, centerlines.mask)
-    gather = index.unsqueeze(-1).expand(*index.shape, 2)
-    a = start.gather(1, gather)
-    b = end.gather(1, gather)
+    a = gather_elements(start, index)
+    b = gather_elements(end, index)
     with torch.no_grad():
         t = projection_parameter(flat - a, torch.zeros_like(a), b - a)
     nearest = a + t.unsqueeze(-1) * (b - a)
     distance = torch.where(found, safe_norm(flat - nearest), 0.0)
-    yaw_a = centerlines.yaw.gather(1, index)
-    nxt = torch.where(has_next.gather(1, index), index + 1, index).clamp_max(
+    yaw_a = gather_elements(centerlines.yaw, index)
+    nxt = torch.where(gather_elements(has_next, index), index + 1, index).clamp_max(
         max(centerlines.yaw.shape[1] - 1, 0)
     )
-    yaw_b = centerlines.yaw.gather(1, nxt)
+    yaw_b = gather_elements(centerlines.yaw, nxt)
     yaw = wrap_angle(yaw_a + t * wrap_angle(yaw_b - yaw_a))
     return NearestCenterline(
         distance=distance.reshape(shape),

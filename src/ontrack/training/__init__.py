@@ -1,22 +1,52 @@
 """Training: a LightningModule adding the auxiliary losses to any model, configs, commands.
 
-Lightning and Hydra are the ``train`` extra (``pip install ontrack[train]``).
+Lightning and Hydra are the ``train`` extra (``pip install "ontrack[train]"``). The names below
+are loaded on first use, so that :mod:`ontrack.training.commands` (the ``train`` / ``finetune``
+parsers) imports on the base install.
 """
 
-from ontrack.training.coverage import ManeuverCoverage, maneuver_hits
-from ontrack.training.module import TrajectoryLightningModule, load_model_weights
-from ontrack.training.settings import (
-    AuxSettings,
-    ConfigError,
-    DataSettings,
-    EvalSettings,
-    FinetuneSettings,
-    ModelSettings,
-    OptimSettings,
-    RunSettings,
-    TrainerSettings,
-    parse_settings,
-)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ontrack.training.coverage import ManeuverCoverage, maneuver_hits
+    from ontrack.training.module import TrajectoryLightningModule, load_model_weights
+    from ontrack.training.settings import (
+        AuxSettings,
+        ConfigError,
+        DataSettings,
+        EvalSettings,
+        FinetuneSettings,
+        ModelSettings,
+        OptimSettings,
+        RunSettings,
+        TrainerSettings,
+        parse_settings,
+    )
+
+_LAZY = {
+    "ManeuverCoverage": "ontrack.training.coverage",
+    "maneuver_hits": "ontrack.training.coverage",
+    "TrajectoryLightningModule": "ontrack.training.module",
+    "load_model_weights": "ontrack.training.module",
+    **{
+        name: "ontrack.training.settings"
+        for name in (
+            "AuxSettings",
+            "ConfigError",
+            "DataSettings",
+            "EvalSettings",
+            "FinetuneSettings",
+            "ModelSettings",
+            "OptimSettings",
+            "RunSettings",
+            "TrainerSettings",
+            "parse_settings",
+        )
+    },
+}
 
 __all__ = [
     "AuxSettings",
@@ -34,3 +64,16 @@ __all__ = [
     "maneuver_hits",
     "parse_settings",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ontrack.training' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

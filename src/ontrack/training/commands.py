@@ -1,18 +1,37 @@
 """The ``train`` and ``finetune`` commands of the ``ontrack`` command line.
 
-``ontrack train [key=value ...]`` and ``ontrack finetune CKPT [key=value ...]`` take Hydra-style
-overrides of the package configuration (``ontrack train --show`` prints it). Overrides are
-validated before anything is built: an invalid one exits with status 2 and a message naming the
-key. Wire the commands into a parser with :func:`add_training_commands`.
+Wire them into a parser with :func:`add_training_commands`; the parsers import nothing heavy and
+the handler checks for the ``train`` extra (Lightning, Hydra) before importing it.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 from typing import Any
 
-__all__ = ["add_training_commands", "run_command"]
+__all__ = ["TRAIN_EXTRA_HINT", "add_training_commands", "missing_training_extra", "run_command"]
+
+#: What ``train`` / ``finetune`` print when the ``train`` extra is not installed.
+TRAIN_EXTRA_HINT = 'needs the training extra (Lightning, Hydra): pip install "ontrack[train]"'
+
+_DESCRIPTION = {
+    "train": """\
+Train a model on the package configuration, changed by Hydra-style key=value overrides
+('ontrack train --show' prints the resolved configuration). Overrides are checked before
+anything is built: an invalid one exits with status 2 and names the key.
+
+A run writes a new directory under runs/ (or run_dir=...): config.yaml, checkpoints/, logs/
+and metrics.json. Running the same command again starts a new run next to it; a finished run
+is never re-entered. resume=true continues the unfinished run in run_dir=... .
+""",
+    "finetune": """\
+Fine-tune the model weights of a checkpoint written by 'ontrack train' with a fresh optimiser
+and schedule (finetune.lr, finetune.max_epochs); the model configuration is the checkpoint's
+unless an override names model. Overrides as for 'ontrack train'.
+""",
+}
 
 _EPILOG = """\
 examples:
@@ -30,8 +49,25 @@ groups: model={autobots,autobots_small,autobots_tiny,wayformer,wayformer_tiny}
 """
 
 
+def missing_training_extra() -> list[str]:
+    """The distributions of the ``train`` extra that cannot be imported (empty: all there)."""
+    modules = {"lightning": "lightning", "hydra": "hydra-core"}
+    return [dist for module, dist in modules.items() if importlib.util.find_spec(module) is None]
+
+
 def run_command(args: argparse.Namespace) -> int:
-    """Handler of ``train`` / ``finetune``: validate, then train; 2 on a configuration error."""
+    """Handler of ``train`` / ``finetune``: validate, then train; 2 on a configuration error.
+
+    Exits with 2 and one line naming ``pip install "ontrack[train]"`` when Lightning or Hydra
+    is missing.
+    """
+    missing = missing_training_extra()
+    if missing:
+        print(
+            f"ontrack {args.command}: {TRAIN_EXTRA_HINT} (missing: {', '.join(missing)})",
+            file=sys.stderr,
+        )
+        return 2
     from ontrack.training.settings import ConfigError
 
     checkpoint = getattr(args, "checkpoint", None)
@@ -58,8 +94,8 @@ def add_training_commands(subparsers: Any) -> None:
     fmt = argparse.RawDescriptionHelpFormatter
     train = subparsers.add_parser(
         "train",
-        help="train a model (Hydra overrides: key=value ...)",
-        description=__doc__,
+        help="train a model (key=value overrides; needs the train extra)",
+        description=_DESCRIPTION["train"],
         epilog=_EPILOG,
         formatter_class=fmt,
     )
@@ -69,7 +105,7 @@ def add_training_commands(subparsers: Any) -> None:
     finetune = subparsers.add_parser(
         "finetune",
         help="fine-tune a checkpoint's model weights (fresh optimiser and schedule)",
-        description=__doc__,
+        description=_DESCRIPTION["finetune"],
         epilog=_EPILOG,
         formatter_class=fmt,
     )
