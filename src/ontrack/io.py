@@ -12,10 +12,10 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 
@@ -59,40 +59,51 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     atomic_write_bytes(path, lambda f: f.write(data))
 
 
-def to_jsonable(value: Any) -> Any:
+def to_jsonable(value: Any, *, non_finite: Literal["null", "string"] = "null") -> Any:
     """A plain JSON form of results and settings.
 
     Dataclasses become dicts, tuples lists, numpy scalars and arrays Python numbers and lists,
-    paths strings, torch tensors lists; non-finite floats become ``None`` (JSON has no NaN:
-    ``None`` reads as "not defined").
+    paths strings, torch tensors lists. JSON has no NaN or infinity: with ``non_finite="null"``
+    they become ``None`` (reads as "not defined": a metric without data); with ``"string"``
+    they become ``"nan"`` / ``"inf"`` / ``"-inf"`` (a setting whose value is infinite, such as
+    "no cap", keeps its meaning).
 
     Raises:
         TypeError: for a value of any other type (naming the type).
     """
     if is_dataclass(value) and not isinstance(value, type):
-        return to_jsonable(asdict(value))
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
+        return to_jsonable(asdict(value), non_finite=non_finite)
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v, non_finite=non_finite) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [to_jsonable(v) for v in value]
+        return [to_jsonable(v, non_finite=non_finite) for v in value]
     if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
+        return to_jsonable(value.tolist(), non_finite=non_finite)
     if isinstance(value, np.generic):
-        return to_jsonable(value.item())
+        return to_jsonable(value.item(), non_finite=non_finite)
     if isinstance(value, Path):
         return str(value)
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        if math.isfinite(value):
+            return value
+        return None if non_finite == "null" else str(value)
     if value is None or isinstance(value, bool | int | str):
         return value
     if type(value).__module__.startswith("torch"):
-        return to_jsonable(value.detach().cpu().numpy())
+        return to_jsonable(value.detach().cpu().numpy(), non_finite=non_finite)
     raise TypeError(f"cannot write a {type(value).__name__} as JSON")
 
 
-def atomic_write_json(path: str | os.PathLike[str], value: Any) -> None:
-    """Write ``to_jsonable(value)`` as indented JSON, atomically."""
-    atomic_write_text(path, json.dumps(to_jsonable(value), indent=1, sort_keys=True) + "\n")
+def atomic_write_json(
+    path: str | os.PathLike[str],
+    value: Any,
+    *,
+    non_finite: Literal["null", "string"] = "null",
+    sort_keys: bool = True,
+) -> None:
+    """Write ``to_jsonable(value, non_finite=...)`` as indented JSON, atomically."""
+    text = json.dumps(to_jsonable(value, non_finite=non_finite), indent=1, sort_keys=sort_keys)
+    atomic_write_text(path, text + "\n")
 
 
 def fresh_output_dir(path: str | os.PathLike[str]) -> Path:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -14,6 +15,7 @@ import torch
 from lightning.pytorch.callbacks import Callback
 
 from ontrack.training.run import prepare_run, train
+from ontrack.training.settings import ConfigError
 
 from .conftest import TINY
 
@@ -56,7 +58,8 @@ def test_sigkill_then_resume_continues_the_step_counter(tmp_path: Path) -> None:
     )
     try:
         deadline = time.monotonic() + 120
-        while not last.exists():
+        logs = run_dir / "logs" / "metrics.csv"
+        while not (last.exists() and logs.exists()):
             if proc.poll() is not None:
                 pytest.fail(f"training exited early: {proc.stderr.read().decode()[-2000:]}")  # type: ignore[union-attr]
             if time.monotonic() > deadline:
@@ -72,6 +75,8 @@ def test_sigkill_then_resume_continues_the_step_counter(tmp_path: Path) -> None:
     assert 0 < killed_at < TOTAL, killed_at
     print(f"killed at step {killed_at}")
     assert not (run_dir / "metrics.json").exists()
+    logged_before = _logged_steps(logs)
+    assert logged_before
 
     # Same command again: resume=auto finds last.ckpt.
     settings, cfg = prepare_run(_overrides(run_dir))
@@ -82,9 +87,15 @@ def test_sigkill_then_resume_continues_the_step_counter(tmp_path: Path) -> None:
     assert result.global_step == TOTAL
     final = torch.load(last, map_location="cpu", weights_only=False)
     assert final["global_step"] == TOTAL
-    logged = (run_dir / "logs" / "metrics.csv").read_text().splitlines()
-    assert len(logged) > 1
+    logged_after = _logged_steps(logs)
+    assert logged_before <= logged_after, "the rows logged before the kill are kept"
+    assert max(int(step) for step, _ in logged_after) >= TOTAL - 1
 
-    # resume=true on a finished run: nothing more to do, the counter stays.
-    settings, cfg = prepare_run([*_overrides(run_dir), "resume=true"])
-    assert train(settings, cfg, print_summary=False).global_step == TOTAL
+    # A finished run is never re-entered, not even with resume=true.
+    with pytest.raises(ConfigError, match="resume=true continues only an unfinished run"):
+        prepare_run([*_overrides(run_dir), "resume=true"])
+
+
+def _logged_steps(path: Path) -> set[tuple[str, str]]:
+    with open(path, newline="") as handle:
+        return {(r["step"], r["train/loss"]) for r in csv.DictReader(handle) if r.get("train/loss")}

@@ -10,8 +10,10 @@ are present.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -32,7 +34,15 @@ from ontrack.data.cache import (
 )
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
 
-__all__ = ["SampleDataModule", "SampleListDataset", "assign_split", "split_indices"]
+__all__ = [
+    "EmptySplitError",
+    "SampleDataModule",
+    "SampleListDataset",
+    "Split",
+    "assign_split",
+    "split_indices",
+    "split_with_fallback",
+]
 
 
 def assign_split(key: str, val_fraction: float, seed: int = 0) -> str:
@@ -45,9 +55,7 @@ def assign_split(key: str, val_fraction: float, seed: int = 0) -> str:
     """
     if not 0.0 <= val_fraction <= 1.0:
         raise ValueError(f"val_fraction: expected a number in [0, 1], got {val_fraction}")
-    digest = hashlib.blake2b(f"{seed}\x00{key}".encode(), digest_size=8).digest()
-    u = int.from_bytes(digest, "big") / 2.0**64
-    return "val" if u < val_fraction else "train"
+    return "val" if _hash_unit(key, seed) < val_fraction else "train"
 
 
 def split_indices(
@@ -63,6 +71,98 @@ def split_indices(
             side = memo[k] = assign_split(k, val_fraction, seed)
         (val if side == "val" else train).append(i)
     return train, val
+
+
+class EmptySplitError(ValueError):
+    """A split that training or evaluation needs would be empty; the message says how to fix it."""
+
+
+@dataclass(frozen=True)
+class Split:
+    """The train / validation indices and how they were made.
+
+    Attributes:
+        train: indices of the training samples.
+        val: indices of the validation samples.
+        by: ``"recording"`` (every window of a recording on one side) or ``"window"`` (the
+            fallback for a source of one recording: its last windows in time validate).
+        note: what the fallback did, for the user (None when the hash split was used as is).
+    """
+
+    train: list[int]
+    val: list[int]
+    by: str = "recording"
+    note: str | None = None
+
+
+def split_with_fallback(
+    keys: Sequence[str],
+    val_fraction: float,
+    seed: int = 0,
+    *,
+    order: Sequence[float] | None = None,
+) -> Split:
+    """:func:`split_indices`, never leaving a side empty without saying so.
+
+    When the recording hash leaves one side empty but there are two or more recordings, the
+    recording nearest the threshold moves over (still no window of one recording on both
+    sides). A source of one recording (e.g. the 43 nuScenes samples of one scene) is split by
+    window instead: its last ``ceil(val_fraction * n)`` windows by ``order`` (the current time
+    step) validate; those windows overlap the training ones in time, which ``note`` says.
+
+    Args:
+        keys: each sample's split key.
+        val_fraction: fraction of recordings in validation, in (0, 1).
+        seed: seed of the hash.
+        order: per-sample sort key of the window fallback (default: sample order).
+
+    Raises:
+        EmptySplitError: no samples, ``val_fraction`` 0 (no validation set), or fewer than two
+            samples (no way to have both sides).
+    """
+    if not keys:
+        raise EmptySplitError("data: the source gave no samples (see 'ontrack data inspect')")
+    if val_fraction <= 0:
+        raise EmptySplitError(
+            "data.val_fraction: 0 leaves the validation split empty; the metrics and best.ckpt "
+            "need one (e.g. data.val_fraction=0.2)"
+        )
+    if len(keys) < 2:
+        raise EmptySplitError(
+            f"data: {len(keys)} sample cannot be split into training and validation"
+        )
+    train, val = split_indices(keys, val_fraction, seed)
+    if train and val:
+        return Split(train, val)
+    recordings = sorted(set(keys), key=lambda k: _hash_unit(k, seed))
+    if len(recordings) >= 2:
+        moved = recordings[0] if not val else recordings[-1]
+        side = "validation" if not val else "training"
+        val_keys = {k for k in keys if assign_split(k, val_fraction, seed) == "val"}
+        val_keys = val_keys | {moved} if not val else val_keys - {moved}
+        train = [i for i, k in enumerate(keys) if k not in val_keys]
+        val = [i for i, k in enumerate(keys) if k in val_keys]
+        note = (
+            f"the recording split (val_fraction={val_fraction}) left the {side} split empty; "
+            f"recording {moved!r} ({sum(k == moved for k in keys)} samples) moved to it"
+        )
+        return Split(train, val, "recording", note)
+    sort_key = list(order) if order is not None else list(range(len(keys)))
+    ranked = sorted(range(len(keys)), key=lambda i: (sort_key[i], i))
+    n_val = min(max(math.ceil(val_fraction * len(keys)), 1), len(keys) - 1)
+    val = sorted(ranked[len(keys) - n_val :])
+    train = sorted(ranked[: len(keys) - n_val])
+    note = (
+        f"all {len(keys)} samples come from one recording ({recordings[0]!r}); split by window "
+        f"instead: its last {n_val} windows in time validate (they overlap the training "
+        "windows in time, so validation is not independent of training)"
+    )
+    return Split(train, val, "window", note)
+
+
+def _hash_unit(key: str, seed: int) -> float:
+    digest = hashlib.blake2b(f"{seed}\x00{key}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") / 2.0**64
 
 
 class SampleListDataset(Dataset[AgentSample]):
@@ -144,6 +244,7 @@ class SampleDataModule(L.LightningDataModule):
         self.val_set: Dataset[AgentSample] | None = None
         self.train_keys: set[str] = set()
         self.val_keys: set[str] = set()
+        self.split: Split | None = None
 
     def cache_path(self) -> Path:
         """The cache directory ``<cache_dir>/<key>`` for the current settings."""
@@ -166,13 +267,18 @@ class SampleDataModule(L.LightningDataModule):
             )
 
     def setup(self, stage: str | None = None) -> None:
-        """Load (or extract) the samples and split them by recording."""
+        """Load (or extract) the samples and split them (see :func:`split_with_fallback`).
+
+        Raises:
+            EmptySplitError: when a side would be empty and no fallback applies.
+        """
         if self.train_set is not None:
             return
         if self.cache_dir is not None:
             full = SampleDataset(self.cache_path())
             keys = full.split_keys()
-            train_idx, val_idx = split_indices(keys, self.val_fraction, self.split_seed)
+            split = split_with_fallback(keys, self.val_fraction, self.split_seed)
+            train_idx, val_idx = split.train, split.val
             self.train_set, self.val_set = full.subset(train_idx), full.subset(val_idx)
         else:
             units, _, map_root = list_units(self.source, self.format, self.reader_options)
@@ -184,11 +290,14 @@ class SampleDataModule(L.LightningDataModule):
                 for s in got
             ]
             keys = [str(s.extras["split_key"]) for s in samples]
-            train_idx, val_idx = split_indices(keys, self.val_fraction, self.split_seed)
+            order = [s.timestamp for s in samples]
+            split = split_with_fallback(keys, self.val_fraction, self.split_seed, order=order)
+            train_idx, val_idx = split.train, split.val
             self.train_set = SampleListDataset([samples[i] for i in train_idx])
             self.val_set = SampleListDataset([samples[i] for i in val_idx])
         self.train_keys = {keys[i] for i in train_idx}
         self.val_keys = {keys[i] for i in val_idx}
+        self.split = split
 
     def _loader(self, dataset: Dataset[AgentSample] | None, shuffle: bool) -> DataLoader[Any]:
         if dataset is None:

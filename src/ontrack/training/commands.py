@@ -85,7 +85,11 @@ def run_command(args: argparse.Namespace) -> int:
         return 0
     from ontrack.training.run import train
 
-    train(settings, config, print_summary=True)
+    try:
+        train(settings, config, print_summary=True)
+    except ConfigError as exc:  # found once the data is read: an empty split, a finished run
+        print(f"ontrack {args.command}: configuration error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -10,20 +10,21 @@ A run directory holds::
     config.yaml          the resolved configuration (evaluation settings included)
     checkpoints/last.ckpt  every ``trainer.checkpoint_every_n_steps`` steps and at the end
     checkpoints/best.ckpt  the best ``eval.monitor`` seen at validation
-    logs/metrics.csv     Lightning CSV logs (appended to on resume)
-    metrics.json         final validation metrics, with the evaluation settings that made them
+    logs/metrics.csv     Lightning CSV logs (appended to on resume, never truncated)
+    metrics.json         written last: final validation metrics, the split and checkpoint
+                         they come from, and the evaluation settings; marks the run finished
 
-Without ``run_dir`` the directory is ``runs/<model>-<aux>-<hash>`` with a hash of the resolved
-configuration, so rerunning the same command resumes the same run (``resume=auto``): a run killed
-at any point (even with SIGKILL) continues from its last checkpoint with the step counter,
-optimiser, schedule and callbacks restored.
+Runs never destroy results (:mod:`ontrack.training.rundir`): a finished run is never re-entered,
+``resume`` continues only an unfinished run (a killed one continues from its last checkpoint
+with the step counter, optimiser, schedule and callbacks restored), and without ``run_dir`` the
+same command run twice gives two directories, ``runs/<model>-<aux>-<hash>`` and ``...-2``.
 """
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
-import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -33,15 +34,20 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.fabric.loggers.logger import rank_zero_experiment
 from lightning.pytorch.callbacks import Callback, LearningRateMonitor, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from ontrack.data.datamodule import EmptySplitError
+from ontrack.io import atomic_write_json, atomic_write_text, to_jsonable
 from ontrack.models.base import TrajectoryModel
 from ontrack.models.registry import build_model
 from ontrack.training.data import TrainingDataModule, build_datamodule
 from ontrack.training.module import TrajectoryLightningModule, load_model_weights
-from ontrack.training.settings import ConfigError, RunSettings, parse_settings
+from ontrack.training.rundir import RunDirError, choose_run_dir, finished_summary, run_state
+from ontrack.training.settings import ConfigError, ResumeMode, RunSettings, parse_settings
 
 __all__ = [
     "RunResult",
@@ -136,9 +142,22 @@ def prepare_run(
         saved = _checkpoint_config(Path(finetune_from))
         if isinstance(saved.get("model"), dict):
             cfg["model"] = saved["model"]
-    if cfg.get("run_dir") in (None, ""):
+    explicit = cfg.get("run_dir") not in (None, "")
+    if not explicit:
         cfg["run_dir"] = str(Path("runs") / _run_name(cfg))
+    requested = cfg.get("resume")
+    # parse_settings checks resume=true against one directory; choose_run_dir does it all.
+    if str(requested).lower() == "true":
+        cfg["resume"] = "auto"
     settings = parse_settings(cfg, finetune=finetune_from is not None)
+    resume: ResumeMode = "true" if str(requested).lower() == "true" else settings.resume
+    choice = choose_run_dir(settings.run_dir, explicit=explicit, resume=resume)
+    for previous in choice.finished:
+        print(f"finished run: {finished_summary(previous)}; not re-entered")
+    if choice.run_dir != settings.run_dir:
+        print(f"this run: {choice.run_dir}")
+    cfg["resume"] = resume
+    settings = replace(settings, run_dir=choice.run_dir, resume=resume)
     cfg["run_dir"] = str(settings.run_dir)
     return settings, cfg
 
@@ -193,6 +212,40 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         os.replace(tmp, target)
 
 
+class _AppendingExperimentWriter(ExperimentWriter):
+    """Lightning's CSV writer, appending to an existing ``metrics.csv`` instead of deleting it.
+
+    Lightning removes the file when the log directory exists (a resumed run would lose its
+    curve up to the kill); here the existing header is read back so that new rows (and new
+    columns) are added to the rows already there.
+    """
+
+    def __init__(self, log_dir: str) -> None:
+        super().__init__(log_dir)
+        path = Path(self.metrics_file_path)
+        if path.is_file():
+            with open(path, newline="") as handle:
+                header = next(csv.reader(handle), [])
+            self.metrics_keys = sorted(header)
+
+    def _check_log_dir_exists(self) -> None:
+        """Keep what is there (the parent deletes ``metrics.csv``)."""
+
+
+class AppendingCSVLogger(CSVLogger):
+    """:class:`CSVLogger` whose ``metrics.csv`` survives a resumed run (rows are appended)."""
+
+    @property
+    @rank_zero_experiment
+    def experiment(self) -> _AppendingExperimentWriter:
+        """The writer (created on first use; a dummy on other ranks, like the parent's)."""
+        if self._experiment is None:
+            self._fs.makedirs(self.root_dir, exist_ok=True)
+            self._experiment = _AppendingExperimentWriter(log_dir=self.log_dir)
+        assert isinstance(self._experiment, _AppendingExperimentWriter)
+        return self._experiment
+
+
 class _FinalCheckpoint(Callback):
     """Writes ``last.ckpt`` when training ends (the step callback writes it every N steps)."""
 
@@ -233,7 +286,7 @@ def build_trainer(
     loggers: Any = False
     if logger:
         all_callbacks.append(LearningRateMonitor(logging_interval="step"))
-        loggers = CSVLogger(
+        loggers = AppendingCSVLogger(
             save_dir=str(settings.run_dir),
             name="",
             version="logs",
@@ -346,7 +399,14 @@ def train(
     start = time.perf_counter()
     run_dir = settings.run_dir
     last = settings.last_checkpoint
+    state = run_state(run_dir)
+    if state == "finished":
+        raise RunDirError(
+            "run_dir", f"{finished_summary(run_dir)} is a finished run and is never re-entered"
+        )
     resume = settings.resume == "true" or (settings.resume == "auto" and last.is_file())
+    if not resume and state != "new" and settings.resume == "false":
+        raise RunDirError("run_dir", f"{run_dir} is not empty; resume=false never overwrites it")
     L.seed_everything(settings.seed, workers=True, verbose=False)
     if settings.trainer.num_threads > 0:
         torch.set_num_threads(settings.trainer.num_threads)
@@ -365,7 +425,8 @@ def train(
             changes = [c for c in changes if not c.startswith(("resume", "run_dir"))]
             if changes:
                 print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
-        saved.write_text(to_yaml(config))
+        atomic_write_text(saved, to_yaml(config))
+    split = _check_split(datamodule, print_notes=trainer.is_global_zero)
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(last) if resume else None)
     metrics = evaluate(module, datamodule, trainer)
     best = ""
@@ -384,6 +445,8 @@ def train(
     if trainer.is_global_zero:
         payload = {
             "metrics": metrics,
+            # Where the metrics come from: the final weights (= last.ckpt) on this split.
+            "evaluated_on": {**split, "weights": str(last)},
             "global_step": result.global_step,
             "epoch": int(trainer.current_epoch),
             "resumed_from": result.resumed_from,
@@ -391,46 +454,69 @@ def train(
             "last_checkpoint": str(last),
             "seconds": result.seconds,
             "model": asdict(settings.model),
-            "aux": _json_ready(asdict(settings.aux)),
-            "evaluation": _json_ready(
-                {
-                    **asdict(settings.eval),
-                    "offroad_margin": settings.aux.offroad_margin,
-                    "distance_margin": settings.aux.distance_margin,
-                    "yaw_margin": settings.aux.yaw_margin,
-                    "min_step": settings.aux.min_step,
-                    "feasibility_threshold": settings.aux.feasibility_threshold,
-                    "data": asdict(settings.data),
-                }
-            ),
+            "aux": asdict(settings.aux),
+            "evaluation": {
+                **asdict(settings.eval),
+                "offroad_margin": settings.aux.offroad_margin,
+                "distance_margin": settings.aux.distance_margin,
+                "yaw_margin": settings.aux.yaw_margin,
+                "min_step": settings.aux.min_step,
+                "feasibility_threshold": settings.aux.feasibility_threshold,
+                "data": asdict(settings.data),
+            },
         }
-        (run_dir / "metrics.json").write_text(json.dumps(payload, indent=2) + "\n")
+        # Written last: its presence marks the run as finished (ontrack.training.rundir).
+        atomic_write_json(run_dir / "metrics.json", payload, non_finite="string", sort_keys=False)
         if print_summary:
-            print_metrics(metrics, title=f"{run_dir} (step {result.global_step})")
+            print_metrics(
+                metrics,
+                title=f"{run_dir} (step {result.global_step})",
+                source=f"{split['split']} split ({split['samples']} samples, by "
+                f"{split['split_by']}), final weights ({last}); best.ckpt by "
+                f"{settings.eval.monitor}: {best or 'none (no validation ran)'}",
+            )
     return result
+
+
+def _check_split(datamodule: TrainingDataModule, *, print_notes: bool) -> dict[str, Any]:
+    """Load and split the data before training; an empty split is an error, a fallback said.
+
+    Returns:
+        ``split`` (``"val"``), ``split_by`` (``"recording"`` or ``"window"``), ``samples``
+        (validation samples) and ``train_samples``, for ``metrics.json`` and the summary.
+
+    Raises:
+        ConfigError: naming the data setting when a split would be empty.
+    """
+    try:
+        datamodule.prepare_data()
+        datamodule.setup("fit")
+    except EmptySplitError as exc:
+        key, _, message = str(exc).partition(": ")
+        raise ConfigError(key, message) from exc
+    split = datamodule.split
+    assert split is not None
+    if split.note and print_notes:
+        print(f"note: {split.note}")
+    return {
+        "split": "val",
+        "split_by": split.by,
+        "samples": len(split.val),
+        "train_samples": len(split.train),
+    }
 
 
 def to_yaml(config: Mapping[str, Any]) -> str:
     """The configuration as YAML text."""
     from omegaconf import OmegaConf
 
-    return OmegaConf.to_yaml(OmegaConf.create(_json_ready(dict(config))))
+    return OmegaConf.to_yaml(OmegaConf.create(to_jsonable(dict(config), non_finite="string")))
 
 
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
-def print_metrics(metrics: Mapping[str, float], title: str = "metrics") -> None:
-    """Print a metrics table with rich."""
+def print_metrics(
+    metrics: Mapping[str, float], title: str = "metrics", source: str | None = None
+) -> None:
+    """Print a metrics table with rich, then ``source`` (split, samples, checkpoint) unwrapped."""
     from rich.console import Console
     from rich.table import Table
 
@@ -440,6 +526,8 @@ def print_metrics(metrics: Mapping[str, float], title: str = "metrics") -> None:
     for name, value in metrics.items():
         table.add_row(name, f"{value:.4f}")
     Console().print(table)
+    if source:
+        print(f"metrics of: {source}")
 
 
 def with_overrides(settings: RunSettings, **changes: Any) -> RunSettings:

@@ -517,8 +517,9 @@ def _parse_trainer(cfg: Mapping[str, Any]) -> TrainerSettings:
         )
     max_epochs = _integer("trainer.max_epochs", _get(cfg, "max_epochs", d.max_epochs), minimum=-1)
     max_steps = _integer("trainer.max_steps", _get(cfg, "max_steps", d.max_steps), minimum=-1)
-    if max_epochs in (0,) or max_steps == 0:
-        raise ConfigError("trainer.max_steps", "a run needs max_steps != 0 and max_epochs != 0")
+    for key, value in (("trainer.max_epochs", max_epochs), ("trainer.max_steps", max_steps)):
+        if value == 0:
+            raise ConfigError(key, "0 trains nothing; give a positive number (or -1: no limit)")
     if max_epochs == -1 and max_steps == -1:
         raise ConfigError("trainer.max_epochs", "set max_epochs or max_steps (both are -1)")
     if max_steps > 0:
@@ -601,8 +602,9 @@ def _parse_finetune(cfg: Mapping[str, Any], required: bool) -> FinetuneSettings:
     max_steps = _integer("finetune.max_steps", _get(cfg, "max_steps", d.max_steps), minimum=-1)
     if max_epochs == -1 and max_steps == -1:
         raise ConfigError("finetune.max_epochs", "set max_epochs or max_steps (both are -1)")
-    if max_epochs == 0 or max_steps == 0:
-        raise ConfigError("finetune.max_steps", "a run needs max_steps != 0 and max_epochs != 0")
+    for key, value in (("finetune.max_epochs", max_epochs), ("finetune.max_steps", max_steps)):
+        if value == 0:
+            raise ConfigError(key, "0 trains nothing; give a positive number (or -1: no limit)")
     return FinetuneSettings(
         checkpoint=None if ckpt is None else str(ckpt),
         lr=_number("finetune.lr", _get(cfg, "lr", d.lr), strict=True),
