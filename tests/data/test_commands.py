@@ -47,3 +47,77 @@ def test_errors_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture[s
     bad = ["data", "prepare", "synthetic:2", "--out", str(tmp_path), "--num-shards", "0"]
     assert main_for_tests(bad) == 2
     assert "num_shards" in capsys.readouterr().err
+
+
+def _source_with_bad_files(sample_data: Path, tmp_path: Path) -> tuple[Path, Path, Path]:
+    """Two real nuScenes samples, a truncated copy of one and a text file named ``.pkl``."""
+    src = tmp_path / "src"
+    src.mkdir()
+    real = sorted((sample_data / "nuscenes-prediction-samples" / "nuscenes_0").glob("sd_*.pkl"))
+    for f in real[:2]:
+        (src / f.name).write_bytes(f.read_bytes())
+    truncated = src / "truncated.pkl"
+    truncated.write_bytes(real[0].read_bytes()[:2000])
+    text = src / "notes.pkl"
+    text.write_text("not a pickle\n")
+    return src, truncated, text
+
+
+def test_inspect_names_each_unreadable_file(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src, truncated, text = _source_with_bad_files(sample_data, tmp_path)
+    assert main_for_tests(["data", "inspect", str(src)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "2 windows from 2 scenes"
+    named = [line for line in lines if line.startswith("  skipped file ")]
+    assert len(named) == 2
+    assert any(str(truncated) in line and "truncated" in line for line in named)
+    assert any(str(text) in line and "expected a readable pickle" in line for line in named)
+    assert main_for_tests(["data", "inspect", str(src), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert sorted(path for path, _ in report["skipped_files"]) == sorted(
+        [str(text), str(truncated)]
+    )
+
+    assert main_for_tests(["data", "inspect", str(src), "--strict"]) == 1
+    captured = capsys.readouterr()
+    (err,) = captured.err.strip().splitlines()
+    assert err.startswith("ontrack data inspect: error (--strict): ")
+    assert str(text) in err or str(truncated) in err
+
+
+def test_zero_windows_is_an_error(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, truncated, _ = _source_with_bad_files(sample_data, tmp_path)
+    assert main_for_tests(["data", "inspect", str(truncated)]) == 1
+    captured = capsys.readouterr()
+    assert "0 windows from 0 scenes" in captured.out and str(truncated) in captured.out
+    assert f"error: 0 windows from {truncated}" in captured.err
+
+
+def test_out_of_range_sample_is_an_error(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = sample_data / "nuscenes-prediction-samples"
+    png = tmp_path / "x.png"
+    assert main_for_tests(["data", "inspect", str(src), "--plot", str(png), "--sample", "99"]) == 2
+    err = capsys.readouterr().err
+    assert "--sample 99 is out of range: 43 samples (0..42)" in err and not png.exists()
+    assert main_for_tests(["data", "inspect", str(src), "--plot", str(png), "--sample", "-1"]) == 2
+    assert main_for_tests(["data", "inspect", str(src), "--plot", str(png), "--sample", "42"]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_prepare_names_unreadable_files_and_strict_fails(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src, truncated, text = _source_with_bad_files(sample_data, tmp_path)
+    out = tmp_path / "cache"
+    assert main_for_tests(["data", "prepare", str(src), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"skipped file {truncated}" in printed and f"skipped file {text}" in printed
+    assert main_for_tests(["data", "prepare", str(src), "--out", str(out), "--strict"]) == 1
+    err = capsys.readouterr().err
+    assert "error (--strict)" in err and "2 unreadable files in all" in err

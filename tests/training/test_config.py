@@ -69,6 +69,7 @@ def test_aux_types_select_their_terms_and_paper_presets() -> None:
         (["data.sample.num_agents=0"], "data.sample.num_agents"),
         (["optim.lr=0"], "optim.lr"),
         (["resume=true"], "resume"),
+        (["trainer.max_epochs=0"], "trainer.max_epochs"),
         (["finetune.checkpoint=/x.ckpt"], "finetune.checkpoint"),
     ],
 )
@@ -87,6 +88,8 @@ def test_invalid_overrides_fail_before_training(
         (["model=nonexistent"], "model"),
         (["aux=offroad", "aux.weights.offroad=-1"], "aux.weights.offroad"),
         (["aux.type=bogus"], "aux.type"),
+        (["trainer.max_epochs=0"], "trainer.max_epochs"),
+        (["trainer.max_steps=0"], "trainer.max_steps"),
     ],
 )
 def test_cli_exits_2_naming_the_key(

@@ -156,6 +156,8 @@ class SourceSampleCounts:
             prefixed ``"read: "``.
         repairs: reader repairs inside read scenes.
         warnings: reader warnings (e.g. ``"no drivable area"``).
+        skipped_files: ``[path, reason]`` of every file or scene a reader skipped (the
+            reader's message), so that commands can name them.
     """
 
     scenes: int = 0
@@ -163,6 +165,7 @@ class SourceSampleCounts:
     skipped: Counter[str] = field(default_factory=Counter)
     repairs: Counter[str] = field(default_factory=Counter)
     warnings: Counter[str] = field(default_factory=Counter)
+    skipped_files: list[list[str]] = field(default_factory=list)
 
     def add(self, other: SourceSampleCounts) -> None:
         """Add ``other``'s counts into these."""
@@ -171,6 +174,7 @@ class SourceSampleCounts:
         self.skipped.update(other.skipped)
         self.repairs.update(other.repairs)
         self.warnings.update(other.warnings)
+        self.skipped_files.extend(other.skipped_files)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (reasons sorted)."""
@@ -180,6 +184,7 @@ class SourceSampleCounts:
             "skipped": dict(sorted(self.skipped.items())),
             "repairs": dict(sorted(self.repairs.items())),
             "warnings": dict(sorted(self.warnings.items())),
+            "skipped_files": [list(item) for item in self.skipped_files],
         }
 
     @classmethod
@@ -191,6 +196,7 @@ class SourceSampleCounts:
             Counter(d.get("skipped", {})),
             Counter(d.get("repairs", {})),
             Counter(d.get("warnings", {})),
+            [list(item) for item in d.get("skipped_files", [])],
         )
 
 
@@ -390,6 +396,7 @@ def _unit_counts(unit: Unit, rep: ReadReport) -> SourceSampleCounts:
         c.skipped.update({f"read: {k}": v for k, v in sc.skipped.items()})
         c.repairs.update(sc.repairs)
         c.warnings.update(sc.warnings)
+    c.skipped_files.extend([path, message] for _, path, message in rep.skipped_items)
     return c
 
 
@@ -805,8 +812,10 @@ def _maybe_write_manifest(
     for rec in records:
         for name, d in rec["sources"].items():
             totals.setdefault(name, SourceSampleCounts()).add(SourceSampleCounts.from_dict(d))
-    for name, reason, _ in listing_skips:
-        totals.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
+    for name, reason, path in listing_skips:
+        counts = totals.setdefault(name, SourceSampleCounts())
+        counts.skipped[f"read: {reason}"] += 1
+        counts.skipped_files.append([path, reason])
     skipped: Counter[str] = Counter()
     for c in totals.values():
         skipped.update(c.skipped)

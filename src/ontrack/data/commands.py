@@ -139,6 +139,9 @@ def _prepare(args: argparse.Namespace) -> int:
         out["windows"] = result.manifest["num_samples"]
         out["skipped"] = result.manifest["skipped"]
         out["sources"] = result.manifest["sources"]
+        out["skipped_files"] = [
+            item for entry in out["sources"].values() for item in entry.get("skipped_files", [])
+        ]
     if args.json:
         print(json.dumps(out, sort_keys=True))
     else:
@@ -153,6 +156,20 @@ def _prepare(args: argparse.Namespace) -> int:
             print(f"windows: {out['windows']}")
             for reason, n in out["skipped"].items():
                 print(f"  skipped {reason}: {n}")
+            _print_skipped_files(out)
+    if result.manifest is None:
+        return 0
+    if args.strict and out["skipped_files"]:
+        path, message = out["skipped_files"][0]
+        print(
+            f"ontrack data prepare: error (--strict): {_file_message(path, message)} "
+            f"({len(out['skipped_files'])} unreadable files in all)",
+            file=sys.stderr,
+        )
+        return 1
+    if out["windows"] == 0:
+        print(f"ontrack data prepare: error: 0 windows from {args.source}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -163,12 +180,21 @@ def _group(samples: Iterable[AgentSample]) -> dict[str, list[AgentSample]]:
     return groups
 
 
+class UnreadableFileError(ValueError):
+    """``--strict``: a file of the source could not be read (the message names it and why)."""
+
+
+def _file_message(path: str, message: str) -> str:
+    return message if message.startswith(path) else f"{path}: {message}"
+
+
 def inspect_source(
     source: str,
     config: SampleConfig | None = None,
     *,
     format: str = "auto",
     options: ReaderOptions | None = None,
+    strict: bool = False,
 ) -> tuple[dict[str, Any], list[AgentSample]]:
     """Everything ``data inspect`` reports, and the samples.
 
@@ -177,10 +203,16 @@ def inspect_source(
         config: sample settings for raw sources.
         format: force a source format.
         options: reader options.
+        strict: stop at the first file a reader cannot read.
 
     Returns:
-        ``(report, samples)``; the report has ``windows``, ``skipped``,
-        ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per source).
+        ``(report, samples)``; the report has ``windows``, ``skipped`` (reason -> count),
+        ``skipped_files`` (``[path, message]`` of every unreadable or unrecognised file),
+        ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per
+        source).
+
+    Raises:
+        UnreadableFileError: with ``strict``, naming the first unreadable file.
     """
     from ontrack.data.cache import (
         SampleDataset,
@@ -195,6 +227,7 @@ def inspect_source(
     per: dict[str, SourceSampleCounts] = {}
     samples: list[AgentSample] = []
     listing: list[list[str]] = []
+    listing_files: list[list[str]] = []  # a cache's manifest has them under its sources
     path = Path(source)
     if path.is_dir() and (path / "manifest.json").is_file():
         manifest = read_manifest(path)
@@ -207,7 +240,11 @@ def inspect_source(
         for name, reason, _ in skips:
             per.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
         listing = [list(s) for s in skips]
+        listing_files = [[str(path), str(reason)] for _, reason, path in skips]
         for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+            if strict and counts.skipped_files:
+                first, message = counts.skipped_files[0]
+                raise UnreadableFileError(_file_message(first, message))
             per.setdefault(unit.source, SourceSampleCounts()).add(counts)
             samples.extend(got)
     skipped: Counter[str] = Counter()
@@ -228,6 +265,7 @@ def inspect_source(
         "scenes": sum(c.scenes for c in per.values()),
         "distinct_windows": len({(s.scenario_id, s.extras.get("current_index")) for s in samples}),
         "skipped": dict(sorted(skipped.items())),
+        "skipped_files": listing_files + [item for c in per.values() for item in c.skipped_files],
         "future_points": total,
         "future_on_drivable_fraction": inside / total if total else None,
         "sources": sources,
@@ -293,40 +331,64 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     plt.close(fig)
 
 
+def _print_skipped_files(report: dict[str, Any]) -> None:
+    for path, message in report.get("skipped_files", []):
+        print(f"  skipped file {_file_message(path, message)}")
+
+
 def _inspect(args: argparse.Namespace) -> int:
     from ontrack.data.cache import CacheError
 
     try:
         report, samples = inspect_source(
-            args.source, _config_from_args(args), format=args.format, options=_reader_options(args)
+            args.source,
+            _config_from_args(args),
+            format=args.format,
+            options=_reader_options(args),
+            strict=args.strict,
         )
+    except UnreadableFileError as exc:
+        print(f"ontrack data inspect: error (--strict): {exc}", file=sys.stderr)
+        return 1
     except (FileNotFoundError, ValueError, CacheError) as exc:
         print(f"ontrack data inspect: error: {exc}", file=sys.stderr)
         return 2
-    if args.plot:
-        if not samples:
-            print("ontrack data inspect: error: no sample to plot", file=sys.stderr)
-            return 1
-        index = min(max(args.sample, 0), len(samples) - 1)
+    if args.sample is not None and not 0 <= args.sample < len(samples):
+        last = f"0..{len(samples) - 1}" if samples else "none"
+        print(
+            f"ontrack data inspect: error: --sample {args.sample} is out of range: "
+            f"{len(samples)} samples ({last})",
+            file=sys.stderr,
+        )
+        return 2
+    if args.plot and samples:
+        index = args.sample or 0
         plot_sample(samples[index], args.plot)
         report["plot"] = {"path": str(args.plot), "sample": index}
     if args.json:
         print(json.dumps(report, sort_keys=True))
-        return 0
-    frac = report["future_on_drivable_fraction"]
-    print(f"{report['windows']} windows from {report['scenes']} scenes")
-    print(
-        "future on drivable area: "
-        + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
-    )
-    for reason, n in report["skipped"].items():
-        print(f"  skipped {reason}: {n}")
-    for name, entry in report["sources"].items():
-        f = entry["future_on_drivable_fraction"]
+    else:
+        frac = report["future_on_drivable_fraction"]
+        print(f"{report['windows']} windows from {report['scenes']} scenes")
         print(
-            f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
-            + (f", on drivable {f:.4f}" if f is not None else "")
+            "future on drivable area: "
+            + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
         )
+        for reason, n in report["skipped"].items():
+            print(f"  skipped {reason}: {n}")
+        _print_skipped_files(report)
+        for name, entry in report["sources"].items():
+            f = entry["future_on_drivable_fraction"]
+            print(
+                f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
+                + (f", on drivable {f:.4f}" if f is not None else "")
+            )
+    if not samples:
+        print(
+            f"ontrack data inspect: error: 0 windows from {args.source} (skipped reasons above)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
@@ -347,6 +409,7 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     p.add_argument("--num-shards", type=int, default=1, help="number of parallel jobs")
     p.add_argument("--units-per-shard", type=int, default=32, help="source units per shard")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--strict", action="store_true", help="exit 1 if any file could not be read")
     _add_sample_arguments(p)
     p.set_defaults(handler=_prepare)
 
@@ -354,7 +417,10 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     q.add_argument("source", help="data path, synthetic:N[:SEED], or a cache directory")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--plot", help="draw one sample to this image file")
-    q.add_argument("--sample", type=int, default=0, help="which sample --plot draws")
+    q.add_argument("--sample", type=int, help="which sample --plot draws (default 0)")
+    q.add_argument(
+        "--strict", action="store_true", help="stop with exit 1 at the first unreadable file"
+    )
     _add_sample_arguments(q)
     q.set_defaults(handler=_inspect)
 
