@@ -143,3 +143,16 @@ def test_recording_fallback_keeps_recordings_whole() -> None:
     assert len(split.val) == 4 and len(split.train) == 8
     with pytest.raises(EmptySplitError, match="no samples"):
         split_with_fallback([], 0.2)
+
+
+def test_train_prints_no_third_party_noise(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], recwarn: pytest.WarningsRecorder
+) -> None:
+    assert main(["train", *TINY, *STEPS, f"run_dir={tmp_path / 'run'}"]) == 0
+    captured = capsys.readouterr()
+    printed = captured.out + captured.err
+    for noise in ("GPU available", "TPU available", "Tip:", "litlogger", "weights_only"):
+        assert noise not in printed, noise
+    assert "limit_val_batches" not in printed
+    assert not [w for w in recwarn if "LeafSpec" in str(w.message)]
+    assert "metrics of: val split (" in captured.out  # the run's own output is all there

@@ -25,8 +25,10 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import logging
 import os
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -253,7 +255,7 @@ class _FinalCheckpoint(Callback):
         self.path = path
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        trainer.save_checkpoint(self.path)
+        trainer.save_checkpoint(self.path, weights_only=False)  # full state: resumable
 
 
 def build_trainer(
@@ -303,7 +305,8 @@ def build_trainer(
         max_steps=t.max_steps,
         val_check_interval=vci,
         check_val_every_n_epoch=None if vci is not None else t.check_val_every_n_epoch,
-        limit_val_batches=t.limit_val_batches,
+        # None is Lightning's "all batches" without its notice that 1.0 means all batches.
+        limit_val_batches=None if t.limit_val_batches == 1.0 else t.limit_val_batches,
         log_every_n_steps=t.log_every_n_steps,
         gradient_clip_val=settings.optim.clip if settings.optim.clip > 0 else None,
         deterministic=t.deterministic,
@@ -427,8 +430,10 @@ def train(
                 print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
         atomic_write_text(saved, to_yaml(config))
     split = _check_split(datamodule, print_notes=trainer.is_global_zero)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=str(last) if resume else None)
-    metrics = evaluate(module, datamodule, trainer)
+    with warnings.catch_warnings():
+        _ignore_known_warnings()
+        trainer.fit(module, datamodule=datamodule, ckpt_path=str(last) if resume else None)
+        metrics = evaluate(module, datamodule, trainer)
     best = ""
     for cb in trainer.checkpoint_callbacks:
         if isinstance(cb, ModelCheckpoint) and cb.monitor is not None:
@@ -476,6 +481,36 @@ def train(
                 f"{settings.eval.monitor}: {best or 'none (no validation ran)'}",
             )
     return result
+
+
+#: Third-party messages that say nothing about the run, each matched exactly (regex on the
+#: start of the message): torch's deprecation of a class that Lightning's pytree copy uses.
+KNOWN_WARNINGS: tuple[tuple[str, type[Warning]], ...] = (
+    (r"`isinstance\(treespec, LeafSpec\)` is deprecated", FutureWarning),
+)
+
+#: Lightning's rank-zero notices that are not about this run: device banners and an advert.
+KNOWN_NOTICES: tuple[str, ...] = ("GPU available:", "TPU available:", "💡 Tip:")
+
+
+def _ignore_known_warnings() -> None:
+    for message, category in KNOWN_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category)
+
+
+class _DropNotices(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(KNOWN_NOTICES)
+
+
+def quiet_known_notices() -> None:
+    """Drop :data:`KNOWN_NOTICES` from Lightning's console log (for the command line).
+
+    Only those messages: every other Lightning notice and warning still shows. Idempotent.
+    """
+    log = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _DropNotices) for f in log.filters):
+        log.addFilter(_DropNotices())
 
 
 def _check_split(datamodule: TrainingDataModule, *, print_notes: bool) -> dict[str, Any]:
