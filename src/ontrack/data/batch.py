@@ -14,6 +14,7 @@ from typing import Any, Self
 import torch
 from torch import Tensor
 
+from ontrack.geometry.frames import to_world
 from ontrack.maps.boundary import DrivableArea
 from ontrack.maps.centerlines import Centerlines
 
@@ -90,10 +91,9 @@ class AgentBatch:
     def to_world(self, points: Tensor) -> Tensor:
         """Map agent-frame points ``(B, ..., 2)`` to world coordinates, in float64.
 
-        ``points`` are e.g. predictions ``(B, M, T, 2)``; see :func:`ontrack.data.samples.to_world`.
+        ``points`` are e.g. predictions ``(B, M, T, 2)``; see
+        :func:`ontrack.geometry.frames.to_world`.
         """
-        from ontrack.data.samples import to_world
-
         o = self.origin.to(device=points.device, dtype=torch.float64)
         y = self.yaw.to(device=points.device, dtype=torch.float64)
         return to_world(points.to(torch.float64), o, y)

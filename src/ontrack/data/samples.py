@@ -43,7 +43,7 @@ import re
 from collections import Counter, OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -52,6 +52,9 @@ from torch import Tensor
 
 from ontrack.data.batch import AGENT_TYPES, POLYLINE_TYPES, AgentBatch
 from ontrack.data.scene import Scene, Tracks
+
+# to_world / to_agent live in ontrack.geometry.frames; re-exported here (public API).
+from ontrack.geometry.frames import rotate, to_agent, to_world, wrap_angle
 from ontrack.maps.boundary import DrivableArea
 from ontrack.maps.centerlines import Centerlines
 
@@ -277,85 +280,6 @@ ARRAY_FIELDS = (
 )
 
 
-# ------------------------------------------------------------------------------ frames
-
-_A = TypeVar("_A", np.ndarray, Tensor)
-
-
-def _pose_broadcast(points: _A, origin: _A, yaw: _A) -> tuple[_A, _A, _A]:
-    """Reshape ``origin`` ``(..., 2)`` and ``yaw`` ``(...)`` to broadcast over ``points``."""
-    lead = origin.ndim - 1
-    extra = points.ndim - 1 - lead
-    if extra < 0 or tuple(points.shape[:lead]) != tuple(origin.shape[:lead]):
-        raise ValueError(
-            f"points: expected shape {tuple(origin.shape[:lead])} + (..., 2) to match origin "
-            f"{tuple(origin.shape)}, got {tuple(points.shape)}"
-        )
-    if tuple(yaw.shape) != tuple(origin.shape[:lead]):
-        raise ValueError(
-            f"yaw: expected shape {tuple(origin.shape[:lead])}, got {tuple(yaw.shape)}"
-        )
-    o = origin.reshape(*origin.shape[:lead], *([1] * extra), 2)
-    y = yaw.reshape(*yaw.shape, *([1] * extra))
-    return points, o, y
-
-
-def to_world(points: _A, origin: _A, yaw: _A) -> _A:
-    """Map agent-frame points to world coordinates: ``x_world = R(yaw) x_agent + origin``.
-
-    Works on numpy arrays and torch tensors alike (computed in the promoted dtype of the
-    inputs: pass float64 ``origin``/``yaw`` for exact round trips in city coordinates).
-
-    Args:
-        points: ``(*P, ..., 2)`` agent-frame points, metres, e.g. predictions ``(B, M, T, 2)``.
-        origin: ``(*P, 2)`` world position of each frame's origin, e.g. ``(B, 2)`` or ``(2,)``.
-        yaw: ``(*P,)`` world heading of each frame's +x axis, radians.
-
-    Returns:
-        ``(*P, ..., 2)`` world points.
-
-    Raises:
-        ValueError: if the leading shapes of ``points``, ``origin`` and ``yaw`` disagree.
-    """
-    p, o, y = _pose_broadcast(points, origin, yaw)
-    if isinstance(p, Tensor):
-        c, s = torch.cos(y), torch.sin(y)
-        x, z = p[..., 0], p[..., 1]
-        return torch.stack([c * x - s * z + o[..., 0], s * x + c * z + o[..., 1]], -1)
-    c_n, s_n = np.cos(y), np.sin(y)
-    x_n, z_n = p[..., 0], p[..., 1]
-    return np.stack([c_n * x_n - s_n * z_n + o[..., 0], s_n * x_n + c_n * z_n + o[..., 1]], -1)
-
-
-def to_agent(points: _A, origin: _A, yaw: _A) -> _A:
-    """Map world points to the agent frame: ``x_agent = R(-yaw) (x_world - origin)``.
-
-    The inverse of :func:`to_world`; same shapes and types.
-    """
-    p, o, y = _pose_broadcast(points, origin, yaw)
-    if isinstance(p, Tensor):
-        c, s = torch.cos(y), torch.sin(y)
-        dx, dy = p[..., 0] - o[..., 0], p[..., 1] - o[..., 1]
-        return torch.stack([c * dx + s * dy, -s * dx + c * dy], -1)
-    c_n, s_n = np.cos(y), np.sin(y)
-    dx_n, dy_n = p[..., 0] - o[..., 0], p[..., 1] - o[..., 1]
-    return np.stack([c_n * dx_n + s_n * dy_n, -s_n * dx_n + c_n * dy_n], -1)
-
-
-def _rotate(vectors: FloatArray, yaw: float) -> FloatArray:
-    """Rotate world vectors ``(..., 2)`` into a frame whose +x is ``yaw`` (no translation)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.stack(
-        [c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]],
-        -1,
-    )
-
-
-def _wrap(angle: FloatArray) -> FloatArray:
-    wrapped = np.remainder(angle + np.pi, 2 * np.pi) - np.pi
-    return np.where(wrapped <= -np.pi, wrapped + 2 * np.pi, wrapped)
-
-
 _NUSCENES_SCENE = re.compile(r"^(scene-\d+)")
 
 
@@ -388,7 +312,7 @@ def split_key(scene_or_id: Scene | str, source: str | None = None) -> str:
 
 
 def _interp_angle(t_new: FloatArray, t_old: FloatArray, angle: FloatArray) -> FloatArray:
-    return _wrap(np.interp(t_new, t_old, np.unwrap(angle)))
+    return wrap_angle(np.interp(t_new, t_old, np.unwrap(angle)))
 
 
 def resample_scene(scene: Scene, rate_hz: float) -> Scene:
@@ -587,7 +511,7 @@ class SceneContext:
             if arr.ndim != 2 or len(arr) == 0:
                 continue
             if arr.shape[1] >= 3:
-                yaw = _wrap(arr[:, 2])
+                yaw = wrap_angle(arr[:, 2])
             else:
                 one = Centerlines.from_polylines([[arr[:, :2]]], dtype=torch.float64)
                 yaw = one.yaw[0].numpy()
@@ -672,7 +596,7 @@ def _polylines(
     centre = origin + cfg.polyline_window_ahead * np.array([math.cos(yaw), math.sin(yaw)])
     d = ctx.poly_xy - centre
     near = np.flatnonzero((d[:, 0] ** 2 + d[:, 1] ** 2) <= 2.0 * half * half + 1e-9)
-    local = _rotate(ctx.poly_xy[near] - origin, yaw)
+    local = rotate(ctx.poly_xy[near] - origin, yaw)
     inside = (np.abs(local[:, 0] - cfg.polyline_window_ahead) <= half) & (
         np.abs(local[:, 1]) <= half
     )
@@ -695,7 +619,7 @@ def _polylines(
     r = rank[piece]
     sel = r >= 0
     pos[r[sel], slot[sel]] = local[sel]
-    direc[r[sel], slot[sel]] = _rotate(ctx.poly_dir[idx[sel]], yaw)
+    direc[r[sel], slot[sel]] = rotate(ctx.poly_dir[idx[sel]], yaw)
     valid[r[sel], slot[sel]] = True
     ptype[r[sel]] = ctx.poly_type[idx[sel]]
     return pos, direc, ptype, valid
@@ -706,8 +630,8 @@ def _centerlines(
 ) -> tuple[Float32Array, Float32Array, IntArray]:
     d = ctx.centerline_xy - origin
     idx = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) <= radius)
-    xy = _rotate(d[idx], yaw).astype(np.float32)
-    heading = _wrap(ctx.centerline_yaw[idx] - yaw).astype(np.float32)
+    xy = rotate(d[idx], yaw).astype(np.float32)
+    heading = wrap_angle(ctx.centerline_yaw[idx] - yaw).astype(np.float32)
     run = _runs(idx, ctx.centerline_id[idx]).astype(np.int64)
     return xy, heading, run
 
@@ -772,9 +696,9 @@ def _make_sample(
     st = np.clip(steps, 0, None)
     rows = np.asarray(chosen)
     valid = tr.valid[rows][:, st] & in_range[None, :]
-    pos = np.where(valid[..., None], _rotate(tr.position[rows][:, st] - origin, yaw), 0.0)
-    head = np.where(valid, _wrap(tr.heading[rows][:, st] - yaw), 0.0)
-    vel = np.where(valid[..., None], _rotate(tr.velocity[rows][:, st], yaw), 0.0)
+    pos = np.where(valid[..., None], rotate(tr.position[rows][:, st] - origin, yaw), 0.0)
+    head = np.where(valid, wrap_angle(tr.heading[rows][:, st] - yaw), 0.0)
+    vel = np.where(valid[..., None], rotate(tr.velocity[rows][:, st], yaw), 0.0)
 
     agent_position = np.zeros((n, h, 2), dtype=np.float32)
     agent_heading = np.zeros((n, h), dtype=np.float32)
@@ -793,7 +717,7 @@ def _make_sample(
     fsteps = np.arange(current + 1, current + f + 1)
     fvalid = tr.valid[target, fsteps]
     future = np.where(
-        fvalid[:, None], _rotate(tr.position[target, fsteps] - origin, yaw), 0.0
+        fvalid[:, None], rotate(tr.position[target, fsteps] - origin, yaw), 0.0
     ).astype(np.float32)
 
     ppos, pdir, ptype, pvalid = _polylines(ctx, origin, yaw, cfg)

@@ -67,6 +67,7 @@ from shapely.geometry import Polygon, box
 from shapely.geometry.polygon import orient
 
 from ontrack.data.scene import MapData, Scene, Tracks
+from ontrack.geometry.frames import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -234,12 +235,6 @@ class SyntheticConfig:
 # ----------------------------------------------------------------------------------------------
 
 
-def _wrap(angle: FloatArray | float) -> FloatArray:
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(angle, dtype=np.float64)
-    return np.asarray(np.pi - np.mod(np.pi - a, 2 * np.pi), dtype=np.float64)
-
-
 def _right(d: FloatArray) -> FloatArray:
     """Unit normal pointing to the right of direction ``d``."""
     return np.array([d[1], -d[0]], dtype=np.float64)
@@ -306,7 +301,7 @@ def _offset(ref: FloatArray, d: float) -> FloatArray:
 def _reverse(poly: FloatArray) -> FloatArray:
     """Reverse the direction of a (x, y, yaw) polyline."""
     out = poly[::-1].copy()
-    out[:, 2] = _wrap(out[:, 2] + np.pi)
+    out[:, 2] = wrap_angle(out[:, 2] + np.pi)
     return out
 
 
@@ -380,7 +375,7 @@ def _build_curved(rng: np.random.Generator, cfg: SyntheticConfig) -> _Layout:
     theta = s / radius
     x = radius * np.sin(theta)
     y = sign * radius * (1 - np.cos(theta))
-    ref = np.stack([x, y, _wrap(sign * theta)], axis=1)
+    ref = np.stack([x, y, wrap_angle(sign * theta)], axis=1)
     mid = ref[[0, -1], :2].mean(axis=0)
     ref[:, :2] -= mid
     lanes, strip = _two_way_road(ref, n, cfg.lane_width)
@@ -531,7 +526,7 @@ class _Route:
         der = (6 * u2 - 6 * u) * p0 + (3 * u2 - 4 * u + 1) * t0
         der = der + (-6 * u2 + 6 * u) * p1 + (3 * u2 - 2 * u) * t1
         raw = np.arctan2(der[:, 1], der[:, 0])
-        yaw = self.yaw[i] + _wrap(raw - self.yaw[i])
+        yaw = self.yaw[i] + wrap_angle(raw - self.yaw[i])
         normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
         return np.asarray(pos + offset[:, None] * normal, dtype=np.float64), yaw
 
@@ -623,7 +618,7 @@ class _Vehicle:
         normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
         along = self.v  # the offset point moves at the controlled speed (see _simulate)
         vel = along[:, None] * tangent + self.offset_rate[:, None] * normal
-        return pos, _wrap(yaw), vel
+        return pos, wrap_angle(yaw), vel
 
 
 def _lateral_offset(
@@ -848,14 +843,14 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
         pos, yaw, vel = veh.states()
         m = veh.valid
         position[i, m] = _rotate(pos[m], rot, shift)
-        heading[i, m] = _wrap(yaw[m] + angle)
+        heading[i, m] = wrap_angle(yaw[m] + angle)
         velocity[i, m] = vel[m] @ rot.T
         size[i, m] = (veh.length, veh.width)
         valid[i] = m
 
     def lane_world(points: FloatArray) -> FloatArray:
         xy = _rotate(points[:, :2], rot, shift)
-        return np.concatenate([xy, _wrap(points[:, 2] + angle)[:, None]], axis=1)
+        return np.concatenate([xy, wrap_angle(points[:, 2] + angle)[:, None]], axis=1)
 
     drivable = orient(
         shapely.affinity.affine_transform(

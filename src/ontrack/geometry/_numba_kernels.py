@@ -74,9 +74,10 @@ def _spread(v: int) -> int:  # pragma: no cover - numba
 
 @numba.njit(cache=True, inline="always")
 def _wrap(angle: float) -> float:  # pragma: no cover - numba
-    if -math.pi <= angle <= math.pi:
+    """Scalar :func:`ontrack.geometry.frames.wrap_angle`: radians to (-pi, pi]."""
+    if -math.pi < angle <= math.pi:
         return angle
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
 
 
 @numba.njit(cache=True, inline="always")

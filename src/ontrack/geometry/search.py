@@ -40,11 +40,8 @@ import torch
 from torch import Tensor
 
 from ontrack.geometry._numba_kernels import numba_nearest_elements
+from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.segments import segment_terms, squared_distance_xy
-
-
-def _wrap(angle: Tensor) -> Tensor:
-    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 class HeadingTerm(NamedTuple):
@@ -279,7 +276,7 @@ def _bound_kernel(
     upper = torch.relu(dist + radius - dead_zone)
     if not heading:
         return lower, upper + slack
-    gap = _wrap(seg[:, 5] - bounds[:, 3]).abs()
+    gap = wrap_angle(seg[:, 5] - bounds[:, 3]).abs()
     width = bounds[:, 4]
     lower = lower + torch.where(bounds[:, 6] > 0, 0.0, torch.relu(gap - width - margin))
     upper = upper + torch.where(
@@ -300,7 +297,7 @@ def _cost_kernel(
         pts[..., 0], pts[..., 1], seg[..., 0], seg[..., 1], seg[..., 2], seg[..., 3], seg[..., 4]
     )
     if heading:
-        yaw = torch.relu(_wrap(seg[..., 5] - pts[..., 2]).abs() - margin) * pts[..., 3]
+        yaw = torch.relu(wrap_angle(seg[..., 5] - pts[..., 2]).abs() - margin) * pts[..., 3]
         cost = torch.relu(dist_sq.sqrt() - dead_zone) + yaw
     else:
         cost = dist_sq
@@ -435,7 +432,7 @@ class _Search:
         theta = angle.reshape(-1, n)
         weight = has.to(pts.dtype)
         mean = torch.atan2((theta.sin() * weight).sum(1), (theta.cos() * weight).sum(1))
-        spread = torch.where(has, _wrap(theta - mean.unsqueeze(1)).abs(), 0.0).amax(1)
+        spread = torch.where(has, wrap_angle(theta - mean.unsqueeze(1)).abs(), 0.0).amax(1)
         flags = [has.any(1), (inside & ~has).any(1), occupied]
         columns = [
             centre[:, 0],

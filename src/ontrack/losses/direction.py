@@ -9,10 +9,11 @@ import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch, check_tensor
+from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
-from ontrack.maps.centerlines import Centerlines, wrap_angle
+from ontrack.maps.centerlines import Centerlines
 
 
 class Headings(NamedTuple):

@@ -1,7 +1,8 @@
 """Map tensors: padded, masked, batched drivable areas, road edges and centrelines."""
 
-from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges, agent_frame_transform
-from ontrack.maps.centerlines import Centerlines, wrap_angle
+from ontrack.geometry.frames import agent_frame_transform, wrap_angle
+from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
+from ontrack.maps.centerlines import Centerlines
 from ontrack.maps.queries import (
     NearestCenterline,
     contains,

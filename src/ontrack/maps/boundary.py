@@ -24,6 +24,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch import Tensor
 
+from ontrack.geometry.frames import agent_frame_transform
 from ontrack.geometry.parity import even_odd_contains
 from ontrack.maps._container import PaddedContainer
 
@@ -255,18 +256,6 @@ class OrientedBoundary(PaddedContainer):
             self.start[index].detach().cpu().double().numpy()[keep],
             self.end[index].detach().cpu().double().numpy()[keep],
         )
-
-
-def agent_frame_transform(origin: Tensor, yaw: Tensor) -> tuple[Tensor, Tensor]:
-    """Rotation ``(B, 2, 2)`` and translation ``(B, 2)`` mapping world to agent coordinates.
-
-    The agent frame has its origin at ``origin`` and +x along ``yaw``:
-    ``x_agent = R(-yaw) (x_world - origin)``.
-    """
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    rotation = torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
-    translation = -(rotation @ origin.unsqueeze(-1)).squeeze(-1)
-    return rotation, translation
 
 
 def _orient_rings(rings: list[FloatArray]) -> list[FloatArray]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Self
@@ -12,14 +11,12 @@ import torch
 from numpy.typing import ArrayLike
 from torch import Tensor
 
+from ontrack.geometry.frames import (
+    agent_frame_transform,
+    wrap_angle,  # re-exported (ontrack.maps.wrap_angle)
+)
 from ontrack.maps._container import PaddedContainer
-from ontrack.maps.boundary import _as_points, agent_frame_transform
-
-
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Wrap radians to (-pi, pi]; differentiable (gradient 1)."""
-    wrapped = torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
-    return torch.where(wrapped <= -math.pi, wrapped + 2 * math.pi, wrapped)
+from ontrack.maps.boundary import _as_points
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,12 @@ import torch
 from torch import Tensor
 
 from ontrack._validation import check_mask, check_same_batch, check_tensor
+from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import gather_elements, nearest_elements
 from ontrack.geometry.segments import projection_parameter, safe_norm
 from ontrack.geometry.signed_distance import signed_distance_to_edges
 from ontrack.maps.boundary import OrientedBoundary
-from ontrack.maps.centerlines import Centerlines, wrap_angle
+from ontrack.maps.centerlines import Centerlines
 
 
 def _flatten_points(

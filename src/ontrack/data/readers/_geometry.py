@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 import shapely
-from numpy.typing import ArrayLike
 from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.scene import FloatArray
+from ontrack.geometry.frames import wrap_angle  # re-exported for the readers
 from ontrack.maps.centerlines import polyline_directions
 
 __all__ = [
@@ -36,19 +36,6 @@ __all__ = [
 
 #: Points closer than this (metres) are treated as repeated points.
 _DUP_EPS = 1e-6
-
-
-def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap angles to (-pi, pi].
-
-    Args:
-        angle: any shape, radians.
-
-    Returns:
-        float64 array of the same shape; ``pi`` and ``-pi`` both map to ``pi``.
-    """
-    a = np.asarray(angle, dtype=np.float64)
-    return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi), dtype=np.float64)
 
 
 def drop_repeated_points(xy: FloatArray, eps: float = _DUP_EPS) -> FloatArray:
