@@ -7,6 +7,7 @@ from ontrack.losses.auxiliary import (
     LossWeights,
     paper_weights,
 )
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.losses.direction import (
     DirectionConsistencyLoss,
     direction_consistency_loss,
@@ -19,21 +20,24 @@ from ontrack.losses.diversity import (
     feasible_modes,
     pairwise_mode_distance,
 )
-from ontrack.losses.offroad import OffroadLoss, offroad_loss, offroad_terms
+from ontrack.losses.offroad import OffroadLoss, offroad_loss, offroad_per_mode, offroad_terms
 
 __all__ = [
+    "PAPER_MARGINS",
     "PAPER_WEIGHTS",
     "AuxiliaryLoss",
     "AuxiliaryLossOutput",
     "DirectionConsistencyLoss",
     "DiversityLoss",
     "LossWeights",
+    "MapLossConfig",
     "OffroadLoss",
     "direction_consistency_loss",
     "direction_terms",
     "diversity_loss",
     "feasible_modes",
     "offroad_loss",
+    "offroad_per_mode",
     "offroad_terms",
     "pairwise_mode_distance",
     "paper_weights",

@@ -9,9 +9,10 @@ from typing import Literal, NamedTuple
 from torch import Tensor, nn
 
 from ontrack.losses._common import reduce
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.losses.direction import direction_consistency_loss
 from ontrack.losses.diversity import diversity_loss, feasible_modes
-from ontrack.losses.offroad import offroad_terms
+from ontrack.losses.offroad import offroad_per_mode
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 
@@ -105,27 +106,25 @@ class AuxiliaryLoss(nn.Module):
     """The paper's auxiliary objective, applied to all modes, for any model.
 
     Terms whose weight is 0 are not computed, except the offroad score when diversity needs it
-    to decide which modes are feasible.
+    to decide which modes are feasible. The offroad term is :func:`offroad_loss`'s own path
+    (the fused kernel on CPU), so the trained number is the reported one.
+
+    Args:
+        weights: the weights (default: the model's loss only).
+        margins: margins and thresholds of the three terms (default: the paper's).
+        max_diversity_distance: optional clamp of each pair's time-averaged distance.
     """
 
     def __init__(
         self,
         weights: LossWeights | None = None,
         *,
-        offroad_margin: float = 0.5,
-        distance_margin: float = 2.0,
-        yaw_margin: float = math.pi / 3,
-        min_step: float = 0.05,
-        feasibility_threshold: float = 2.0,
+        margins: MapLossConfig = PAPER_MARGINS,
         max_diversity_distance: float | None = None,
     ) -> None:
         super().__init__()
         self.weights = weights if weights is not None else LossWeights()
-        self.offroad_margin = offroad_margin
-        self.distance_margin = distance_margin
-        self.yaw_margin = yaw_margin
-        self.min_step = min_step
-        self.feasibility_threshold = feasibility_threshold
+        self.margins = margins
         self.max_diversity_distance = max_diversity_distance
 
     @classmethod
@@ -163,10 +162,10 @@ class AuxiliaryLoss(nn.Module):
         if w.offroad > 0 or (w.diversity > 0 and area is not None):
             if area is None:
                 raise ValueError("area: the offroad term has a weight but no drivable area")
-            terms = offroad_terms(pred, area, self.offroad_margin, valid=valid)
-            per_mode = terms.penalty.sum(-1)
-            offroad = reduce(per_mode, terms.valid.any(-1), "mean")
-            feasible = feasible_modes(per_mode, self.feasibility_threshold)
+            m = self.margins
+            per_mode, mode_valid = offroad_per_mode(pred, area, m.offroad_margin, valid=valid)
+            offroad = reduce(per_mode, mode_valid, "mean")
+            feasible = feasible_modes(per_mode, m.feasibility_threshold)
         if w.direction > 0:
             if centerlines is None:
                 raise ValueError("centerlines: the direction term has a weight but no centrelines")
@@ -174,9 +173,9 @@ class AuxiliaryLoss(nn.Module):
                 pred,
                 centerlines,
                 start,
-                self.distance_margin,
-                self.yaw_margin,
-                self.min_step,
+                self.margins.distance_margin,
+                self.margins.yaw_margin,
+                self.margins.min_step,
                 valid=valid,
                 reduction="mean",
             )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -13,6 +12,7 @@ from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.losses.config import PAPER_MARGINS
 from ontrack.maps.centerlines import Centerlines
 
 
@@ -30,7 +30,10 @@ class Headings(NamedTuple):
 
 
 def step_headings(
-    pred: Tensor, valid: Tensor, start: Tensor | None = None, min_step: float = 0.05
+    pred: Tensor,
+    valid: Tensor,
+    start: Tensor | None = None,
+    min_step: float = PAPER_MARGINS.min_step,
 ) -> Headings:
     """Headings of predicted points from their displacement.
 
@@ -92,9 +95,9 @@ def direction_terms(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = 2.0,
-    yaw_margin: float = math.pi / 3,
-    min_step: float = 0.05,
+    distance_margin: float = PAPER_MARGINS.distance_margin,
+    yaw_margin: float = PAPER_MARGINS.yaw_margin,
+    min_step: float = PAPER_MARGINS.min_step,
     *,
     valid: Tensor | None = None,
 ) -> DirectionTerms:
@@ -152,9 +155,9 @@ def direction_consistency_loss(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = 2.0,
-    yaw_margin: float = math.pi / 3,
-    min_step: float = 0.05,
+    distance_margin: float = PAPER_MARGINS.distance_margin,
+    yaw_margin: float = PAPER_MARGINS.yaw_margin,
+    min_step: float = PAPER_MARGINS.min_step,
     *,
     valid: Tensor | None = None,
     reduction: Reduction = "none",
@@ -196,9 +199,9 @@ class DirectionConsistencyLoss(nn.Module):
 
     def __init__(
         self,
-        distance_margin: float = 2.0,
-        yaw_margin: float = math.pi / 3,
-        min_step: float = 0.05,
+        distance_margin: float = PAPER_MARGINS.distance_margin,
+        yaw_margin: float = PAPER_MARGINS.yaw_margin,
+        min_step: float = PAPER_MARGINS.min_step,
         reduction: Reduction = "mean",
     ) -> None:
         super().__init__()

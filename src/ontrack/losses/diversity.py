@@ -8,9 +8,12 @@ from torch import Tensor, nn
 from ontrack._validation import check_mask
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.losses.config import PAPER_MARGINS
 
 
-def feasible_modes(offroad_per_mode: Tensor, threshold: float = 2.0) -> Tensor:
+def feasible_modes(
+    offroad_per_mode: Tensor, threshold: float = PAPER_MARGINS.feasibility_threshold
+) -> Tensor:
     """Modes whose offroad score (``offroad_loss(..., reduction="none")``) is below ``threshold``.
 
     Args:

@@ -12,6 +12,7 @@ from ontrack.geometry._numba_kernels import numba_hinge_sums
 from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.search import resolve_backend
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.losses.config import PAPER_MARGINS
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.queries import signed_distance
 
@@ -49,7 +50,11 @@ def _check_inputs(
 
 
 def offroad_terms(
-    pred: Tensor, area: OrientedBoundary, margin: float = 0.5, *, valid: Tensor | None = None
+    pred: Tensor,
+    area: OrientedBoundary,
+    margin: float = PAPER_MARGINS.offroad_margin,
+    *,
+    valid: Tensor | None = None,
 ) -> OffroadTerms:
     """Per-point offroad penalties, see :func:`offroad_loss`."""
     return _terms(pred, area, margin, _check_inputs(pred, area, margin, valid))
@@ -64,7 +69,7 @@ def _terms(pred: Tensor, area: OrientedBoundary, margin: float, mask: Tensor) ->
 def offroad_loss(
     pred: Tensor,
     area: OrientedBoundary,
-    margin: float = 0.5,
+    margin: float = PAPER_MARGINS.offroad_margin,
     *,
     valid: Tensor | None = None,
     reduction: Reduction = "none",
@@ -88,9 +93,28 @@ def offroad_loss(
         The loss. A scene without drivable area contributes 0 and is left out of the mean.
     """
     check_reduction(reduction)
+    per_mode, mode_valid = offroad_per_mode(pred, area, margin, valid=valid)
+    return reduce(per_mode, mode_valid, reduction)
+
+
+def offroad_per_mode(
+    pred: Tensor,
+    area: OrientedBoundary,
+    margin: float = PAPER_MARGINS.offroad_margin,
+    *,
+    valid: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The offroad loss per mode and which modes count: the one path of every offroad value.
+
+    On CPU with the numba backend the search, signed distance, hinge and sum over time run in
+    one fused kernel (gradient kept); otherwise the per-point terms are summed over time.
+
+    Returns:
+        ``(B, M)`` loss per mode (0 where not valid) and ``(B, M)`` validity: the mode has a
+        valid point in a scene with a drivable area.
+    """
     mask = _check_inputs(pred, area, margin, valid)
     if resolve_backend("auto", pred.device) == "numba":
-        # Fused: search, signed distance, hinge and sum over time in one kernel, gradient kept.
         per_mode, mode_valid = with_precomputed_gradient(
             numba_hinge_sums,
             pred,
@@ -102,15 +126,17 @@ def offroad_loss(
             area.end_normal,
             area.mask,
         )
-        return reduce(per_mode, mode_valid, reduction)
+        return per_mode, mode_valid
     terms = _terms(pred, area, margin, mask)
-    return reduce(terms.penalty.sum(-1), terms.valid.any(-1), reduction)
+    return terms.penalty.sum(-1), terms.valid.any(-1)
 
 
 class OffroadLoss(nn.Module):
     """Module form of :func:`offroad_loss`."""
 
-    def __init__(self, margin: float = 0.5, reduction: Reduction = "mean") -> None:
+    def __init__(
+        self, margin: float = PAPER_MARGINS.offroad_margin, reduction: Reduction = "mean"
+    ) -> None:
         super().__init__()
         check_reduction(reduction)
         self.margin = margin

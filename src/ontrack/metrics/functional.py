@@ -7,7 +7,6 @@ validity mask, and the metric classes of :mod:`ontrack.metrics.classes` leave su
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -18,6 +17,7 @@ from torch import Tensor
 from ontrack._validation import check_mask, check_same_batch, check_tensor
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import check_prediction
+from ontrack.losses.config import PAPER_MARGINS
 from ontrack.losses.direction import DirectionTerms, direction_terms
 from ontrack.losses.diversity import diversity_loss, feasible_modes
 from ontrack.losses.offroad import OffroadTerms, offroad_terms
@@ -337,12 +337,12 @@ def compute_metrics(
     start: Tensor | None = None,
     gt_valid: Tensor | None = None,
     mode_valid: Tensor | None = None,
-    offroad_margin: float = 0.5,
-    distance_margin: float = 2.0,
-    yaw_margin: float = math.pi / 3,
-    min_step: float = 0.05,
+    offroad_margin: float = PAPER_MARGINS.offroad_margin,
+    distance_margin: float = PAPER_MARGINS.distance_margin,
+    yaw_margin: float = PAPER_MARGINS.yaw_margin,
+    min_step: float = PAPER_MARGINS.min_step,
     miss_threshold: float = 2.0,
-    feasibility_threshold: float = 2.0,
+    feasibility_threshold: float = PAPER_MARGINS.feasibility_threshold,
 ) -> dict[str, MetricResult]:
     """Compute metrics by name; map terms shared by several metrics are computed once.
 

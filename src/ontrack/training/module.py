@@ -115,22 +115,10 @@ class TrajectoryLightningModule(L.LightningModule):
         self.optim_settings = optim or OptimSettings()
         a = self.aux_settings
         self.aux_loss = AuxiliaryLoss(
-            a.weights,
-            offroad_margin=a.offroad_margin,
-            distance_margin=a.distance_margin,
-            yaw_margin=a.yaw_margin,
-            min_step=a.min_step,
-            feasibility_threshold=a.feasibility_threshold,
-            max_diversity_distance=a.max_diversity_distance,
+            a.weights, margins=a.margins, max_diversity_distance=a.max_diversity_distance
         )
-        options: dict[str, Any] = {
-            "offroad_margin": a.offroad_margin,
-            "distance_margin": a.distance_margin,
-            "yaw_margin": a.yaw_margin,
-            "min_step": a.min_step,
-            "feasibility_threshold": a.feasibility_threshold,
-            "miss_threshold": miss_threshold,
-        }
+        # The metrics use the objective's margins (one MapLossConfig).
+        options: dict[str, Any] = {**a.margins.metric_options(), "miss_threshold": miss_threshold}
         self.train_metrics = TrajectoryMetrics(tuple(train_metrics), **options)
         self.val_metrics = TrajectoryMetrics(VAL_METRICS, **options)
         self.val_coverage = ManeuverCoverage(coverage_threshold)

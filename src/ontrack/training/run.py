@@ -462,11 +462,7 @@ def train(
             "aux": asdict(settings.aux),
             "evaluation": {
                 **asdict(settings.eval),
-                "offroad_margin": settings.aux.offroad_margin,
-                "distance_margin": settings.aux.distance_margin,
-                "yaw_margin": settings.aux.yaw_margin,
-                "min_step": settings.aux.min_step,
-                "feasibility_threshold": settings.aux.feasibility_threshold,
+                **asdict(settings.aux.margins),
                 "data": asdict(settings.data),
             },
         }

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
 from ontrack.losses.auxiliary import AuxKind, LossWeights, paper_weights
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.metrics.functional import METRICS
 
 __all__ = [
@@ -160,22 +161,15 @@ class AuxSettings:
         type: ``none``, ``offroad``, ``direction``, ``diversity`` or ``all``; the weights of the
             terms that ``type`` does not select are set to 0.
         weights: the resolved weights.
-        offroad_margin: ``m`` of the offroad loss, metres.
-        distance_margin: ``m_d`` of the direction loss, metres.
-        yaw_margin: ``m_theta`` of the direction loss, radians.
-        min_step: step length below which a point has no heading, metres.
-        feasibility_threshold: offroad score below which a mode counts for diversity.
+        margins: margins and thresholds of the terms and of the map metrics
+            (``aux.margins``: ``offroad``, ``distance``, ``yaw``, ``min_step``, ``feasibility``).
         max_diversity_distance: optional clamp of each pair's time-averaged distance (keeps the
             unbounded diversity term in check); None leaves it unclamped.
     """
 
     type: AuxKind = "none"
     weights: LossWeights = field(default_factory=LossWeights)
-    offroad_margin: float = 0.5
-    distance_margin: float = 2.0
-    yaw_margin: float = math.pi / 3
-    min_step: float = 0.05
-    feasibility_threshold: float = 2.0
+    margins: MapLossConfig = PAPER_MARGINS
     max_diversity_distance: float | None = None
 
 
@@ -427,7 +421,7 @@ def _parse_aux(cfg: Mapping[str, Any], dataset: str, model: str) -> AuxSettings:
     margins = _mapping("aux.margins", cfg.get("margins"))
     allowed_margins = ("offroad", "distance", "yaw", "min_step", "feasibility")
     _known_keys("aux.margins", margins, allowed_margins)
-    d = AuxSettings()
+    d = PAPER_MARGINS
     yaw = _number("aux.margins.yaw", _get(margins, "yaw", d.yaw_margin))
     if yaw > math.pi:
         raise ConfigError("aux.margins.yaw", f"expected a number in [0, pi], got {yaw}")
@@ -435,16 +429,20 @@ def _parse_aux(cfg: Mapping[str, Any], dataset: str, model: str) -> AuxSettings:
     return AuxSettings(
         type=kind,
         weights=LossWeights(**values),
-        offroad_margin=_number("aux.margins.offroad", _get(margins, "offroad", d.offroad_margin)),
-        distance_margin=_number(
-            "aux.margins.distance", _get(margins, "distance", d.distance_margin)
-        ),
-        yaw_margin=yaw,
-        min_step=_number("aux.margins.min_step", _get(margins, "min_step", d.min_step)),
-        feasibility_threshold=_number(
-            "aux.margins.feasibility",
-            _get(margins, "feasibility", d.feasibility_threshold),
-            strict=True,
+        margins=MapLossConfig(
+            offroad_margin=_number(
+                "aux.margins.offroad", _get(margins, "offroad", d.offroad_margin)
+            ),
+            distance_margin=_number(
+                "aux.margins.distance", _get(margins, "distance", d.distance_margin)
+            ),
+            yaw_margin=yaw,
+            min_step=_number("aux.margins.min_step", _get(margins, "min_step", d.min_step)),
+            feasibility_threshold=_number(
+                "aux.margins.feasibility",
+                _get(margins, "feasibility", d.feasibility_threshold),
+                strict=True,
+            ),
         ),
         max_diversity_distance=None
         if clamp is None
