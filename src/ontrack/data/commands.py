@@ -21,20 +21,12 @@ import sys
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import torch
-
-from ontrack.data.batch import AGENT_TYPES
-from ontrack.data.cache import (
-    CacheError,
-    ReaderOptions,
-    prepare_cache,
-)
-from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
-from ontrack.data.sources import is_cache_dir, load_samples
-from ontrack.maps.queries import contains
+if TYPE_CHECKING:
+    # The parsers are built without torch; the handlers import what they need.
+    from ontrack.data.cache import ReaderOptions
+    from ontrack.data.samples import AgentSample, SampleConfig
 
 __all__ = [
     "add_data_commands",
@@ -53,6 +45,11 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
     Points are tested with :func:`ontrack.contains` (strictly inside) in float64, in the
     agent frame, on the cropped drivable area stored with the sample.
     """
+    import torch
+
+    from ontrack.data.samples import collate_samples
+    from ontrack.maps.queries import contains
+
     inside = total = 0
     for start in range(0, len(samples), chunk):
         batch = collate_samples(samples[start : start + chunk], dtype=torch.float64)
@@ -64,6 +61,8 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
 
 def _map_compliance(samples: Sequence[AgentSample], cfg: SampleConfig) -> dict[str, Any]:
     """Future-on-road fractions by target type, map kinds and short histories of samples."""
+    from ontrack.data.batch import AGENT_TYPES
+
     by_type: dict[str, Any] = {}
     for name in AGENT_TYPES:
         group = [s for s in samples if AGENT_TYPES[int(s.agent_type[0])] == name]
@@ -87,6 +86,8 @@ def _map_compliance(samples: Sequence[AgentSample], cfg: SampleConfig) -> dict[s
 
 
 def _config_from_args(args: argparse.Namespace) -> SampleConfig:
+    from ontrack.data.samples import SampleConfig
+
     kwargs: dict[str, Any] = {}
     for name in (
         "history_steps",
@@ -106,6 +107,8 @@ def _config_from_args(args: argparse.Namespace) -> SampleConfig:
 
 
 def _reader_options(args: argparse.Namespace) -> ReaderOptions:
+    from ontrack.data.cache import ReaderOptions
+
     root = getattr(args, "nuscenes_map_root", None)
     return ReaderOptions(nuscenes_map_root=str(Path(root).resolve()) if root else None)
 
@@ -130,6 +133,8 @@ def _add_sample_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _prepare(args: argparse.Namespace) -> int:
+    from ontrack.data.cache import CacheError, prepare_cache
+
     try:
         result = prepare_cache(
             args.source,
@@ -162,6 +167,9 @@ def _prepare(args: argparse.Namespace) -> int:
         out["windows"] = result.manifest["num_samples"]
         out["skipped"] = result.manifest["skipped"]
         out["sources"] = result.manifest["sources"]
+        out["skipped_files"] = [
+            item for entry in out["sources"].values() for item in entry.get("skipped_files", [])
+        ]
     if args.json:
         print(json.dumps(out, sort_keys=True))
     else:
@@ -176,6 +184,22 @@ def _prepare(args: argparse.Namespace) -> int:
             print(f"windows: {out['windows']}")
             for reason, n in out["skipped"].items():
                 print(f"  skipped {reason}: {n}")
+            _print_skipped_files(out)
+    if result.manifest is None:
+        return 0
+    from ontrack.data.sources import file_message
+
+    if args.strict and out["skipped_files"]:
+        path, message = out["skipped_files"][0]
+        print(
+            f"ontrack data prepare: error (--strict): {file_message(path, message)} "
+            f"({len(out['skipped_files'])} unreadable files in all)",
+            file=sys.stderr,
+        )
+        return 1
+    if out["windows"] == 0:
+        print(f"ontrack data prepare: error: 0 windows from {args.source}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -192,6 +216,7 @@ def inspect_source(
     *,
     format: str = "auto",
     options: ReaderOptions | None = None,
+    strict: bool = False,
 ) -> tuple[dict[str, Any], list[AgentSample]]:
     """Everything ``data inspect`` reports, and the samples.
 
@@ -200,18 +225,22 @@ def inspect_source(
         config: sample settings for raw sources.
         format: force a source format.
         options: reader options.
+        strict: stop at the first file a reader cannot read.
 
     Returns:
-        ``(report, samples)``; the report has ``windows``, ``skipped``,
-        ``future_on_drivable_fraction``, ``future_points``, ``future_on_drivable_by_type``
-        (target type -> ``windows``, ``future_points``, ``future_on_drivable_fraction``),
-        ``map_kinds`` (map kind -> windows), ``short_history`` (windows whose history starts
-        before the recording: padded and masked, not skipped) and ``sources`` (the same per
+        ``(report, samples)``; the report has ``windows``, ``skipped`` (reason -> count),
+        ``skipped_files`` (``[path, message]`` of every unreadable or unrecognised file),
+        ``future_on_drivable_fraction``, ``future_points`` and ``sources`` (the same per
         source).
+
+    Raises:
+        UnreadableFileError: with ``strict``, naming the first unreadable file.
     """
+    from ontrack.data.sources import is_cache_dir, load_samples
+
     raw_config = None if is_cache_dir(source) else config  # a cache has its own settings
-    loaded = load_samples(source, raw_config, format=format, options=options)  # type: ignore[arg-type]
-    per, samples, listing = loaded.counts, loaded.samples, loaded.listing_skipped
+    loaded = load_samples(source, raw_config, format=format, options=options, strict=strict)  # type: ignore[arg-type]
+    per, samples, cfg = loaded.counts, loaded.samples, loaded.config
     skipped: Counter[str] = Counter()
     for c in per.values():
         skipped.update(c.skipped)
@@ -231,10 +260,11 @@ def inspect_source(
         "scenes": sum(c.scenes for c in per.values()),
         "distinct_windows": len({(s.scenario_id, s.extras.get("current_index")) for s in samples}),
         "skipped": dict(sorted(skipped.items())),
+        "skipped_files": loaded.skipped_files,
         "future_points": total,
         "future_on_drivable_fraction": inside / total if total else None,
         "sources": sources,
-        "listing_skipped": listing,
+        "listing_skipped": loaded.listing_skipped,
         **_map_compliance(samples, cfg),
     }
     return report, samples
@@ -247,6 +277,7 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     histories, the target's history and its ground-truth future.
     """
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -296,46 +327,69 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     plt.close(fig)
 
 
+def _print_skipped_files(report: dict[str, Any]) -> None:
+    from ontrack.data.sources import file_message
+
+    for path, message in report.get("skipped_files", []):
+        print(f"  skipped file {file_message(path, message)}")
+
+
 def _inspect(args: argparse.Namespace) -> int:
+    from ontrack.data.cache import CacheError
+    from ontrack.data.sources import UnreadableFileError
+
     try:
         report, samples = inspect_source(
-            args.source, _config_from_args(args), format=args.format, options=_reader_options(args)
+            args.source,
+            _config_from_args(args),
+            format=args.format,
+            options=_reader_options(args),
+            strict=args.strict,
         )
+    except UnreadableFileError as exc:
+        print(f"ontrack data inspect: error (--strict): {exc}", file=sys.stderr)
+        return 1
     except (FileNotFoundError, ValueError, CacheError) as exc:
         print(f"ontrack data inspect: error: {exc}", file=sys.stderr)
         return 2
-    if args.plot:
-        if not samples:
-            print("ontrack data inspect: error: no sample to plot", file=sys.stderr)
-            return 1
-        index = min(max(args.sample, 0), len(samples) - 1)
+    if args.sample is not None and not 0 <= args.sample < len(samples):
+        last = f"0..{len(samples) - 1}" if samples else "none"
+        print(
+            f"ontrack data inspect: error: --sample {args.sample} is out of range: "
+            f"{len(samples)} samples ({last})",
+            file=sys.stderr,
+        )
+        return 2
+    if args.plot and samples:
+        index = args.sample or 0
         plot_sample(samples[index], args.plot)
         report["plot"] = {"path": str(args.plot), "sample": index}
     if args.json:
         print(json.dumps(report, sort_keys=True))
-        return 0
-    frac = report["future_on_drivable_fraction"]
-    print(f"{report['windows']} windows from {report['scenes']} scenes")
-    print(
-        "future on drivable area: "
-        + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
-    )
-    for kind, entry in report["future_on_drivable_by_type"].items():
-        f = entry["future_on_drivable_fraction"]
-        if f is not None:
-            print(f"  {kind} targets: {f:.4f} of {entry['future_points']} points")
-    for reason, n in report["skipped"].items():
-        print(f"  skipped {reason}: {n}")
-    if report["short_history"]:
-        print(f"  short history (padded, not skipped): {report['short_history']}")
-    for name, entry in report["sources"].items():
-        f = entry["future_on_drivable_fraction"]
-        kinds = ", ".join(f"{k} {n}" for k, n in entry["map_kinds"].items())
+    else:
+        frac = report["future_on_drivable_fraction"]
+        print(f"{report['windows']} windows from {report['scenes']} scenes")
         print(
-            f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
-            + (f", on drivable {f:.4f}" if f is not None else "")
-            + (f", map {kinds}" if kinds else "")
+            "future on drivable area: "
+            + (f"{frac:.4f} of {report['future_points']} points" if frac is not None else "n/a")
         )
+        for reason, n in report["skipped"].items():
+            print(f"  skipped {reason}: {n}")
+        _print_skipped_files(report)
+        for name, entry in report["sources"].items():
+            f = entry["future_on_drivable_fraction"]
+            kinds = ", ".join(f"{k} {n}" for k, n in entry["map_kinds"].items())
+            print(
+                f"{name}: {entry['scenes']} scenes, {entry['windows']} windows"
+                + (f", on drivable {f:.4f}" if f is not None else "")
+                + (f", map {kinds}" if kinds else "")
+            )
+    if not samples:
+        print(
+            f"ontrack data inspect: error: 0 windows from {args.source} (skipped reasons above)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
@@ -356,6 +410,7 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     p.add_argument("--num-shards", type=int, default=1, help="number of parallel jobs")
     p.add_argument("--units-per-shard", type=int, default=32, help="source units per shard")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--strict", action="store_true", help="exit 1 if any file could not be read")
     _add_sample_arguments(p)
     p.set_defaults(handler=_prepare)
 
@@ -363,7 +418,10 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     q.add_argument("source", help="data path, synthetic:N[:SEED], or a cache directory")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--plot", help="draw one sample to this image file")
-    q.add_argument("--sample", type=int, default=0, help="which sample --plot draws")
+    q.add_argument("--sample", type=int, help="which sample --plot draws (default 0)")
+    q.add_argument(
+        "--strict", action="store_true", help="stop with exit 1 at the first unreadable file"
+    )
     _add_sample_arguments(q)
     q.set_defaults(handler=_inspect)
 

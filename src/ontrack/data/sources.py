@@ -23,7 +23,16 @@ from ontrack.data.cache import (
 )
 from ontrack.data.samples import AgentSample, SampleConfig
 
-__all__ = ["LoadedSamples", "is_cache_dir", "load_samples"]
+__all__ = ["LoadedSamples", "UnreadableFileError", "is_cache_dir", "load_samples"]
+
+
+class UnreadableFileError(ValueError):
+    """``strict`` loading: a file of the source could not be read (the message says which, why)."""
+
+
+def file_message(path: str, message: str) -> str:
+    """``"<path>: <message>"``, without repeating a path the message already starts with."""
+    return message if message.startswith(path) else f"{path}: {message}"
 
 
 @dataclass
@@ -51,6 +60,11 @@ class LoadedSamples:
             total.update(c.skipped)
         return total
 
+    @property
+    def skipped_files(self) -> list[list[str]]:
+        """``[path, reason]`` of every file that was not read, over all sources."""
+        return [item for c in self.counts.values() for item in c.skipped_files]
+
 
 def is_cache_dir(source: str | os.PathLike[str]) -> bool:
     """True for a prepared cache directory (one with a ``manifest.json``)."""
@@ -65,6 +79,7 @@ def load_samples(
     format: SourceFormat = "auto",
     options: ReaderOptions | None = None,
     limit: int | None = None,
+    strict: bool = False,
 ) -> LoadedSamples:
     """Read a source and cut its samples.
 
@@ -77,12 +92,14 @@ def load_samples(
         options: reader options for raw sources.
         limit: stop after this many samples (the first ones in the source's order); counts
             then cover only the units read.
+        strict: raise on the first file that cannot be read instead of counting it.
 
     Raises:
         FileNotFoundError: if a path source does not exist.
         ValueError: for a malformed source specification, or a ``config`` that differs from a
             cache's own settings.
         CacheError: for an incomplete cache.
+        UnreadableFileError: with ``strict``, naming the first unreadable file and why.
     """
     if limit is not None and limit < 1:
         raise ValueError(f"limit: expected a positive number of samples, got {limit}")
@@ -108,9 +125,15 @@ def load_samples(
     cfg = config or SampleConfig()
     units, skips, map_root = list_units(source, format, options)
     loaded = LoadedSamples(samples=[], listing_skipped=[list(s) for s in skips], config=cfg)
-    for name, reason, _ in skips:
-        loaded.counts.setdefault(name, SourceSampleCounts()).skipped[f"read: {reason}"] += 1
+    for name, reason, path in skips:
+        counts = loaded.counts.setdefault(name, SourceSampleCounts())
+        counts.skipped[f"read: {reason}"] += 1
+        counts.skipped_files.append([path, reason])
+    if strict and skips and skips[0][1] != "unrecognised file":
+        raise UnreadableFileError(file_message(skips[0][2], skips[0][1]))
     for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+        if strict and counts.skipped_files:
+            raise UnreadableFileError(file_message(*counts.skipped_files[0]))
         loaded.counts.setdefault(unit.source, SourceSampleCounts()).add(counts)
         loaded.samples.extend(got)
         if limit is not None and len(loaded.samples) >= limit:

@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_same_batch, check_tensor
-from ontrack.geometry.search import HeadingTerm, nearest_elements
+from ontrack.geometry.frames import wrap_angle
+from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
-from ontrack.maps.centerlines import Centerlines, wrap_angle
+from ontrack.losses.config import PAPER_MARGINS
+from ontrack.maps.centerlines import Centerlines
 
 
 class Headings(NamedTuple):
@@ -29,7 +30,10 @@ class Headings(NamedTuple):
 
 
 def step_headings(
-    pred: Tensor, valid: Tensor, start: Tensor | None = None, min_step: float = 0.05
+    pred: Tensor,
+    valid: Tensor,
+    start: Tensor | None = None,
+    min_step: float = PAPER_MARGINS.min_step,
 ) -> Headings:
     """Headings of predicted points from their displacement.
 
@@ -91,9 +95,9 @@ def direction_terms(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = 2.0,
-    yaw_margin: float = math.pi / 3,
-    min_step: float = 0.05,
+    distance_margin: float = PAPER_MARGINS.distance_margin,
+    yaw_margin: float = PAPER_MARGINS.yaw_margin,
+    min_step: float = PAPER_MARGINS.min_step,
     *,
     valid: Tensor | None = None,
 ) -> DirectionTerms:
@@ -130,8 +134,8 @@ def direction_terms(
             yaw_margin,
         ),
     )
-    nearest = centerlines.points.gather(1, index.unsqueeze(-1).expand(B, M * T, 2))
-    yaw_c = centerlines.yaw.gather(1, index).reshape(B, M, T)
+    nearest = gather_elements(centerlines.points, index)
+    yaw_c = gather_elements(centerlines.yaw, index).reshape(B, M, T)
     position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
     yaw_error = torch.where(headings.defined, wrap_angle(yaw_c - headings.heading).abs(), 0.0)
     cost = position + torch.relu(yaw_error - yaw_margin)
@@ -151,9 +155,9 @@ def direction_consistency_loss(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = 2.0,
-    yaw_margin: float = math.pi / 3,
-    min_step: float = 0.05,
+    distance_margin: float = PAPER_MARGINS.distance_margin,
+    yaw_margin: float = PAPER_MARGINS.yaw_margin,
+    min_step: float = PAPER_MARGINS.min_step,
     *,
     valid: Tensor | None = None,
     reduction: Reduction = "none",
@@ -195,9 +199,9 @@ class DirectionConsistencyLoss(nn.Module):
 
     def __init__(
         self,
-        distance_margin: float = 2.0,
-        yaw_margin: float = math.pi / 3,
-        min_step: float = 0.05,
+        distance_margin: float = PAPER_MARGINS.distance_margin,
+        yaw_margin: float = PAPER_MARGINS.yaw_margin,
+        min_step: float = PAPER_MARGINS.min_step,
         reduction: Reduction = "mean",
     ) -> None:
         super().__init__()
