@@ -298,8 +298,29 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from ontrack.data.export import export_samples
+
+    try:
+        result = export_samples(
+            args.source,
+            args.out,
+            _config_from_args(args),
+            format=args.format,
+            options=_reader_options(args),
+            limit=args.limit,
+        )
+    except (FileExistsError, FileNotFoundError, ValueError, CacheError) as exc:
+        print(f"ontrack data export: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{result.samples} samples -> {result.path}")
+    for reason, n in result.skipped.items():
+        print(f"  skipped {reason}: {n}")
+    return 0
+
+
 def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``data prepare`` and ``data inspect`` to a parser's subcommands.
+    """Add ``data prepare``, ``data inspect`` and ``data export`` to a parser's subcommands.
 
     Args:
         subparsers: the object returned by ``parser.add_subparsers()``.
@@ -325,6 +346,13 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     q.add_argument("--sample", type=int, default=0, help="which sample --plot draws")
     _add_sample_arguments(q)
     q.set_defaults(handler=_inspect)
+
+    e = sub.add_parser("export", help="write the samples (keys, world-frame history and future)")
+    e.add_argument("source", help="data path, synthetic:N[:SEED], or a cache directory")
+    e.add_argument("--out", required=True, help="Parquet file to create (never overwritten)")
+    e.add_argument("--limit", type=int, help="export only the first N samples")
+    _add_sample_arguments(e)
+    e.set_defaults(handler=_export)
 
 
 def main_for_tests(argv: Sequence[str]) -> int:

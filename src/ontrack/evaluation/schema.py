@@ -3,17 +3,34 @@
 An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
 
 - :data:`PER_SAMPLE_FILE`: one row per scored sample (and per attack variant when the scene
-  attack is evaluated): the :data:`KEY_COLUMNS`, the :data:`ATTACK_COLUMNS`, one float column per
-  metric of :mod:`ontrack.metrics` named as its registry names it (``min_ade``, ``min_fde``,
-  ``brier_min_fde``, ``offroad``, ...; NaN where the metric is not defined for the sample), and
-  the :data:`PER_MODE_COLUMNS` (list columns, one value per mode).
+  attack is evaluated): the :data:`KEY_COLUMNS`, the :data:`ATTACK_COLUMNS`, one float64 column
+  per metric of :mod:`ontrack.metrics` named as its registry names it (``min_ade``, ``min_fde``,
+  ``brier_min_fde``, ``offroad``, ...; every name of ``ontrack.metrics.METRICS``; NaN where the
+  metric is not defined for the sample), the :data:`PER_MODE_COLUMNS` (list<float64> columns,
+  one value per mode, in the order of the predictions; NaN for a mode the metric does not
+  score) and :data:`NUM_MODES_COLUMN` (int64). Rows are in the order of the data source (and of
+  :data:`ATTACK_COLUMNS` variants within a sample); ``sample_id`` + attack columns are unique.
 - :data:`SUMMARY_FILE`: JSON ``{"name", "metrics": {name: Interval.to_dict()}, "counts": {...},
-  "settings": {...}}``; ``settings`` holds what produced the results (data source, checkpoint or
-  predictions file, sample settings), so that a report or a plot can find them again.
+  "settings": {...}, "timing": {...}}``. ``metrics`` are bootstrap means over the rows with
+  ``attack_kind == NO_ATTACK`` (see :func:`ontrack.evaluation.stats.bootstrap_mean`; NaN
+  values, i.e. samples a metric is not defined for, are left out and ``count`` says how many
+  entered). ``counts`` has the :data:`COUNT_KEYS`. ``settings`` holds what produced the results
+  (:data:`SETTINGS_KEYS`: data source, checkpoint or predictions file, sample settings, ...), so
+  that a report or a plot can find them again. ``timing``: ``seconds``, ``samples_per_second``.
 - :data:`PREDICTIONS_FILE`: the predictions in the Argoverse 2 submission schema
-  (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``.
+  (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``; written by
+  checkpoint evaluations, readable by ``ontrack evaluate --predictions``.
 
-Reports and plots read these files; they never recompute metrics.
+Predictions from elsewhere (``ontrack evaluate --predictions FILE``) come as the Argoverse 2
+submission Parquet (:data:`AV2_SUBMISSION_COLUMNS`, optional ``sample_id``; rows of one key are
+contiguous, one per mode) or the nuScenes prediction-challenge JSON (a list of objects with the
+:data:`NUSCENES_FIELDS`, optional ``sample_id``), in world coordinates. A trajectory has either
+as many points as the samples' future (10 Hz) or a divisor of it: ``T`` points over the same
+horizon are compared with ground-truth steps ``(k + 1) * future_steps / T - 1`` (nuScenes'
+12 points at 2 Hz: steps 5, 10, ..., 60 of the 10 Hz ground truth, i.e. its keyframes), and
+every metric is then computed on those ``T`` points (``settings.prediction_steps`` says so).
+
+``ontrack data export`` writes :data:`EXPORT_COLUMNS` (one row per sample, world frame).
 """
 
 from __future__ import annotations
@@ -21,11 +38,18 @@ from __future__ import annotations
 __all__ = [
     "ATTACK_COLUMNS",
     "AV2_SUBMISSION_COLUMNS",
+    "COUNT_KEYS",
+    "EXPORT_COLUMNS",
     "KEY_COLUMNS",
     "NO_ATTACK",
+    "NUM_MODES_COLUMN",
+    "NUSCENES_FIELDS",
     "PER_MODE_COLUMNS",
     "PER_SAMPLE_FILE",
     "PREDICTIONS_FILE",
+    "PROBABILITY_TOLERANCE",
+    "SAMPLE_ID_COLUMN",
+    "SETTINGS_KEYS",
     "SUMMARY_FILE",
 ]
 
@@ -52,4 +76,84 @@ AV2_SUBMISSION_COLUMNS = (
     "probability",
     "predicted_trajectory_x",
     "predicted_trajectory_y",
+)
+
+#: Number of modes of a row's prediction (int64 column of :data:`PER_SAMPLE_FILE`).
+NUM_MODES_COLUMN = "num_modes"
+
+#: The optional key column of prediction files (and the key of :data:`PREDICTIONS_FILE`).
+SAMPLE_ID_COLUMN = "sample_id"
+
+#: Fields of one entry of the nuScenes prediction-challenge JSON (world frame).
+NUSCENES_FIELDS = ("instance", "sample", "prediction", "probabilities")
+
+#: Mode probabilities whose sum differs from 1 by more than this are normalised (and counted).
+PROBABILITY_TOLERANCE = 1e-5
+
+#: Keys of ``summary["counts"]``: ``samples`` (samples of the data source that were loaded),
+#: ``predictions`` (prediction keys in the file, or samples predicted by a checkpoint),
+#: ``prediction_rows`` (rows / JSON entries read), ``predictions_matched`` (scored samples),
+#: ``rows`` (rows of per_sample.parquet), ``samples_without_prediction`` and
+#: ``predictions_without_sample`` (reason -> count), ``malformed`` (reason -> rows or entries
+#: left out), ``normalised_probabilities`` (predictions whose probabilities were rescaled to
+#: sum 1), ``mode_counts`` (modes -> predictions; several values are allowed and reported),
+#: ``skipped`` (reason -> candidates of the source that did not become samples, as counted by
+#: ``data prepare``), ``listing_skipped`` (files that were not read, with reason).
+COUNT_KEYS = (
+    "samples",
+    "predictions",
+    "prediction_rows",
+    "predictions_matched",
+    "rows",
+    "samples_without_prediction",
+    "predictions_without_sample",
+    "malformed",
+    "normalised_probabilities",
+    "mode_counts",
+    "skipped",
+    "listing_skipped",
+)
+
+#: Keys of ``summary["settings"]``: ``data`` (the ``--data`` string), ``checkpoint`` and
+#: ``predictions`` (paths or None), ``predictions_format`` (``"av2-parquet"``,
+#: ``"nuscenes-json"`` or None), ``prediction_steps`` (points per trajectory that were scored),
+#: ``sample_config`` (``SampleConfig.to_dict()``), ``run_config`` (the checkpoint's resolved
+#: training configuration, or None), ``model`` (name or None), ``batch_size``, ``device``,
+#: ``devices``, ``limit``, ``strict``, ``metric_options`` (margins and thresholds of the
+#: metrics), ``ontrack_version``.
+SETTINGS_KEYS = (
+    "data",
+    "checkpoint",
+    "predictions",
+    "predictions_format",
+    "prediction_steps",
+    "sample_config",
+    "run_config",
+    "model",
+    "batch_size",
+    "device",
+    "devices",
+    "limit",
+    "strict",
+    "metric_options",
+    "ontrack_version",
+)
+
+#: Columns of ``ontrack data export`` (one row per sample): the :data:`KEY_COLUMNS`, the map
+#: name, the agent frame's world pose (``origin_x``, ``origin_y`` metres, ``yaw`` radians) and
+#: the target's history (``H`` steps up to and including the current one) and ground-truth
+#: future (``T`` steps) in world coordinates as list<float64> columns with list<bool>
+#: validity (invalid steps hold NaN).
+EXPORT_COLUMNS = (
+    *KEY_COLUMNS,
+    "map_name",
+    "origin_x",
+    "origin_y",
+    "yaw",
+    "history_x",
+    "history_y",
+    "history_valid",
+    "future_x",
+    "future_y",
+    "future_valid",
 )

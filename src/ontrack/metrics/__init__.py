@@ -16,6 +16,7 @@ from ontrack.metrics.classes import (
 from ontrack.metrics.functional import (
     METRICS,
     PAPER_METRICS,
+    PER_MODE_METRICS,
     MetricResult,
     brier_min_fde,
     compute_metrics,
@@ -27,6 +28,7 @@ from ontrack.metrics.functional import (
 __all__ = [
     "METRICS",
     "PAPER_METRICS",
+    "PER_MODE_METRICS",
     "BrierMinFDE",
     "DirectionConsistency",
     "Diversity",

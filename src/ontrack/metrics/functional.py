@@ -322,6 +322,24 @@ METRICS: dict[str, Callable[[_Context], MetricResult]] = {
     "wrong_direction_rate": _wrong_direction_rate,
 }
 
+
+def _offroad_modes(ctx: _Context) -> MetricResult:
+    terms = ctx.offroad()
+    return MetricResult(terms.penalty.sum(-1), terms.valid.any(-1))
+
+
+def _direction_modes(ctx: _Context) -> MetricResult:
+    terms = ctx.direction()
+    return MetricResult(terms.cost.sum(-1), terms.valid.any(-1))
+
+
+#: Metrics that also have a value per mode: name -> ``(B, M)`` values and validity (the mode's
+#: loss value summed over time, before the mean over modes that :data:`METRICS` reports).
+PER_MODE_METRICS: dict[str, Callable[[_Context], MetricResult]] = {
+    "offroad": _offroad_modes,
+    "direction": _direction_modes,
+}
+
 #: The paper's Table I columns.
 PAPER_METRICS = ("min_ade", "min_fde", "miss_rate", "offroad", "direction", "diversity")
 
@@ -343,6 +361,7 @@ def compute_metrics(
     min_step: float = 0.05,
     miss_threshold: float = 2.0,
     feasibility_threshold: float = 2.0,
+    per_mode: Sequence[str] = (),
 ) -> dict[str, MetricResult]:
     """Compute metrics by name; map terms shared by several metrics are computed once.
 
@@ -357,15 +376,23 @@ def compute_metrics(
           ``wrong_direction_rate`` (fraction of points with a heading whose best-matching
           centreline point differs in direction by more than ``yaw_margin``).
 
+    ``per_mode`` names metrics of :data:`PER_MODE_METRICS` whose per-mode values are wanted
+    too (``offroad``, ``direction``); they share the map terms of the per-sample metrics.
+
     Returns:
-        name -> :class:`MetricResult` with ``(B,)`` values and validity.
+        name -> :class:`MetricResult` with ``(B,)`` values and validity; for each name ``n`` of
+        ``per_mode`` also ``f"{n}_per_mode"`` with ``(B, M)`` values and validity.
 
     Raises:
         ValueError: for an unknown name or a missing input a requested metric needs.
     """
     unknown = [n for n in names if n not in METRICS]
+    unknown += [n for n in per_mode if n not in PER_MODE_METRICS]
     if unknown:
-        raise ValueError(f"names: unknown metrics {unknown}; known: {sorted(METRICS)}")
+        raise ValueError(
+            f"names: unknown metrics {unknown}; known: {sorted(METRICS)} "
+            f"(per mode: {sorted(PER_MODE_METRICS)})"
+        )
     check_prediction(pred, None)
     if start is not None:
         check_same_batch("start", start, pred.shape[0], "pred")
@@ -386,4 +413,7 @@ def compute_metrics(
         feasibility_threshold,
     )
     with torch.no_grad():
-        return {name: METRICS[name](ctx) for name in names}
+        results = {name: METRICS[name](ctx) for name in names}
+        for name in per_mode:
+            results[f"{name}_per_mode"] = PER_MODE_METRICS[name](ctx)
+        return results

@@ -1,0 +1,277 @@
+"""Evaluate a prediction file or a checkpoint on a data source into an evaluation directory.
+
+:func:`evaluate_predictions` scores predictions made elsewhere (world frame; see
+:mod:`ontrack.evaluation.predictions`) and needs only the base install;
+:func:`evaluate_checkpoint` runs a checkpoint of ``ontrack train`` through Lightning's predict
+loop (``ontrack[train]``), so ``devices`` / ``num_nodes`` / ``strategy`` spread it over
+processes like training. Both write :data:`~ontrack.evaluation.schema.PER_SAMPLE_FILE` and
+:data:`~ontrack.evaluation.schema.SUMMARY_FILE` (the checkpoint also
+:data:`~ontrack.evaluation.schema.PREDICTIONS_FILE`) into a new directory, and return the
+summary.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ontrack.data.cache import ReaderOptions, SourceFormat
+    from ontrack.data.samples import SampleConfig
+    from ontrack.data.sources import LoadedSamples
+
+__all__ = ["build_summary", "evaluate_checkpoint", "evaluate_predictions"]
+
+
+def _version() -> str:
+    from ontrack import __version__
+
+    return str(__version__)
+
+
+def build_summary(
+    name: str,
+    per_sample: Any,
+    counts: Mapping[str, Any],
+    settings: Mapping[str, Any],
+    seconds: float,
+    problems: list[str] | None = None,
+) -> dict[str, Any]:
+    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`)."""
+    from ontrack.evaluation.scoring import summarise_metrics
+
+    scored = int(counts.get("predictions_matched", 0))
+    return {
+        "name": name,
+        "metrics": summarise_metrics(per_sample),
+        "counts": dict(counts),
+        "settings": {**settings, "ontrack_version": _version()},
+        "timing": {
+            "seconds": seconds,
+            "samples_per_second": scored / seconds if seconds > 0 else None,
+        },
+        "problems": list(problems or []),
+    }
+
+
+def _source_counts(loaded: LoadedSamples) -> dict[str, Any]:
+    return {
+        "samples": len(loaded.samples),
+        "skipped": dict(sorted(loaded.skipped.items())),
+        "listing_skipped": loaded.listing_skipped,
+    }
+
+
+def evaluate_predictions(
+    predictions: str | os.PathLike[str],
+    data: str,
+    out: str | os.PathLike[str],
+    *,
+    limit: int | None = None,
+    name: str | None = None,
+    strict: bool = False,
+    batch_size: int = 64,
+    sample_config: SampleConfig | None = None,
+    format: SourceFormat = "auto",
+    options: ReaderOptions | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Score a prediction file (world frame) against the samples of ``data``.
+
+    Args:
+        predictions: an Argoverse 2 submission ``.parquet`` or a nuScenes ``.json``.
+        data: the source the predictions are for (a path, a prepared cache directory or
+            ``"synthetic:N[:SEED]"``), read by :func:`ontrack.data.sources.load_samples`.
+        out: a new (or empty) evaluation directory.
+        limit: score only the first ``limit`` samples of the source.
+        name: the evaluation's name (default: the directory's name).
+        strict: any malformed or unmatched row, sample or probability sum is an error.
+        batch_size: samples scored together.
+        sample_config: sample settings of a raw source (the defaults when None).
+        format: force the source's format.
+        options: reader options.
+        progress: show a progress bar over batches.
+
+    Returns:
+        The summary (also written to ``out/summary.json``).
+
+    Raises:
+        FileNotFoundError: for a missing file or source.
+        PredictionFileError: for an unreadable file, missing columns or fields, and with
+            ``strict`` any problem; the message names the file, row or key and field.
+        OutputExistsError: if ``out`` already holds something.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from ontrack.data.samples import collate_samples, to_agent
+    from ontrack.data.sources import load_samples
+    from ontrack.evaluation.predictions import ProblemLog, match_predictions, read_predictions
+    from ontrack.evaluation.scoring import (
+        SCORE_DTYPE,
+        MetricOptions,
+        per_sample_schema,
+        rows_table,
+        score_batch,
+        write_evaluation,
+    )
+    from ontrack.io import fresh_output_dir
+
+    start = time.perf_counter()
+    out_dir = fresh_output_dir(out)
+    loaded = load_samples(data, sample_config, format=format, options=options, limit=limit)
+    problems = ProblemLog(strict=strict)
+    pfile = read_predictions(predictions, loaded.config.future_steps, problems)
+    samples = loaded.samples
+    matched = match_predictions(
+        pfile, [(s.scenario_id, s.track_id, s.sample_id) for s in samples], problems
+    )
+    order = sorted(matched)
+    metric_options = MetricOptions()
+    rows: list[dict[str, Any]] = []
+    chunks = range(0, len(order), batch_size)
+    for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not progress):
+        idx = order[lo : lo + batch_size]
+        batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
+        entries = [matched[i] for i in idx]
+        m = max(len(e.probabilities) for e in entries)
+        t = pfile.steps
+        world = torch.zeros((len(idx), m, t, 2), dtype=torch.float64)
+        prob = torch.zeros((len(idx), m), dtype=torch.float64)
+        modes = torch.zeros((len(idx), m), dtype=torch.bool)
+        for j, e in enumerate(entries):
+            k = len(e.probabilities)
+            world[j, :k] = torch.as_tensor(e.trajectories)
+            prob[j, :k] = torch.as_tensor(e.probabilities)
+            modes[j, :k] = True
+        pred = to_agent(world, batch.origin, batch.yaw)
+        rows.append(score_batch(batch, pred, prob, modes, options=metric_options))
+    per_sample = rows_table(rows, per_sample_schema())
+    mode_counts = Counter(len(matched[i].probabilities) for i in order)
+    counts = {
+        **_source_counts(loaded),
+        "predictions": pfile.keys,
+        "prediction_rows": pfile.rows,
+        "predictions_matched": len(order),
+        "rows": per_sample.num_rows,
+        "samples_without_prediction": problems.count("samples_without_prediction"),
+        "predictions_without_sample": problems.count("predictions_without_sample"),
+        "malformed": problems.count("malformed"),
+        "normalised_probabilities": problems.normalised,
+        "mode_counts": {str(k): v for k, v in sorted(mode_counts.items())},
+    }
+    settings = {
+        "data": str(data),
+        "checkpoint": None,
+        "predictions": str(predictions),
+        "predictions_format": pfile.format,
+        "prediction_steps": pfile.steps,
+        "sample_config": loaded.config.to_dict(),
+        "run_config": None,
+        "model": None,
+        "batch_size": batch_size,
+        "device": "cpu",
+        "devices": 1,
+        "limit": limit,
+        "strict": strict,
+        "metric_options": metric_options.to_dict(),
+    }
+    summary = build_summary(
+        name or out_dir.name,
+        per_sample,
+        counts,
+        settings,
+        time.perf_counter() - start,
+        problems.examples,
+    )
+    write_evaluation(out_dir, per_sample, summary)
+    return summary
+
+
+def evaluate_checkpoint(
+    checkpoint: str | os.PathLike[str],
+    data: str,
+    out: str | os.PathLike[str],
+    *,
+    batch_size: int = 64,
+    device: str = "cpu",
+    limit: int | None = None,
+    name: str | None = None,
+    strict: bool = False,
+    devices: int | str = 1,
+    num_nodes: int = 1,
+    strategy: str = "auto",
+    num_workers: int = 0,
+    format: SourceFormat = "auto",
+    options: ReaderOptions | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run a checkpoint of ``ontrack train`` over ``data`` and score it.
+
+    The samples are cut with the checkpoint's own sample settings (its training config's
+    ``data.sample``, future length from the model); a prepared cache must have been cut with
+    the same future length. Prediction runs through Lightning's predict loop: with
+    ``devices`` > 1 (or ``num_nodes`` > 1) each process scores a disjoint, unpadded share of
+    the samples and writes its own rows; the process of global rank 0 merges them into the
+    source's order and writes the directory.
+
+    Args:
+        checkpoint: a ``.ckpt`` written by ``ontrack train`` / ``ontrack finetune``.
+        data: a path, a prepared cache directory or ``"synthetic:N[:SEED]"``.
+        out: a new (or empty) evaluation directory.
+        batch_size: samples per batch and process.
+        device: Lightning accelerator (``"cpu"``, ``"gpu"``/``"cuda"``, ``"auto"``).
+        limit: evaluate only the first ``limit`` samples.
+        name: the evaluation's name (default: the directory's name).
+        strict: probabilities that do not sum to 1 are an error (a checkpoint has no other
+            kind of unmatched or malformed row).
+        devices: processes per node (Lightning ``devices``).
+        num_nodes: nodes (Lightning ``num_nodes``).
+        strategy: Lightning strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
+        num_workers: DataLoader workers per process.
+        format: force the source's format.
+        options: reader options.
+        progress: show Lightning's progress bar over batches.
+
+    Returns:
+        The summary (on the rank-0 process; other ranks of a ``ddp`` launch return ``{}``).
+
+    Raises:
+        ImportError: without the ``train`` extra (lightning), with the install command.
+        FileNotFoundError: for a missing checkpoint or source.
+        OutputExistsError: if ``out`` already holds something.
+    """
+    try:
+        import lightning  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - the base install
+        raise ImportError(
+            'evaluating a checkpoint needs Lightning: pip install "ontrack[train]" '
+            "(scoring a predictions file does not)"
+        ) from exc
+    from ontrack.evaluation.checkpoint import run_checkpoint
+
+    return run_checkpoint(
+        checkpoint,
+        data,
+        out,
+        batch_size=batch_size,
+        device=device,
+        limit=limit,
+        name=name,
+        strict=strict,
+        devices=devices,
+        num_nodes=num_nodes,
+        strategy=strategy,
+        num_workers=num_workers,
+        format=format,
+        options=options,
+        progress=progress,
+    )
+
+
+def _path_or_none(value: str | os.PathLike[str] | None) -> str | None:
+    return None if value is None else str(Path(value))

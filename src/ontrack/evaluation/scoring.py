@@ -1,0 +1,306 @@
+"""Scoring batches into per-sample rows, and the files of an evaluation directory.
+
+One function scores every input: :func:`score_batch` takes a collated batch and predictions in
+its agent frame and returns the rows of :data:`~ontrack.evaluation.schema.PER_SAMPLE_FILE`
+(every metric of :data:`ontrack.metrics.METRICS` by its registry name, the per-mode offroad and
+direction values, the keys and the attack variant). Checkpoint evaluations and prediction files
+both go through it, so the same predictions give the same numbers whichever way they came.
+
+Scoring runs in float64 (:data:`SCORE_DTYPE`): predictions from elsewhere arrive in world
+coordinates and are mapped into the agent frame in float64, and a checkpoint's float32 outputs
+are widened before scoring, so both paths see the same values.
+
+Scene-attack variants: a scorer is given a list of :class:`Variant` per batch (the original
+batch as ``Variant(NO_ATTACK, 0.0, batch)``, warped copies as other kinds and powers); each
+variant's predictions are scored against its own batch and give rows with their
+``attack_kind`` / ``attack_power``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from torch import Tensor
+
+from ontrack.data.batch import AgentBatch
+from ontrack.evaluation.schema import (
+    ATTACK_COLUMNS,
+    AV2_SUBMISSION_COLUMNS,
+    KEY_COLUMNS,
+    NO_ATTACK,
+    NUM_MODES_COLUMN,
+    PER_MODE_COLUMNS,
+    PER_SAMPLE_FILE,
+    PREDICTIONS_FILE,
+    PROBABILITY_TOLERANCE,
+    SAMPLE_ID_COLUMN,
+    SUMMARY_FILE,
+)
+from ontrack.evaluation.stats import bootstrap_mean
+from ontrack.io import atomic_write_bytes, atomic_write_json
+from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
+
+__all__ = [
+    "METRIC_NAMES",
+    "SCORE_DTYPE",
+    "MetricOptions",
+    "Variant",
+    "per_sample_schema",
+    "prediction_rows",
+    "predictions_schema",
+    "score_batch",
+    "step_index",
+    "summarise_metrics",
+    "write_evaluation",
+]
+
+#: Every metric of the registry, in registry order: the metric columns of per_sample.parquet.
+METRIC_NAMES: tuple[str, ...] = tuple(METRICS)
+
+#: Metrics with per-mode columns (``f"{name}_per_mode"``, :data:`PER_MODE_COLUMNS`).
+_PER_MODE = tuple(c.removesuffix("_per_mode") for c in PER_MODE_COLUMNS)
+assert all(n in PER_MODE_METRICS for n in _PER_MODE)
+
+#: Floating dtype of all scoring.
+SCORE_DTYPE = torch.float64
+
+
+@dataclass(frozen=True)
+class MetricOptions:
+    """Margins and thresholds of the metrics (the defaults are the paper's definitions)."""
+
+    offroad_margin: float = 0.5
+    distance_margin: float = 2.0
+    yaw_margin: float = math.pi / 3
+    min_step: float = 0.05
+    miss_threshold: float = 2.0
+    feasibility_threshold: float = 2.0
+
+    def to_dict(self) -> dict[str, float]:
+        """Plain dict of the fields."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One version of a batch to score: the original scenes or an attacked copy.
+
+    Attributes:
+        kind: ``NO_ATTACK`` or the attack's name.
+        power: the attack's power (0 for the original).
+        batch: the batch to predict on and score against (agent frame).
+    """
+
+    kind: str
+    power: float
+    batch: AgentBatch
+
+
+def step_index(horizon: int, steps: int) -> Tensor | None:
+    """Ground-truth steps that ``steps`` points over a ``horizon``-step future correspond to.
+
+    Returns None when ``steps == horizon``, else ``(steps,)`` indices ``(k + 1) * r - 1`` with
+    ``r = horizon // steps`` (e.g. 12 points at 2 Hz over 60 steps at 10 Hz: 4, 9, ..., 59).
+
+    Raises:
+        ValueError: if ``steps`` does not divide ``horizon``.
+    """
+    if steps == horizon:
+        return None
+    if steps < 1 or horizon % steps:
+        raise ValueError(
+            f"trajectory length: expected {horizon} points or a divisor of it, got {steps}"
+        )
+    r = horizon // steps
+    return torch.arange(1, steps + 1) * r - 1
+
+
+def score_batch(
+    batch: AgentBatch,
+    pred: Tensor,
+    prob: Tensor,
+    mode_valid: Tensor | None = None,
+    *,
+    kind: str = NO_ATTACK,
+    power: float = 0.0,
+    options: MetricOptions | None = None,
+) -> dict[str, list[Any]]:
+    """Score predictions of one batch into per-sample rows.
+
+    Args:
+        batch: the samples (any dtype; scored in :data:`SCORE_DTYPE`).
+        pred: ``(B, M, T, 2)`` predictions in the batch's agent frame; ``T`` is the batch's
+            future length or a divisor of it (see :func:`step_index`).
+        prob: ``(B, M)`` mode probabilities (used as given).
+        mode_valid: ``(B, M)`` modes that exist (samples with fewer modes are padded); all
+            when None.
+        kind: ``attack_kind`` of the rows.
+        power: ``attack_power`` of the rows.
+        options: metric margins and thresholds.
+
+    Returns:
+        Column name -> ``B`` values: the key columns, the attack columns, one value per metric
+        (NaN where not defined), the per-mode lists (valid modes only, NaN where the metric
+        does not score a mode) and the mode count.
+    """
+    opts = options or MetricOptions()
+    b = batch.to(dtype=SCORE_DTYPE)
+    p = pred.detach().to(device=b.future.device, dtype=SCORE_DTYPE)
+    idx = step_index(b.future.shape[1], p.shape[2])
+    gt, gt_valid = b.future, b.future_valid
+    if idx is not None:
+        idx = idx.to(gt.device)
+        gt, gt_valid = gt[:, idx], gt_valid[:, idx]
+    modes = (
+        torch.ones(p.shape[:2], dtype=torch.bool, device=p.device)
+        if mode_valid is None
+        else mode_valid.to(p.device)
+    )
+    results = compute_metrics(
+        METRIC_NAMES,
+        p,
+        gt=gt,
+        prob=prob.detach().to(p.device, SCORE_DTYPE),
+        area=b.area,
+        centerlines=b.centerlines,
+        start=b.start,
+        gt_valid=gt_valid,
+        mode_valid=modes,
+        per_mode=_PER_MODE,
+        **opts.to_dict(),
+    )
+    n = b.batch_size
+    extras = b.extras
+    rows: dict[str, list[Any]] = {
+        "sample_id": list(b.sample_id),
+        "scenario_id": list(b.scenario_id),
+        "track_id": list(b.track_id),
+        "timestamp": [float(e["timestamp"]) for e in extras],
+        "dataset": [str(e.get("source", "")) for e in extras],
+        "attack_kind": [kind] * n,
+        "attack_power": [float(power)] * n,
+    }
+    for name in METRIC_NAMES:
+        value, valid = results[name]
+        rows[name] = torch.where(valid, value, torch.nan).cpu().numpy().tolist()
+    m_valid = modes.cpu().numpy()
+    for column, name in zip(PER_MODE_COLUMNS, _PER_MODE, strict=True):
+        value, valid = results[f"{name}_per_mode"]
+        v = torch.where(valid, value, torch.nan).cpu().numpy()
+        rows[column] = [v[i][m_valid[i]].tolist() for i in range(n)]
+    rows[NUM_MODES_COLUMN] = m_valid.sum(1).astype(np.int64).tolist()
+    return rows
+
+
+def prediction_rows(
+    batch: AgentBatch, pred: Tensor, prob: Tensor, mode_valid: Tensor | None = None
+) -> dict[str, list[Any]]:
+    """Predictions in the Argoverse 2 submission schema (world frame, one row per mode).
+
+    Args:
+        batch: the samples the predictions are for.
+        pred: ``(B, M, T, 2)`` agent-frame predictions.
+        prob: ``(B, M)`` probabilities.
+        mode_valid: ``(B, M)`` modes that exist; all when None.
+
+    Returns:
+        Column name -> values of :data:`AV2_SUBMISSION_COLUMNS` plus ``sample_id``.
+    """
+    world = batch.to_world(pred.detach().to(torch.float64)).cpu().numpy()
+    pr = prob.detach().to(torch.float64).cpu().numpy()
+    valid = np.ones(pr.shape, dtype=bool) if mode_valid is None else mode_valid.cpu().numpy()
+    rows: dict[str, list[Any]] = {c: [] for c in (*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN)}
+    for i, (scen, track, sid) in enumerate(
+        zip(batch.scenario_id, batch.track_id, batch.sample_id, strict=True)
+    ):
+        for m in np.flatnonzero(valid[i]):
+            rows["scenario_id"].append(scen)
+            rows["track_id"].append(track)
+            rows["probability"].append(float(pr[i, m]))
+            rows["predicted_trajectory_x"].append(world[i, m, :, 0])
+            rows["predicted_trajectory_y"].append(world[i, m, :, 1])
+            rows[SAMPLE_ID_COLUMN].append(sid)
+    return rows
+
+
+def per_sample_schema() -> pa.Schema:
+    """The Arrow schema of per_sample.parquet."""
+    fields: list[pa.Field] = [
+        pa.field("sample_id", pa.string()),
+        pa.field("scenario_id", pa.string()),
+        pa.field("track_id", pa.string()),
+        pa.field("timestamp", pa.float64()),
+        pa.field("dataset", pa.string()),
+        pa.field("attack_kind", pa.string()),
+        pa.field("attack_power", pa.float64()),
+    ]
+    assert [f.name for f in fields] == [*KEY_COLUMNS, *ATTACK_COLUMNS]
+    fields += [pa.field(name, pa.float64()) for name in METRIC_NAMES]
+    fields += [pa.field(c, pa.list_(pa.float64())) for c in PER_MODE_COLUMNS]
+    fields.append(pa.field(NUM_MODES_COLUMN, pa.int64()))
+    return pa.schema(fields)
+
+
+def predictions_schema() -> pa.Schema:
+    """The Arrow schema of predictions.parquet."""
+    return pa.schema(
+        [
+            pa.field("scenario_id", pa.string()),
+            pa.field("track_id", pa.string()),
+            pa.field("probability", pa.float64()),
+            pa.field("predicted_trajectory_x", pa.list_(pa.float64())),
+            pa.field("predicted_trajectory_y", pa.list_(pa.float64())),
+            pa.field(SAMPLE_ID_COLUMN, pa.string()),
+        ]
+    )
+
+
+def rows_table(rows: Sequence[Mapping[str, Sequence[Any]]], schema: pa.Schema) -> pa.Table:
+    """Concatenate row dicts (as returned by :func:`score_batch`) into a table of ``schema``."""
+    columns: dict[str, list[Any]] = {f.name: [] for f in schema}
+    for part in rows:
+        for name in columns:
+            columns[name].extend(part[name])
+    return pa.table({f.name: pa.array(columns[f.name], type=f.type) for f in schema})
+
+
+def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
+    """Bootstrap mean and 95% interval of every metric over the rows without attack."""
+    kinds = np.asarray(per_sample.column("attack_kind").to_pylist(), dtype=object)
+    keep = kinds == NO_ATTACK
+    out: dict[str, dict[str, Any]] = {}
+    for name in METRIC_NAMES:
+        values = np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
+        out[name] = bootstrap_mean(values[keep]).to_dict()
+    return out
+
+
+def probabilities_off(prob: Tensor, mode_valid: Tensor | None = None) -> int:
+    """How many rows of ``(B, M)`` probabilities do not sum to 1 (within the tolerance)."""
+    p = prob.detach().to(torch.float64)
+    if mode_valid is not None:
+        p = torch.where(mode_valid, p, 0.0)
+    return int(((p.sum(1) - 1).abs() > PROBABILITY_TOLERANCE).sum())
+
+
+def write_evaluation(
+    out: str | os.PathLike[str],
+    per_sample: pa.Table,
+    summary: Mapping[str, Any],
+    predictions: pa.Table | None = None,
+) -> None:
+    """Write an evaluation directory's files atomically (the directory must exist)."""
+    d = Path(out)
+    if predictions is not None:
+        atomic_write_bytes(d / PREDICTIONS_FILE, lambda f: pq.write_table(predictions, f))
+    atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
+    atomic_write_json(d / SUMMARY_FILE, summary)
