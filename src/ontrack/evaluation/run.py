@@ -145,8 +145,8 @@ def evaluate_predictions(
         modes = torch.zeros((len(idx), m), dtype=torch.bool)
         for j, e in enumerate(entries):
             k = len(e.probabilities)
-            world[j, :k] = torch.as_tensor(e.trajectories)
-            prob[j, :k] = torch.as_tensor(e.probabilities)
+            world[j, :k] = torch.tensor(e.trajectories)
+            prob[j, :k] = torch.tensor(e.probabilities)
             modes[j, :k] = True
         pred = to_agent(world, batch.origin, batch.yaw)
         rows.append(score_batch(batch, pred, prob, modes, options=metric_options))

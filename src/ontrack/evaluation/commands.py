@@ -1,0 +1,188 @@
+"""The ``evaluate`` command of the ``ontrack`` command line.
+
+``ontrack evaluate CKPT --data SOURCE --out DIR`` runs a checkpoint over a source;
+``ontrack evaluate --predictions FILE --data SOURCE --out DIR`` scores predictions made
+elsewhere. Both write an evaluation directory (see :mod:`ontrack.evaluation.schema`) and print
+a table of the metrics with their 95% bootstrap intervals and the counts of everything that was
+not scored. Building the parser imports nothing heavy; the handler imports what it needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = ["add_evaluation_commands", "print_summary"]
+
+_EPILOG = """\
+examples:
+  ontrack evaluate runs/base/checkpoints/last.ckpt --data synthetic:500:7 --out evals/base
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/real --batch-size 32
+  ontrack evaluate last.ckpt --data cache/<key> --out evals/ddp --devices 2 --strategy ddp
+  ontrack evaluate --predictions submission.parquet --data ../shared/data --out evals/theirs
+  ontrack evaluate --predictions nuscenes.json --data ../shared/data/nuscenes-prediction-samples \\
+      --out evals/nuscenes --strict
+
+prediction files (world frame): the Argoverse 2 submission Parquet (scenario_id, track_id,
+probability, predicted_trajectory_x, predicted_trajectory_y; one row per mode; optional
+sample_id for windows of logs) or the nuScenes prediction-challenge JSON (instance, sample,
+prediction (M, T, 2), probabilities). T is the samples' future length (60 at 10 Hz) or a
+divisor of it (nuScenes' 12 points at 2 Hz are scored on ground-truth steps 5, 10, ..., 60).
+Write the samples to predict with: ontrack data export SOURCE --out samples.parquet
+A checkpoint's samples are cut with its own training sample settings; the sample settings
+below apply to --predictions.
+"""
+
+
+def print_summary(summary: Mapping[str, Any], out: str) -> None:
+    """Print the metrics table and the counts of an evaluation with rich."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    counts = summary["counts"]
+    table = Table(
+        title=f"{summary['name']}: {counts['predictions_matched']} of {counts['samples']} "
+        f"samples scored ({out})"
+    )
+    table.add_column("metric")
+    table.add_column("mean", justify="right")
+    table.add_column("95% interval", justify="right")
+    table.add_column("samples", justify="right")
+
+    def num(value: Any) -> str:
+        return "n/a" if value is None or value != value else f"{value:.4f}"
+
+    for name, m in summary["metrics"].items():
+        table.add_row(
+            name, num(m["estimate"]), f"{num(m['low'])} - {num(m['high'])}", str(m["count"])
+        )
+    console.print(table)
+    for key in ("samples_without_prediction", "predictions_without_sample", "malformed", "skipped"):
+        for reason, n in counts.get(key, {}).items():
+            console.print(f"{key.replace('_', ' ')}: {reason}: {n}")
+    if counts.get("normalised_probabilities"):
+        console.print(f"normalised probabilities: {counts['normalised_probabilities']}")
+    if len(counts.get("mode_counts", {})) > 1:
+        console.print(f"mode counts differ across samples: {counts['mode_counts']}")
+    for message in summary.get("problems", [])[:5]:
+        console.print(f"  {message}", markup=False)
+    timing = summary.get("timing", {})
+    if timing.get("samples_per_second"):
+        console.print(f"{timing['seconds']:.1f} s, {timing['samples_per_second']:.1f} samples/s")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ontrack.data.commands import _config_from_args, _reader_options
+
+    def fail(message: str) -> int:
+        print(f"ontrack evaluate: error: {message}", file=sys.stderr)
+        return 2
+
+    if (args.checkpoint is None) == (args.predictions is None):
+        return fail("give either a checkpoint (CKPT) or --predictions FILE, not both or neither")
+    if args.batch_size < 1:
+        return fail(f"--batch-size must be at least 1, got {args.batch_size}")
+    from ontrack.data.cache import CacheError
+    from ontrack.evaluation.predictions import PredictionFileError
+    from ontrack.io import OutputExistsError
+
+    try:
+        if args.predictions is not None:
+            from ontrack.evaluation.run import evaluate_predictions
+
+            summary = evaluate_predictions(
+                args.predictions,
+                args.data,
+                args.out,
+                limit=args.limit,
+                name=args.name,
+                strict=args.strict,
+                batch_size=args.batch_size,
+                sample_config=_config_from_args(args),
+                format=args.format,
+                options=_reader_options(args),
+                progress=not args.json,
+            )
+        else:
+            try:
+                import lightning  # noqa: F401
+            except ImportError:
+                return fail(
+                    'evaluating a checkpoint needs the train extra: pip install "ontrack[train]"'
+                )
+            from ontrack.evaluation.run import evaluate_checkpoint
+
+            summary = evaluate_checkpoint(
+                args.checkpoint,
+                args.data,
+                args.out,
+                batch_size=args.batch_size,
+                device=args.device,
+                limit=args.limit,
+                name=args.name,
+                strict=args.strict,
+                devices=args.devices,
+                num_nodes=args.num_nodes,
+                strategy=args.strategy,
+                num_workers=args.workers,
+                format=args.format,
+                options=_reader_options(args),
+                progress=not args.json,
+            )
+    except (
+        FileNotFoundError,
+        OutputExistsError,
+        PredictionFileError,
+        CacheError,
+        ValueError,
+    ) as exc:
+        return fail(str(exc))
+    if not summary:  # a non-zero rank of a DDP launch: rank 0 reports
+        return 0
+    if args.json:
+        import json
+
+        from ontrack.io import to_jsonable
+
+        print(json.dumps(to_jsonable(summary), sort_keys=True))
+    else:
+        print_summary(summary, args.out)
+    return 0
+
+
+def add_evaluation_commands(subparsers: Any) -> None:
+    """Register ``evaluate`` on an ``argparse`` subparsers object (no heavy imports)."""
+    from ontrack.data.commands import _add_sample_arguments
+
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score a checkpoint or a predictions file on a data source",
+        description=__doc__,
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("checkpoint", nargs="?", help="a checkpoint of ontrack train (.ckpt)")
+    p.add_argument("--predictions", help="score this file instead (.parquet or .json)")
+    p.add_argument(
+        "--data", required=True, help="data path, a cache directory, or synthetic:N[:SEED]"
+    )
+    p.add_argument("--out", required=True, help="new evaluation directory (never overwritten)")
+    p.add_argument("--batch-size", type=int, default=64, help="samples per batch (default 64)")
+    p.add_argument("--device", default="cpu", help="cpu, gpu (cuda) or auto (checkpoints)")
+    p.add_argument("--devices", type=int, default=1, help="processes per node (checkpoints)")
+    p.add_argument("--num-nodes", type=int, default=1, help="nodes (checkpoints)")
+    p.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers (checkpoints)")
+    p.add_argument("--limit", type=int, help="evaluate only the first N samples")
+    p.add_argument("--name", help="name of the evaluation (default: the --out directory name)")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="any unmatched or malformed row, or probabilities not summing to 1, is an error",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _add_sample_arguments(p)
+    p.set_defaults(handler=_run)

@@ -1,0 +1,161 @@
+"""Predictions from elsewhere are scored exactly: av2's metrics and shapely as oracles.
+
+Constant-velocity predictions (6 modes) for the exported samples of every real source are
+written from the exported Parquet (world frame), in the Argoverse 2 submission format and in the
+nuScenes prediction-challenge JSON, scored by ``ontrack evaluate --predictions`` and compared per
+sample with ``av2.datasets.motion_forecasting.eval.metrics`` (minADE, minFDE, brier-minFDE, to
+1e-5) and with a shapely signed distance to the sample's drivable area read straight from the
+files (Offroad, to 1e-3).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import shapely
+from av2.datasets.motion_forecasting.eval import metrics as av2_metrics
+from shapely.geometry import Polygon, box, shape
+from shapely.geometry.base import BaseGeometry
+
+from ontrack.evaluation import evaluate_predictions
+from tests.evaluation.conftest import constant_velocity, probabilities, write_av2, write_nuscenes
+from tests.real_maps import nuscenes_sample_area
+
+MAP_RADIUS = 200.0  # SampleConfig.map_radius: the samples' crop
+MARGIN = 0.5  # the offroad metric's margin
+_NUSCENES_MAPS = {
+    "boston-seaport": "boston",
+    "singapore-onenorth": "onenorth",
+    "singapore-hollandvillage": "holland_village",
+}
+
+
+@functools.cache
+def _geometry(root: Path, dataset: str, scenario_id: str, map_name: str) -> BaseGeometry:
+    """The drivable area of a sample's scene, world frame, read without ontrack.data."""
+    if dataset == "nuscenes" and re.match(r"^scene-\d+_", scenario_id):
+        (path,) = (root / "nuscenes-prediction-samples").glob(f"nuscenes_*/*{scenario_id}.pkl")
+        return nuscenes_sample_area(path).geometry
+    if dataset == "nuscenes":
+        name = _NUSCENES_MAPS[map_name]
+        data = json.loads((root / "nuscenes-drivable-area" / f"{name}_drivable_area.json").read_text())
+        return shape(data).buffer(0)
+    (path,) = (root / "argoverse2").glob(f"**/{scenario_id}/**/log_map_archive_*.json")
+    areas = json.loads(path.read_text())["drivable_areas"].values()
+    polygons = [
+        Polygon([[p["x"], p["y"]] for p in a["area_boundary"]]).buffer(0) for a in areas
+    ]
+    return shapely.unary_union(polygons)
+
+
+def _signed_distance(geometry: BaseGeometry, origin: np.ndarray, points: np.ndarray) -> np.ndarray:
+    half = MAP_RADIUS + 60.0
+    clipped = shapely.intersection(
+        geometry, box(origin[0] - half, origin[1] - half, origin[0] + half, origin[1] + half)
+    )
+    flat = points.reshape(-1, 2)
+    d = shapely.distance(clipped.boundary, shapely.points(flat))
+    inside = shapely.contains_xy(clipped, flat[:, 0], flat[:, 1])
+    return np.where(inside, -d, d).reshape(points.shape[:-1])
+
+
+def _check(
+    root: Path,
+    export: pa.Table,
+    pred: np.ndarray,
+    per_sample: pa.Table,
+    gt_steps: np.ndarray,
+) -> int:
+    """Compare every sample with the oracles; returns how many were compared."""
+    rows = {sid: i for i, sid in enumerate(per_sample.column("sample_id").to_pylist())}
+    cols = {
+        name: per_sample.column(name).to_pylist()
+        for name in ("min_ade", "min_fde", "brier_min_fde", "offroad", "offroad_per_mode")
+    }
+    fx, fy = export.column("future_x").to_pylist(), export.column("future_y").to_pylist()
+    prob = probabilities()
+    compared = 0
+    for i, sid in enumerate(export.column("sample_id").to_pylist()):
+        r = rows[sid]
+        gt = np.stack([np.asarray(fx[i]), np.asarray(fy[i])], -1)[gt_steps]
+        ade = av2_metrics.compute_ade(pred[i], gt)
+        fde = av2_metrics.compute_fde(pred[i], gt)
+        brier = av2_metrics.compute_brier_fde(pred[i], gt, prob)
+        best = int(np.argmin(fde))
+        assert cols["min_ade"][r] == pytest.approx(ade.min(), abs=1e-5), sid
+        assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
+        assert cols["brier_min_fde"][r] == pytest.approx(brier[best], abs=1e-5), sid
+
+        origin = np.array([export.column("origin_x")[i].as_py(), export.column("origin_y")[i].as_py()])
+        geometry = _geometry(
+            root,
+            export.column("dataset")[i].as_py(),
+            export.column("scenario_id")[i].as_py(),
+            export.column("map_name")[i].as_py(),
+        )
+        phi = _signed_distance(geometry, origin, pred[i])
+        # the sample's area is cropped to MAP_RADIUS: exact where |p - origin| + |phi| <= radius
+        reach = np.hypot(*(pred[i] - origin).transpose(2, 0, 1)) + np.abs(phi)
+        assert (reach <= MAP_RADIUS).all(), sid
+        per_mode = np.maximum(phi + MARGIN, 0.0).sum(-1)
+        np.testing.assert_allclose(cols["offroad_per_mode"][r], per_mode, atol=1e-3, err_msg=sid)
+        assert cols["offroad"][r] == pytest.approx(per_mode.mean(), abs=1e-3), sid
+        compared += 1
+    return compared
+
+
+@pytest.mark.slow
+def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
+    sample_data: Path, real_export: Path, tmp_path: Path
+) -> None:
+    export = pq.read_table(real_export)
+    assert set(export.column("dataset").to_pylist()) == {"nuscenes", "av2"}
+    pred = constant_velocity(export)
+    path = write_av2(export, pred, tmp_path / "submission.parquet")
+    summary = evaluate_predictions(path, str(sample_data), tmp_path / "eval")
+    counts = summary["counts"]
+    assert counts["predictions_matched"] == counts["samples"] == export.num_rows
+    assert counts["samples_without_prediction"] == counts["predictions_without_sample"] == {}
+    assert counts["malformed"] == {} and counts["normalised_probabilities"] == 0
+    per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")
+    assert _check(sample_data, export, pred, per_sample, np.arange(60)) == export.num_rows
+
+
+def test_nuscenes_json_at_2hz_matches_av2_and_shapely(
+    sample_data: Path, nuscenes_export: Path, tmp_path: Path
+) -> None:
+    export = pq.read_table(nuscenes_export)
+    # the challenge's 12 points at 2 Hz over 6 s, keyed by instance and sample tokens
+    pred = constant_velocity(export, steps=12)
+    path = write_nuscenes(export, pred, tmp_path / "submission.json")
+    summary = evaluate_predictions(
+        path, str(sample_data / "nuscenes-prediction-samples"), tmp_path / "eval"
+    )
+    assert summary["counts"]["predictions_matched"] == export.num_rows == 43
+    assert summary["settings"]["prediction_steps"] == 12
+    per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")
+    keyframes = np.arange(1, 13) * 5 - 1  # 0.5 s, 1.0 s, ..., 6.0 s of the 10 Hz ground truth
+    assert _check(sample_data, export, pred, per_sample, keyframes) == 43
+
+
+def test_nuscenes_json_at_10hz_equals_the_av2_parquet(
+    sample_data: Path, nuscenes_export: Path, tmp_path: Path
+) -> None:
+    export = pq.read_table(nuscenes_export)
+    pred = constant_velocity(export)
+    data = str(sample_data / "nuscenes-prediction-samples")
+    evaluate_predictions(write_nuscenes(export, pred, tmp_path / "p.json"), data, tmp_path / "a")
+    evaluate_predictions(
+        write_av2(export, pred, tmp_path / "p.parquet", sample_id=False), data, tmp_path / "b"
+    )
+    a = pq.read_table(tmp_path / "a" / "per_sample.parquet")
+    b = pq.read_table(tmp_path / "b" / "per_sample.parquet")
+    assert a.to_pandas().equals(b.to_pandas())  # NaN == NaN here
+    assert _check(sample_data, export, pred, a, np.arange(60)) == 43
