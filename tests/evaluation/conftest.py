@@ -26,7 +26,7 @@ MODES = (
 
 
 def constant_velocity(export: pa.Table, steps: int = 60, dt: float = 0.1) -> np.ndarray:
-    """``(N, 6, steps, 2)`` world-frame predictions over 6 s from each row's last two history steps."""
+    """``(N, 6, steps, 2)`` world-frame predictions over 6 s from the last two history steps."""
     hx = export.column("history_x").to_pylist()
     hy = export.column("history_y").to_pylist()
     hv = export.column("history_valid").to_pylist()
@@ -36,10 +36,8 @@ def constant_velocity(export: pa.Table, steps: int = 60, dt: float = 0.1) -> np.
     out = np.zeros((export.num_rows, len(MODES), steps, 2))
     for i in range(export.num_rows):
         x, y, v = np.asarray(hx[i]), np.asarray(hy[i]), np.asarray(hv[i])
-        if v[-1] and v[-2]:
-            vel = np.array([x[-1] - x[-2], y[-1] - y[-2]]) / dt
-        else:
-            vel = np.zeros(2)
+        last_two = bool(v[-1] and v[-2])
+        vel = np.array([x[-1] - x[-2], y[-1] - y[-2]]) / dt if last_two else np.zeros(2)
         speed = float(np.hypot(*vel))
         heading = float(np.arctan2(vel[1], vel[0])) if speed > 0.2 else float(yaw[i])
         for m, (factor, offset, _) in enumerate(MODES):

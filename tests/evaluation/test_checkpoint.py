@@ -1,0 +1,109 @@
+"""Checkpoint evaluation: its predictions.parquet scores the same, and DDP writes the same rows."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from ontrack.data.samples import SampleConfig
+from ontrack.evaluation import evaluate_checkpoint, evaluate_predictions
+from ontrack.evaluation.schema import (
+    AV2_SUBMISSION_COLUMNS,
+    KEY_COLUMNS,
+    PER_MODE_COLUMNS,
+    SAMPLE_ID_COLUMN,
+)
+from ontrack.metrics import METRICS
+
+LIMIT = 9  # odd: the two DDP shards differ in size, and nothing may be padded
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from ontrack.training.run import prepare_run, train
+
+    run_dir = tmp_path_factory.mktemp("run")
+    settings, cfg = prepare_run(
+        [
+            "model=autobots_tiny",
+            "data.synthetic_scenes=8",
+            "data.batch_size=4",
+            "trainer.max_steps=2",
+            "trainer.enable_progress_bar=false",
+            "trainer.num_threads=1",
+            f"run_dir={run_dir}",
+        ]
+    )
+    train(settings, cfg, print_summary=False)
+    return settings.last_checkpoint
+
+
+@pytest.fixture(scope="module")
+def single(
+    checkpoint: Path, sample_data: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, Path, dict]:
+    data = str(sample_data / "nuscenes-prediction-samples")
+    out = tmp_path_factory.mktemp("eval") / "single"
+    summary = evaluate_checkpoint(checkpoint, data, out, batch_size=4, limit=LIMIT)
+    return data, out, summary
+
+
+def test_checkpoint_predictions_file_scores_the_same(
+    single: tuple[str, Path, dict], tmp_path: Path
+) -> None:
+    data, out, summary = single
+    assert summary["counts"]["predictions_matched"] == LIMIT
+    assert summary["settings"]["run_config"]["model"]["name"] == "autobots"
+    predictions = pq.read_table(out / "predictions.parquet")
+    assert predictions.column_names == [*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN]
+    assert predictions.num_rows == 6 * LIMIT
+    per_sample = pq.read_table(out / "per_sample.parquet")
+    assert per_sample.column_names[: len(KEY_COLUMNS)] == list(KEY_COLUMNS)
+    assert set(METRICS) | set(PER_MODE_COLUMNS) <= set(per_sample.column_names)
+
+    again = evaluate_predictions(
+        out / "predictions.parquet",
+        data,
+        tmp_path / "again",
+        limit=LIMIT,
+        sample_config=SampleConfig(**summary["settings"]["sample_config"]),
+        strict=True,
+    )
+    for name, interval in summary["metrics"].items():
+        other = again["metrics"][name]
+        assert other["count"] == interval["count"], name
+        for field in ("estimate", "low", "high"):
+            a, b = interval[field], other[field]
+            assert (a is None and b is None) or math.isclose(a, b, abs_tol=1e-6), (name, a, b)
+    rescored = pq.read_table(tmp_path / "again" / "per_sample.parquet")
+    for name in METRICS:
+        np.testing.assert_allclose(
+            rescored.column(name).to_numpy(), per_sample.column(name).to_numpy(), atol=1e-6
+        )
+
+
+@pytest.mark.slow
+def test_two_gloo_processes_write_the_same_rows_as_one(
+    checkpoint: Path, single: tuple[str, Path, dict], tmp_path: Path
+) -> None:
+    data, out, _ = single
+    summary = evaluate_checkpoint(
+        checkpoint, data, tmp_path / "ddp", batch_size=4, limit=LIMIT, devices=2,
+        strategy="ddp_spawn",
+    )  # fmt: skip
+    assert summary["counts"]["rows"] == LIMIT
+    assert not (tmp_path / "ddp" / ".ranks").exists()
+    one = pq.read_table(out / "per_sample.parquet").sort_by("sample_id").to_pandas()
+    two = pq.read_table(tmp_path / "ddp" / "per_sample.parquet").sort_by("sample_id").to_pandas()
+    assert list(one.columns) == list(two.columns)
+    assert one[list(KEY_COLUMNS)].equals(two[list(KEY_COLUMNS)])
+    for name in METRICS:
+        np.testing.assert_allclose(two[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
+    for name in PER_MODE_COLUMNS:
+        np.testing.assert_allclose(
+            np.stack(two[name]), np.stack(one[name]), rtol=1e-5, atol=1e-6, err_msg=name
+        )
