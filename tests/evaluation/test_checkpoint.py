@@ -12,10 +12,15 @@ import pytest
 from ontrack.data.samples import SampleConfig
 from ontrack.evaluation import evaluate_checkpoint, evaluate_predictions
 from ontrack.evaluation.schema import (
+    ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
+    COUNT_KEYS,
     KEY_COLUMNS,
+    NO_ATTACK,
+    NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
     SAMPLE_ID_COLUMN,
+    SETTINGS_KEYS,
 )
 from ontrack.metrics import METRICS
 
@@ -62,8 +67,20 @@ def test_checkpoint_predictions_file_scores_the_same(
     assert predictions.column_names == [*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN]
     assert predictions.num_rows == 6 * LIMIT
     per_sample = pq.read_table(out / "per_sample.parquet")
-    assert per_sample.column_names[: len(KEY_COLUMNS)] == list(KEY_COLUMNS)
-    assert set(METRICS) | set(PER_MODE_COLUMNS) <= set(per_sample.column_names)
+    assert per_sample.column_names == [
+        *KEY_COLUMNS,
+        *ATTACK_COLUMNS,
+        *METRICS,
+        *PER_MODE_COLUMNS,
+        NUM_MODES_COLUMN,
+    ]
+    assert {str(per_sample.schema.field(n).type) for n in METRICS} == {"double"}
+    assert set(per_sample.column("attack_kind").to_pylist()) == {NO_ATTACK}
+    assert set(per_sample.column("attack_power").to_pylist()) == {0.0}
+    assert {"name", "metrics", "counts", "settings", "timing"} <= set(summary)
+    assert set(COUNT_KEYS) <= set(summary["counts"])
+    assert set(SETTINGS_KEYS) <= set(summary["settings"])
+    assert set(summary["metrics"]) == set(METRICS)
 
     again = evaluate_predictions(
         out / "predictions.parquet",

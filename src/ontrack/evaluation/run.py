@@ -122,6 +122,8 @@ def evaluate_predictions(
     from ontrack.io import fresh_output_dir
 
     start = time.perf_counter()
+    if not Path(predictions).is_file():
+        raise FileNotFoundError(f"{predictions}: prediction file not found")
     out_dir = fresh_output_dir(out)
     loaded = load_samples(data, sample_config, format=format, options=options, limit=limit)
     problems = ProblemLog(strict=strict)
@@ -271,7 +273,3 @@ def evaluate_checkpoint(
         options=options,
         progress=progress,
     )
-
-
-def _path_or_none(value: str | os.PathLike[str] | None) -> str | None:
-    return None if value is None else str(Path(value))
