@@ -168,8 +168,8 @@ class EvaluationModule(L.LightningModule):
         self._normalised = 0
         self._modes: Counter[int] = Counter()
 
-    def predict_step(self, batch: AgentBatch, batch_idx: int) -> None:
-        """Predict every variant of ``batch`` and keep its rows."""
+    def predict_step(self, batch: AgentBatch, batch_idx: int) -> int:
+        """Predict every variant of ``batch`` and keep its rows; returns the rows added."""
         variants = self.variants(batch) if self.variants else [Variant(NO_ATTACK, 0.0, batch)]
         order = [int(e[_ORDER]) for e in batch.extras]
         for k, v in enumerate(variants):
@@ -198,6 +198,7 @@ class EvaluationModule(L.LightningModule):
                 modes = pred.shape[1]
                 p_rows[_ORDER] = [o for o in order for _ in range(modes)]
                 self._predictions.append(p_rows)
+        return len(order) * len(variants)
 
     def on_predict_epoch_end(self) -> None:
         """Write this process's rows, then wait for every process."""

@@ -15,14 +15,16 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from ontrack.data.batch import AgentBatch
     from ontrack.data.cache import ReaderOptions, SourceFormat
     from ontrack.data.samples import SampleConfig
     from ontrack.data.sources import LoadedSamples
+    from ontrack.evaluation.scoring import Variant
 
 __all__ = ["build_summary", "evaluate_checkpoint", "evaluate_predictions"]
 
@@ -91,7 +93,9 @@ def evaluate_predictions(
         name: the evaluation's name (default: the directory's name).
         strict: any malformed or unmatched row, sample or probability sum is an error.
         batch_size: samples scored together.
-        sample_config: sample settings of a raw source (the defaults when None).
+        sample_config: sample settings of a raw source (the defaults when None; a prepared
+            cache uses its own). The metrics depend only on the future length and the map
+            crop, not on the model-input settings.
         format: force the source's format.
         options: reader options.
         progress: show a progress bar over batches.
@@ -109,7 +113,7 @@ def evaluate_predictions(
     from tqdm import tqdm
 
     from ontrack.data.samples import collate_samples, to_agent
-    from ontrack.data.sources import load_samples
+    from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.evaluation.predictions import ProblemLog, match_predictions, read_predictions
     from ontrack.evaluation.scoring import (
         SCORE_DTYPE,
@@ -125,7 +129,8 @@ def evaluate_predictions(
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
     out_dir = fresh_output_dir(out)
-    loaded = load_samples(data, sample_config, format=format, options=options, limit=limit)
+    config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
+    loaded = load_samples(data, config, format=format, options=options, limit=limit)
     problems = ProblemLog(strict=strict)
     pfile = read_predictions(predictions, loaded.config.future_steps, problems)
     samples = loaded.samples
@@ -211,6 +216,7 @@ def evaluate_checkpoint(
     format: SourceFormat = "auto",
     options: ReaderOptions | None = None,
     progress: bool = False,
+    variants: Callable[[AgentBatch], list[Variant]] | None = None,
 ) -> dict[str, Any]:
     """Run a checkpoint of ``ontrack train`` over ``data`` and score it.
 
@@ -238,6 +244,9 @@ def evaluate_checkpoint(
         format: force the source's format.
         options: reader options.
         progress: show Lightning's progress bar over batches.
+        variants: batch -> the :class:`~ontrack.evaluation.scoring.Variant` to predict and
+            score (the scene attack's warped copies next to the original); the original only
+            when None.
 
     Returns:
         The summary (on the rank-0 process; other ranks of a ``ddp`` launch return ``{}``).
@@ -272,4 +281,5 @@ def evaluate_checkpoint(
         format=format,
         options=options,
         progress=progress,
+        variants=variants,
     )
