@@ -12,9 +12,9 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   :data:`ATTACK_COLUMNS` variants within a sample); ``sample_id`` + attack columns are unique.
 - :data:`SUMMARY_FILE`: JSON ``{"name", "metrics": {name: Interval.to_dict()}, "counts": {...},
   "settings": {...}, "timing": {...}, "problems": [...]}``. ``metrics`` are bootstrap means
-  over the rows with ``attack_kind == NO_ATTACK`` (see :func:`ontrack.evaluation.stats.bootstrap_mean`; NaN
-  values, i.e. samples a metric is not defined for, are left out and ``count`` says how many
-  entered). ``counts`` has the :data:`COUNT_KEYS`. ``settings`` holds what produced the results
+  over the rows with ``attack_kind == NO_ATTACK`` (see
+  :func:`ontrack.evaluation.stats.bootstrap_mean`; NaN values, i.e. samples a metric is not
+  defined for, are left out and ``count`` says how many entered). ``counts`` has the :data:`COUNT_KEYS`. ``settings`` holds what produced the results
   (:data:`SETTINGS_KEYS`: data source, checkpoint or predictions file, sample settings, ...), so
   that a report or a plot can find them again. ``timing``: ``seconds`` (the whole call, loading
   the samples included), ``samples_per_second`` (scored samples over it) and, for checkpoints,
