@@ -14,9 +14,10 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   "settings": {...}, "timing": {...}, "problems": [...]}``. ``metrics`` are bootstrap means
   over the rows with ``attack_kind == NO_ATTACK`` (see
   :func:`ontrack.evaluation.stats.bootstrap_mean`; NaN values, i.e. samples a metric is not
-  defined for, are left out and ``count`` says how many entered). ``counts`` has the :data:`COUNT_KEYS`. ``settings`` holds what produced the results
-  (:data:`SETTINGS_KEYS`: data source, checkpoint or predictions file, sample settings, ...), so
-  that a report or a plot can find them again. ``timing``: ``seconds`` (the whole call, loading
+  defined for, are left out and ``count`` says how many entered). ``counts`` has the
+  :data:`COUNT_KEYS`. ``settings`` holds what produced the results (:data:`SETTINGS_KEYS`: data
+  source, checkpoint or predictions file, sample settings, ...), so that a report or a plot can
+  find them again. ``timing``: ``seconds`` (the whole call, loading
   the samples included), ``samples_per_second`` (scored samples over it) and, for checkpoints,
   ``predict_seconds`` (the predict loop alone). ``problems``: the first messages (file, row or
   key, field) of what was counted in ``counts``.
