@@ -46,13 +46,14 @@ def measure(
 
     model, hparams = load_checkpoint_model(checkpoint)
     config = checkpoint_sample_config(hparams, model)
+    # the module adds its own settings to the run configuration it saves
+    run_config = {k: v for k, v in hparams.items() if k not in ("aux_settings", "optim_settings")}
+    module = build_module(parse_settings(run_config), run_config)
+    load_model_weights(module.model, checkpoint)
     t0 = time.perf_counter()
     loaded = load_samples(data, None if is_cache_dir(data) else config, limit=limit)
     load_seconds = time.perf_counter() - t0
     samples = loaded.samples
-    settings = parse_settings(dict(hparams))
-    module = build_module(settings, dict(hparams))
-    load_model_weights(module.model, checkpoint)
     loader = DataLoader(
         SampleListDataset(samples),
         batch_size=batch_size,
