@@ -75,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ontrack`` command (imports no torch / Lightning / Hydra)."""
     from ontrack.bench import add_bench_commands
     from ontrack.data.commands import add_data_commands
+    from ontrack.evaluation.commands import add_evaluation_commands
     from ontrack.training.commands import add_training_commands
 
     parser = argparse.ArgumentParser(
@@ -87,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_commands(commands)
     add_data_commands(commands)
     add_training_commands(commands)
+    add_evaluation_commands(commands)
     add_bench_commands(commands)
     return parser
 
