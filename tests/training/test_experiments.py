@@ -1,35 +1,27 @@
-"""The experiments script's reporting (the training itself is covered by the other tests)."""
+"""The experiments script is a list of runs for the study machinery of ``ontrack sweep``."""
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
+import pytest
 
-from ontrack.training.experiments import _strip_option, report
-
-
-def _row(alpha: float, offroad: float, ade: float) -> dict[str, object]:
-    metrics = {"min_ade": ade, "min_fde": 2 * ade, "miss_rate": 0.5, "offroad": offroad}
-    return {
-        "metrics": metrics,
-        "seconds": 10.0,
-        "aux": {"original": 1.0, "alpha": alpha, "offroad": float(alpha > 0), "direction": 0.0},
-    }
+from ontrack.training.experiments import paper_table_runs
+from ontrack.training.run import prepare_run
 
 
-def test_report_merges_row_files_and_plots(tmp_path: Path) -> None:
-    main = {"rows": {"AutoBots": _row(0, 8.0, 1.4), "AutoBots + Offroad": _row(0.01, 4.0, 1.35)}}
-    main["settings"] = {"scenes": 10, "steps": 5, "finetune_steps": 2, "test_source": "s"}
-    (tmp_path / "results.json").write_text(json.dumps(main))
-    (tmp_path / "sweep.json").write_text(json.dumps({"AutoBots + Offroad a=0.1": _row(0.1, 1, 2)}))
-    merged = report(tmp_path)
-    assert list(merged["rows"]) == ["AutoBots", "AutoBots + Offroad", "AutoBots + Offroad a=0.1"]
-    table = (tmp_path / "table.md").read_text()
-    assert "| AutoBots + Offroad | 0.01 |" in table
-    assert "alpha=0.01: Offroad -50%, minADE -3.6%" in table
-    assert (tmp_path / "alpha_curve.png").stat().st_size > 1000
-
-
-def test_strip_option() -> None:
-    argv = ["paper-table", "--out", "d", "--parts", "a", "b", "--steps", "3"]
-    assert _strip_option(argv, "--parts") == ["paper-table", "--out", "d", "--steps", "3"]
+def test_paper_table_runs_equal_budgets_and_finetuning() -> None:
+    runs = paper_table_runs(steps=7, finetune_steps=3)
+    assert runs[0].name == "AutoBots" and "aux=none" in runs[0].overrides
+    assert len({r.slug for r in runs}) == len(runs) == 8
+    for r in runs:
+        settings, _ = prepare_run([*r.overrides, "run_dir=x"])
+        if r.finetune_from is None:
+            assert settings.trainer.max_steps == 7
+        else:
+            assert r.finetune_from == "autobots" and "finetune.max_steps=3" in r.overrides
+    assert [r.slug for r in paper_table_runs(parts=["wayformer"])] == [
+        "autobots",
+        "wayformer",
+        "wayformer_offroad",
+    ]
+    with pytest.raises(ValueError, match="parts: unknown"):
+        paper_table_runs(parts=["sweep"])

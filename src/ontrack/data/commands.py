@@ -21,7 +21,6 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from ontrack.data.cache import (
@@ -208,59 +207,21 @@ def inspect_source(
 
 
 def plot_sample(sample: AgentSample, out: str | Path) -> None:
-    """Draw one sample (agent frame) to an image with matplotlib's Agg backend.
+    """Draw one sample (agent frame) to an image file (format from its extension).
 
-    Shows the drivable-area edges, centrelines with direction arrows, the other agents'
-    histories, the target's history and its ground-truth future.
+    Shows the drivable area, centrelines with direction arrows, the other agents' histories,
+    the target's history and its ground-truth future (:mod:`ontrack.data.drawing`).
     """
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
+    from ontrack.data.drawing import draw_scene
 
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    e = sample.area_edges
-    if len(e):
-        ax.add_collection(
-            LineCollection(
-                list(e[:, :2]), colors="0.25", linewidths=0.8, label="drivable area edge"
-            )
-        )
-    pts, yaw, pid = sample.centerline_points, sample.centerline_yaw, sample.centerline_polyline
-    for k in np.unique(pid):
-        sel = pid == k
-        ax.plot(pts[sel, 0], pts[sel, 1], color="tab:blue", lw=0.6, alpha=0.6)
-    if len(pts):
-        step = max(1, len(pts) // 150)
-        ax.quiver(
-            pts[::step, 0],
-            pts[::step, 1],
-            np.cos(yaw[::step]),
-            np.sin(yaw[::step]),
-            color="tab:blue",
-            alpha=0.6,
-            scale=60,
-            width=0.002,
-        )
-    for a in range(1, len(sample.agent_valid)):
-        v = sample.agent_valid[a]
-        if v.any():
-            ax.plot(*sample.agent_position[a, v].T, color="tab:gray", lw=1.2)
-            ax.plot(*sample.agent_position[a, v][-1], "o", color="tab:gray", ms=3)
-    v0 = sample.agent_valid[0]
-    ax.plot(*sample.agent_position[0, v0].T, color="tab:orange", lw=2.0, label="target history")
-    fv = sample.future_valid
-    ax.plot(*sample.future[fv].T, color="tab:green", lw=2.0, label="ground-truth future")
-    ax.plot(0, 0, "*", color="tab:red", ms=10)
-    ax.set_aspect("equal")
-    ax.set_xlim(-60, 100)
-    ax.set_ylim(-80, 80)
-    ax.set_title(f"{sample.scenario_id[:48]} / {sample.track_id[:16]} (agent frame, m)")
+    fig = Figure(figsize=(7, 7), dpi=110)
+    ax = fig.add_subplot()
+    draw_scene(ax, sample, title=f"{sample.sample_id[:64]} (agent frame, m)")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(out)
-    plt.close(fig)
 
 
 def _inspect(args: argparse.Namespace) -> int:

@@ -1,0 +1,253 @@
+"""Drawing one agent-centric sample with matplotlib: the primitives every figure uses.
+
+All functions draw in the agent frame of an :class:`~ontrack.data.samples.AgentSample`
+(metres, origin at the target's current position, +x along its heading) onto a matplotlib
+``Axes`` the caller owns; they import matplotlib lazily and never choose a backend (figures are
+saved with ``Figure.savefig``). ``data inspect --plot`` and ``ontrack plot`` both draw with them.
+
+Off-road is tested with the exact signed distance of :mod:`ontrack.maps.queries` on the sample's
+own cropped drivable area: a point is drawn as off-road when it lies outside the area (signed
+distance > 0; the Offroad *metric* also charges the 0.5 m margin inside the edge).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from ontrack.data.samples import AgentSample, collate_samples
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.colors import Colormap, Normalize
+
+__all__ = [
+    "draw_centerlines",
+    "draw_drivable_area",
+    "draw_modes",
+    "draw_other_agents",
+    "draw_scene",
+    "draw_target",
+    "outside_drivable_area",
+    "scene_extent",
+]
+
+#: Colours of the scene elements (one place, so all figures look alike).
+AREA_FILL = "#e4e4e4"
+AREA_EDGE = "0.35"
+LANE = "#4a78b5"
+HISTORY = "tab:orange"
+GROUND_TRUTH = "tab:green"
+OTHER_AGENTS = "0.55"
+OFFROAD = "crimson"
+
+Extent = tuple[float, float, float, float]
+
+
+def scene_extent(
+    sample: AgentSample,
+    extra_points: Sequence[NDArray[np.floating[Any]]] = (),
+    *,
+    margin: float = 12.0,
+    min_size: float = 40.0,
+) -> Extent:
+    """A square window ``(x0, x1, y0, y1)`` around the target's history, future and more points.
+
+    Args:
+        sample: the sample.
+        extra_points: arrays ``(..., 2)`` (e.g. predicted modes) that must be visible; NaN
+            entries are ignored.
+        margin: metres added on every side.
+        min_size: smallest side, metres.
+    """
+    parts = [
+        sample.agent_position[0][sample.agent_valid[0]].reshape(-1, 2),
+        sample.future[sample.future_valid].reshape(-1, 2),
+        np.zeros((1, 2)),
+        *(np.asarray(p, np.float64).reshape(-1, 2) for p in extra_points),
+    ]
+    pts = np.concatenate([np.asarray(p, np.float64) for p in parts])
+    pts = pts[np.isfinite(pts).all(1)]
+    lo, hi = pts.min(0) - margin, pts.max(0) + margin
+    centre = (lo + hi) / 2
+    half = max(float((hi - lo).max()), min_size) / 2
+    return (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
+
+
+def outside_drivable_area(
+    sample: AgentSample, points: NDArray[np.floating[Any]]
+) -> NDArray[np.bool_]:
+    """Which points ``(..., 2)`` (agent frame) lie outside the sample's drivable area.
+
+    Returns:
+        ``(...)`` bool; all False when the sample has no drivable area (nothing to test).
+    """
+    pts = np.asarray(points, np.float64)
+    if len(sample.area_edges) == 0 or pts.size == 0:
+        return np.zeros(pts.shape[:-1], dtype=bool)
+    from ontrack.maps.queries import signed_distance
+
+    area = collate_samples([sample], dtype=torch.float64).area
+    flat = torch.from_numpy(pts.reshape(1, -1, 2))
+    finite = torch.isfinite(flat).all(-1)
+    with torch.no_grad():
+        d, valid = signed_distance(torch.nan_to_num(flat), area, mask=finite, return_valid=True)
+    out = (valid & (d > 0)).numpy().reshape(pts.shape[:-1])
+    return np.asarray(out, dtype=bool)
+
+
+def draw_drivable_area(ax: Axes, sample: AgentSample, extent: Extent, *, cells: int = 320) -> None:
+    """Fill the drivable area inside ``extent`` and draw its edges.
+
+    The fill is the zero level set of the exact signed distance sampled on a ``cells`` x
+    ``cells`` grid (holes and overlapping crops come out right without rebuilding rings).
+    """
+    edges = sample.area_edges
+    if len(edges) == 0:
+        return
+    from matplotlib.collections import LineCollection
+
+    x0, x1, y0, y1 = extent
+    gx, gy = np.meshgrid(np.linspace(x0, x1, cells), np.linspace(y0, y1, cells))
+    grid = np.stack([gx, gy], -1)
+    outside = outside_drivable_area(sample, grid)
+    ax.contourf(gx, gy, (~outside).astype(float), levels=[0.5, 1.5], colors=[AREA_FILL], zorder=0)
+    ax.add_collection(
+        LineCollection(list(edges[:, :2]), colors=AREA_EDGE, linewidths=0.8, zorder=1)
+    )
+
+
+def draw_centerlines(
+    ax: Axes, sample: AgentSample, extent: Extent | None = None, *, arrows: int = 60
+) -> None:
+    """Centrelines with arrows in their traffic direction (about ``arrows`` in view)."""
+    pts, yaw, pid = sample.centerline_points, sample.centerline_yaw, sample.centerline_polyline
+    if len(pts) == 0:
+        return
+    for k in np.unique(pid):
+        sel = pid == k
+        ax.plot(pts[sel, 0], pts[sel, 1], color=LANE, lw=0.6, alpha=0.5, zorder=2)
+    view = np.ones(len(pts), dtype=bool)
+    if extent is not None:
+        x0, x1, y0, y1 = extent
+        view = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+    shown = np.flatnonzero(view)
+    if len(shown) == 0:
+        return
+    shown = shown[:: max(1, len(shown) // arrows)]
+    ax.quiver(
+        pts[shown, 0],
+        pts[shown, 1],
+        np.cos(yaw[shown]),
+        np.sin(yaw[shown]),
+        color=LANE,
+        alpha=0.7,
+        angles="xy",
+        scale_units="width",
+        scale=40,
+        width=0.004,
+        headwidth=4,
+        zorder=2,
+    )
+
+
+def draw_other_agents(ax: Axes, sample: AgentSample) -> None:
+    """The other agents' histories, each ending in a dot at its current position."""
+    for a in range(1, len(sample.agent_valid)):
+        v = sample.agent_valid[a]
+        if v.any():
+            track = sample.agent_position[a, v]
+            ax.plot(track[:, 0], track[:, 1], color=OTHER_AGENTS, lw=1.0, zorder=3)
+            ax.plot(*track[-1], "o", color=OTHER_AGENTS, ms=2.5, zorder=3)
+
+
+def draw_target(ax: Axes, sample: AgentSample) -> None:
+    """The target's history, its ground-truth future and its current position (star)."""
+    hist = sample.agent_position[0][sample.agent_valid[0]]
+    ax.plot(hist[:, 0], hist[:, 1], color=HISTORY, lw=2.2, label="history", zorder=6)
+    fut = sample.future[sample.future_valid]
+    ax.plot(
+        fut[:, 0], fut[:, 1], color=GROUND_TRUTH, lw=2.2, ls="--", label="ground truth", zorder=6
+    )
+    ax.plot(0, 0, "*", color="black", ms=9, zorder=7)
+
+
+def draw_scene(
+    ax: Axes, sample: AgentSample, extent: Extent | None = None, *, title: str | None = None
+) -> Extent:
+    """Drivable area, centrelines, other agents and the target, framed to ``extent``.
+
+    Args:
+        ax: the axes to draw on.
+        sample: the sample.
+        extent: the window; :func:`scene_extent` of the sample when None.
+        title: axes title (none when None).
+
+    Returns:
+        The window drawn.
+    """
+    window = extent if extent is not None else scene_extent(sample)
+    draw_drivable_area(ax, sample, window)
+    draw_centerlines(ax, sample, window)
+    draw_other_agents(ax, sample)
+    draw_target(ax, sample)
+    ax.set_xlim(window[0], window[1])
+    ax.set_ylim(window[2], window[3])
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+    if title is not None:
+        ax.set_title(title, fontsize=8)
+    return window
+
+
+def draw_modes(
+    ax: Axes,
+    sample: AgentSample,
+    trajectories: NDArray[np.floating[Any]],
+    probabilities: NDArray[np.floating[Any]],
+    *,
+    cmap: Colormap | str = "viridis",
+    norm: Normalize | None = None,
+) -> list[Any]:
+    """Every predicted mode, coloured by its probability, with its off-road points marked.
+
+    Args:
+        ax: the axes.
+        sample: the sample the modes predict (its drivable area marks off-road points).
+        trajectories: ``(M, T, 2)`` modes in the agent frame, metres.
+        probabilities: ``(M,)`` mode probabilities.
+        cmap: colour map of the probabilities.
+        norm: probability -> [0, 1] (``Normalize(0, max probability)`` when None).
+
+    Returns:
+        The ``M`` mode lines (the most probable drawn on top).
+    """
+    import matplotlib as mpl
+
+    traj = np.asarray(trajectories, np.float64)
+    prob = np.asarray(probabilities, np.float64)
+    colormap = mpl.colormaps[cmap] if isinstance(cmap, str) else cmap
+    scale = norm if norm is not None else mpl.colors.Normalize(0.0, float(np.nanmax(prob)) or 1.0)
+    off = outside_drivable_area(sample, traj)
+    lines = []
+    for m in np.argsort(prob):  # least probable first, so the likely modes stay visible
+        colour = colormap(scale(prob[m]))
+        (line,) = ax.plot(traj[m, :, 0], traj[m, :, 1], color=colour, lw=1.6, zorder=4)
+        ax.plot(*traj[m, -1], "o", color=colour, ms=3.5, zorder=4)
+        lines.append(line)
+    if off.any():
+        ax.plot(
+            traj[off][:, 0],
+            traj[off][:, 1],
+            "x",
+            color=OFFROAD,
+            ms=3.5,
+            mew=1.0,
+            zorder=5,
+            label="off-road point",
+        )
+    return lines

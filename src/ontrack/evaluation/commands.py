@@ -1,0 +1,242 @@
+"""The ``report``, ``plot`` and ``sweep`` commands of the ``ontrack`` command line.
+
+Wire them into a parser with :func:`add_report_commands`; building the parsers imports nothing
+heavy (numpy, matplotlib, torch and the training stack are imported by the handlers). Every
+handler returns an exit code: 0 on success, 2 for bad input (a message naming the file, column
+or option on stderr). No command overwrites an existing file or directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_report_commands", "main_for_tests"]
+
+_REPORT_EPILOG = """\
+examples:
+  ontrack report evals/base evals/offroad                 # baseline: the first directory
+  ontrack report evals/* --baseline AutoBots --paper nuscenes
+  ontrack report evals/* --out report.md                  # also --format csv / tex
+  ontrack report evals/attacked/* --attack-detail kind    # Table II per attack kind
+"""
+
+_PLOT_EPILOG = """\
+examples:
+  ontrack plot evals/base evals/offroad --worst offroad --count 3 --out worst.png
+  ontrack plot evals/base --sample-id 'scene-0103_aa/bb@4' --out one.pdf
+  ontrack plot curve sweep/evaluations/* --out curve.svg     # Offroad and minADE vs alpha
+"""
+
+_SWEEP_EPILOG = """\
+examples:
+  ontrack sweep --alphas 0 0.01 0.03 0.1 --test synthetic:500:100003 --out sweep/ \\
+      model=autobots_tiny trainer.max_steps=600
+  ontrack sweep --alphas 0 0.03 --test cache/<key> --out sweep/ --jobs 2 data=cache ...
+  (rerun the same command to resume: finished runs and evaluations are kept)
+"""
+
+
+def _error(command: str, exc: BaseException) -> int:
+    print(f"ontrack {command}: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def _format_of(args: argparse.Namespace) -> str:
+    if args.format is not None:
+        return str(args.format)
+    if args.out is not None:
+        suffix = Path(args.out).suffix.lower().lstrip(".")
+        if suffix in ("md", "csv", "tex"):
+            return suffix
+    return "md"
+
+
+def _report(args: argparse.Namespace) -> int:
+    from ontrack.evaluation.report import build_report, print_report, render
+    from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+    from ontrack.io import atomic_write_text
+
+    try:
+        out = None if args.out is None else Path(args.out)
+        if out is not None and out.exists():
+            raise FileExistsError(
+                f"--out {out}: already exists; choose a new file (reports never overwrite)"
+            )
+        evaluations = [load_evaluation(d) for d in args.directories]
+        report = build_report(
+            evaluations,
+            baseline=args.baseline,
+            paper=args.paper,
+            attack_detail=args.attack_detail,
+            resamples=args.resamples,
+            seed=args.seed,
+        )
+        print_report(report)
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(out, render(report, _format_of(args)))  # type: ignore[arg-type]
+            print(f"report written to {out}")
+    except (EvaluationFormatError, FileExistsError, ValueError) as exc:
+        return _error("report", exc)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from ontrack.evaluation.plots import plot_curve, plot_scenes
+    from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+
+    try:
+        out = Path(args.out)
+        if out.exists():
+            raise FileExistsError(f"--out {out}: already exists; choose a new file")
+        dirs = list(args.directories)
+        if dirs and dirs[0] == "curve":
+            evaluations = [load_evaluation(d) for d in dirs[1:]]
+            if not evaluations:
+                raise ValueError("plot curve: expected evaluation directories after 'curve'")
+            plot_curve(evaluations, out)
+        else:
+            if not dirs:
+                raise ValueError("plot: expected at least one evaluation directory")
+            evaluations = [load_evaluation(d) for d in dirs]
+            plot_scenes(
+                evaluations,
+                out,
+                sample_ids=args.sample_id,
+                worst=args.worst,
+                count=args.count,
+                of=args.of,
+            )
+        print(f"figure written to {out}")
+    except (EvaluationFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
+        return _error("plot", exc)
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from ontrack.evaluation.sweep import SweepError, run_sweep
+
+    try:
+        run_sweep(
+            args.out,
+            alphas=args.alphas,
+            test_source=args.test,
+            overrides=args.overrides,
+            aux=args.aux,
+            jobs=args.jobs,
+            batch_size=args.batch_size,
+            device=args.device,
+        )
+    except (SweepError, ValueError, FileExistsError) as exc:
+        return _error("sweep", exc)
+    return 0
+
+
+def add_report_commands(subparsers: Any) -> None:
+    """Register ``report``, ``plot`` and ``sweep`` on an ``argparse`` subparsers object."""
+    fmt = argparse.RawDescriptionHelpFormatter
+    rep = subparsers.add_parser(
+        "report",
+        help="the paper's tables for evaluation directories, with paired intervals",
+        description=(
+            "Table I (minADE, minFDE, MR, Offroad, Direction, Diversity and readable rates) of "
+            "evaluation directories written by `ontrack evaluate`, each one's change against "
+            "the baseline in % with a paired bootstrap interval over the samples both "
+            "evaluated; Table II (Offroad original / attacked) when they hold attacked rows."
+        ),
+        epilog=_REPORT_EPILOG,
+        formatter_class=fmt,
+    )
+    rep.add_argument("directories", nargs="+", help="evaluation directories (ontrack evaluate)")
+    rep.add_argument(
+        "--baseline", help="name (or directory) of the reference evaluation (default: the first)"
+    )
+    rep.add_argument(
+        "--paper", choices=("nuscenes", "av2"), help="show the paper's numbers side by side"
+    )
+    rep.add_argument(
+        "--format",
+        choices=("md", "csv", "tex"),
+        help="format of --out (default: from its extension, else md)",
+    )
+    rep.add_argument("--out", help="also write the report to this new file")
+    rep.add_argument(
+        "--attack-detail",
+        choices=("none", "kind", "power"),
+        default="none",
+        help="Table II: attacked Offroad per attack kind, or per kind and power",
+    )
+    rep.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
+    rep.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    rep.set_defaults(handler=_report)
+
+    plot = subparsers.add_parser(
+        "plot",
+        help="draw predicted modes in their scenes, or the loss-weight curve",
+        description=(
+            "`ontrack plot DIR... --out FILE` draws chosen samples (one row each) with the modes "
+            "of every evaluation (one panel each): drivable area, centrelines with their "
+            "direction, the target's history and ground truth, modes coloured by probability, "
+            "off-road points marked. `ontrack plot curve DIR... --out FILE` draws Offroad and "
+            "minADE against the offroad weight alpha of each evaluated checkpoint. The format "
+            "follows the extension (.png, .svg, .pdf)."
+        ),
+        epilog=_PLOT_EPILOG,
+        formatter_class=fmt,
+    )
+    plot.add_argument("directories", nargs="+", help="evaluation directories (or: curve DIR...)")
+    plot.add_argument("--out", required=True, help="new image file (.png, .svg or .pdf)")
+    plot.add_argument("--sample-id", action="append", help="a sample to draw (repeat for several)")
+    plot.add_argument(
+        "--worst",
+        choices=("offroad", "direction", "min_ade"),
+        help="draw the samples with the largest value of this metric",
+    )
+    plot.add_argument("--count", type=int, default=3, help="how many --worst samples")
+    plot.add_argument(
+        "--of", help="the evaluation --worst ranks by (name or directory; default: the first)"
+    )
+    plot.set_defaults(handler=_plot)
+
+    sweep = subparsers.add_parser(
+        "sweep",
+        help="the loss-weight study: train one run per alpha, evaluate, report, curve",
+        description=(
+            "Train one run per offroad weight alpha with the same budget and settings "
+            "(alpha 0: no auxiliary loss), evaluate each final checkpoint on the same held-out "
+            "source, and write OUT/report.md and OUT/curve.png. Rerunning resumes: finished "
+            "runs are not retrained, finished evaluations are kept."
+        ),
+        epilog=_SWEEP_EPILOG,
+        formatter_class=fmt,
+    )
+    sweep.add_argument(
+        "--alphas", type=float, nargs="+", required=True, help="offroad weights (0: baseline)"
+    )
+    sweep.add_argument("--test", required=True, help="held-out evaluation source")
+    sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
+    sweep.add_argument(
+        "--aux",
+        default="offroad",
+        choices=("offroad", "direction", "diversity", "all"),
+        help="auxiliary loss whose weight alpha sweeps",
+    )
+    sweep.add_argument("--jobs", type=int, default=1, help="training processes at once")
+    sweep.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
+    sweep.add_argument("--device", default="cpu", help="evaluation device")
+    sweep.add_argument(
+        "overrides", nargs="*", help="training overrides key=value shared by every run"
+    )
+    sweep.set_defaults(handler=_sweep)
+
+
+def main_for_tests(argv: list[str]) -> int:
+    """Parse ``argv`` (starting with the command name) and run its handler."""
+    parser = argparse.ArgumentParser(prog="ontrack")
+    add_report_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    code: int = args.handler(args)
+    return code

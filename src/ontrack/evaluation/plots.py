@@ -1,0 +1,325 @@
+"""Figures of evaluations: modes in their scenes (Figure 3) and the loss-weight curve (Figure 4).
+
+:func:`plot_scenes` draws chosen samples, one row each, with one panel per evaluation: the scene
+(:mod:`ontrack.data.drawing`) and every mode the evaluation predicted, coloured by probability,
+off-road points marked. The scenes come from the source an evaluation was scored on
+(``settings["data"]`` and ``settings["sample_config"]`` of its summary, read with
+:func:`~ontrack.data.sources.load_samples`); the modes from its ``predictions.parquet`` (world
+frame), mapped to the agent frame with :func:`~ontrack.data.samples.to_agent`.
+
+:func:`plot_curve` draws Offroad and minADE against the auxiliary weight ``alpha`` of the
+checkpoint each evaluation scored (``settings["run_config"]``: ``aux.weights.alpha``, 0 for
+``aux.type: none``), with the summaries' intervals.
+
+Both write the file named by ``out`` (PNG, SVG or PDF by its extension) and return the figure.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ontrack.evaluation.results import (
+    Evaluation,
+    EvaluationFormatError,
+    load_predictions,
+    row_keys,
+)
+from ontrack.evaluation.schema import NO_ATTACK
+from ontrack.evaluation.stats import bootstrap_mean
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from ontrack.data.samples import AgentSample
+
+__all__ = ["IMAGE_FORMATS", "WORST_METRICS", "alpha_of", "plot_curve", "plot_scenes"]
+
+#: Extensions :func:`plot_scenes` and :func:`plot_curve` write.
+IMAGE_FORMATS = (".png", ".svg", ".pdf")
+#: Metrics ``--worst`` ranks by (largest first).
+WORST_METRICS = ("offroad", "direction", "min_ade")
+
+
+def _check_out(out: str | os.PathLike[str]) -> Path:
+    path = Path(out)
+    if path.suffix.lower() not in IMAGE_FORMATS:
+        raise ValueError(
+            f"--out {path}: expected a {', '.join(IMAGE_FORMATS)} file, got {path.suffix!r}"
+        )
+    if path.exists():
+        raise FileExistsError(f"--out {path}: already exists; choose a new file")
+    return path
+
+
+def _pick(evaluations: Sequence[Evaluation], of: str | None) -> Evaluation:
+    if of is None:
+        return evaluations[0]
+    for e in evaluations:
+        if of in (e.name, str(e.path), e.path.name):
+            return e
+    raise ValueError(f"--of: no evaluation named {of!r} ({', '.join(e.name for e in evaluations)})")
+
+
+def worst_samples(evaluation: Evaluation, metric: str, count: int) -> list[str]:
+    """The ``count`` original-scene samples with the largest ``metric`` (NaN ones left out).
+
+    Raises:
+        ValueError: for an unknown metric column or a count below 1.
+    """
+    if count < 1:
+        raise ValueError(f"--count: expected a positive number of samples, got {count}")
+    if metric not in evaluation.metrics:
+        raise ValueError(f"{evaluation.path}: no {metric!r} column to rank samples by")
+    values = evaluation.metrics[metric]
+    rows = np.flatnonzero(evaluation.original & np.isfinite(values))
+    order = rows[np.argsort(-values[rows], kind="stable")][:count]
+    return [str(evaluation.sample_id[i]) for i in order]
+
+
+def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> list[AgentSample]:
+    from ontrack.data.samples import SampleConfig
+    from ontrack.data.sources import is_cache_dir, load_samples
+
+    settings = evaluation.settings
+    source = settings.get("data")
+    if not isinstance(source, str) or not source:
+        raise EvaluationFormatError(
+            f"{evaluation.path}/summary.json: settings.data is missing (the plot reads the "
+            "scenes from the evaluated source)"
+        )
+    raw = settings.get("sample_config")
+    config = None
+    if isinstance(raw, dict) and not is_cache_dir(source):
+        try:
+            config = SampleConfig(**raw)
+        except TypeError as exc:
+            raise EvaluationFormatError(
+                f"{evaluation.path}/summary.json: settings.sample_config: {exc}"
+            ) from exc
+    try:
+        loaded = load_samples(source, config)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(
+            f"{evaluation.path}/summary.json: settings.data {source!r} cannot be read ({exc})"
+        ) from exc
+    by_id = {s.sample_id: s for s in loaded.samples}
+    missing = [s for s in sample_ids if s not in by_id]
+    if missing:
+        raise ValueError(
+            f"--sample-id: {', '.join(repr(m) for m in missing[:3])} not in {source} "
+            f"({len(by_id)} samples)"
+        )
+    return [by_id[s] for s in sample_ids]
+
+
+def _metric_text(evaluation: Evaluation, sample_id: str) -> str:
+    key = row_keys(np.array([sample_id], object), np.array([NO_ATTACK], object), np.zeros(1))[0]
+    hit = np.flatnonzero(evaluation.keys == key)
+    if len(hit) == 0:
+        return "not evaluated"
+    i = int(hit[0])
+    parts = []
+    for metric, label in (("min_ade", "minADE"), ("offroad", "Offroad"), ("direction", "Dir")):
+        v = evaluation.values(metric)[i]
+        if math.isfinite(v):
+            parts.append(f"{label} {v:.2f}")
+    return ", ".join(parts)
+
+
+def plot_scenes(
+    evaluations: Sequence[Evaluation],
+    out: str | os.PathLike[str],
+    *,
+    sample_ids: Sequence[str] | None = None,
+    worst: str | None = None,
+    count: int = 3,
+    of: str | None = None,
+    panel_size: float = 4.2,
+) -> Figure:
+    """Draw samples with the modes of every evaluation (module docstring).
+
+    Args:
+        evaluations: one panel each, in order; the scenes come from the first one's source.
+        out: new ``.png``, ``.svg`` or ``.pdf`` file.
+        sample_ids: the samples to draw (one row each).
+        worst: instead, the ``count`` samples with the largest value of this metric
+            (:data:`WORST_METRICS`) in the evaluation ``of``.
+        count: how many ``worst`` samples.
+        of: name or directory of the evaluation ``worst`` ranks by (the first when None).
+        panel_size: inches per panel.
+
+    Returns:
+        The figure (axes ``[row][col]``: sample ``row``, evaluation ``col``).
+
+    Raises:
+        ValueError: for neither or both of ``sample_ids`` and ``worst``, an unknown sample or
+            metric, or a bad ``out`` extension.
+        FileExistsError: if ``out`` exists.
+        EvaluationFormatError: for a summary without the settings that locate the scenes, or
+            a malformed predictions file.
+    """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    from ontrack.data.drawing import draw_modes, draw_scene, scene_extent
+    from ontrack.data.samples import to_agent
+
+    path = _check_out(out)
+    if (sample_ids is None) == (worst is None):
+        raise ValueError("plot: give either --sample-id (repeatable) or --worst METRIC")
+    if not evaluations:
+        raise ValueError("plot: expected at least one evaluation directory")
+    if worst is not None:
+        if worst not in WORST_METRICS:
+            raise ValueError(f"--worst: expected one of {', '.join(WORST_METRICS)}, got {worst!r}")
+        ids = worst_samples(_pick(evaluations, of), worst, count)
+        if not ids:
+            raise ValueError(f"--worst {worst}: no sample has a finite value")
+    else:
+        ids = list(dict.fromkeys(sample_ids or ()))
+    samples = _load_scene_samples(evaluations[0], ids)
+    predictions = [load_predictions(e, ids) for e in evaluations]
+    agent_modes: list[list[tuple[np.ndarray, np.ndarray] | None]] = []
+    for sample in samples:
+        row: list[tuple[np.ndarray, np.ndarray] | None] = []
+        for preds in predictions:
+            p = preds.get(sample.sample_id)
+            if p is None:
+                row.append(None)
+                continue
+            traj = to_agent(
+                p.trajectories,
+                np.asarray(sample.origin, np.float64),
+                np.asarray(sample.yaw, np.float64),
+            )
+            row.append((traj, p.probabilities))
+        agent_modes.append(row)
+    top = max([float(np.nanmax(m[1])) for r in agent_modes for m in r if m is not None] or [1.0])
+    norm = Normalize(0.0, top)
+    rows, cols = len(samples), len(evaluations)
+    fig = Figure(figsize=(panel_size * cols + 1.0, panel_size * rows + 0.3), dpi=100)
+    grid = fig.subplots(rows, cols, squeeze=False)
+    for r, sample in enumerate(samples):
+        extent = scene_extent(sample, [m[0] for m in agent_modes[r] if m is not None])
+        for c, evaluation in enumerate(evaluations):
+            ax = grid[r][c]
+            title = f"{evaluation.name}: {_metric_text(evaluation, sample.sample_id)}"
+            if c == 0:
+                title = f"{sample.sample_id[:52]}\n{title}"
+            draw_scene(ax, sample, extent, title=title)
+            modes = agent_modes[r][c]
+            if modes is None:
+                ax.text(0.5, 0.5, "no prediction", transform=ax.transAxes, ha="center")
+            else:
+                draw_modes(ax, sample, modes[0], modes[1], norm=norm)
+    handles, labels = grid[0][0].get_legend_handles_labels()
+    seen = dict(zip(labels, handles, strict=True))
+    for row_axes in grid:
+        for ax in row_axes:
+            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+                seen.setdefault(lab, h)
+    grid[0][0].legend(seen.values(), seen.keys(), loc="upper left", fontsize=7)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0 - 0.9 / fig.get_figwidth(), 1.0))
+    cax = fig.add_axes((1.0 - 0.75 / fig.get_figwidth(), 0.15, 0.15 / fig.get_figwidth(), 0.7))
+    fig.colorbar(ScalarMappable(norm=norm, cmap="viridis"), cax=cax, label="mode probability")
+    fig.savefig(path)
+    return fig
+
+
+def alpha_of(evaluation: Evaluation) -> float:
+    """The auxiliary weight ``alpha`` of the checkpoint an evaluation scored (0 without aux).
+
+    Raises:
+        EvaluationFormatError: if the summary has no ``settings.run_config`` with an ``aux``
+            section.
+    """
+    config = evaluation.settings.get("run_config")
+    aux = config.get("aux") if isinstance(config, dict) else None
+    if not isinstance(aux, dict):
+        raise EvaluationFormatError(
+            f"{evaluation.path}/summary.json: settings.run_config.aux is missing (the curve "
+            "needs the training configuration of an evaluated checkpoint)"
+        )
+    if aux.get("type", "none") == "none":
+        return 0.0
+    weights = aux.get("weights")
+    if not isinstance(weights, dict) or not isinstance(weights.get("alpha"), int | float):
+        raise EvaluationFormatError(
+            f"{evaluation.path}/summary.json: settings.run_config.aux.weights.alpha is missing"
+        )
+    return float(weights["alpha"])
+
+
+def _interval(evaluation: Evaluation, metric: str) -> tuple[float, float, float]:
+    entry = evaluation.summary.get("metrics", {}).get(metric)
+    if isinstance(entry, dict) and all(
+        isinstance(entry.get(k), int | float) for k in ("estimate", "low", "high")
+    ):
+        return float(entry["estimate"]), float(entry["low"]), float(entry["high"])
+    iv = bootstrap_mean(evaluation.values(metric)[evaluation.original])
+    return iv.estimate, iv.low, iv.high
+
+
+def plot_curve(
+    evaluations: Sequence[Evaluation],
+    out: str | os.PathLike[str],
+    *,
+    metrics: Sequence[tuple[str, str]] = (("offroad", "Offroad"), ("min_ade", "minADE (m)")),
+    title: str | None = None,
+) -> Figure:
+    """Metrics against the auxiliary weight alpha, with the summaries' intervals.
+
+    Args:
+        evaluations: evaluations of checkpoints trained with different alphas.
+        out: new ``.png``, ``.svg`` or ``.pdf`` file.
+        metrics: ``(metric, axis label)`` of each panel.
+        title: figure title.
+
+    Returns:
+        The figure (one axes per metric; one error bar per evaluation).
+
+    Raises:
+        EvaluationFormatError: if an evaluation does not say its alpha (:func:`alpha_of`).
+    """
+    from matplotlib.figure import Figure
+
+    path = _check_out(out)
+    if not evaluations:
+        raise ValueError("plot curve: expected at least one evaluation directory")
+    points = sorted(((alpha_of(e), e) for e in evaluations), key=lambda p: p[0])
+    alphas = np.array([a for a, _ in points])
+    fig = Figure(figsize=(4.2 * len(metrics), 3.4), dpi=110)
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    for ax, (metric, label) in zip(axes, metrics, strict=True):
+        stats = np.array([_interval(e, metric) for _, e in points])
+        est, low, high = stats[:, 0], stats[:, 1], stats[:, 2]
+        ax.errorbar(
+            alphas,
+            est,
+            yerr=[est - low, high - est],
+            fmt="o-",
+            capsize=3,
+            color="tab:blue",
+            label="95% interval",
+        )
+        base = alphas == 0
+        if base.any():
+            ax.plot(alphas[base], est[base], "s", color="tab:red", ms=7, label="no aux loss")
+        positive = alphas[alphas > 0]
+        if len(positive):
+            ax.set_xscale("symlog", linthresh=float(positive.min()))
+        ax.set_xlabel("alpha (auxiliary loss weight)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or f"Loss-weight study ({len(points)} evaluations)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    return fig

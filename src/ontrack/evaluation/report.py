@@ -1,0 +1,544 @@
+"""Reports of evaluation directories: the paper's Table I and II, with paired statistics.
+
+:func:`build_report` reads nothing but what :func:`~ontrack.evaluation.results.load_evaluation`
+returns and computes, per evaluation and metric, the mean over the original-scene rows with a
+percentile bootstrap interval (:func:`~ontrack.evaluation.stats.bootstrap_mean`), and for every
+evaluation but the baseline the relative change of each metric against the baseline, in percent,
+with a **paired** bootstrap interval over the samples both evaluated
+(:func:`~ontrack.evaluation.stats.paired_change`; rows are matched on ``sample_id`` and the
+attack columns). Evaluations of different sample sets are compared on their common samples
+only, and the report says so in a note with the counts.
+
+When some evaluation holds attacked rows (``attack_kind != "none"``) a Table II section follows:
+Offroad on the original scenes and on the attacked ones (the plain mean over every attacked
+row: all variants and samples, as the paper's Table II), optionally per attack kind or per
+(kind, power); the attacked-vs-original change pairs each sample's original value with the mean
+of its attacked variants; the change against the baseline pairs identical (sample, kind, power)
+rows.
+
+:func:`render` writes a report as Markdown, CSV (one row per number, for machines) or LaTeX;
+:func:`print_report` shows it as Rich tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal, TypedDict
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ontrack.evaluation.paper import TABLE1, TABLE2, PaperDataset, baseline_of
+from ontrack.evaluation.results import Evaluation
+from ontrack.evaluation.stats import Interval, bootstrap_mean, paired_change
+
+__all__ = [
+    "COLUMNS",
+    "AttackRow",
+    "Report",
+    "ReportFormat",
+    "ReportRow",
+    "build_report",
+    "print_report",
+    "render",
+]
+
+ReportFormat = Literal["md", "csv", "tex"]
+AttackDetail = Literal["none", "kind", "power"]
+
+#: Metric -> column label, in the order of the paper's Table I and then our readable rates.
+#: The first six are always shown; the others where some evaluation defines them.
+COLUMNS: dict[str, str] = {
+    "min_ade": "minADE",
+    "min_fde": "minFDE",
+    "miss_rate": "MR",
+    "offroad": "Offroad",
+    "direction": "Direction",
+    "diversity": "Diversity",
+    "brier_min_fde": "brier-minFDE",
+    "miss_rate_max": "MR (max)",
+    "offroad_point_rate": "Off-point rate",
+    "offroad_mode_rate": "Off-mode rate",
+    "wrong_direction_rate": "Wrong-dir rate",
+    "maneuver_coverage": "Coverage",
+    "maneuver_coverage_multi": "Coverage (multi)",
+}
+_ALWAYS = ("min_ade", "min_fde", "miss_rate", "offroad", "direction", "diversity")
+
+
+@dataclass
+class ReportRow:
+    """One evaluation's row of Table I.
+
+    Attributes:
+        name: the evaluation's (unique) name in the report.
+        samples: original-scene rows it holds.
+        values: metric -> mean with its bootstrap interval over its own samples.
+        change: metric -> relative change against the baseline (%), paired over the common
+            samples; empty for the baseline itself.
+        paired: samples both this evaluation and the baseline evaluated.
+    """
+
+    name: str
+    samples: int
+    values: dict[str, Interval]
+    change: dict[str, Interval] = field(default_factory=dict)
+    paired: int = 0
+
+
+@dataclass
+class AttackRow:
+    """One evaluation's row of Table II (Offroad).
+
+    Attributes:
+        name: the evaluation's name.
+        original: Offroad on the original scenes.
+        attacked: Offroad over every attacked row.
+        increase: attacked vs original (%), paired per sample.
+        change: attacked Offroad against the baseline's (%), paired per (sample, kind, power);
+            None for the baseline.
+        detail: column label -> attacked Offroad of that kind (or kind and power).
+    """
+
+    name: str
+    original: Interval
+    attacked: Interval
+    increase: Interval
+    change: Interval | None
+    detail: dict[str, Interval] = field(default_factory=dict)
+
+
+@dataclass
+class Report:
+    """Everything a report shows (numbers only; :func:`render` formats them).
+
+    Attributes:
+        baseline: name of the baseline evaluation.
+        metrics: the Table I metrics shown, in order.
+        rows: Table I rows, the baseline first.
+        notes: what a reader must know (sample sets that differ, missing metrics).
+        attack_rows: Table II rows (empty when no evaluation holds attacked rows).
+        paper: the paper's dataset shown side by side, if any.
+        confidence: the intervals' level.
+    """
+
+    baseline: str
+    metrics: list[str]
+    rows: list[ReportRow]
+    notes: list[str] = field(default_factory=list)
+    attack_rows: list[AttackRow] = field(default_factory=list)
+    paper: PaperDataset | None = None
+    confidence: float = 0.95
+
+
+class _Bootstrap(TypedDict):
+    resamples: int
+    seed: int
+
+
+def _unique_names(evaluations: Sequence[Evaluation]) -> list[str]:
+    seen: dict[str, int] = {}
+    names = []
+    for e in evaluations:
+        n = seen.get(e.name, 0) + 1
+        seen[e.name] = n
+        names.append(e.name if n == 1 else f"{e.name} ({n})")
+    return names
+
+
+def _index(e: Evaluation, mask: NDArray[np.bool_]) -> dict[str, int]:
+    return {str(k): int(i) for i, k in zip(np.flatnonzero(mask), e.keys[mask], strict=True)}
+
+
+def _pairs(
+    base: Evaluation, other: Evaluation, mask_base: NDArray[np.bool_], mask_other: NDArray[np.bool_]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Row indices of the rows both hold (same key), in the baseline's order."""
+    other_index = _index(other, mask_other)
+    ib, io_ = [], []
+    for i in np.flatnonzero(mask_base):
+        j = other_index.get(str(base.keys[i]))
+        if j is not None:
+            ib.append(int(i))
+            io_.append(j)
+    return np.asarray(ib, dtype=np.int64), np.asarray(io_, dtype=np.int64)
+
+
+def _find_baseline(
+    evaluations: Sequence[Evaluation], names: Sequence[str], baseline: str | None
+) -> int:
+    if baseline is None:
+        return 0
+    for i, (e, n) in enumerate(zip(evaluations, names, strict=True)):
+        if baseline in (n, e.name, str(e.path), e.path.name):
+            return i
+    raise ValueError(
+        f"--baseline: no evaluation named {baseline!r} (names: {', '.join(names)}; a directory "
+        "path works too)"
+    )
+
+
+def build_report(
+    evaluations: Sequence[Evaluation],
+    *,
+    baseline: str | None = None,
+    paper: PaperDataset | None = None,
+    attack_detail: AttackDetail = "none",
+    resamples: int = 2000,
+    seed: int = 0,
+) -> Report:
+    """Compute a report of evaluations (module docstring).
+
+    Args:
+        evaluations: at least one evaluation.
+        baseline: name (or directory) of the evaluation the changes are measured against; the
+            first one when None.
+        paper: also show the paper's numbers of this dataset.
+        attack_detail: Table II columns per attack ``"kind"`` or per ``"power"`` (kind and
+            power) besides the overall attacked Offroad.
+        resamples: bootstrap resamples of every interval.
+        seed: bootstrap seed (the same seed gives the same report).
+
+    Raises:
+        ValueError: for no evaluation, or a baseline that names none of them.
+    """
+    if not evaluations:
+        raise ValueError("evaluations: expected at least one evaluation directory")
+    names = _unique_names(evaluations)
+    b = _find_baseline(evaluations, names, baseline)
+    order = [b, *(i for i in range(len(evaluations)) if i != b)]
+    base = evaluations[b]
+    present = [
+        m
+        for m in COLUMNS
+        if m in _ALWAYS or any(np.isfinite(e.values(m)[e.original]).any() for e in evaluations)
+    ]
+    report = Report(baseline=names[b], metrics=present, rows=[], paper=paper)
+    for m in _ALWAYS:
+        lacking = [names[i] for i, e in enumerate(evaluations) if m not in e.metrics]
+        if lacking:
+            report.notes.append(f"{', '.join(lacking)}: no {m!r} column (shown as n/a)")
+    kw = _Bootstrap(resamples=resamples, seed=seed)
+    for i in order:
+        e = evaluations[i]
+        row = ReportRow(
+            name=names[i],
+            samples=int(e.original.sum()),
+            values={m: bootstrap_mean(e.values(m)[e.original], **kw) for m in present},
+        )
+        if i != b:
+            ib, io_ = _pairs(base, e, base.original, e.original)
+            row.paired = len(ib)
+            row.change = {
+                m: paired_change(base.values(m)[ib], e.values(m)[io_], **kw) for m in present
+            }
+            n_base = int(base.original.sum())
+            if row.paired != n_base or row.paired != row.samples:
+                report.notes.append(
+                    f"{names[i]} and {names[b]} did not evaluate the same samples ({row.samples} "
+                    f"and {n_base}); its changes use the {row.paired} samples both evaluated"
+                )
+        report.rows.append(row)
+    if any(e.has_attacks for e in evaluations):
+        report.attack_rows = [
+            _attack_row(evaluations[i], names[i], base if i != b else None, attack_detail, kw)
+            for i in order
+        ]
+        for i in order:
+            if not evaluations[i].has_attacks:
+                report.notes.append(f"{names[i]}: no attacked rows (Table II shows n/a)")
+    return report
+
+
+def _attack_row(
+    e: Evaluation,
+    name: str,
+    base: Evaluation | None,
+    detail: AttackDetail,
+    kw: _Bootstrap,
+) -> AttackRow:
+    off = e.values("offroad")
+    attacked = ~e.original
+    # Pair each sample's original value with the mean of its attacked variants.
+    orig_index = _index_by_sample(e, e.original)
+    sums: dict[str, list[float]] = {}
+    for i in np.flatnonzero(attacked & np.isfinite(off)):
+        sums.setdefault(str(e.sample_id[i]), []).append(float(off[i]))
+    common = [s for s in sums if s in orig_index]
+    increase = paired_change(
+        np.array([off[orig_index[s]] for s in common], dtype=np.float64),
+        np.array([np.mean(sums[s]) for s in common], dtype=np.float64),
+        **kw,
+    )
+    change = None
+    if base is not None:
+        ib, io_ = _pairs(base, e, ~base.original, attacked)
+        change = paired_change(base.values("offroad")[ib], off[io_], **kw)
+    row = AttackRow(
+        name=name,
+        original=bootstrap_mean(off[e.original], **kw),
+        attacked=bootstrap_mean(off[attacked], **kw),
+        increase=increase,
+        change=change,
+    )
+    if detail != "none":
+        labels = np.array(
+            [
+                k if detail == "kind" else f"{k}:{p:+g}"
+                for k, p in zip(e.attack_kind, e.attack_power, strict=True)
+            ],
+            dtype=object,
+        )
+        for label in sorted(set(labels[attacked])):
+            row.detail[str(label)] = bootstrap_mean(off[attacked & (labels == label)], **kw)
+    return row
+
+
+def _index_by_sample(e: Evaluation, mask: NDArray[np.bool_]) -> dict[str, int]:
+    return {str(e.sample_id[i]): int(i) for i in np.flatnonzero(mask)}
+
+
+# ------------------------------------------------------------------------------ rendering
+
+
+def _fmt(value: float) -> str:
+    if not math.isfinite(value):
+        return "n/a" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    magnitude = abs(value)
+    if magnitude >= 100:
+        return f"{value:.1f}"
+    if magnitude >= 10:
+        return f"{value:.2f}"
+    return f"{value:.3f}"
+
+
+def _fmt_interval(iv: Interval) -> str:
+    if not math.isfinite(iv.estimate):
+        return "n/a"
+    if iv.low == iv.high == iv.estimate:
+        return _fmt(iv.estimate)
+    return f"{_fmt(iv.estimate)} [{_fmt(iv.low)}, {_fmt(iv.high)}]"
+
+
+def _fmt_change(iv: Interval | None) -> str:
+    if iv is None:
+        return "-"
+    if not math.isfinite(iv.estimate):
+        return "n/a"
+    return f"{iv.estimate:+.1f}% [{iv.low:+.1f}, {iv.high:+.1f}]"
+
+
+@dataclass
+class _Section:
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+
+
+def _sections(report: Report) -> list[_Section]:
+    labels = [COLUMNS[m] for m in report.metrics]
+    level = f"{100 * report.confidence:g}%"
+    out = [
+        _Section(
+            f"Table I: mean over the samples with its {level} bootstrap interval",
+            ["model", "samples", *labels],
+            [
+                [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in report.metrics)]
+                for r in report.rows
+            ],
+        )
+    ]
+    if len(report.rows) > 1:
+        out.append(
+            _Section(
+                f"Change against {report.baseline} (%, paired bootstrap {level} interval over "
+                "the samples both evaluated)",
+                ["model", "paired samples", *labels],
+                [
+                    [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in report.metrics)]
+                    for r in report.rows[1:]
+                ],
+            )
+        )
+    if report.paper is not None:
+        table = TABLE1[report.paper]
+        metrics = [m for m in report.metrics if m in next(iter(table.values()))]
+        rows = []
+        for name, values in table.items():
+            ref = table[baseline_of(name)]
+            cells = []
+            for m in metrics:
+                cell = _fmt(values[m])
+                if name != baseline_of(name):
+                    cell += f" ({100 * (values[m] - ref[m]) / ref[m]:+.0f}%)"
+                cells.append(cell)
+            rows.append([name, *cells])
+        out.append(
+            _Section(
+                f"The paper's Table I ({report.paper}; change against its own baseline)",
+                ["model", *(COLUMNS[m] for m in metrics)],
+                rows,
+            )
+        )
+    if report.attack_rows:
+        details = sorted({label for r in report.attack_rows for label in r.detail})
+        out.append(
+            _Section(
+                f"Table II: Offroad on original and attacked scenes ({level} intervals)",
+                [
+                    "model",
+                    "original",
+                    "attacked",
+                    "attacked vs original",
+                    f"attacked vs {report.baseline}",
+                    *details,
+                ],
+                [
+                    [
+                        r.name,
+                        _fmt_interval(r.original),
+                        _fmt_interval(r.attacked),
+                        _fmt_change(r.increase),
+                        _fmt_change(r.change),
+                        *(_fmt_interval(r.detail[d]) if d in r.detail else "n/a" for d in details),
+                    ]
+                    for r in report.attack_rows
+                ],
+            )
+        )
+        if report.paper is not None:
+            out.append(
+                _Section(
+                    f"The paper's Table II ({report.paper}, Offroad)",
+                    ["model", "original", "attacked", "attacked vs original"],
+                    [
+                        [n, _fmt(o), _fmt(a), f"{100 * (a - o) / o:+.0f}%"]
+                        for n, (o, a) in TABLE2[report.paper].items()
+                    ],
+                )
+            )
+    return out
+
+
+def _markdown(report: Report) -> str:
+    lines = [f"# Evaluation report (baseline: {report.baseline})", ""]
+    for s in _sections(report):
+        lines += [f"## {s.title}", "", "| " + " | ".join(s.header) + " |"]
+        lines.append("|---|" + "---:|" * (len(s.header) - 1))
+        lines += ["| " + " | ".join(r) + " |" for r in s.rows]
+        lines.append("")
+    if report.notes:
+        lines += ["Notes:", "", *(f"- {n}" for n in report.notes), ""]
+    return "\n".join(lines)
+
+
+_TEX_ESCAPES = {"&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}"}
+
+
+def _tex_escape(text: str) -> str:
+    return "".join(_TEX_ESCAPES.get(c, c) for c in text)
+
+
+def _latex(report: Report) -> str:
+    lines = [f"% ontrack report, baseline: {_tex_escape(report.baseline)}"]
+    for s in _sections(report):
+        lines += [
+            f"% {_tex_escape(s.title)}",
+            r"\begin{tabular}{l" + "r" * (len(s.header) - 1) + "}",
+            r"\toprule",
+            " & ".join(_tex_escape(h) for h in s.header) + r" \\",
+            r"\midrule",
+            *(" & ".join(_tex_escape(c) for c in r) + r" \\" for r in s.rows),
+            r"\bottomrule",
+            r"\end{tabular}",
+            "",
+        ]
+    lines += [f"% note: {_tex_escape(n)}" for n in report.notes]
+    return "\n".join(lines) + "\n"
+
+
+_CSV_HEADER = (
+    "table",
+    "model",
+    "metric",
+    "estimate",
+    "low",
+    "high",
+    "count",
+    "change_pct",
+    "change_low",
+    "change_high",
+    "change_count",
+)
+
+
+def _csv(report: Report) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(_CSV_HEADER)
+
+    def nums(iv: Interval | None) -> list[object]:
+        if iv is None:
+            return ["", "", "", ""]
+        return [_num(iv.estimate), _num(iv.low), _num(iv.high), iv.count]
+
+    for r in report.rows:
+        for m in report.metrics:
+            w.writerow(["table1", r.name, m, *nums(r.values[m]), *nums(r.change.get(m))])
+    for a in report.attack_rows:
+        w.writerow(["table2", a.name, "offroad_original", *nums(a.original), *nums(None)])
+        w.writerow(["table2", a.name, "offroad_attacked", *nums(a.attacked), *nums(a.change)])
+        w.writerow(["table2", a.name, "attacked_vs_original_pct", *nums(a.increase), *nums(None)])
+        for label, iv in a.detail.items():
+            w.writerow(["table2", a.name, f"offroad_attacked[{label}]", *nums(iv), *nums(None)])
+    if report.paper is not None:
+        for name, values in TABLE1[report.paper].items():
+            for m, v in values.items():
+                w.writerow([f"paper_table1_{report.paper}", name, m, v, "", "", "", *nums(None)])
+        if report.attack_rows:
+            for name, (o, a_) in TABLE2[report.paper].items():
+                for m, v in (("offroad_original", o), ("offroad_attacked", a_)):
+                    w.writerow(
+                        [f"paper_table2_{report.paper}", name, m, v, "", "", "", *nums(None)]
+                    )
+    return buf.getvalue()
+
+
+def _num(value: float) -> object:
+    return "" if math.isnan(value) else repr(float(value))
+
+
+def render(report: Report, format: ReportFormat) -> str:
+    """The report as ``"md"`` (Markdown), ``"csv"`` (one row per number) or ``"tex"`` text.
+
+    Raises:
+        ValueError: for another format.
+    """
+    if format == "md":
+        return _markdown(report)
+    if format == "csv":
+        return _csv(report)
+    if format == "tex":
+        return _latex(report)
+    raise ValueError(f"format: expected one of md, csv, tex, got {format!r}")
+
+
+def print_report(report: Report) -> None:
+    """Show the report as Rich tables on the console."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for s in _sections(report):
+        table = Table(title=s.title, title_justify="left")
+        for i, h in enumerate(s.header):
+            table.add_column(h, justify="left" if i == 0 else "right", overflow="fold")
+        for r in s.rows:
+            table.add_row(*r)
+        console.print(table)
+    for n in report.notes:
+        console.print(f"note: {n}")

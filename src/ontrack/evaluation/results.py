@@ -1,0 +1,271 @@
+"""Reading an evaluation directory back: the per-sample table and the summary, validated.
+
+:func:`load_evaluation` is how reports and plots read what ``ontrack evaluate`` wrote (the
+contract is :mod:`ontrack.evaluation.schema`). Everything is checked once, here, so that a
+report never works on a half-understood file: a missing file, a missing or mistyped column, a
+duplicate key or a malformed summary raises :class:`EvaluationFormatError` naming the file and
+the column (or JSON field) and saying what was expected.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from numpy.typing import NDArray
+
+from ontrack.evaluation.schema import (
+    ATTACK_COLUMNS,
+    AV2_SUBMISSION_COLUMNS,
+    KEY_COLUMNS,
+    NO_ATTACK,
+    PER_MODE_COLUMNS,
+    PER_SAMPLE_FILE,
+    PREDICTIONS_FILE,
+    SUMMARY_FILE,
+)
+
+__all__ = [
+    "Evaluation",
+    "EvaluationFormatError",
+    "SamplePredictions",
+    "load_evaluation",
+    "load_predictions",
+    "row_keys",
+]
+
+#: Columns of ``per_sample.parquet`` that are neither keys, attack columns nor metrics.
+_NON_METRIC_COLUMNS = frozenset((*KEY_COLUMNS, *ATTACK_COLUMNS, *PER_MODE_COLUMNS, "num_modes"))
+
+
+class EvaluationFormatError(ValueError):
+    """An evaluation directory's file does not follow :mod:`ontrack.evaluation.schema`."""
+
+
+@dataclass
+class Evaluation:
+    """One evaluation directory, read and validated.
+
+    Attributes:
+        path: the directory.
+        name: the evaluation's name (``summary.json``'s ``name``, else the directory name).
+        summary: the parsed ``summary.json``.
+        keys: ``(R,)`` per-row key ``"{sample_id}|{attack_kind}|{attack_power}"`` (unique).
+        sample_id: ``(R,)`` sample ids (object array of str).
+        attack_kind: ``(R,)`` attack kinds (``"none"`` for original scenes).
+        attack_power: ``(R,)`` float64 attack powers (0 for original scenes).
+        metrics: metric name -> ``(R,)`` float64 values, NaN where not defined; in file order.
+    """
+
+    path: Path
+    name: str
+    summary: dict[str, Any]
+    keys: NDArray[np.object_]
+    sample_id: NDArray[np.object_]
+    attack_kind: NDArray[np.object_]
+    attack_power: NDArray[np.float64]
+    metrics: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """``summary["settings"]`` (what produced the results)."""
+        settings: dict[str, Any] = self.summary.get("settings") or {}
+        return settings
+
+    @property
+    def original(self) -> NDArray[np.bool_]:
+        """``(R,)`` rows scored on the original (not attacked) scenes."""
+        mask: NDArray[np.bool_] = self.attack_kind == NO_ATTACK
+        return mask
+
+    @property
+    def has_attacks(self) -> bool:
+        """True when some rows were scored on attacked scenes."""
+        return bool((~self.original).any())
+
+    def values(self, metric: str) -> NDArray[np.float64]:
+        """``(R,)`` values of ``metric``, all NaN when this evaluation has no such column."""
+        got = self.metrics.get(metric)
+        return np.full(len(self.keys), np.nan) if got is None else got
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+
+def _fail(path: Path, what: str) -> EvaluationFormatError:
+    return EvaluationFormatError(f"{path}: {what}")
+
+
+def row_keys(
+    sample_id: NDArray[np.object_], kind: NDArray[np.object_], power: NDArray[np.float64]
+) -> NDArray[np.object_]:
+    """The join key of rows: ``"{sample_id}|{attack_kind}|{attack_power:g}"``."""
+    return np.array(
+        [f"{s}|{k}|{p:g}" for s, k, p in zip(sample_id, kind, power, strict=True)], dtype=object
+    )
+
+
+def _read_summary(path: Path) -> dict[str, Any]:
+    file = path / SUMMARY_FILE
+    if not file.is_file():
+        raise _fail(file, "missing (expected the summary written by `ontrack evaluate`)")
+    try:
+        summary = json.loads(file.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise _fail(file, f"not valid JSON ({exc})") from exc
+    if not isinstance(summary, dict):
+        raise _fail(file, f"expected a JSON object, got {type(summary).__name__}")
+    for name, kind in (("metrics", dict), ("counts", dict), ("settings", dict)):
+        if name in summary and not isinstance(summary[name], kind):
+            raise _fail(file, f"field {name!r}: expected an object, got {summary[name]!r:.60}")
+    if "name" in summary and not isinstance(summary["name"], str | type(None)):
+        raise _fail(file, f"field 'name': expected a string, got {summary['name']!r:.60}")
+    return summary
+
+
+def _column(table: pa.Table, file: Path, name: str) -> pa.ChunkedArray:
+    if name not in table.column_names:
+        raise _fail(
+            file, f"column {name!r} is missing (has: {', '.join(table.column_names) or 'none'})"
+        )
+    return table.column(name)
+
+
+def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
+    """Read and validate an evaluation directory.
+
+    Args:
+        path: a directory written by ``ontrack evaluate`` (``per_sample.parquet`` and
+            ``summary.json``).
+
+    Returns:
+        The evaluation; metric columns are every float column that is not a key, attack or
+        per-mode column.
+
+    Raises:
+        EvaluationFormatError: for a missing directory or file, a missing key or attack column,
+            a metric column that is not numeric, a null key, or two rows with the same
+            ``(sample_id, attack_kind, attack_power)``; the message names the file and column.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise EvaluationFormatError(f"{root}: not an evaluation directory (does not exist)")
+    summary = _read_summary(root)
+    file = root / PER_SAMPLE_FILE
+    if not file.is_file():
+        raise _fail(file, "missing (expected the per-sample table written by `ontrack evaluate`)")
+    try:
+        table = pq.read_table(file)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise _fail(file, f"not a readable Parquet file ({exc})") from exc
+    for name in (*KEY_COLUMNS, *ATTACK_COLUMNS):
+        _column(table, file, name)
+    sample_id = np.asarray(table.column("sample_id").to_pylist(), dtype=object)
+    if any(s is None or s == "" for s in sample_id):
+        raise _fail(file, "column 'sample_id': empty or null values")
+    kinds = np.asarray(table.column("attack_kind").to_pylist(), dtype=object)
+    if any(not isinstance(k, str) for k in kinds):
+        raise _fail(file, "column 'attack_kind': expected strings ('none' for original scenes)")
+    power_col = table.column("attack_power")
+    if not pa.types.is_floating(power_col.type) and not pa.types.is_integer(power_col.type):
+        raise _fail(file, f"column 'attack_power': expected numbers, got {power_col.type}")
+    power = np.asarray(power_col.to_numpy(zero_copy_only=False), dtype=np.float64)
+    keys = row_keys(sample_id, kinds, power)
+    unique, counts = np.unique(keys, return_counts=True)
+    if len(unique) != len(keys):
+        dup = unique[counts > 1][0]
+        raise _fail(
+            file,
+            f"duplicate key {dup!r} (sample_id|attack_kind|attack_power): "
+            f"{int((counts > 1).sum())} keys appear more than once",
+        )
+    metrics: dict[str, NDArray[np.float64]] = {}
+    for name in table.column_names:
+        if name in _NON_METRIC_COLUMNS:
+            continue
+        col = table.column(name)
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+            raise _fail(
+                file,
+                f"column {name!r}: expected a float metric column (registry name), got {col.type}",
+            )
+        metrics[name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
+    raw_name = summary.get("name")
+    return Evaluation(
+        path=root,
+        name=raw_name if isinstance(raw_name, str) and raw_name else root.name,
+        summary=summary,
+        keys=keys,
+        sample_id=sample_id,
+        attack_kind=kinds,
+        attack_power=power,
+        metrics=metrics,
+    )
+
+
+@dataclass(frozen=True)
+class SamplePredictions:
+    """The modes one evaluation predicted for one sample (world frame).
+
+    Attributes:
+        trajectories: ``(M, T, 2)`` float64 world coordinates, metres.
+        probabilities: ``(M,)`` float64.
+    """
+
+    trajectories: NDArray[np.float64]
+    probabilities: NDArray[np.float64]
+
+
+def load_predictions(
+    evaluation: Evaluation, sample_ids: list[str] | None = None
+) -> dict[str, SamplePredictions]:
+    """The predictions of an evaluation directory, grouped by sample.
+
+    Args:
+        evaluation: the evaluation whose ``predictions.parquet`` is read.
+        sample_ids: only these samples (all when None).
+
+    Returns:
+        sample_id -> its modes, in file order.
+
+    Raises:
+        EvaluationFormatError: for a missing file or column, or modes of one sample with
+            different lengths.
+    """
+    file = evaluation.path / PREDICTIONS_FILE
+    if not file.is_file():
+        raise _fail(file, "missing (the plot draws the modes written by `ontrack evaluate`)")
+    columns = [*AV2_SUBMISSION_COLUMNS, "sample_id"]
+    schema = pq.read_schema(file)
+    for name in columns:
+        if name not in schema.names:
+            raise _fail(file, f"column {name!r} is missing (has: {', '.join(schema.names)})")
+    table = pq.read_table(file, columns=columns)
+    if sample_ids is not None:
+        import pyarrow.compute as pc
+
+        table = table.filter(pc.is_in(table.column("sample_id"), pa.array(sample_ids)))
+    ids = table.column("sample_id").to_pylist()
+    xs = table.column("predicted_trajectory_x").to_pylist()
+    ys = table.column("predicted_trajectory_y").to_pylist()
+    probs = table.column("probability").to_pylist()
+    grouped: dict[str, tuple[list[Any], list[float]]] = {}
+    for sid, x, y, p in zip(ids, xs, ys, probs, strict=True):
+        modes, ps = grouped.setdefault(str(sid), ([], []))
+        if len(x) != len(y):
+            raise _fail(file, f"sample {sid!r}: x has {len(x)} steps, y {len(y)}")
+        modes.append(np.stack([np.asarray(x, np.float64), np.asarray(y, np.float64)], -1))
+        ps.append(math.nan if p is None else float(p))
+    out: dict[str, SamplePredictions] = {}
+    for sid, (modes, ps) in grouped.items():
+        if len({m.shape for m in modes}) != 1:
+            raise _fail(file, f"sample {sid!r}: modes of different lengths")
+        out[sid] = SamplePredictions(np.stack(modes), np.asarray(ps, np.float64))
+    return out

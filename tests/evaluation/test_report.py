@@ -1,0 +1,247 @@
+"""`ontrack report` on hand-made evaluation directories, against hand computations."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from ontrack.evaluation.commands import main_for_tests
+from ontrack.evaluation.report import build_report, render
+from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+from tests.evaluation._files import write_evaluation
+
+N = 40
+
+
+def _base_metrics(rng: np.random.Generator, n: int = N) -> dict[str, np.ndarray]:
+    return {
+        "min_ade": rng.uniform(0.5, 2.0, n),
+        "min_fde": rng.uniform(1.0, 4.0, n),
+        "miss_rate": (rng.uniform(size=n) < 0.3).astype(float),
+        "offroad": rng.uniform(0.0, 3.0, n),
+        "direction": rng.uniform(0.0, 6.0, n),
+        "diversity": rng.uniform(20.0, 80.0, n),
+    }
+
+
+def _ids(n: int = N, start: int = 0) -> list[str]:
+    return [f"scene{i}/7@20" for i in range(start, start + n)]
+
+
+def test_table1_values_and_paired_changes(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    ids = _ids()
+    base = _base_metrics(rng)
+    base["direction"][3] = np.nan  # undefined for one sample: left out of means and pairs
+    cand = {k: v.copy() for k, v in base.items()}
+    cand["offroad"] = 0.5 * base["offroad"]  # every resample: exactly -50%
+    cand["min_ade"] = base["min_ade"] + 0.1
+    order = rng.permutation(N)  # rows in another order: pairing goes by sample_id
+    write_evaluation(tmp_path / "a", ids, base, name="AutoBots")
+    write_evaluation(
+        tmp_path / "b",
+        [ids[i] for i in order],
+        {k: v[order] for k, v in cand.items()},
+        name="AutoBots + Offroad",
+    )
+    report = build_report([load_evaluation(tmp_path / "a"), load_evaluation(tmp_path / "b")])
+    assert report.baseline == "AutoBots"
+    assert [r.name for r in report.rows] == ["AutoBots", "AutoBots + Offroad"]
+    assert report.metrics == [
+        "min_ade",
+        "min_fde",
+        "miss_rate",
+        "offroad",
+        "direction",
+        "diversity",
+    ]
+    a, b = report.rows
+    for m in report.metrics:
+        assert a.values[m].estimate == pytest.approx(np.nanmean(base[m]), rel=1e-12)
+        assert b.values[m].estimate == pytest.approx(np.nanmean(cand[m]), rel=1e-12)
+    assert a.values["direction"].count == N - 1
+    off = b.change["offroad"]
+    assert (off.estimate, off.low, off.high) == pytest.approx((-50.0, -50.0, -50.0))
+    expected = 100 * 0.1 / base["min_ade"].mean()
+    ade = b.change["min_ade"]
+    assert ade.estimate == pytest.approx(expected)
+    assert ade.low <= expected <= ade.high
+    assert b.change["direction"].count == N - 1
+    assert b.change["min_fde"].estimate == 0.0 and b.change["min_fde"].contains(0.0)
+    assert b.paired == N and not report.notes
+
+
+def test_model_against_itself_is_zero_change(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    d = write_evaluation(tmp_path / "m", _ids(), _base_metrics(rng), name="model")
+    report = build_report([load_evaluation(d), load_evaluation(d)])
+    assert [r.name for r in report.rows] == ["model", "model (2)"]
+    for m, iv in report.rows[1].change.items():
+        assert iv.estimate == 0.0, m
+        assert iv.contains(0.0), m
+    assert "+0.0% [+0.0, +0.0]" in render(report, "md")
+
+
+def test_mismatched_samples_note_and_common_samples(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    base = _base_metrics(rng)
+    other = _base_metrics(rng, 30)
+    write_evaluation(tmp_path / "a", _ids(), base, name="A")
+    write_evaluation(tmp_path / "b", _ids(30, start=25), other, name="B")  # 15 in common
+    report = build_report(
+        [load_evaluation(tmp_path / "b"), load_evaluation(tmp_path / "a")], baseline="A"
+    )
+    assert report.rows[0].name == "A"
+    b = report.rows[1]
+    assert b.paired == 15 and b.samples == 30
+    assert report.notes == [
+        "B and A did not evaluate the same samples (30 and 40); its changes use the 15 "
+        "samples both evaluated"
+    ]
+    mb, mo = base["min_fde"][25:40].mean(), other["min_fde"][:15].mean()
+    assert b.change["min_fde"].estimate == pytest.approx(100 * (mo - mb) / mb)
+    assert b.change["min_fde"].count == 15
+    assert "did not evaluate the same samples" in render(report, "md")
+
+
+def _attacked(tmp_path: Path, name: str, scale: float, rng: np.random.Generator) -> Path:
+    ids, kinds, powers, off = [], [], [], []
+    originals = rng.uniform(0.0, 1.0, 10)
+    for i, o in enumerate(originals):
+        sid = f"s{i}/1@20"
+        ids.append(sid)
+        kinds.append("none")
+        powers.append(0.0)
+        off.append(o)
+        for kind in ("smooth_turn", "ripple_road"):
+            for power in (-1.0, 2.0):
+                ids.append(sid)
+                kinds.append(kind)
+                powers.append(power)
+                off.append(scale * (o + abs(power) + (kind == "ripple_road")))
+    n = len(ids)
+    metrics = {m: rng.uniform(0.5, 1.5, n) for m in ("min_ade", "min_fde", "miss_rate")}
+    metrics.update(offroad=np.array(off), direction=np.ones(n), diversity=np.ones(n))
+    return write_evaluation(
+        tmp_path / name, ids, metrics, name=name, attack_kind=kinds, attack_power=powers
+    )
+
+
+def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    a = load_evaluation(_attacked(tmp_path, "base", 1.0, rng))
+    b = load_evaluation(_attacked(tmp_path, "robust", 0.5, rng))
+    report = build_report([a, b], attack_detail="kind")
+    assert [r.name for r in report.attack_rows] == ["base", "robust"]
+    row = report.attack_rows[0]
+    off = a.metrics["offroad"]
+    orig = a.attack_kind == "none"
+    assert row.original.estimate == pytest.approx(off[orig].mean())
+    assert row.attacked.estimate == pytest.approx(off[~orig].mean())
+    assert row.original.count == 10 and row.attacked.count == 40
+    # Table I uses the original rows only.
+    assert report.rows[0].values["offroad"].estimate == pytest.approx(off[orig].mean())
+    # Per sample: attacked mean = original + mean(|p|) + 0.5 = original + 2.
+    o = off[orig]
+    assert row.increase.estimate == pytest.approx(100 * 2.0 / o.mean())
+    ripple = a.attack_kind == "ripple_road"
+    assert row.detail["ripple_road"].estimate == pytest.approx(off[ripple].mean())
+    assert set(row.detail) == {"ripple_road", "smooth_turn"}
+    assert row.change is None
+    # Every attacked row of "robust" is half the baseline's own -> -50% whatever the originals.
+    rb = report.attack_rows[1]
+    assert rb.change is not None
+    base_att = off[~orig].mean()
+    rob_att = b.metrics["offroad"][b.attack_kind != "none"]
+    assert rb.change.estimate == pytest.approx(100 * (rob_att.mean() - base_att) / base_att)
+    md = render(report, "md")
+    assert "## Table II" in md and "ripple_road" in md
+    power = build_report([a], attack_detail="power").attack_rows[0].detail
+    assert set(power) == {"smooth_turn:-1", "smooth_turn:+2", "ripple_road:-1", "ripple_road:+2"}
+    sel = (a.attack_kind == "smooth_turn") & (a.attack_power == 2.0)
+    assert power["smooth_turn:+2"].estimate == pytest.approx(off[sel].mean())
+
+
+def test_formats_and_paper_numbers(tmp_path: Path) -> None:
+    rng = np.random.default_rng(4)
+    metrics = _base_metrics(rng)
+    metrics["offroad_mode_rate"] = rng.uniform(size=N)
+    metrics["maneuver_coverage"] = np.full(N, np.nan)  # not defined anywhere: column hidden
+    write_evaluation(tmp_path / "a", _ids(), metrics, name="my_model")
+    report = build_report([load_evaluation(tmp_path / "a")], paper="nuscenes")
+    assert "offroad_mode_rate" in report.metrics and "maneuver_coverage" not in report.metrics
+    md = render(report, "md")
+    assert "| model | samples | minADE | minFDE | MR | Offroad | Direction | Diversity |" in md
+    # The paper's AutoBots + Offroad row with its change against AutoBots (1.09 vs 1.93).
+    assert "| AutoBots + Offroad | 1.260 (-1%) | 2.650 (-2%) | 0.410 (-5%) | 1.090 (-44%)" in md
+    rows = list(csv.DictReader(io.StringIO(render(report, "csv"))))
+    ours = {r["metric"]: r for r in rows if r["table"] == "table1"}
+    assert float(ours["offroad"]["estimate"]) == pytest.approx(metrics["offroad"].mean())
+    assert int(ours["offroad"]["count"]) == N
+    low, high = float(ours["offroad"]["low"]), float(ours["offroad"]["high"])
+    assert low < metrics["offroad"].mean() < high
+    paper = [r for r in rows if r["table"] == "paper_table1_nuscenes"]
+    assert len(paper) == 60
+    tex = render(report, "tex")
+    assert r"\begin{tabular}" in tex and r"my\_model" in tex and r"\%" in tex
+
+
+def test_report_command_writes_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rng = np.random.default_rng(5)
+    a = write_evaluation(tmp_path / "a", _ids(), _base_metrics(rng))
+    b = write_evaluation(tmp_path / "b", _ids(), _base_metrics(rng))
+    out = tmp_path / "r" / "report.csv"
+    assert main_for_tests(["report", str(a), str(b), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert text.startswith("table,model,metric,estimate")
+    assert "Change against a" in capsys.readouterr().out
+    assert main_for_tests(["report", str(a), "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert out.read_text() == text
+    assert main_for_tests(["report", str(a), str(b), "--baseline", "zzz"]) == 2
+    assert "--baseline: no evaluation named 'zzz' (names: a, b" in capsys.readouterr().err
+
+
+def test_bad_inputs_name_file_and_column(tmp_path: Path) -> None:
+    rng = np.random.default_rng(6)
+    with pytest.raises(EvaluationFormatError, match="not an evaluation directory"):
+        load_evaluation(tmp_path / "nothing")
+    d = write_evaluation(tmp_path / "nosum", _ids(), _base_metrics(rng))
+    (d / "summary.json").unlink()
+    with pytest.raises(EvaluationFormatError, match=r"nosum/summary.json: missing"):
+        load_evaluation(d)
+    d = write_evaluation(tmp_path / "badjson", _ids(), _base_metrics(rng))
+    (d / "summary.json").write_text("{not json")
+    with pytest.raises(EvaluationFormatError, match=r"badjson/summary.json: not valid JSON"):
+        load_evaluation(d)
+    d = write_evaluation(tmp_path / "nokey", _ids(), _base_metrics(rng), drop=["attack_kind"])
+    with pytest.raises(
+        EvaluationFormatError, match=r"nokey/per_sample.parquet: column 'attack_kind' is missing"
+    ):
+        load_evaluation(d)
+    dup = _ids()
+    dup[5] = dup[4]
+    d = write_evaluation(tmp_path / "dup", dup, _base_metrics(rng))
+    with pytest.raises(EvaluationFormatError, match=r"duplicate key 'scene4/7@20\|none\|0'"):
+        load_evaluation(d)
+    d = write_evaluation(
+        tmp_path / "text",
+        _ids(),
+        _base_metrics(rng),
+        extra_columns={"min_ade_label": pa.array(["x"] * N)},
+    )
+    with pytest.raises(
+        EvaluationFormatError, match=r"column 'min_ade_label': expected a float metric column"
+    ):
+        load_evaluation(d)
+    d = write_evaluation(tmp_path / "nosum2", _ids(), {"min_ade": np.ones(N)})
+    report = build_report([load_evaluation(d)])
+    assert any("no 'offroad' column" in n for n in report.notes)
+    assert math.isnan(report.rows[0].values["offroad"].estimate)
+    assert "n/a" in render(report, "md")
