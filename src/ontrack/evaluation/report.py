@@ -211,7 +211,6 @@ def build_report(
     names = _unique_names(evaluations)
     b = _find_baseline(evaluations, names, baseline)
     order = [b, *(i for i in range(len(evaluations)) if i != b)]
-    base = evaluations[b]
     present = [
         m
         for m in COLUMNS
@@ -223,6 +222,22 @@ def build_report(
         if lacking:
             report.notes.append(f"{', '.join(lacking)}: no {m!r} column (shown as n/a)")
     kw = _Bootstrap(resamples=resamples, seed=seed)
+    with np.errstate(all="ignore"):  # resamples with a zero baseline mean: infinite changes
+        _fill(report, evaluations, names, b, order, present, attack_detail, kw)
+    return report
+
+
+def _fill(
+    report: Report,
+    evaluations: Sequence[Evaluation],
+    names: Sequence[str],
+    b: int,
+    order: Sequence[int],
+    present: Sequence[str],
+    attack_detail: AttackDetail,
+    kw: _Bootstrap,
+) -> None:
+    base = evaluations[b]
     for i in order:
         e = evaluations[i]
         row = ReportRow(
@@ -251,7 +266,6 @@ def build_report(
         for i in order:
             if not evaluations[i].has_attacks:
                 report.notes.append(f"{names[i]}: no attacked rows (Table II shows n/a)")
-    return report
 
 
 def _attack_row(
@@ -357,7 +371,7 @@ def _sections(report: Report) -> list[_Section]:
             _Section(
                 f"Change against {report.baseline} (%, paired bootstrap {level} interval over "
                 "the samples both evaluated)",
-                ["model", "paired samples", *labels],
+                ["model", "pairs", *labels],
                 [
                     [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in report.metrics)]
                     for r in report.rows[1:]
@@ -536,7 +550,11 @@ def print_report(report: Report) -> None:
     for s in _sections(report):
         table = Table(title=s.title, title_justify="left")
         for i, h in enumerate(s.header):
-            table.add_column(h, justify="left" if i == 0 else "right", overflow="fold")
+            # Names and headers stay whole; numbers wrap at their spaces when the console is
+            # narrow.
+            table.add_column(
+                h, justify="left" if i == 0 else "right", no_wrap=i == 0, min_width=min(len(h), 9)
+            )
         for r in s.rows:
             table.add_row(*r)
         console.print(table)
