@@ -200,7 +200,7 @@ def test_report_command_writes_once(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main_for_tests(["report", str(a), str(b), "--out", str(out)]) == 0
     text = out.read_text()
     assert text.startswith("table,model,metric,estimate")
-    assert "Change against a" in capsys.readouterr().out
+    assert "Table I: change against a" in capsys.readouterr().out
     assert main_for_tests(["report", str(a), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert out.read_text() == text

@@ -25,12 +25,14 @@ from __future__ import annotations
 import csv
 import io
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.stats import DegenerateDataWarning
 
 from ontrack.evaluation.paper import TABLE1, TABLE2, PaperDataset, baseline_of
 from ontrack.evaluation.results import Evaluation
@@ -222,7 +224,10 @@ def build_report(
         if lacking:
             report.notes.append(f"{', '.join(lacking)}: no {m!r} column (shown as n/a)")
     kw = _Bootstrap(resamples=resamples, seed=seed)
-    with np.errstate(all="ignore"):  # resamples with a zero baseline mean: infinite changes
+    # Resamples with a zero baseline mean give infinite changes (reported as such), and
+    # constant values a zero-width interval: neither needs a warning.
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)
         _fill(report, evaluations, names, b, order, present, attack_detail, kw)
     return report
 
@@ -354,30 +359,38 @@ class _Section:
 
 
 def _sections(report: Report) -> list[_Section]:
-    labels = [COLUMNS[m] for m in report.metrics]
     level = f"{100 * report.confidence:g}%"
-    out = [
-        _Section(
-            f"Table I: mean over the samples with its {level} bootstrap interval",
-            ["model", "samples", *labels],
-            [
-                [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in report.metrics)]
-                for r in report.rows
-            ],
-        )
+    groups = [
+        ("Table I", [m for m in report.metrics if m in _ALWAYS]),
+        ("More metrics", [m for m in report.metrics if m not in _ALWAYS]),
     ]
-    if len(report.rows) > 1:
+    out = []
+    for title, metrics in groups:
+        if not metrics:
+            continue
+        labels = [COLUMNS[m] for m in metrics]
         out.append(
             _Section(
-                f"Change against {report.baseline} (%, paired bootstrap {level} interval over "
-                "the samples both evaluated)",
-                ["model", "pairs", *labels],
+                f"{title}: mean [{level} bootstrap interval]",
+                ["model", "samples", *labels],
                 [
-                    [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in report.metrics)]
-                    for r in report.rows[1:]
+                    [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in metrics)]
+                    for r in report.rows
                 ],
             )
         )
+        if len(report.rows) > 1:
+            out.append(
+                _Section(
+                    f"{title}: change against {report.baseline}, % [paired {level} interval over "
+                    "the samples both evaluated]",
+                    ["model", "pairs", *labels],
+                    [
+                        [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in metrics)]
+                        for r in report.rows[1:]
+                    ],
+                )
+            )
     if report.paper is not None:
         table = TABLE1[report.paper]
         metrics = [m for m in report.metrics if m in next(iter(table.values()))]
@@ -541,22 +554,47 @@ def render(report: Report, format: ReportFormat) -> str:
     raise ValueError(f"format: expected one of md, csv, tex, got {format!r}")
 
 
+def _column_chunks(s: _Section, width: int) -> list[list[int]]:
+    """Column indices of each console table: the name column, then as many as fit in ``width``.
+
+    A column needs its widest line (intervals are shown below their estimates) plus 3 for the
+    borders and padding.
+    """
+
+    def need(i: int) -> int:
+        lines = [s.header[i], *(line for r in s.rows for line in r[i].split(" ["))]
+        return max(len(line) for line in lines) + 4
+
+    first = 1 if len(s.header) < 2 else 2  # the name (and count) columns start every table
+    fixed = sum(need(i) for i in range(first)) + 1
+    chunks: list[list[int]] = []
+    current: list[int] = []
+    used = fixed
+    for i in range(first, len(s.header)):
+        if current and used + need(i) > width:
+            chunks.append(current)
+            current, used = [], fixed
+        current.append(i)
+        used += need(i)
+    chunks.append(current)
+    return [[*range(first), *chunk] for chunk in chunks]
+
+
 def print_report(report: Report) -> None:
-    """Show the report as Rich tables on the console."""
+    """Show the report as Rich tables on the console (split in parts on a narrow console)."""
     from rich.console import Console
     from rich.table import Table
 
     console = Console()
     for s in _sections(report):
-        table = Table(title=s.title, title_justify="left")
-        for i, h in enumerate(s.header):
-            # Names and headers stay whole; numbers wrap at their spaces when the console is
-            # narrow.
-            table.add_column(
-                h, justify="left" if i == 0 else "right", no_wrap=i == 0, min_width=min(len(h), 9)
-            )
-        for r in s.rows:
-            table.add_row(*r)
-        console.print(table)
+        chunks = _column_chunks(s, console.width)
+        for k, columns in enumerate(chunks):
+            title = s.title if len(chunks) == 1 else f"{s.title} ({k + 1}/{len(chunks)})"
+            table = Table(title=title, title_justify="left")
+            for i in columns:
+                table.add_column(s.header[i], justify="left" if i == 0 else "right", no_wrap=True)
+            for r in s.rows:
+                table.add_row(*(r[i] if i == 0 else r[i].replace(" [", "\n[") for i in columns))
+            console.print(table)
     for n in report.notes:
         console.print(f"note: {n}")
