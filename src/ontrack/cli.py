@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ontrack.training.commands import add_training_commands
 
     add_training_commands(commands)
-    from ontrack.evaluation.commands import add_report_commands
+    from ontrack.evaluation.report_commands import add_report_commands
 
     add_report_commands(commands)
     bench = commands.add_parser("bench", help="benchmarks (see python -m ontrack.bench -h)")

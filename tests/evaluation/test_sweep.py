@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ontrack.evaluation.commands import main_for_tests
+from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.results import load_evaluation
 from ontrack.evaluation.sweep import SweepError, run_sweep
 
