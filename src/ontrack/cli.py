@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     from ontrack.training.commands import add_training_commands
 
     add_training_commands(commands)
+    from ontrack.evaluation.commands import add_evaluation_commands
+
+    add_evaluation_commands(commands)
     from ontrack.evaluation.report_commands import add_report_commands
 
     add_report_commands(commands)
