@@ -14,8 +14,8 @@ from matplotlib.image import imread
 from ontrack.data.drawing import outside_drivable_area
 from ontrack.data.samples import AgentSample, SampleConfig, to_world
 from ontrack.data.sources import load_samples
-from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.plots import plot_curve, plot_scenes
+from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
 from ontrack.evaluation.schema import PREDICTIONS_FILE
 from tests.evaluation._files import write_evaluation

@@ -11,8 +11,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.report import build_report, render
+from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
 from tests.evaluation._files import write_evaluation
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from ontrack.evaluation.report import build_report
 from ontrack.evaluation.report_commands import main_for_tests
 from ontrack.evaluation.results import load_evaluation
 from ontrack.evaluation.sweep import SweepError, run_sweep
@@ -59,6 +60,13 @@ def test_sweep_trains_evaluates_reports_and_resumes(tmp_path: Path) -> None:
     change = float(offroad["alpha=0.5"]["change_pct"])
     assert change == pytest.approx(100 * (cand - base) / base)
     assert (out / "curve.png").stat().st_size > 10_000
+    # A scored model against itself: 0% change on every metric, an interval containing 0.
+    scored = load_evaluation(out / "evaluations" / "alpha-0.5")
+    self_report = build_report([scored, scored])
+    assert self_report.rows[1].paired == 6 and not self_report.notes
+    for metric, iv in self_report.rows[1].change.items():
+        if iv.count:
+            assert iv.estimate == 0.0 and iv.contains(0.0), metric
     report = (out / "report.md").read_text()
 
     # Rerun: nothing retrained, re-evaluated or rewritten.
