@@ -1,6 +1,6 @@
 # + Offroad loss on all modes. Weights tuned for the small models on synthetic scenes
-# (alpha 0.03: Offroad -75%, minADE -3% vs the baseline in `python -m
-# ontrack.training.experiments paper-table`; 0.1: -93% but minADE +15%); aux.preset=paper for the paper's weights.
+# (alpha 0.03: Offroad -75%, minADE -3% vs the baseline in the weight study of docs/results,
+# rerun with `ontrack sweep`; 0.1: -93% but minADE +15%); aux.preset=paper for the paper's weights.
 type: offroad
 preset: null
 weights: {original: 1.0, alpha: 0.03, offroad: 1.0, direction: 0.0, diversity: 0.0}
