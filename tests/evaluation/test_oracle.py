@@ -45,13 +45,13 @@ def _geometry(root: Path, dataset: str, scenario_id: str, map_name: str) -> Base
         return nuscenes_sample_area(path).geometry
     if dataset == "nuscenes":
         name = _NUSCENES_MAPS[map_name]
-        data = json.loads((root / "nuscenes-drivable-area" / f"{name}_drivable_area.json").read_text())
+        data = json.loads(
+            (root / "nuscenes-drivable-area" / f"{name}_drivable_area.json").read_text()
+        )
         return shape(data).buffer(0)
     (path,) = (root / "argoverse2").glob(f"**/{scenario_id}/**/log_map_archive_*.json")
     areas = json.loads(path.read_text())["drivable_areas"].values()
-    polygons = [
-        Polygon([[p["x"], p["y"]] for p in a["area_boundary"]]).buffer(0) for a in areas
-    ]
+    polygons = [Polygon([[p["x"], p["y"]] for p in a["area_boundary"]]).buffer(0) for a in areas]
     return shapely.unary_union(polygons)
 
 
@@ -93,7 +93,9 @@ def _check(
         assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
         assert cols["brier_min_fde"][r] == pytest.approx(brier[best], abs=1e-5), sid
 
-        origin = np.array([export.column("origin_x")[i].as_py(), export.column("origin_y")[i].as_py()])
+        origin = np.array(
+            [export.column("origin_x")[i].as_py(), export.column("origin_y")[i].as_py()]
+        )
         geometry = _geometry(
             root,
             export.column("dataset")[i].as_py(),

@@ -41,7 +41,7 @@ AREA_FILL = "#e4e4e4"
 AREA_EDGE = "0.35"
 LANE = "#4a78b5"
 HISTORY = "tab:orange"
-GROUND_TRUTH = "tab:green"
+GROUND_TRUTH = "black"
 OTHER_AGENTS = "0.55"
 OFFROAD = "crimson"
 
@@ -246,8 +246,9 @@ def draw_modes(
             "x",
             color=OFFROAD,
             ms=3.5,
-            mew=1.0,
-            zorder=5,
+            mew=0.9,
+            alpha=0.9,
+            zorder=3.5,  # under the mode lines: the marks flag points, the colours stay visible
             label="off-road point",
         )
     return lines

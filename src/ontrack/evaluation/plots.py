@@ -125,7 +125,11 @@ def _metric_text(evaluation: Evaluation, sample_id: str) -> str:
         return "not evaluated"
     i = int(hit[0])
     parts = []
-    for metric, label in (("min_ade", "minADE"), ("offroad", "Offroad"), ("direction", "Dir")):
+    for metric, label in (
+        ("min_ade", "minADE"),
+        ("offroad", "Offroad"),
+        ("direction", "Direction"),
+    ):
         v = evaluation.values(metric)[i]
         if math.isfinite(v):
             parts.append(f"{label} {v:.2f}")
@@ -201,10 +205,15 @@ def plot_scenes(
             )
             row.append((traj, p.probabilities))
         agent_modes.append(row)
-    top = max([float(np.nanmax(m[1])) for r in agent_modes for m in r if m is not None] or [1.0])
-    norm = Normalize(0.0, top)
+    probs = [p for r in agent_modes for m in r if m is not None for p in m[1]]
+    finite = [float(p) for p in probs if np.isfinite(p)]
+    # The colour scale spans the probabilities shown, so that close probabilities still differ.
+    low, high = (min(finite), max(finite)) if finite else (0.0, 1.0)
+    norm = Normalize(low, high if high > low else low + 1e-6)
     rows, cols = len(samples), len(evaluations)
-    fig = Figure(figsize=(panel_size * cols + 1.0, panel_size * rows + 0.3), dpi=100)
+    fig = Figure(
+        figsize=(panel_size * cols + 1.2, panel_size * rows + 0.3), dpi=100, layout="constrained"
+    )
     grid = fig.subplots(rows, cols, squeeze=False)
     for r, sample in enumerate(samples):
         extent = scene_extent(sample, [m[0] for m in agent_modes[r] if m is not None])
@@ -226,9 +235,12 @@ def plot_scenes(
             for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
                 seen.setdefault(lab, h)
     grid[0][0].legend(seen.values(), seen.keys(), loc="upper left", fontsize=7)
-    fig.tight_layout(rect=(0.0, 0.0, 1.0 - 0.9 / fig.get_figwidth(), 1.0))
-    cax = fig.add_axes((1.0 - 0.75 / fig.get_figwidth(), 0.15, 0.15 / fig.get_figwidth(), 0.7))
-    fig.colorbar(ScalarMappable(norm=norm, cmap="viridis"), cax=cax, label="mode probability")
+    fig.colorbar(
+        ScalarMappable(norm=norm, cmap="viridis"),
+        ax=grid.ravel().tolist(),
+        shrink=min(0.8, 0.35 + 0.15 * rows),
+        label="mode probability",
+    )
     fig.savefig(path)
     return fig
 

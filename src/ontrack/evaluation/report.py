@@ -584,17 +584,21 @@ def print_report(report: Report) -> None:
     """Show the report as Rich tables on the console (split in parts on a narrow console)."""
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
     console = Console()
     for s in _sections(report):
         chunks = _column_chunks(s, console.width)
         for k, columns in enumerate(chunks):
             title = s.title if len(chunks) == 1 else f"{s.title} ({k + 1}/{len(chunks)})"
-            table = Table(title=title, title_justify="left")
+            # Text, not markup: brackets in titles and cells are content.
+            table = Table(title=Text(title), title_justify="left")
             for i in columns:
                 table.add_column(s.header[i], justify="left" if i == 0 else "right", no_wrap=True)
             for r in s.rows:
-                table.add_row(*(r[i] if i == 0 else r[i].replace(" [", "\n[") for i in columns))
+                table.add_row(
+                    *(Text(r[i] if i == 0 else r[i].replace(" [", "\n[")) for i in columns)
+                )
             console.print(table)
     for n in report.notes:
-        console.print(f"note: {n}")
+        console.print(Text(f"note: {n}"))

@@ -129,8 +129,9 @@ def _sweep(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             batch_size=args.batch_size,
             device=args.device,
+            limit=args.limit,
         )
-    except (SweepError, ValueError, FileExistsError) as exc:
+    except (SweepError, ValueError, FileExistsError, FileNotFoundError) as exc:
         return _error("sweep", exc)
     return 0
 
@@ -227,6 +228,7 @@ def add_report_commands(subparsers: Any) -> None:
     sweep.add_argument("--jobs", type=int, default=1, help="training processes at once")
     sweep.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
     sweep.add_argument("--device", default="cpu", help="evaluation device")
+    sweep.add_argument("--limit", type=int, help="evaluate only the first samples of --test")
     sweep.add_argument(
         "overrides", nargs="*", help="training overrides key=value shared by every run"
     )
