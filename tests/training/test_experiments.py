@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from ontrack.training.experiments import paper_table_runs
+from ontrack.training.experiments import paper_table, paper_table_runs
 from ontrack.training.run import prepare_run
 
 
@@ -25,3 +27,16 @@ def test_paper_table_runs_equal_budgets_and_finetuning() -> None:
     ]
     with pytest.raises(ValueError, match="parts: unknown"):
         paper_table_runs(parts=["sweep"])
+
+
+def test_paper_table_fine_tunes_from_the_trained_baseline(tmp_path: Path) -> None:
+    result = paper_table(
+        tmp_path / "table", scenes=12, test_scenes=4, steps=2, finetune_steps=1, parts=["finetune"]
+    )
+    assert result.trained == ["autobots", "autobots_ft", "autobots_diversity_ft", "autobots_all_ft"]
+    base = tmp_path / "table" / "runs" / "autobots" / "checkpoints" / "last.ckpt"
+    for slug in result.trained[1:]:
+        config = (tmp_path / "table" / "runs" / slug / "config.yaml").read_text()
+        assert f"checkpoint: {base.resolve()}" in config
+    report = (tmp_path / "table" / "report.md").read_text()
+    assert "| AutoBots + All (ft) | 4 |" in report

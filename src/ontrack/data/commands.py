@@ -214,11 +214,12 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     """
     from matplotlib.figure import Figure
 
-    from ontrack.data.drawing import draw_scene
+    from ontrack.data.drawing import draw_scene, scene_extent
 
     fig = Figure(figsize=(7, 7), dpi=110)
     ax = fig.add_subplot()
-    draw_scene(ax, sample, title=f"{sample.sample_id[:64]} (agent frame, m)")
+    window = scene_extent(sample, min_size=100.0)
+    draw_scene(ax, sample, window, title=f"{sample.sample_id[:64]} (agent frame, m)")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(out)

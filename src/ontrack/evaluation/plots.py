@@ -327,6 +327,9 @@ def plot_curve(
         positive = alphas[alphas > 0]
         if len(positive):
             ax.set_xscale("symlog", linthresh=float(positive.min()))
+        ticks = sorted(set(alphas.tolist()))
+        ax.set_xticks(ticks, [f"{a:g}" for a in ticks])
+        ax.minorticks_off()
         ax.set_xlabel("alpha (auxiliary loss weight)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
