@@ -162,6 +162,14 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     assert rb.change.estimate == pytest.approx(100 * (rob_att.mean() - base_att) / base_att)
     md = render(report, "md")
     assert "## Table II" in md and "ripple_road" in md
+    with_paper = build_report([a, b], paper="av2")
+    md = render(with_paper, "md")
+    assert "## The paper's Table II (av2, Offroad)" in md
+    assert "| AutoBots + Offroad | 0.210 | 1.010 | +381% |" in md  # (1.01 - 0.21) / 0.21
+    rows = list(csv.DictReader(io.StringIO(render(with_paper, "csv"))))
+    attacked = {r["model"]: r for r in rows if r["metric"] == "offroad_attacked"}
+    assert float(attacked["base"]["estimate"]) == pytest.approx(base_att)
+    assert float(attacked["robust"]["change_pct"]) == pytest.approx(rb.change.estimate)
     power = build_report([a], attack_detail="power").attack_rows[0].detail
     assert set(power) == {"smooth_turn:-1", "smooth_turn:+2", "ripple_road:-1", "ripple_road:+2"}
     sel = (a.attack_kind == "smooth_turn") & (a.attack_power == 2.0)

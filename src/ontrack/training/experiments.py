@@ -18,9 +18,9 @@ Table I with paired intervals against the AutoBots baseline). The offroad loss-w
 ``python -m ontrack.training.experiments throughput --out DIR`` measures training samples/s of
 AutoBots (paper and small sizes) with and without the three auxiliary losses.
 
-Sizes default to tiny models, 2000 scenes and 600 steps: about 25 minutes of single-threaded
-training in all, ``--jobs 2`` runs two trainings at once. The paper's own scale needs a GPU and
-the real datasets (``ontrack train data=cache ...``).
+Sizes default to tiny models, 2000 scenes and 600 steps (the scale of ``docs/results``);
+``--jobs 2`` runs two trainings at once. The paper's own scale needs a GPU and the real datasets
+(``ontrack train data=cache ...``).
 """
 
 from __future__ import annotations
