@@ -57,6 +57,13 @@ def _check_out(out: str | os.PathLike[str]) -> Path:
     return path
 
 
+def _save(fig: Figure, path: Path) -> None:
+    """Write the figure atomically, in the format of the file's extension."""
+    from ontrack.io import atomic_write_bytes
+
+    atomic_write_bytes(path, lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".")))
+
+
 def _pick(evaluations: Sequence[Evaluation], of: str | None) -> Evaluation:
     if of is None:
         return evaluations[0]
@@ -241,7 +248,7 @@ def plot_scenes(
         shrink=min(0.8, 0.35 + 0.15 * rows),
         label="mode probability",
     )
-    fig.savefig(path)
+    _save(fig, path)
     return fig
 
 
@@ -336,5 +343,5 @@ def plot_curve(
         ax.legend(fontsize=8)
     fig.suptitle(title or f"Loss-weight study ({len(points)} evaluations)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path)
+    _save(fig, path)
     return fig

@@ -215,7 +215,11 @@ def add_report_commands(subparsers: Any) -> None:
         formatter_class=fmt,
     )
     sweep.add_argument(
-        "--alphas", type=float, nargs="+", required=True, help="offroad weights (0: baseline)"
+        "--alphas",
+        type=float,
+        nargs="+",
+        required=True,
+        help="weights alpha of the --aux loss (0: the baseline without it)",
     )
     sweep.add_argument("--test", required=True, help="held-out evaluation source")
     sweep.add_argument("--out", type=Path, required=True, help="sweep directory")
