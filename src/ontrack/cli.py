@@ -76,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ontrack.bench import add_bench_commands
     from ontrack.data.commands import add_data_commands
     from ontrack.evaluation.commands import add_evaluation_commands
+    from ontrack.evaluation.report_commands import add_report_commands
     from ontrack.training.commands import add_training_commands
 
     parser = argparse.ArgumentParser(
@@ -89,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_data_commands(commands)
     add_training_commands(commands)
     add_evaluation_commands(commands)
+    add_report_commands(commands)
     add_bench_commands(commands)
     return parser
 
