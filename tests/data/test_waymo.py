@@ -38,8 +38,7 @@ from ontrack.data.synthetic import generate_scene
 from ontrack.losses.offroad import offroad_loss
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary
 from ontrack.metrics.functional import compute_metrics
-
-EDGE_TYPES = ("ROAD_EDGE_BOUNDARY", "ROAD_EDGE_MEDIAN")
+from tests.real_maps import EDGE_TYPES, oracle_signed_distance, waymo_road_edges
 
 
 @pytest.fixture(scope="module")
@@ -70,71 +69,12 @@ def samples80(scenes: list[Scene]) -> list[AgentSample]:
     return [s for scene in scenes for s in extract_samples(scene, cfg)[0]]
 
 
-def _raw_edges(scenario: dict[str, Any]) -> list[np.ndarray]:
-    return [
-        np.asarray(f["polyline"], dtype=np.float64)[:, :2]
-        for f in scenario["map_features"].values()
-        if f["type"] in EDGE_TYPES
-    ]
-
-
 def _directed_segments(polylines: Any) -> Counter[tuple[float, ...]]:
     return Counter(
         tuple(np.concatenate([a, b]).tolist())
         for p in polylines
         for a, b in zip(np.asarray(p)[:-1], np.asarray(p)[1:], strict=True)
     )
-
-
-# ------------------------------------------------------------------------------ the oracle
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.asarray(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
-
-
-def oracle_signed_distance(points: np.ndarray, polylines: list[np.ndarray]) -> np.ndarray:
-    """Signed distance (negative = road, on the left) to oriented polylines, via shapely.
-
-    Magnitude: shapely's distance to the nearest line. Sign: from the nearest line's nearest
-    point: inside a segment, the side of that segment; at an interior vertex (or any vertex of
-    a closed line), left of both adjacent segments at a left turn, left of either at a right
-    turn; at a free end, the side of the end segment's line.
-    """
-    lines = [shapely.LineString(p) for p in polylines]
-    tree = shapely.STRtree(lines)
-    pts = shapely.points(points)
-    nearest = tree.query_nearest(pts, all_matches=False)[1]
-    out = np.zeros(len(points))
-    for i, (p, k) in enumerate(zip(points, nearest, strict=True)):
-        line = polylines[int(k)]
-        closed = len(line) > 3 and np.array_equal(line[0], line[-1])
-        seg_a, seg_b = line[:-1], line[1:]
-        d = seg_b - seg_a
-        t = np.clip(((p - seg_a) * d).sum(1) / (d * d).sum(1), 0.0, 1.0)
-        dist = np.linalg.norm(seg_a + t[:, None] * d - p, axis=1)
-        j = int(np.argmin(dist))
-        if 0.0 < t[j] < 1.0:
-            left = _cross(d[j], p - seg_a[j]) > 0
-        else:
-            v_index = j if t[j] == 0.0 else j + 1  # vertex index in line
-            n = len(d)
-            if closed:
-                incoming, outgoing = d[(v_index - 1) % n], d[v_index % n]
-            elif v_index == 0:
-                incoming = outgoing = d[0]
-            elif v_index == n:
-                incoming = outgoing = d[n - 1]
-            else:
-                incoming, outgoing = d[v_index - 1], d[v_index]
-            v = line[v_index % n] if closed else line[v_index]
-            left_in = _cross(incoming, p - v) > 0
-            left_out = _cross(outgoing, p - v) > 0
-            turn_left = _cross(incoming, outgoing) > 0
-            left = (left_in and left_out) if turn_left else (left_in or left_out)
-        magnitude = shapely.distance(lines[int(k)], pts[i])
-        out[i] = -magnitude if left else magnitude
-    return out
 
 
 def _free_ends(polylines: list[np.ndarray]) -> np.ndarray:
@@ -184,7 +124,7 @@ def test_reader_keeps_waymo_map_features(raw: list[dict[str, Any]], scenes: list
         assert scene.map.drivable_rings == ()
         assert scene.attributes["drivable_area_source"] == "road_edges"
         assert scene.attributes["road_edge_orientation_rule"] == "source"
-        stored = _raw_edges(scenario)
+        stored = waymo_road_edges(scenario)
         assert len(stored) == sum(types[t] for t in EDGE_TYPES)
         merged = scene.attributes["road_edges_joined"]
         assert merged > 0 and len(scene.map.road_edges) == len(stored) - merged
@@ -239,7 +179,7 @@ def test_nearest_lane_vote_would_break_a_chain(
     """
     scenario, scene = raw[0], scenes[0]
     ids = [k for k, f in scenario["map_features"].items() if f["type"] in EDGE_TYPES]
-    edges = _raw_edges(scenario)
+    edges = waymo_road_edges(scenario)
     i = ids.index("142")
     assert any(np.array_equal(e[-1], edges[i][0]) for e in edges)
     assert any(np.array_equal(e[0], edges[i][-1]) for e in edges)

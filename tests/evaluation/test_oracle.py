@@ -4,14 +4,15 @@ Constant-velocity predictions (6 modes) for the exported samples of every real s
 written from the exported Parquet (world frame), in the Argoverse 2 submission format and in the
 nuScenes prediction-challenge JSON, scored by ``ontrack evaluate --predictions`` and compared per
 sample with ``av2.datasets.motion_forecasting.eval.metrics`` (minADE, minFDE, brier-minFDE, to
-1e-5) and with a shapely signed distance to the sample's drivable area read straight from the
-files (Offroad, to 1e-3).
+1e-5) and with a shapely signed distance to the sample's drivable area (or, for Waymo, to its
+oriented road edges) read straight from the files (Offroad, to 1e-3).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import pickle
 import re
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ontrack.evaluation import evaluate_predictions
 from tests.evaluation.conftest import constant_velocity, probabilities, write_av2, write_nuscenes
-from tests.real_maps import nuscenes_sample_area
+from tests.real_maps import nuscenes_sample_area, oracle_signed_distance, waymo_road_edges
 
 MAP_RADIUS = 200.0  # SampleConfig.map_radius: the samples' crop
 MARGIN = 0.5  # the offroad metric's margin
@@ -55,6 +56,17 @@ def _geometry(root: Path, dataset: str, scenario_id: str, map_name: str) -> Base
     return shapely.unary_union(polygons)
 
 
+@functools.cache
+def _waymo_edges(root: Path, scenario_id: str) -> list[np.ndarray]:
+    """The oriented road edges of a Waymo scene, world frame, read with plain pickle."""
+    for path in sorted((root / "waymo-scenarionet").glob("*.pkl")):
+        with path.open("rb") as f:
+            scenario = pickle.load(f)
+        if str(scenario["id"]) == scenario_id or scenario_id in path.name:
+            return waymo_road_edges(scenario)
+    raise AssertionError(f"no Waymo scenario {scenario_id} under {root}")
+
+
 def _signed_distance(geometry: BaseGeometry, origin: np.ndarray, points: np.ndarray) -> np.ndarray:
     half = MAP_RADIUS + 60.0
     clipped = shapely.intersection(
@@ -80,14 +92,18 @@ def _check(
         for name in ("min_ade", "min_fde", "brier_min_fde", "offroad", "offroad_per_mode")
     }
     fx, fy = export.column("future_x").to_pylist(), export.column("future_y").to_pylist()
+    fv = export.column("future_valid").to_pylist()
     prob = probabilities()
     compared = 0
     for i, sid in enumerate(export.column("sample_id").to_pylist()):
         r = rows[sid]
         gt = np.stack([np.asarray(fx[i]), np.asarray(fy[i])], -1)[gt_steps]
-        ade = av2_metrics.compute_ade(pred[i], gt)
-        fde = av2_metrics.compute_fde(pred[i], gt)
-        brier = av2_metrics.compute_brier_fde(pred[i], gt, prob)
+        # av2's metrics know no mask: give them the valid steps only (Waymo futures have gaps);
+        # the final displacement is then the one at the last valid step, as ours is
+        valid = np.asarray(fv[i], dtype=bool)[gt_steps]
+        ade = av2_metrics.compute_ade(pred[i][:, valid], gt[valid])
+        fde = av2_metrics.compute_fde(pred[i][:, valid], gt[valid])
+        brier = av2_metrics.compute_brier_fde(pred[i][:, valid], gt[valid], prob)
         best = int(np.argmin(fde))
         assert cols["min_ade"][r] == pytest.approx(ade.min(), abs=1e-5), sid
         assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
@@ -96,13 +112,15 @@ def _check(
         origin = np.array(
             [export.column("origin_x")[i].as_py(), export.column("origin_y")[i].as_py()]
         )
-        geometry = _geometry(
-            root,
-            export.column("dataset")[i].as_py(),
-            export.column("scenario_id")[i].as_py(),
-            export.column("map_name")[i].as_py(),
-        )
-        phi = _signed_distance(geometry, origin, pred[i])
+        dataset = export.column("dataset")[i].as_py()
+        scenario_id = export.column("scenario_id")[i].as_py()
+        if dataset == "waymo":
+            flat = pred[i].reshape(-1, 2)
+            phi = oracle_signed_distance(flat, _waymo_edges(root, scenario_id))
+            phi = phi.reshape(pred[i].shape[:-1])
+        else:
+            map_name = export.column("map_name")[i].as_py()
+            phi = _signed_distance(_geometry(root, dataset, scenario_id, map_name), origin, pred[i])
         # the sample's area is cropped to MAP_RADIUS: exact where |p - origin| + |phi| <= radius
         reach = np.hypot(*(pred[i] - origin).transpose(2, 0, 1)) + np.abs(phi)
         assert (reach <= MAP_RADIUS).all(), sid
@@ -118,7 +136,7 @@ def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
     sample_data: Path, real_export: Path, tmp_path: Path
 ) -> None:
     export = pq.read_table(real_export)
-    assert set(export.column("dataset").to_pylist()) == {"nuscenes", "av2"}
+    assert set(export.column("dataset").to_pylist()) == {"nuscenes", "av2", "waymo"}
     pred = constant_velocity(export)
     path = write_av2(export, pred, tmp_path / "submission.parquet")
     summary = evaluate_predictions(path, str(sample_data), tmp_path / "eval")
