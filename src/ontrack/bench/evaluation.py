@@ -10,7 +10,10 @@ same samples, times alternately
   terms and every metric in float32, accumulated by torchmetrics),
 
 and prints samples/s of each (the best of ``--repeats``), with the evaluation's total time
-(loading the samples included) next to them. Needs ``ontrack[train]``.
+(loading the samples included) next to them. On shared machines whole passes are noisy, so it
+also times the per-batch work of the two loops alternately on the same batches (``evaluate``:
+``EvaluationModule.predict_step``; ``validate``: model, training objective and metric update of
+``validation_step``), which cancels most of the noise. Needs ``ontrack[train]``.
 """
 
 from __future__ import annotations
@@ -81,7 +84,9 @@ def measure(
             trainer.validate(module, dataloaders=loader, verbose=False)
             validate.append(time.perf_counter() - t0)
     n = len(samples)
+    per_batch = _interleaved(module, samples, batch_size, repeats)
     return {
+        **per_batch,
         "data": data,
         "samples": n,
         "batch_size": batch_size,
@@ -94,6 +99,44 @@ def measure(
         "validate_samples_per_second": n / min(validate),
         "evaluate_runs": evaluate,
         "validate_runs": validate,
+    }
+
+
+def _interleaved(
+    module: Any, samples: Sequence[Any], batch_size: int, repeats: int
+) -> dict[str, float]:
+    """Seconds of the two loops' per-batch work, alternating batch by batch (best of repeats)."""
+    import torch
+
+    from ontrack.data.samples import collate_samples
+    from ontrack.evaluation.checkpoint import EvaluationModule, _Indexed
+
+    indexed = _Indexed(samples)
+    batches = [
+        collate_samples([indexed[i] for i in range(lo, min(lo + batch_size, len(samples)))])
+        for lo in range(0, len(samples), batch_size)
+    ]
+    module.eval()
+    with tempfile.TemporaryDirectory() as tmp:
+        scorer = EvaluationModule(module.model, tmp)
+        ev = [0.0] * (repeats + 1)
+        va = [0.0] * (repeats + 1)
+        with torch.inference_mode():
+            for k in range(repeats + 1):  # pass 0 warms both up (kernels, allocator)
+                for batch in batches:
+                    t0 = time.perf_counter()
+                    scorer.predict_step(batch, 0)
+                    t1 = time.perf_counter()
+                    output = module.model(batch)
+                    module.objective(batch, output)
+                    module.val_metrics.update(**module._metric_inputs(batch, output))
+                    t2 = time.perf_counter()
+                    ev[k] += t1 - t0
+                    va[k] += t2 - t1
+    n = len(samples)
+    return {
+        "per_batch_evaluate_samples_per_second": n / min(ev[1:]),
+        "per_batch_validate_samples_per_second": n / min(va[1:]),
     }
 
 
@@ -130,6 +173,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{r['validate_samples_per_second']:.1f}")  # fmt: skip
     table.add_row("evaluate, total (loading included)", f"{r['evaluate_total_seconds']:.2f}",
                   f"{r['samples'] / r['evaluate_total_seconds']:.1f}")  # fmt: skip
+    table.add_row("evaluate, per-batch work (alternating)", "",
+                  f"{r['per_batch_evaluate_samples_per_second']:.1f}")  # fmt: skip
+    table.add_row("validate, per-batch work (alternating)", "",
+                  f"{r['per_batch_validate_samples_per_second']:.1f}")  # fmt: skip
     Console().print(table)
     return 0
 

@@ -165,6 +165,7 @@ def score_batch(
         if mode_valid is None
         else mode_valid.to(p.device)
     )
+    every_mode = bool(modes.all())  # no mask then: the kernels' unmasked path
     results = compute_metrics(
         METRIC_NAMES,
         p,
@@ -174,7 +175,7 @@ def score_batch(
         centerlines=b.centerlines,
         start=b.start,
         gt_valid=gt_valid,
-        mode_valid=modes,
+        mode_valid=None if every_mode else modes,
         per_mode=_PER_MODE,
         **opts.to_dict(),
     )
