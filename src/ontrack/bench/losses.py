@@ -24,7 +24,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,7 @@ from torch import Tensor
 from ontrack.data.readers import read_scenes
 from ontrack.data.scene import Scene
 from ontrack.geometry._numba_kernels import workspace_bytes
+from ontrack.io import atomic_write_json
 from ontrack.losses import (
     AuxiliaryLoss,
     LossWeights,
@@ -432,7 +433,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     print_table(rows)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, CPU")
     if args.out:
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps([asdict(r) for r in rows], indent=2))
-        os.replace(tmp, args.out)
+        atomic_write_json(args.out, rows, sort_keys=False)
     return 0

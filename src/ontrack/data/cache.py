@@ -58,7 +58,7 @@ from ontrack.data.readers.scenarionet import index_scenarionet_dir
 from ontrack.data.samples import AgentSample, SampleConfig, extract_samples
 from ontrack.data.scene import Scene
 from ontrack.data.synthetic import SyntheticConfig, generate_scene
-from ontrack.io import atomic_write_bytes
+from ontrack.io import atomic_write_bytes, atomic_write_json
 
 __all__ = [
     "FORMAT_VERSION",
@@ -464,11 +464,6 @@ def cache_key(
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
-def _atomic_write_json(path: Path, value: Any) -> None:
-    data = (json.dumps(value, indent=1, sort_keys=True) + "\n").encode()
-    atomic_write_bytes(path, lambda f: f.write(data))
-
-
 def write_npz(path: Path, arrays: dict[str, NDArray[Any]]) -> None:
     """Write an uncompressed ``.npz`` atomically and deterministically (no pickled objects)."""
 
@@ -643,7 +638,7 @@ def _run_shard(job: _ShardJob) -> dict[str, Any]:
         "sources": {k: v.to_dict() for k, v in sorted(per_source.items())},
         "seconds": round(time.perf_counter() - t0, 3),
     }
-    _atomic_write_json(directory / f"{_shard_name(job.shard)}.json", record)
+    atomic_write_json(directory / f"{_shard_name(job.shard)}.json", record)
     return record
 
 
@@ -745,7 +740,7 @@ def prepare_cache(
         if old.get("key") != key:
             raise CacheError(f"{config_path}: belongs to key {old.get('key')!r}, not {key!r}")
     else:
-        _atomic_write_json(config_path, {"key": key, "inputs": inputs, "source": str(source)})
+        atomic_write_json(config_path, {"key": key, "inputs": inputs, "source": str(source)})
     chunks = [tuple(units[i : i + units_per_shard]) for i in range(0, len(units), units_per_shard)]
     mine = [k for k in range(len(chunks)) if k % num_shards == shard_index]
     # leftovers of killed runs of this job's shards
@@ -832,7 +827,7 @@ def _maybe_write_manifest(
         "skipped": dict(sorted(skipped.items())),
         "listing_skipped": [list(s) for s in listing_skips],
     }
-    _atomic_write_json(directory / "manifest.json", manifest)
+    atomic_write_json(directory / "manifest.json", manifest)
     return manifest
 
 

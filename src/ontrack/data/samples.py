@@ -652,7 +652,8 @@ def _type_id(name: str) -> int:
     return AGENT_TYPES.index(name) if name in AGENT_TYPES else AGENT_TYPES.index("OTHER")
 
 
-def _json_ready(value: Any) -> Any:
+def _plain_scalar(value: Any) -> Any:
+    """Numpy scalars as Python numbers; arrays stay arrays (the cache tags and restores them)."""
     if isinstance(value, np.generic):
         return value.item()
     return value
@@ -755,7 +756,7 @@ def _make_sample(
         yaw=yaw,
         scenario_id=scene.scenario_id,
         track_id=str(tr.ids[target]),
-        extras={k2: _json_ready(v) for k2, v in extras.items()},
+        extras={k2: _plain_scalar(v) for k2, v in extras.items()},
     )
 
 

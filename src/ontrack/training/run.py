@@ -43,7 +43,7 @@ from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from ontrack.data.datamodule import EmptySplitError
-from ontrack.io import atomic_write_json, atomic_write_text, to_jsonable
+from ontrack.io import atomic_write_bytes, atomic_write_json, atomic_write_text, to_jsonable
 from ontrack.models.base import TrajectoryModel
 from ontrack.models.registry import build_model
 from ontrack.training.data import TrainingDataModule, build_datamodule
@@ -197,7 +197,7 @@ def build_module(
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
-    """Checkpoint writes that a kill cannot tear: write ``<path>.tmp``, then rename over ``path``.
+    """Checkpoint writes that a kill cannot tear (:func:`ontrack.io.atomic_write_bytes`).
 
     Lightning's default writes the file in place, so a process killed while ``last.ckpt`` is
     being rewritten would leave a truncated file and lose the run; here the previous checkpoint
@@ -208,10 +208,11 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None
     ) -> None:
         """Save ``checkpoint`` to ``path`` atomically (local filesystems)."""
+        if storage_options is not None:
+            raise TypeError("AtomicCheckpointIO: storage_options are not supported")
         target = Path(os.fspath(path))
-        tmp = target.with_name(target.name + ".tmp")
-        super().save_checkpoint(checkpoint, tmp, storage_options)
-        os.replace(tmp, target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(target, lambda f: torch.save(checkpoint, f))
 
 
 class _AppendingExperimentWriter(ExperimentWriter):
