@@ -9,8 +9,9 @@ The top-level names are loaded on first use (PEP 562), so that ``import ontrack`
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ontrack._lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from ontrack.maps import (
@@ -34,17 +35,6 @@ __all__ = [
     "signed_distance",
 ]
 
-_LAZY = {name: "ontrack.maps" for name in __all__ if name != "__version__"}
-
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ontrack' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(
+    __name__, {name: "ontrack.maps" for name in __all__ if name != "__version__"}
+)

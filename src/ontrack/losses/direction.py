@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import torch
@@ -12,7 +13,7 @@ from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
-from ontrack.losses.config import PAPER_MARGINS
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.maps.centerlines import Centerlines
 
 
@@ -95,13 +96,14 @@ def direction_terms(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = PAPER_MARGINS.distance_margin,
-    yaw_margin: float = PAPER_MARGINS.yaw_margin,
-    min_step: float = PAPER_MARGINS.min_step,
+    margins: MapLossConfig = PAPER_MARGINS,
     *,
     valid: Tensor | None = None,
 ) -> DirectionTerms:
-    """Per-point direction-consistency costs, see :func:`direction_consistency_loss`."""
+    """Per-point direction-consistency costs, see :func:`direction_consistency_loss`.
+
+    ``margins`` gives ``distance_margin``, ``yaw_margin`` and ``min_step``.
+    """
     pred, mask = check_prediction(pred, valid)
     check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
     if pred.dtype != centerlines.dtype:
@@ -109,13 +111,8 @@ def direction_terms(
             f"pred: dtype {pred.dtype} differs from the centrelines' {centerlines.dtype}; "
             "move them with .to(dtype=...)"
         )
-    for name, value in (
-        ("distance_margin", distance_margin),
-        ("yaw_margin", yaw_margin),
-        ("min_step", min_step),
-    ):
-        if not value >= 0:
-            raise ValueError(f"{name}: expected a non-negative number, got {value}")
+    distance_margin, yaw_margin = margins.distance_margin, margins.yaw_margin
+    min_step = margins.min_step
     B, M, T, _ = pred.shape
     headings = step_headings(pred, mask, start, min_step)
     flat = pred.reshape(B, M * T, 2)
@@ -188,9 +185,10 @@ def direction_consistency_loss(
         centrelines contribute 0 and are left out of the mean.
     """
     check_reduction(reduction)
-    terms = direction_terms(
-        pred, centerlines, start, distance_margin, yaw_margin, min_step, valid=valid
+    margins = replace(
+        PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
     )
+    terms = direction_terms(pred, centerlines, start, margins, valid=valid)
     return reduce(terms.cost.sum(-1), terms.valid.any(-1), reduction)
 
 

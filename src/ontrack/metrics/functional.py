@@ -17,7 +17,7 @@ from torch import Tensor
 from ontrack._validation import check_mask, check_same_batch, check_tensor
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import check_prediction
-from ontrack.losses.config import PAPER_MARGINS
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.losses.direction import DirectionTerms, direction_terms
 from ontrack.losses.diversity import diversity_loss, feasible_modes
 from ontrack.losses.offroad import OffroadTerms, offroad_terms
@@ -195,12 +195,8 @@ class _Context:
     start: Tensor | None
     gt_valid: Tensor | None
     mode_valid: Tensor | None
-    offroad_margin: float
-    distance_margin: float
-    yaw_margin: float
-    min_step: float
+    margins: MapLossConfig
     miss_threshold: float
-    feasibility_threshold: float
     _offroad: OffroadTerms | None = None
     _direction: DirectionTerms | None = None
     _errors: _Errors | None = None
@@ -218,7 +214,7 @@ class _Context:
             self.require("area")
             assert self.area is not None
             self._offroad = offroad_terms(
-                self.pred, self.area, self.offroad_margin, valid=self.point_valid
+                self.pred, self.area, self.margins.offroad_margin, valid=self.point_valid
             )
         return self._offroad
 
@@ -230,9 +226,7 @@ class _Context:
                 self.pred,
                 self.centerlines,
                 self.start,
-                self.distance_margin,
-                self.yaw_margin,
-                self.min_step,
+                self.margins,
                 valid=self.point_valid,
             )
         return self._direction
@@ -273,7 +267,7 @@ def _diversity_metric(ctx: _Context) -> MetricResult:
     feasible = None
     if ctx.area is not None:
         terms = ctx.offroad()
-        feasible = feasible_modes(terms.penalty.sum(-1), ctx.feasibility_threshold)
+        feasible = feasible_modes(terms.penalty.sum(-1), ctx.margins.feasibility_threshold)
     valid_modes = (
         torch.ones(ctx.pred.shape[:2], dtype=torch.bool, device=ctx.pred.device)
         if ctx.mode_valid is None
@@ -301,7 +295,7 @@ def _offroad_mode_rate(ctx: _Context) -> MetricResult:
 def _wrong_direction_rate(ctx: _Context) -> MetricResult:
     terms = ctx.direction()
     scored = terms.heading_defined
-    wrong = scored & (terms.yaw_error > ctx.yaw_margin)
+    wrong = scored & (terms.yaw_error > ctx.margins.yaw_margin)
     count = scored.sum((1, 2))
     rate = wrong.sum((1, 2)).to(ctx.pred.dtype) / count.clamp_min(1).to(ctx.pred.dtype)
     return MetricResult(rate, count > 0)
@@ -378,12 +372,8 @@ def compute_metrics(
         start,
         gt_valid,
         mode_valid,
-        offroad_margin,
-        distance_margin,
-        yaw_margin,
-        min_step,
+        MapLossConfig(offroad_margin, distance_margin, yaw_margin, min_step, feasibility_threshold),
         miss_threshold,
-        feasibility_threshold,
     )
     with torch.no_grad():
         return {name: METRICS[name](ctx) for name in names}
