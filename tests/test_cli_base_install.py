@@ -84,4 +84,5 @@ def test_commands_without_the_train_extra(sample_data: Path) -> None:
         assert len(lines) == 1
         assert lines[0].startswith(f"ontrack {name}: ")
         assert 'pip install "ontrack[train]"' in lines[0] and "lightning" in lines[0]
-    assert bench["code"] == 0 and "losses" in str(bench["out"])
+    assert bench["code"] == 0
+    assert "losses" in str(bench["out"]) and "models" in str(bench["out"])

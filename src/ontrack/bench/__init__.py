@@ -19,6 +19,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "time and peak memory of the three losses per batch size\n"
         "             (real nuScenes samples, both search backends, all-pairs offroad next to it)",
     ),
+    "models": (
+        "ontrack.bench.models",
+        "parameter counts and CPU forward+backward time of AutoBots and Wayformer",
+    ),
 }
 
 

@@ -1,6 +1,6 @@
 """Parameter counts and CPU forward+backward time of the models.
 
-Run ``python -m ontrack.models.benchmark [--batch 32] [--repeats 3] [--threads N]``. Inputs are
+Run ``ontrack bench models [--batch 32] [--repeats 3] [--threads N]``. Inputs are
 synthetic batches with the papers' input sizes (AutoBots: 16 agents, 256 polylines of 20 points;
 Wayformer: 32 agents, 384 polylines of 30 points; 21 history and 60 future steps, 6 modes). The
 time is the median of ``repeats`` runs of ``loss(model(batch)).backward()`` after one warm-up.
@@ -79,11 +79,15 @@ def measure(model_name: str, preset: str, batch_size: int = 32, repeats: int = 3
     )
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Print a table of parameter counts and forward+backward times."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--batch", type=int, default=32)
-    parser.add_argument("--repeats", type=int, default=3)
+def main(argv: list[str] | None = None) -> int:
+    """Print a table of parameter counts and forward+backward times; returns 0."""
+    parser = argparse.ArgumentParser(
+        prog="ontrack bench models",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--batch", type=int, default=32, help="samples per batch")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs (median)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     args = parser.parse_args(argv)
     if args.threads > 0:
@@ -94,7 +98,4 @@ def main(argv: list[str] | None = None) -> None:
         for preset in ("paper", "tiny"):
             row = measure(name, preset, args.batch, args.repeats)
             print(f"{row.model:<10} {row.preset:<6} {row.parameters:>10,} {row.seconds:>10.3f}")
-
-
-if __name__ == "__main__":
-    main()
+    return 0
