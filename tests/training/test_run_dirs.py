@@ -45,7 +45,7 @@ def test_same_command_twice_keeps_both_runs(
     capsys.readouterr()
 
     assert main(["train", *TINY, *STEPS]) == 0
-    out = capsys.readouterr().out
+    out = capsys.readouterr().err
     second = first.with_name(first.name + "-2")
     assert f"finished run: runs/{first.name} (step 2;" in out and "not re-entered" in out
     assert f"this run: runs/{second.name}" in out
@@ -130,6 +130,11 @@ def test_no_validation_split_is_an_error_before_training(
     err = capsys.readouterr().err
     assert "configuration error: data.val_fraction: 0 leaves the validation split empty" in err
     assert not (run_dir / "checkpoints").exists()
+    other = tmp_path / "other"
+    assert main(["train", *TINY, *STEPS, "data.val_fraction=1", f"run_dir={other}"]) == 2
+    err = capsys.readouterr().err
+    assert "configuration error: data.val_fraction: 1 leaves no training samples" in err
+    assert not (other / "checkpoints").exists()
 
 
 def test_recording_fallback_keeps_recordings_whole() -> None:

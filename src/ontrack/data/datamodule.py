@@ -112,7 +112,8 @@ def split_with_fallback(
 
     Args:
         keys: each sample's split key.
-        val_fraction: fraction of recordings in validation, in (0, 1).
+        val_fraction: fraction of recordings in validation, in (0, 1]; 1 puts every sample in
+            validation (for evaluation; training then has nothing to learn from).
         seed: seed of the hash.
         order: per-sample sort key of the window fallback (default: sample order).
 
@@ -131,6 +132,8 @@ def split_with_fallback(
         raise EmptySplitError(
             f"data: {len(keys)} sample cannot be split into training and validation"
         )
+    if val_fraction >= 1:  # explicit: everything validates (evaluation only)
+        return Split([], list(range(len(keys))))
     train, val = split_indices(keys, val_fraction, seed)
     if train and val:
         return Split(train, val)

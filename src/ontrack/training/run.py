@@ -27,6 +27,7 @@ import hashlib
 import json
 import logging
 import os
+import sys
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -153,15 +154,24 @@ def prepare_run(
         cfg["resume"] = "auto"
     settings = parse_settings(cfg, finetune=finetune_from is not None)
     resume: ResumeMode = "true" if str(requested).lower() == "true" else settings.resume
+    if _ddp_child():
+        # A DDP process started by rank 0 (which created the directory): the same choice,
+        # except that the directory rank 0 just started is this run's, not a run to protect.
+        resume = "auto" if resume == "false" else resume
     choice = choose_run_dir(settings.run_dir, explicit=explicit, resume=resume)
     for previous in choice.finished:
-        print(f"finished run: {finished_summary(previous)}; not re-entered")
+        print(f"finished run: {finished_summary(previous)}; not re-entered", file=sys.stderr)
     if choice.run_dir != settings.run_dir:
-        print(f"this run: {choice.run_dir}")
+        print(f"this run: {choice.run_dir}", file=sys.stderr)
     cfg["resume"] = resume
     settings = replace(settings, run_dir=choice.run_dir, resume=resume)
     cfg["run_dir"] = str(settings.run_dir)
     return settings, cfg
+
+
+def _ddp_child() -> bool:
+    """Whether this process is a DDP worker that Lightning's launcher started (rank > 0)."""
+    return os.environ.get("LOCAL_RANK", "0") != "0" or os.environ.get("NODE_RANK", "0") != "0"
 
 
 def _checkpoint_config(path: Path) -> dict[str, Any]:
@@ -409,7 +419,7 @@ def train(
             "run_dir", f"{finished_summary(run_dir)} is a finished run and is never re-entered"
         )
     resume = settings.resume == "true" or (settings.resume == "auto" and last.is_file())
-    if not resume and state != "new" and settings.resume == "false":
+    if not resume and state != "new" and settings.resume == "false" and not _ddp_child():
         raise RunDirError("run_dir", f"{run_dir} is not empty; resume=false never overwrites it")
     L.seed_everything(settings.seed, workers=True, verbose=False)
     if settings.trainer.num_threads > 0:
@@ -528,6 +538,10 @@ def _check_split(datamodule: TrainingDataModule, *, print_notes: bool) -> dict[s
         raise ConfigError(key, message) from exc
     split = datamodule.split
     assert split is not None
+    if not split.train:
+        raise ConfigError(
+            "data.val_fraction", "1 leaves no training samples (use it to evaluate, not train)"
+        )
     if split.note and print_notes:
         print(f"note: {split.note}")
     return {
