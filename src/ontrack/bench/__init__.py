@@ -1,1 +1,1 @@
-"""Benchmarks that print their figures: ``python -m ontrack.bench losses``."""
+"""Benchmarks that print their figures: ``python -m ontrack.bench losses`` and ``python -m ontrack.bench attack``."""

@@ -1,4 +1,4 @@
-"""``python -m ontrack.bench NAME [options]``; names: ``losses``."""
+"""``python -m ontrack.bench NAME [options]``; names: ``losses``, ``attack``."""
 
 from __future__ import annotations
 
@@ -17,7 +17,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from ontrack.bench.losses import main as losses_main
 
         return losses_main(rest)
-    print(f"unknown benchmark {name!r}; known: losses", file=sys.stderr)
+    if name == "attack":
+        from ontrack.bench.attack import main as attack_main
+
+        return attack_main(rest)
+    print(f"unknown benchmark {name!r}; known: losses, attack", file=sys.stderr)
     return 2
 
 

@@ -1,0 +1,49 @@
+"""Scene attack: the robustness benchmark of the paper's Table II (Bahari et al., CVPR 2022).
+
+The road ahead of the target is bent by a lateral warp of the agent frame,
+``(x, y) -> (x, y + f(x))`` with ``f = 0`` behind a border (5 m), and the whole sample follows:
+drivable area (densified so it follows the bent road), centrelines and their yaw, map polylines
+and their directions, every agent's history with consistent headings and velocities, and the
+ground-truth future. A layer above :mod:`ontrack.maps` and :mod:`ontrack.data`, below evaluation.
+
+- :mod:`ontrack.attack.warps`: :data:`KINDS`, :func:`lateral_offset` and its exact derivatives,
+  :func:`warp_points` / :func:`unwarp_points`, the speed limit, :data:`TABLE_II_VARIANTS`,
+  :func:`parse_variants`.
+- :mod:`ontrack.attack.scene`: :func:`attack_sample` and the batched :func:`attack_batch`.
+"""
+
+from ontrack.attack.scene import AttackedBatch, attack_batch, attack_sample
+from ontrack.attack.warps import (
+    BORDER,
+    KINDS,
+    POWERS,
+    TABLE_II_VARIANTS,
+    AttackVariant,
+    lateral_offset,
+    min_turn_radius,
+    nonlinear_interval,
+    parse_variants,
+    speed_limit,
+    unwarp_points,
+    warp_directions,
+    warp_points,
+)
+
+__all__ = [
+    "BORDER",
+    "KINDS",
+    "POWERS",
+    "TABLE_II_VARIANTS",
+    "AttackVariant",
+    "AttackedBatch",
+    "attack_batch",
+    "attack_sample",
+    "lateral_offset",
+    "min_turn_radius",
+    "nonlinear_interval",
+    "parse_variants",
+    "speed_limit",
+    "unwarp_points",
+    "warp_directions",
+    "warp_points",
+]
