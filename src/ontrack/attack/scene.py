@@ -796,6 +796,10 @@ def _attack_one(
     speed_correction: bool,
     dt: float,
 ) -> AgentBatch:
+    if power == 0:
+        # Nothing moves: an infinite border makes every field come back bit for bit (headings
+        # and directions included, which would otherwise be recomputed through atan2).
+        border = math.inf
     position, velocity, heading, ppos, pdir, future = _moving_fields(
         batch, inputs, profiles, kind, power, border
     )
