@@ -180,28 +180,44 @@ def test_exact_on_a_smooth_path() -> None:
         assert float((fd - wv[1:-1]).abs()[far].max()) < 0.02, (kind, power)
 
 
+def _fast(batch):  # type: ignore[no-untyped-def]
+    """The same samples with targets three times as fast (history stretched about the origin)."""
+    pos, vel = batch.agent_position.clone(), batch.agent_velocity.clone()
+    pos[:, 0] *= 3
+    vel[:, 0] *= 3
+    return replace(batch, agent_position=pos, agent_velocity=vel, future=batch.future * 3)
+
+
 def test_speed_correction_obeys_the_limit(batch) -> None:  # type: ignore[no-untyped-def]
     dt = 0.1
-    counts = {}
-    for kind, power, a in attack_batch(batch, TABLE_II_VARIANTS, speed_correction=True):
-        limit = speed_limit(kind, power)
-        ok = a.agent_valid[:, 0]
-        speed = a.agent_velocity[:, 0].norm(dim=-1)[ok]
-        step = (a.agent_position[:, 0, 1:] - a.agent_position[:, 0, :-1]).norm(dim=-1) / dt
-        both = ok[:, 1:] & ok[:, :-1]
-        assert float(speed.max()) <= limit * (1 + 1e-9)
-        assert float(step[both].max()) <= limit * (1 + 1e-9)
-        scales = [e["attack_speed_scale"] for e in a.extras]
-        counts[f"{kind}:{power:g}"] = sum(s < 1 for s in scales)
-        assert torch.equal(a.agent_position[:, 0, -1], batch.agent_position[:, 0, -1])
-        # the future is re-spaced by the same factor along the warped path
-        plain = next(iter(attack_batch(batch, [(kind, power)]))).batch.future
-        fv = a.future_valid
-        arc_a = (torch.diff(a.future, dim=1).norm(dim=-1) * (fv[:, 1:] & fv[:, :-1])).sum(1)
-        arc_p = (torch.diff(plain, dim=1).norm(dim=-1) * (fv[:, 1:] & fv[:, :-1])).sum(1)
-        s = torch.tensor(scales, dtype=arc_p.dtype)
-        assert bool((arc_a <= s * arc_p + 1e-6).all())
-    print(f"targets slowed down per variant (of {batch.batch_size}): {counts}")
+    for label, data in (("recorded", batch), ("three times as fast", _fast(batch))):
+        counts = {}
+        plain_runs = attack_batch(data, TABLE_II_VARIANTS)
+        fixed_runs = attack_batch(data, TABLE_II_VARIANTS, speed_correction=True)
+        for (kind, power, plain), (_, _, a) in zip(plain_runs, fixed_runs, strict=True):
+            limit = speed_limit(kind, power)
+            ok = a.agent_valid[:, 0]
+            speed = a.agent_velocity[:, 0].norm(dim=-1)[ok]
+            step = (a.agent_position[:, 0, 1:] - a.agent_position[:, 0, :-1]).norm(dim=-1) / dt
+            both = ok[:, 1:] & ok[:, :-1]
+            assert float(speed.max()) <= limit * (1 + 1e-9), (kind, power)
+            assert float(step[both].max()) <= limit * (1 + 1e-9), (kind, power)
+            scales = torch.tensor([e["attack_speed_scale"] for e in a.extras], dtype=torch.float64)
+            counts[f"{kind}:{power:g}"] = int((scales < 1).sum())
+            # slowed down along its own path: the current position stays, the start comes closer
+            assert torch.equal(a.agent_position[:, 0, -1], data.agent_position[:, 0, -1])
+            untouched = scales == 1
+            assert torch.equal(a.agent_position[untouched], plain.agent_position[untouched])
+            # the future is re-spaced by the same factor along the warped path
+            fv = a.future_valid
+            pairs = fv[:, 1:] & fv[:, :-1]
+            arc_a = (torch.diff(a.future, dim=1).norm(dim=-1) * pairs).sum(1)
+            arc_p = (torch.diff(plain.future, dim=1).norm(dim=-1) * pairs).sum(1)
+            assert bool((arc_a <= scales * arc_p + 1e-6).all())
+            assert torch.equal(a.future_valid, plain.future_valid)
+        print(f"{label}: targets slowed down per variant (of {data.batch_size}): {counts}")
+        if label != "recorded":
+            assert sum(counts.values()) > 0
 
 
 def test_power_zero_and_backends(batch) -> None:  # type: ignore[no-untyped-def]

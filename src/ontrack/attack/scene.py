@@ -503,21 +503,24 @@ def _speed_correct(
     if not bool((scale < 1).any()):
         return position, velocity, heading, future, scale
     # History from the current step backwards, so that the current position stays put.
-    back = slice(None, None, -1)
+
+    def back(t: Tensor) -> Tensor:
+        return torch.flip(t, dims=[1])
+
     unit = torch.stack([torch.cos(head), torch.sin(head)], -1)
     new_hist, new_vel, new_unit = _retime(
-        hist[:, back], hv[:, back], scale, [vel[:, back], unit[:, back]]
+        back(hist), back(hv), scale, [back(vel), back(unit)]
     )
     new_vel = new_vel * scale[:, None, None]
     new_head = torch.atan2(new_unit[..., 1], new_unit[..., 0])
-    new_head = torch.where(hv[:, back], wrap_angle(new_head), head[:, back])
+    new_head = torch.where(back(hv), wrap_angle(new_head), back(head))
     sel = (scale < 1)[:, None]
     position = position.clone()
     velocity = velocity.clone()
     heading = heading.clone()
-    position[:, 0] = torch.where(sel[..., None], new_hist[:, back], hist)
-    velocity[:, 0] = torch.where(sel[..., None], new_vel[:, back], vel)
-    heading[:, 0] = torch.where(sel, new_head[:, back], head)
+    position[:, 0] = torch.where(sel[..., None], back(new_hist), hist)
+    velocity[:, 0] = torch.where(sel[..., None], back(new_vel), vel)
+    heading[:, 0] = torch.where(sel, back(new_head), head)
     # The future, from the current position (k = 0) along the warped path.
     start = torch.zeros_like(future[:, :1])
     path = torch.cat([start, future], 1)

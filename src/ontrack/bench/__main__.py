@@ -1,4 +1,7 @@
-"""``python -m ontrack.bench NAME [options]``; names: ``losses``, ``attack``."""
+"""``python -m ontrack.bench NAME [options]``.
+
+Names: ``losses``, ``attack``, ``attack-fidelity``.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +24,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from ontrack.bench.attack import main as attack_main
 
         return attack_main(rest)
-    print(f"unknown benchmark {name!r}; known: losses, attack", file=sys.stderr)
+    if name == "attack-fidelity":
+        from ontrack.bench.attack_fidelity import main as fidelity_main
+
+        return fidelity_main(rest)
+    print(f"unknown benchmark {name!r}; known: losses, attack, attack-fidelity", file=sys.stderr)
     return 2
 
 
