@@ -316,3 +316,28 @@ def test_edge_arrays_in_any_order_and_open_road_edges(batch) -> None:  # type: i
     for kind, power, a in attack_batch(road, TABLE_II_VARIANTS):
         got = signed_distance(warp_points(q, kind, power), a.area) < 0
         assert torch.equal(got[far], inside[far]), (kind, power)
+
+
+def test_empty_maps_and_bad_settings(real_samples: list[RealSample]) -> None:
+    sample = real_samples[0].sample
+    empty = replace(
+        sample,
+        area_edges=np.zeros((0, 4, 2), np.float32),
+        centerline_points=np.zeros((0, 2), np.float32),
+        centerline_yaw=np.zeros(0, np.float32),
+        centerline_polyline=np.zeros(0, np.int64),
+    )
+    batch = collate_samples([sample, empty])
+    for backend in ("numba", "torch"):
+        ((_, _, a),) = attack_batch(batch, [("ripple_road", 2.0)], backend=backend)  # type: ignore[arg-type]
+        assert a.area.mask[1].sum() == 0 and a.centerlines.mask[1].sum() == 0
+        assert a.area.mask[0].sum() > len(sample.area_edges)
+    assert attack_sample(empty, "smooth_turn", 1.0).area_edges.shape == (0, 4, 2)
+    with pytest.raises(ValueError, match=r"variants\[0\]: kind"):
+        attack_batch(batch, [("zigzag", 1.0)])
+    with pytest.raises(ValueError, match="max_edge_length"):
+        attack_batch(batch, [("smooth_turn", 1.0)], max_edge_length=0.0)
+    with pytest.raises(ValueError, match="power"):
+        attack_batch(batch, [("smooth_turn", math.inf)])
+    with pytest.raises(ValueError, match="backend"):
+        attack_batch(batch, [("smooth_turn", 1.0)], backend="cuda")  # type: ignore[arg-type]
