@@ -342,6 +342,49 @@ def _warp_area(
 
 
 @dataclass(frozen=True)
+class _CenterlineSegments:
+    """The real centreline points of a batch and the segment leaving each (any warp kind)."""
+
+    batch: int
+    scene: np.ndarray  # (K,)
+    start: np.ndarray  # (K, 2) the point
+    end: np.ndarray  # (K, 2) the next point of its polyline (itself at a polyline's end)
+    follows: np.ndarray  # (K,) a next point exists
+    yaw: np.ndarray  # (K,)
+    cos: np.ndarray  # (K,) float64
+    sin: np.ndarray
+    polyline: np.ndarray  # (K,)
+    none: np.ndarray  # (K,) -1: centreline points are not linked across segments
+
+    @classmethod
+    def build(cls, lines: Centerlines) -> _CenterlineSegments:
+        mask, ids = _numpy(lines.mask), _numpy(lines.polyline)
+        points, yaw = _numpy(lines.points), _numpy(lines.yaw)
+        # Point i continues to point i + 1 when both are real and on the same polyline (the
+        # segments of Centerlines.segments).
+        has_next = np.zeros_like(mask)
+        has_next[:, :-1] = mask[:, 1:] & mask[:, :-1] & (ids[:, 1:] == ids[:, :-1])
+        scene, index = np.nonzero(mask)
+        a = points[scene, index]
+        follows = has_next[scene, index]
+        z = np.where(follows[:, None], points[scene, np.minimum(index + 1, mask.shape[1] - 1)], a)
+        yaws = yaw[scene, index]
+        wide = yaws.astype(np.float64)
+        return cls(
+            lines.batch_size,
+            scene,
+            a,
+            z,
+            follows,
+            yaws,
+            np.cos(wide),
+            np.sin(wide),
+            ids[scene, index],
+            np.full(len(scene), -1, dtype=np.int64),
+        )
+
+
+@dataclass(frozen=True)
 class _CenterlinePlan:
     """Centreline points after cutting the bent segments, for one warp kind (numpy)."""
 
@@ -355,30 +398,24 @@ class _CenterlinePlan:
 
     @classmethod
     def build(
-        cls, lines: Centerlines, kind: str, border: float, max_edge_length: float
+        cls, seg: _CenterlineSegments, kind: str, border: float, max_edge_length: float
     ) -> _CenterlinePlan:
-        mask, ids = _numpy(lines.mask), _numpy(lines.polyline)
-        points, yaw = _numpy(lines.points), _numpy(lines.yaw)
-        # Point i continues to point i + 1 when both are real and on the same polyline (the
-        # segments of Centerlines.segments).
-        has_next = np.zeros_like(mask)
-        has_next[:, :-1] = mask[:, 1:] & mask[:, :-1] & (ids[:, 1:] == ids[:, :-1])
-        scene, index = np.nonzero(mask)
-        a = points[scene, index]
-        follow = has_next[scene, index]
-        z = np.where(follow[:, None], points[scene, np.minimum(index + 1, mask.shape[1] - 1)], a)
-        n = _pieces(a, z, follow, kind, border, max_edge_length)
-        none = np.full(len(scene), -1, dtype=np.int64)
+        # New points keep the yaw (and its cos, sin) of the point that starts their segment.
+        n = _pieces(seg.start, seg.end, seg.follows, kind, border, max_edge_length)
         cut, _, source, _, _, flat, width = _kernels.pieces(
-            a, z, n, scene, none, none, lines.batch_size
+            seg.start, seg.end, n, seg.scene, seg.none, seg.none, seg.batch
         )
-        padded = _padded_mask(flat, lines.batch_size, width)
+        padded = _padded_mask(flat, seg.batch, width)
         polyline = np.zeros(padded.size, dtype=np.int64)
-        polyline[flat] = ids[scene, index][source]
-        yaws = yaw[scene, index][source]
-        wide = yaws.astype(np.float64)
+        polyline[flat] = seg.polyline[source]
         return cls(
-            flat, padded, cut, yaws, np.cos(wide), np.sin(wide), polyline.reshape(padded.shape)
+            flat,
+            padded,
+            cut,
+            seg.yaw[source],
+            seg.cos[source],
+            seg.sin[source],
+            polyline.reshape(padded.shape),
         )
 
 
@@ -508,9 +545,7 @@ def _speed_correct(
         return torch.flip(t, dims=[1])
 
     unit = torch.stack([torch.cos(head), torch.sin(head)], -1)
-    new_hist, new_vel, new_unit = _retime(
-        back(hist), back(hv), scale, [back(vel), back(unit)]
-    )
+    new_hist, new_vel, new_unit = _retime(back(hist), back(hv), scale, [back(vel), back(unit)])
     new_vel = new_vel * scale[:, None, None]
     new_head = torch.atan2(new_unit[..., 1], new_unit[..., 0])
     new_head = torch.where(back(hv), wrap_angle(new_head), back(head))
@@ -705,12 +740,13 @@ def _attack_iter(
     use_numba: bool,
 ) -> Iterator[AttackedBatch]:
     topo = _EdgeTopology.build(batch.area)
+    segments = _CenterlineSegments.build(batch.centerlines)
     inputs = _Inputs.build(batch) if use_numba else None
     plans: dict[str, tuple[_AreaPlan, _CenterlinePlan, _Profiles | None]] = {}
     for kind, power in variants:
         if kind not in plans:
             area_plan = _AreaPlan.build(topo, kind, border, max_edge_length)
-            line_plan = _CenterlinePlan.build(batch.centerlines, kind, border, max_edge_length)
+            line_plan = _CenterlinePlan.build(segments, kind, border, max_edge_length)
             profiles = (
                 None
                 if inputs is None
