@@ -613,9 +613,16 @@ def attack_batch(
 ) -> Iterator[AttackedBatch]:
     """Attacked copies of a batch, one per variant, vectorised over the batch.
 
-    The edge neighbourhoods are found once per batch and the densification once per warp kind;
-    each variant then costs a few elementwise passes over the pieces. Variants are produced
-    lazily, in the order given (an evaluation loop holds one attacked batch at a time).
+    The edge neighbourhoods are found once per batch, the densification and the power-1 offset
+    profiles once per warp kind (every warp is linear in its power); each variant then costs one
+    pass over every field. Variants are produced lazily, in the order given (an evaluation loop
+    holds one attacked batch at a time). The plans are built with numpy on the CPU whatever the
+    batch's device; the torch path moves them to the device per variant.
+
+    Each attacked sample's ``extras`` gain ``attack_kind``, ``attack_power`` and
+    ``attack_speed_scale`` (1.0 unless the speed correction slowed the target down), ready to
+    become columns of per-sample evaluation rows. Predictions made on an attacked batch are in
+    the bent scene's agent frame (there is nothing to unwarp for scoring them on it).
 
     Args:
         batch: the batch (any device and floating dtype; agent frame).
