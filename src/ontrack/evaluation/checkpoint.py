@@ -40,6 +40,7 @@ from ontrack.evaluation.schema import NO_ATTACK, PROBABILITY_TOLERANCE
 from ontrack.evaluation.scoring import (
     MetricOptions,
     Variant,
+    build_summary,
     per_sample_schema,
     prediction_rows,
     predictions_schema,
@@ -291,7 +292,6 @@ def run_checkpoint(
 ) -> dict[str, Any]:
     """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs)."""
     from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.evaluation.run import build_summary
     from ontrack.io import fresh_output_dir
 
     start = time.perf_counter()

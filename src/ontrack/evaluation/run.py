@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -26,38 +26,7 @@ if TYPE_CHECKING:
     from ontrack.data.sources import LoadedSamples
     from ontrack.evaluation.scoring import Variant
 
-__all__ = ["build_summary", "evaluate_checkpoint", "evaluate_predictions"]
-
-
-def _version() -> str:
-    from ontrack import __version__
-
-    return str(__version__)
-
-
-def build_summary(
-    name: str,
-    per_sample: Any,
-    counts: Mapping[str, Any],
-    settings: Mapping[str, Any],
-    seconds: float,
-    problems: list[str] | None = None,
-) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`)."""
-    from ontrack.evaluation.scoring import summarise_metrics
-
-    scored = int(counts.get("predictions_matched", 0))
-    return {
-        "name": name,
-        "metrics": summarise_metrics(per_sample),
-        "counts": dict(counts),
-        "settings": {**settings, "ontrack_version": _version()},
-        "timing": {
-            "seconds": seconds,
-            "samples_per_second": scored / seconds if seconds > 0 else None,
-        },
-        "problems": list(problems or []),
-    }
+__all__ = ["evaluate_checkpoint", "evaluate_predictions"]
 
 
 def _source_counts(loaded: LoadedSamples) -> dict[str, Any]:
@@ -118,6 +87,7 @@ def evaluate_predictions(
     from ontrack.evaluation.scoring import (
         SCORE_DTYPE,
         MetricOptions,
+        build_summary,
         per_sample_schema,
         rows_table,
         score_batch,

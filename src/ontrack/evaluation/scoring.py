@@ -54,6 +54,7 @@ __all__ = [
     "SCORE_DTYPE",
     "MetricOptions",
     "Variant",
+    "build_summary",
     "per_sample_schema",
     "prediction_rows",
     "predictions_schema",
@@ -305,3 +306,32 @@ def write_evaluation(
         atomic_write_bytes(d / PREDICTIONS_FILE, lambda f: pq.write_table(predictions, f))
     atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
     atomic_write_json(d / SUMMARY_FILE, summary)
+
+
+def _version() -> str:
+    from ontrack import __version__
+
+    return str(__version__)
+
+
+def build_summary(
+    name: str,
+    per_sample: Any,
+    counts: Mapping[str, Any],
+    settings: Mapping[str, Any],
+    seconds: float,
+    problems: list[str] | None = None,
+) -> dict[str, Any]:
+    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`)."""
+    scored = int(counts.get("predictions_matched", 0))
+    return {
+        "name": name,
+        "metrics": summarise_metrics(per_sample),
+        "counts": dict(counts),
+        "settings": {**settings, "ontrack_version": _version()},
+        "timing": {
+            "seconds": seconds,
+            "samples_per_second": scored / seconds if seconds > 0 else None,
+        },
+        "problems": list(problems or []),
+    }

@@ -162,6 +162,9 @@ def _validate(out: Path, specs: Sequence[RunSpec], shared: Sequence[str]) -> Non
     for spec in specs:
         if spec.finetune_from is not None and spec.finetune_from not in slugs:
             raise SweepError(f"{spec.slug}: fine-tunes unknown run {spec.finetune_from!r}")
+        if _finished(out, spec.slug):
+            continue  # never re-entered (training refuses a finished run_dir); its settings
+            # were checked when it trained, and study.json must still match them
         try:
             prepare_run(_run_overrides(out, spec, shared))
         except ConfigError as exc:
