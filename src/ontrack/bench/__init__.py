@@ -16,12 +16,16 @@ __all__ = ["BENCHMARKS", "add_bench_commands", "run_benchmark"]
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "losses": (
         "ontrack.bench.losses",
-        "time and peak memory of the three losses per batch size\n"
-        "             (real nuScenes samples, both search backends, all-pairs offroad next to it)",
+        "time and peak memory of the three losses per batch size (real nuScenes samples,\n"
+        "                   both search backends, the all-pairs offroad next to it)",
     ),
     "models": (
         "ontrack.bench.models",
         "parameter counts and CPU forward+backward time of AutoBots and Wayformer",
+    ),
+    "evaluation": (
+        "ontrack.bench.evaluation",
+        "samples/s of ontrack evaluate against the training loop's validation pass (CKPT --data)",
     ),
     "attack": (
         "ontrack.bench.attack",
@@ -47,7 +51,7 @@ def _handler(args: argparse.Namespace) -> int:
 
 def add_bench_commands(subparsers: Any) -> None:
     """Register ``bench NAME [options]`` on an ``argparse`` subparsers object."""
-    listing = "\n".join(f"  {name:10s} {text}" for name, (_, text) in BENCHMARKS.items())
+    listing = "\n".join(f"  {name:16s} {text}" for name, (_, text) in BENCHMARKS.items())
     bench = subparsers.add_parser(
         "bench",
         help="benchmarks that print their figures (ontrack bench -h lists them)",

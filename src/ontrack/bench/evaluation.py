@@ -1,6 +1,6 @@
 """Throughput of checkpoint evaluation against the training loop's own validation pass.
 
-``python -m ontrack.bench.evaluation CKPT --data SOURCE [--batch-size 64] [--repeats 2]``
+``ontrack bench evaluation CKPT --data SOURCE [--batch-size 64] [--repeats 2]``
 loads the samples of ``SOURCE`` once (cut with the checkpoint's sample settings), then, on the
 same samples, times alternately
 
@@ -142,7 +142,7 @@ def _interleaved(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line of the benchmark; prints a table (or JSON with ``--json``)."""
-    parser = argparse.ArgumentParser(prog="python -m ontrack.bench.evaluation", description=__doc__)
+    parser = argparse.ArgumentParser(prog="ontrack bench evaluation", description=__doc__)
     parser.add_argument("checkpoint")
     parser.add_argument("--data", required=True)
     parser.add_argument("--batch-size", type=int, default=64)
