@@ -39,19 +39,25 @@ def load_nuscenes_sample(path: Path) -> dict:
         return pickle.load(handle)
 
 
-def nuscenes_sample_area(path: Path) -> RealArea:
-    """Boundary rings of one prediction sample; the target's current position as target."""
+def nuscenes_sample_rings(path: Path) -> tuple[list[np.ndarray], np.ndarray]:
+    """Boundary rings of one prediction sample and the target's current position ``(1, 2)``."""
     data = load_nuscenes_sample(path)
     rings = [
         np.asarray(f["polyline"], dtype=np.float64)[:, :2]
         for key, f in data["map_features"].items()
         if key.startswith("boundary")
     ]
-    fill = functools.reduce(shapely.symmetric_difference, [Polygon(r).buffer(0) for r in rings])
     track = next(iter(data["metadata"]["tracks_to_predict"].values()))["track_id"]
     state = data["tracks"][track]["state"]
     current = data["length"] - 61
     targets = np.asarray(state["position"])[current : current + 1, :2]
+    return rings, targets
+
+
+def nuscenes_sample_area(path: Path) -> RealArea:
+    """Boundary rings of one prediction sample; the target's current position as target."""
+    rings, targets = nuscenes_sample_rings(path)
+    fill = functools.reduce(shapely.symmetric_difference, [Polygon(r).buffer(0) for r in rings])
     return RealArea(path.stem, rings, fill, targets)
 
 

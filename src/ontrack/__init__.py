@@ -13,6 +13,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from ontrack._validation import checks_enabled, set_checks
     from ontrack.maps import (
         Centerlines,
         DrivableArea,
@@ -29,12 +30,15 @@ __all__ = [
     "DrivableArea",
     "RoadEdges",
     "__version__",
+    "checks_enabled",
     "contains",
     "nearest_centerline_point",
+    "set_checks",
     "signed_distance",
 ]
 
 _LAZY = {name: "ontrack.maps" for name in __all__ if name != "__version__"}
+_LAZY.update(set_checks="ontrack._validation", checks_enabled="ontrack._validation")
 
 
 def __getattr__(name: str) -> Any:

@@ -49,9 +49,50 @@ def check_tensor(
         )
     if floating and not value.is_floating_point():
         raise ValueError(f"{name}: expected a floating dtype, got {value.dtype}")
-    if finite and value.is_floating_point() and not all_finite(value):
-        raise ValueError(f"{name}: contains NaN or infinite values")
+    if finite and value.is_floating_point() and _CHECKS.enabled:
+        if value.device.type == "cpu":
+            if not all_finite(value):
+                raise ValueError(f"{name}: contains NaN or infinite values")
+        elif value.numel():
+            # No host synchronisation off the CPU: the device checks and fails later.
+            torch._assert_async(
+                torch.isfinite(value).all(), f"{name}: contains NaN or infinite values"
+            )
     return value
+
+
+class _Checks:
+    """Process-wide switch of the data-dependent input checks (see :func:`set_checks`)."""
+
+    enabled = True
+
+
+_CHECKS = _Checks()
+
+
+def set_checks(enabled: bool) -> bool:
+    """Turn the finite-value checks of the losses, metrics and map queries on or off.
+
+    Shape, dtype and batch-size checks always run (they cost nothing). The finite check looks
+    at the values: on CPU it raises ``ValueError`` naming the tensor; on CUDA it is asynchronous
+    (``torch._assert_async``: no host synchronisation, but a bad value fails at a later CUDA
+    call with a device-side assertion that ends the CUDA context). Training loops that want no
+    device-side check at all call ``ontrack.set_checks(False)``; the default is on.
+
+    Args:
+        enabled: the new setting.
+
+    Returns:
+        The previous setting (to restore it).
+    """
+    previous = _CHECKS.enabled
+    _CHECKS.enabled = bool(enabled)
+    return previous
+
+
+def checks_enabled() -> bool:
+    """Whether the finite-value checks run (see :func:`set_checks`)."""
+    return _CHECKS.enabled
 
 
 def all_finite(value: Tensor) -> bool:
@@ -66,6 +107,32 @@ def all_finite(value: Tensor) -> bool:
     if math.isfinite(float(value.detach().sum(dtype=torch.float64))):
         return True
     return bool(torch.isfinite(value).all())
+
+
+#: Prediction dtypes that the map queries compute in the map's dtype instead (mixed precision).
+LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+
+def to_map_dtype(name: str, value: Tensor, map_dtype: torch.dtype, what: str) -> Tensor:
+    """``value`` in the dtype of a map, for the geometry; errors on any other mismatch.
+
+    Mixed precision: float16 / bfloat16 values (a model under ``torch.autocast``) are cast to
+    the map's float32 / float64 so that distances and their gradients are computed at the map's
+    precision; the cast is differentiable, so gradients return to ``value`` in its own dtype. Any
+    other dtype mismatch (float64 values on a float32 map, or the reverse) is an error: silently
+    dropping float64 precision would hide a bug.
+
+    Raises:
+        ValueError: naming ``name`` and ``what`` when the dtypes differ otherwise.
+    """
+    if value.dtype == map_dtype:
+        return value
+    if value.dtype in LOW_PRECISION and map_dtype in (torch.float32, torch.float64):
+        return value.to(map_dtype)
+    raise ValueError(
+        f"{name}: dtype {value.dtype} differs from {what}'s {map_dtype}; "
+        "move the map with .to(dtype=...)"
+    )
 
 
 def check_mask(

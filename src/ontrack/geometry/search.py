@@ -22,7 +22,9 @@ exceed the smallest upper bound of any segment.
 
 That is the ``"torch"`` backend (any device). On CPU the default is the ``"numba"`` backend: the
 same bounds fused into one compiled kernel per scene, over a box tree of the segments
-(:mod:`ontrack.geometry._numba_kernels`).
+(:mod:`ontrack.geometry._numba_kernels`). On CUDA the default is the ``"triton"`` backend when
+Triton is installed (``pip install "ontrack[gpu]"``): a tiled brute-force kernel per block of
+points (:mod:`ontrack.geometry._triton_kernels`).
 
 The search returns indices and runs without autograd: callers recompute the winning cost
 differentiably, so the gradient of a minimum flows through the winning element only.
@@ -30,6 +32,7 @@ differentiably, so the gradient of a minimum flows through the winning element o
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import math
 import os
@@ -70,7 +73,9 @@ class HeadingTerm(NamedTuple):
 PairCost = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 #: Implementation of :func:`nearest_elements`.
-Backend = Literal["auto", "numba", "torch"]
+Backend = Literal["auto", "numba", "torch", "triton"]
+#: A backend that :func:`resolve_backend` can choose.
+ResolvedBackend = Literal["numba", "torch", "triton"]
 
 _MORTON_BITS = 10
 
@@ -132,7 +137,7 @@ def nearest_elements(
     - ``pair_cost``: any cost that lies in ``[f(d), f(d) + slack]`` with
       ``f(d) = max(d - dead_zone, 0)``.
 
-    Two backends give the same minimum:
+    Three backends give the same minimum:
 
     - ``"numba"``: CPU only, built-in cost models only. One compiled kernel per scene builds a
       box tree over the segments and applies the same bounds to blocks of consecutive points
@@ -140,10 +145,15 @@ def nearest_elements(
     - ``"torch"``: tensor operations on any device. Culling is hierarchical: the points of a
       whole scene first, then groups of ``group_sizes[0]`` Morton-ordered points, then groups of
       ``group_sizes[1]`` inside those, and so on; each level only looks at the candidates its
-      parent kept.
+      parent kept;
+    - ``"triton"``: CUDA tensors (or CPU tensors in Triton's interpreter, ``TRITON_INTERPRET=1``),
+      built-in cost models only. A tiled brute-force kernel: each program keeps the running
+      minimum of a block of points over the scene's segments; no pair is written to memory and
+      nothing synchronises with the host.
 
-    ``"auto"`` takes ``"numba"`` for CPU tensors without ``pair_cost`` and ``"torch"``
-    otherwise; the environment variable ``ONTRACK_SEARCH_BACKEND`` (``torch`` or ``numba``)
+    ``"auto"`` takes ``"numba"`` for CPU tensors without ``pair_cost``, ``"triton"`` for CUDA
+    tensors without ``pair_cost`` when Triton is installed, and ``"torch"`` otherwise; the
+    environment variable ``ONTRACK_SEARCH_BACKEND`` (``torch``, ``numba`` or ``triton``)
     overrides it.
 
     Args:
@@ -159,7 +169,7 @@ def nearest_elements(
         group_sizes: decreasing group sizes, each dividing the previous one (torch backend).
         budget: largest number of pairs held at once per level (torch backend; bounds peak
             memory).
-        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
+        backend: ``"auto"``, ``"numba"``, ``"torch"`` or ``"triton"``.
 
     Returns:
         ``index`` ``(B, P)`` int64 into ``E`` (0 where not found) and ``found`` ``(B, P)`` bool,
@@ -173,6 +183,21 @@ def nearest_elements(
     chosen = resolve_backend(backend, points.device, custom_cost=pair_cost is not None)
     if chosen == "numba":
         return numba_nearest_elements(
+            points,
+            point_mask,
+            seg_start,
+            seg_end,
+            seg_mask,
+            dead_zone=dead_zone,
+            point_heading=None if heading is None else heading.point_heading,
+            point_defined=None if heading is None else heading.point_defined,
+            segment_heading=None if heading is None else heading.segment_heading,
+            margin=0.0 if heading is None else heading.margin,
+        )
+    if chosen == "triton":
+        from ontrack.geometry._triton_kernels import triton_nearest_elements
+
+        return triton_nearest_elements(
             points,
             point_mask,
             seg_start,
@@ -225,24 +250,52 @@ def gather_elements(values: Tensor, index: Tensor) -> Tensor:
     return values.gather(1, expanded)
 
 
+def triton_installed() -> bool:
+    """Whether the optional ``triton`` package (``ontrack[gpu]``) can be imported."""
+    return importlib.util.find_spec("triton") is not None
+
+
+def triton_interpreted() -> bool:
+    """Whether Triton kernels run in its CPU interpreter (``TRITON_INTERPRET=1``)."""
+    return os.environ.get("TRITON_INTERPRET", "") not in ("", "0")
+
+
 def resolve_backend(
     backend: str, device: torch.device, *, custom_cost: bool = False
-) -> Literal["numba", "torch"]:
+) -> ResolvedBackend:
     """The backend that ``backend`` means for tensors on ``device`` (see :func:`nearest_elements`).
 
     Raises:
-        ValueError: for an unknown name, or ``"numba"`` off the CPU or with a custom cost.
+        ValueError: for an unknown name, ``"numba"`` off the CPU, ``"triton"`` without Triton
+            or on a device it cannot run on, or either of them with a custom cost.
     """
     requested = os.environ.get("ONTRACK_SEARCH_BACKEND", "") if backend == "auto" else backend
-    if requested not in ("", "auto", "torch", "numba"):
-        raise ValueError(f"backend: expected 'auto', 'torch' or 'numba', got {requested!r}")
+    if requested not in ("", "auto", "torch", "numba", "triton"):
+        raise ValueError(
+            f"backend: expected 'auto', 'torch', 'numba' or 'triton', got {requested!r}"
+        )
     if requested == "numba":
         if device.type != "cpu" or custom_cost:
             raise ValueError("backend 'numba' needs CPU tensors and a built-in cost model")
         return "numba"
-    if requested == "torch" or device.type != "cpu" or custom_cost:
+    if requested == "triton":
+        if custom_cost:
+            raise ValueError("backend 'triton' needs a built-in cost model")
+        if not triton_installed():
+            raise ValueError("backend 'triton' needs Triton: pip install \"ontrack[gpu]\"")
+        if device.type != "cuda" and not (device.type == "cpu" and triton_interpreted()):
+            raise ValueError(
+                f"backend 'triton' needs CUDA tensors (got {device.type}), or CPU tensors with "
+                "TRITON_INTERPRET=1 (Triton's interpreter)"
+            )
+        return "triton"
+    if requested == "torch" or custom_cost:
         return "torch"
-    return "numba"
+    if device.type == "cpu":
+        return "numba"
+    if device.type == "cuda" and triton_installed():
+        return "triton"
+    return "torch"
 
 
 #: Columns of a level's bound table, one row per group: ball centre and radius, the arc that

@@ -54,9 +54,10 @@ def signed_distance_to_edges(
         - zero-length edges never win over their neighbours and produce no NaN;
         - memory grows with points + edges (see :mod:`ontrack.geometry.search`);
         - backends (see :func:`~ontrack.geometry.search.nearest_elements`): the numba CPU
-          backend computes the distance and its gradient in one kernel and hands them to
-          autograd through a custom function; the torch backend recomputes the winning edge's
-          distance with tensor operations. Both give the same values and gradients.
+          backend and the triton CUDA backend compute the distance and its gradient in one
+          kernel and hand them to autograd through a custom function; the torch backend
+          recomputes the winning edge's distance with tensor operations. All give the same
+          values and gradients.
 
     Args:
         points: ``(B, P, 2)`` query points.
@@ -67,14 +68,19 @@ def signed_distance_to_edges(
         end_normal: ``(B, E, 2)`` pseudo-normals at the ends.
         edge_mask: ``(B, E)`` validity of the edges.
         group_sizes: culling group sizes of the search (torch backend).
-        backend: ``"auto"``, ``"numba"`` or ``"torch"``.
+        backend: ``"auto"``, ``"numba"``, ``"torch"`` or ``"triton"``.
 
     Returns:
         :class:`EdgeDistance`.
     """
-    if resolve_backend(backend, points.device) == "numba":
+    chosen = resolve_backend(backend, points.device)
+    if chosen in ("numba", "triton"):
+        if chosen == "triton":
+            from ontrack.geometry._triton_kernels import triton_signed_distance as kernel
+        else:
+            kernel = numba_signed_distance
         distance, valid, index = with_precomputed_gradient(
-            numba_signed_distance,
+            kernel,
             points,
             point_mask,
             start,

@@ -7,9 +7,15 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ontrack._validation import check_same_batch, check_tensor
+from ontrack._validation import check_same_batch, check_tensor, to_map_dtype
+from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.frames import wrap_angle
-from ontrack.geometry.search import HeadingTerm, gather_elements, nearest_elements
+from ontrack.geometry.search import (
+    HeadingTerm,
+    gather_elements,
+    nearest_elements,
+    resolve_backend,
+)
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.losses.config import PAPER_MARGINS
@@ -65,8 +71,10 @@ def step_headings(
         return Headings(zeros, torch.zeros_like(valid))
     length_sq = (steps * steps).sum(-1)
     defined = step_valid & (length_sq >= min_step * min_step)
-    safe = torch.where(defined.unsqueeze(-1), steps, torch.tensor([1.0, 0.0], dtype=pred.dtype))
-    heading = torch.where(defined, torch.atan2(safe[..., 1], safe[..., 0]), 0.0)
+    # Scalars (not a host tensor) for the undefined steps: works on any device, no copy.
+    safe_x = torch.where(defined, steps[..., 0], 1.0)
+    safe_y = torch.where(defined, steps[..., 1], 0.0)
+    heading = torch.where(defined, torch.atan2(safe_y, safe_x), 0.0)
     return Headings(heading, defined)
 
 
@@ -104,11 +112,7 @@ def direction_terms(
     """Per-point direction-consistency costs, see :func:`direction_consistency_loss`."""
     pred, mask = check_prediction(pred, valid)
     check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
-    if pred.dtype != centerlines.dtype:
-        raise ValueError(
-            f"pred: dtype {pred.dtype} differs from the centrelines' {centerlines.dtype}; "
-            "move them with .to(dtype=...)"
-        )
+    pred = to_map_dtype("pred", pred, centerlines.dtype, "the centrelines")
     for name, value in (
         ("distance_margin", distance_margin),
         ("yaw_margin", yaw_margin),
@@ -120,27 +124,49 @@ def direction_terms(
     headings = step_headings(pred, mask, start, min_step)
     flat = pred.reshape(B, M * T, 2)
     flat_mask = mask.reshape(B, M * T)
-    index, found = nearest_elements(
-        flat,
-        flat_mask,
-        centerlines.points,
-        centerlines.points,
-        centerlines.mask,
-        dead_zone=distance_margin,
-        heading=HeadingTerm(
-            headings.heading.detach().reshape(B, M * T),
-            headings.defined.reshape(B, M * T),
-            centerlines.yaw,
-            yaw_margin,
-        ),
+    heading_term = HeadingTerm(
+        headings.heading.detach().reshape(B, M * T),
+        headings.defined.reshape(B, M * T),
+        centerlines.yaw,
+        yaw_margin,
     )
-    nearest = gather_elements(centerlines.points, index)
+    cost: Tensor | None = None
+    if resolve_backend("auto", pred.device) == "triton":
+        from ontrack.geometry._triton_kernels import triton_direction_costs
+
+        # One fused kernel: the minimum and its gradient w.r.t. (x, y, heading); autograd takes
+        # the heading's share back to the neighbouring points through step_headings.
+        state = torch.cat([flat, headings.heading.reshape(B, M * T, 1)], -1)
+        flat_cost, found, index = with_precomputed_gradient(
+            triton_direction_costs,
+            state,
+            flat_mask,
+            heading_term.point_defined,
+            centerlines.points,
+            centerlines.points,
+            centerlines.mask,
+            centerlines.yaw,
+            distance_margin,
+            yaw_margin,
+        )
+        cost = flat_cost.reshape(B, M, T)
+    else:
+        index, found = nearest_elements(
+            flat,
+            flat_mask,
+            centerlines.points,
+            centerlines.points,
+            centerlines.mask,
+            dead_zone=distance_margin,
+            heading=heading_term,
+        )
     yaw_c = gather_elements(centerlines.yaw, index).reshape(B, M, T)
-    position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
     yaw_error = torch.where(headings.defined, wrap_angle(yaw_c - headings.heading).abs(), 0.0)
-    cost = position + torch.relu(yaw_error - yaw_margin)
     found = found.reshape(B, M, T)
-    cost = torch.where(found, cost, 0.0)
+    if cost is None:
+        nearest = gather_elements(centerlines.points, index)
+        position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
+        cost = torch.where(found, position + torch.relu(yaw_error - yaw_margin), 0.0)
     return DirectionTerms(
         cost=cost,
         yaw_error=torch.where(found, yaw_error, 0.0),
@@ -173,7 +199,8 @@ def direction_consistency_loss(
     intersection pick the lane whose direction it follows.
 
     Args:
-        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``centerlines``.
+        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``centerlines`` (or
+            float16 / bfloat16, computed in the map's dtype: mixed precision).
         centerlines: :class:`~ontrack.Centerlines` of ``B`` scenes.
         start: optional ``(B, 2)`` current position of the agent (heading of the first step).
         distance_margin: metres of free lateral offset from a centreline point.

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ontrack._validation import check_same_batch
+from ontrack._validation import check_same_batch, to_map_dtype
 from ontrack.geometry._numba_kernels import numba_hinge_sums
 from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.search import resolve_backend
@@ -35,18 +35,17 @@ class OffroadTerms(NamedTuple):
 
 def _check_inputs(
     pred: Tensor, area: OrientedBoundary, margin: float, valid: Tensor | None
-) -> Tensor:
-    """Validate the offroad arguments; return the ``(B, M, T)`` validity mask."""
+) -> tuple[Tensor, Tensor]:
+    """Validate the offroad arguments; return ``pred`` in the map's dtype and the mask.
+
+    float16 / bfloat16 predictions (mixed precision) are cast to the map's dtype, see
+    :func:`ontrack._validation.to_map_dtype`.
+    """
     pred, mask = check_prediction(pred, valid)
     check_same_batch("pred", pred, area.batch_size, "the drivable area")
     if not margin >= 0:
         raise ValueError(f"margin: expected a non-negative number of metres, got {margin}")
-    if pred.dtype != area.dtype:
-        raise ValueError(
-            f"pred: dtype {pred.dtype} differs from the map's {area.dtype}; "
-            "move the map with .to(dtype=...)"
-        )
-    return mask
+    return to_map_dtype("pred", pred, area.dtype, "the map"), mask
 
 
 def offroad_terms(
@@ -57,7 +56,8 @@ def offroad_terms(
     valid: Tensor | None = None,
 ) -> OffroadTerms:
     """Per-point offroad penalties, see :func:`offroad_loss`."""
-    return _terms(pred, area, margin, _check_inputs(pred, area, margin, valid))
+    pred, mask = _check_inputs(pred, area, margin, valid)
+    return _terms(pred, area, margin, mask)
 
 
 def _terms(pred: Tensor, area: OrientedBoundary, margin: float, mask: Tensor) -> OffroadTerms:
@@ -81,7 +81,8 @@ def offroad_loss(
     growing linearly (gradient = outward normal) as it leaves. Units: metre-steps.
 
     Args:
-        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``area``.
+        pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``area`` (or
+            float16 / bfloat16, computed in the map's dtype: mixed precision).
         area: :class:`~ontrack.DrivableArea` (or :class:`~ontrack.RoadEdges`) of ``B`` scenes.
         margin: buffer in metres that a point must keep from the boundary.
         valid: optional boolean mask broadcastable to ``(B, M, T)`` (invalid modes / steps).
@@ -106,17 +107,23 @@ def offroad_per_mode(
 ) -> tuple[Tensor, Tensor]:
     """The offroad loss per mode and which modes count: the one path of every offroad value.
 
-    On CPU with the numba backend the search, signed distance, hinge and sum over time run in
-    one fused kernel (gradient kept); otherwise the per-point terms are summed over time.
+    On CPU with the numba backend and on CUDA with the triton backend the search, signed
+    distance, hinge and sum over time run in one fused kernel (gradient kept); otherwise the
+    per-point terms are summed over time.
 
     Returns:
         ``(B, M)`` loss per mode (0 where not valid) and ``(B, M)`` validity: the mode has a
         valid point in a scene with a drivable area.
     """
-    mask = _check_inputs(pred, area, margin, valid)
-    if resolve_backend("auto", pred.device) == "numba":
+    pred, mask = _check_inputs(pred, area, margin, valid)
+    chosen = resolve_backend("auto", pred.device)
+    if chosen in ("numba", "triton"):
+        if chosen == "triton":
+            from ontrack.geometry._triton_kernels import triton_hinge_sums as kernel
+        else:
+            kernel = numba_hinge_sums
         per_mode, mode_valid = with_precomputed_gradient(
-            numba_hinge_sums,
+            kernel,
             pred,
             mask,
             margin,

@@ -7,7 +7,7 @@ from typing import Literal, NamedTuple, overload
 import torch
 from torch import Tensor
 
-from ontrack._validation import check_mask, check_same_batch, check_tensor
+from ontrack._validation import check_mask, check_same_batch, check_tensor, to_map_dtype
 from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import gather_elements, nearest_elements
 from ontrack.geometry.segments import projection_parameter, safe_norm
@@ -75,11 +75,7 @@ def signed_distance(
             differs from the map's or a dtype that differs from the map's.
     """
     flat, valid, shape = _flatten_points(points, mask, boundary.batch_size, "the map")
-    if flat.dtype != boundary.dtype:
-        raise ValueError(
-            f"points: dtype {flat.dtype} differs from the map's {boundary.dtype}; "
-            "move the map with .to(dtype=...)"
-        )
+    flat = to_map_dtype("points", flat, boundary.dtype, "the map")
     result = signed_distance_to_edges(
         flat,
         valid,
