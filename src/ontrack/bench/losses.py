@@ -1,6 +1,7 @@
 """Benchmark of the three losses on real nuScenes drivable areas.
 
-``python -m ontrack.bench losses [--data DIR] [--sizes 1 8 32 128] [--repeats 5]`` builds batches
+``python -m ontrack.bench losses [--data DIR] [--sizes 1 8 32 128] [--repeats 5] [--device cuda]``
+builds batches
 from the nuScenes prediction samples (targets' true futures plus per-mode random-walk offsets, six
 modes of 60 steps), with the drivable area clipped to a 200 m box around each target and, as a
 second case, the whole map the sample carries (every boundary ring within 500 m). For each batch
@@ -11,6 +12,13 @@ direction losses on the torch backend, and of a plain all-pairs broadcast formul
 offroad loss in the same run. The first call's cost (compilation or cache load) is printed
 first. All-pairs sizes whose estimated memory passes ``--max-all-pairs-gb`` are skipped and
 reported as such.
+
+``--device cuda`` runs the same rows on the GPU: the default backend there is ``triton`` (the
+tiled kernels of :mod:`ontrack.geometry._triton_kernels`, the only GPU kernels: the culled
+design exists as the ``torch`` backend rows), timings are synchronised and peak memory is the
+CUDA allocator's. It then also times one training step of AutoBots (paper size, ``--train-batch``
+samples, fp16 autocast with a gradient scaler: Lightning's ``16-mixed``) with and without the
+three losses (``--train-batch 0`` skips it; off by default on CPU, where bfloat16 is used).
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +44,7 @@ from torch import Tensor
 from ontrack.data.readers import read_scenes
 from ontrack.data.scene import Scene
 from ontrack.geometry._numba_kernels import workspace_bytes
+from ontrack.geometry.search import resolve_backend
 from ontrack.losses import (
     AuxiliaryLoss,
     LossWeights,
@@ -46,6 +55,7 @@ from ontrack.losses import (
 from ontrack.maps import Centerlines, DrivableArea, OrientedBoundary
 
 BOX_HALF_SIZE = 100.0
+CPU = torch.device("cpu")
 
 
 @dataclass(frozen=True)
@@ -220,18 +230,32 @@ def _all_pairs_bytes(case: Case) -> float:
     return 20.0 * 4 * B * M * T * case.area.start.shape[1]
 
 
-def _median_ms(fn: Callable[[], None], repeats: int) -> float:
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _median_ms(fn: Callable[[], None], repeats: int, device: torch.device = CPU) -> float:
     fn()  # warm-up
+    _synchronize(device)
     times = []
     for _ in range(repeats):
         begin = time.perf_counter()
         fn()
+        _synchronize(device)
         times.append(time.perf_counter() - begin)
     return 1000 * statistics.median(times)
 
 
-def peak_memory_mib(fn: Callable[[], None]) -> float:
-    """Peak additional memory of ``fn`` on the torch CPU allocator, MiB."""
+def peak_memory_mib(fn: Callable[[], None], device: torch.device = CPU) -> float:
+    """Peak additional memory of ``fn`` in bytes: the torch CPU allocator's, or the CUDA one's."""
+    if device.type == "cuda":
+        _synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        base = torch.cuda.memory_allocated(device)
+        fn()
+        _synchronize(device)
+        return float(torch.cuda.max_memory_allocated(device) - base)
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
@@ -297,8 +321,24 @@ def _workspace_mib(case: Case, loss: str) -> float:
     return needed / 2**20
 
 
-def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
-    """Time and memory of every loss on one case."""
+def to_device(case: Case, device: torch.device) -> Case:
+    """The case with every tensor and map on ``device``."""
+    return replace(
+        case,
+        pred=case.pred.to(device),
+        area=case.area.to(device=device),
+        centerlines=case.centerlines.to(device=device),
+        start=case.start.to(device),
+        rings=case.rings.to(device),
+        ring_mask=case.ring_mask.to(device),
+    )
+
+
+def measure(
+    case: Case, repeats: int, max_all_pairs_gb: float, device: torch.device = CPU
+) -> list[Row]:
+    """Time and memory of every loss on one case (moved to ``device``)."""
+    case = to_device(case, device)
     rows = []
     batch = case.pred.shape[0]
     edges = float(case.area.num_edges.double().mean())
@@ -341,9 +381,10 @@ def measure(case: Case, repeats: int, max_all_pairs_gb: float) -> list[Row]:
                 batch,
                 name,
                 edges,
-                _median_ms(forward, reps),
-                _median_ms(forward_backward, reps),
-                peak_memory_mib(forward_backward) / 2**20 + _workspace_mib(case, name),
+                _median_ms(forward, reps, device),
+                _median_ms(forward_backward, reps, device),
+                peak_memory_mib(forward_backward, device) / 2**20
+                + (_workspace_mib(case, name) if device.type == "cpu" else 0.0),
                 f"median of {reps}" if reps != repeats else "",
             )
         )
@@ -411,28 +452,118 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-all-pairs-gb", type=float, default=16.0)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: leave as is)")
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    parser.add_argument(
+        "--train-batch",
+        type=int,
+        default=None,
+        help="batch of the AutoBots training step (default: 128 on cuda, skipped on cpu; 0 skips)",
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        parser.error("--device cuda: no CUDA device is available")
     scenes = load_nuscenes_samples(args.data)
-    first = build_cases(scenes, 2)[0]
+    first = to_device(build_cases(scenes, 2)[0], device)
+    backend = resolve_backend("auto", device)
     for name in ("offroad", "direction"):
         begin = time.perf_counter()
         torch.autograd.backward(
             _loss_functions(first)[name](first.pred.clone().requires_grad_(True))
         )
+        _synchronize(device)
         print(
-            f"first {name} call in this process: {time.perf_counter() - begin:.2f} s "
-            "(numba compiles once per environment, then loads its on-disk cache)"
+            f"first {name} call in this process ({backend} backend): "
+            f"{time.perf_counter() - begin:.2f} s "
+            "(numba and triton compile once per environment, then load their on-disk cache)"
         )
     rows: list[Row] = []
     for batch in args.sizes:
         for case in build_cases(scenes, batch):
-            rows.extend(measure(case, args.repeats, args.max_all_pairs_gb))
+            rows.extend(measure(case, args.repeats, args.max_all_pairs_gb, device))
     print_table(rows)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, CPU")
+    where = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, {where}; "
+        f"rows without a backend use the default one here: {backend}"
+    )
+    train_batch = args.train_batch
+    if train_batch is None:
+        train_batch = 128 if device.type == "cuda" else 0
+    if train_batch:
+        print_training_step(device, train_batch, args.repeats)
     if args.out:
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(json.dumps([asdict(r) for r in rows], indent=2))
         os.replace(tmp, args.out)
     return 0
+
+
+def training_step_ms(device: torch.device, batch: int, repeats: int) -> tuple[float, float, int]:
+    """One AutoBots (paper size) optimisation step under mixed precision, ms, without and with.
+
+    Returns ``(without the three losses, with them, mean road-edge segments per scene)``.
+
+    The batch is synthetic with the paper's input sizes (16 agents, 256 polylines of 20 points,
+    21 + 60 steps, 6 modes; :func:`~ontrack.models.testing.make_synthetic_batch`). Mixed
+    precision as Lightning's ``16-mixed`` on CUDA (fp16 autocast, gradient scaler) and bfloat16
+    autocast on CPU; the losses run in float32 on the model's predictions, as in
+    :class:`~ontrack.training.module.TrajectoryLightningModule`.
+    """
+    from ontrack.models.registry import build_model
+    from ontrack.models.testing import make_synthetic_batch
+
+    torch.manual_seed(0)
+    data = make_synthetic_batch(
+        batch,
+        seed=0,
+        num_agents=16,
+        history_steps=21,
+        future_steps=60,
+        num_polylines=256,
+        points_per_polyline=20,
+    ).to(device)
+    model = build_model("autobots", "paper", future_steps=60).to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
+    cuda = device.type == "cuda"
+    scaler = torch.amp.GradScaler(device.type, enabled=cuda)
+    objective = AuxiliaryLoss(LossWeights(offroad=1.0, direction=1.0, diversity=1.0))
+    area = data.area.to(dtype=torch.float32)
+    lanes = data.centerlines.to(dtype=torch.float32)
+    start = data.start.float()
+
+    def step(with_losses: bool) -> None:
+        optimiser.zero_grad(set_to_none=True)
+        with torch.autocast(device.type, dtype=torch.float16 if cuda else torch.bfloat16):
+            output = model(data)
+            loss, _ = model.loss(output, data)
+        if with_losses:
+            loss = objective(
+                output.trajectories.float(),
+                area=area,
+                centerlines=lanes,
+                start=start,
+                original_loss=loss.float(),
+            ).total
+        torch.autograd.backward(scaler.scale(loss))
+        scaler.step(optimiser)
+        scaler.update()
+
+    without = _median_ms(lambda: step(False), repeats, device)
+    with_losses = _median_ms(lambda: step(True), repeats, device)
+    edges = int(area.num_edges.double().mean())
+    return without, with_losses, edges
+
+
+def print_training_step(device: torch.device, batch: int, repeats: int) -> None:
+    """Print :func:`training_step_ms` and the losses' share of the step."""
+    without, with_losses, edges = training_step_ms(device, batch, repeats)
+    share = (with_losses - without) / with_losses
+    mode = "16-mixed (fp16 autocast + grad scaler)" if device.type == "cuda" else "bf16 autocast"
+    print(
+        f"AutoBots paper size, batch {batch}, {mode}, {edges} road-edge segments per scene: "
+        f"training step {without:.1f} ms without, {with_losses:.1f} ms with the three losses "
+        f"(losses {100 * share:.1f}% of the step; median of {repeats})"
+    )
