@@ -208,9 +208,25 @@ def test_search_index_is_a_true_minimiser(loss_cases: list) -> None:
         lanes.yaw,
         0.3,
     )
-    for extra in ({}, {"heading": heading, "dead_zone": 1.0}):
-        ours, ours_found = nearest_elements(
-            points, mask, lanes.points, lanes.points, lanes.mask, backend="triton", **extra
+    moved = lanes.to(device=DEVICE)
+    on_device = HeadingTerm(
+        heading.point_heading.to(DEVICE), heading.point_defined.to(DEVICE), moved.yaw, 0.3
+    )
+    for extra, device_extra in (
+        ({}, {}),
+        ({"heading": heading, "dead_zone": 1.0}, {"heading": on_device, "dead_zone": 1.0}),
+    ):
+        ours, ours_found = (
+            t.cpu()
+            for t in nearest_elements(
+                points.to(DEVICE),
+                mask.to(DEVICE),
+                moved.points,
+                moved.points,
+                moved.mask,
+                backend="triton",
+                **device_extra,
+            )
         )
         ref, ref_found = nearest_elements(
             points, mask, lanes.points, lanes.points, lanes.mask, backend="numba", **extra
@@ -230,24 +246,32 @@ def test_search_index_is_a_true_minimiser(loss_cases: list) -> None:
         torch.testing.assert_close(cost(ours), cost(ref), rtol=0, atol=1e-9)
 
 
-def test_gpu_block_sizes_in_the_interpreter(loss_cases: list) -> None:
-    """The GPU's tile sizes (several edge tiles per scene) give the same answer."""
+def test_other_block_sizes_give_the_same_answer(loss_cases: list) -> None:
+    """In the interpreter: the GPU's tile sizes (several edge tiles per scene); on a GPU: the
+    interpreter's. The kernels are the same code, only the block constants differ."""
     _, pred, area, _, _ = loss_cases[0]
-    flat = pred[:, :1].reshape(pred.shape[0], -1, 2).double()
-    area = area.to(dtype=torch.float64)
-    mask = torch.ones(flat.shape[:2], dtype=torch.bool)
+    flat = pred[:, :1].reshape(pred.shape[0], -1, 2).double().to(DEVICE)
+    area = area.to(device=DEVICE, dtype=torch.float64)
+    mask = torch.ones(flat.shape[:2], dtype=torch.bool, device=DEVICE)
     args = (flat, mask, area.start, area.end, area.start_normal, area.end_normal, area.mask)
     wide = signed_distance_to_edges(*args, backend="triton")
+    k = _triton_kernels
     patch = pytest.MonkeyPatch()
     with patch.context() as m:
-        m.setattr(_triton_kernels, "INTERPRETED_BLOCK_POINTS", _triton_kernels.BLOCK_POINTS)
-        m.setattr(_triton_kernels, "INTERPRETED_BLOCK_EDGES", _triton_kernels.BLOCK_EDGES)
+        if CUDA:
+            m.setattr(k, "BLOCK_POINTS", k.INTERPRETED_BLOCK_POINTS)
+            m.setattr(k, "BLOCK_EDGES", k.INTERPRETED_BLOCK_EDGES)
+        else:
+            m.setattr(k, "INTERPRETED_BLOCK_POINTS", k.BLOCK_POINTS)
+            m.setattr(k, "INTERPRETED_BLOCK_EDGES", k.BLOCK_EDGES)
         tiled = signed_distance_to_edges(*args, backend="triton")
     assert torch.equal(wide.valid, tiled.valid) and torch.equal(wide.edge, tiled.edge)
     torch.testing.assert_close(wide.distance, tiled.distance, rtol=0, atol=1e-12)
 
 
-def test_zero_length_edges_empty_areas_and_lane_less_batches() -> None:
+def test_zero_length_edges_empty_areas_and_lane_less_batches(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """Duplicate vertices, a scene without edges, a batch without centrelines: finite, exact."""
     square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
     area = DrivableArea.from_rings([[square], []], dtype=torch.float64)
@@ -265,12 +289,14 @@ def test_zero_length_edges_empty_areas_and_lane_less_batches() -> None:
     mask = torch.ones(points.shape[:2], dtype=torch.bool)
     results = {}
     for backend in ("triton", "numba", "torch"):
-        leaf = points.clone().requires_grad_(True)
+        device = DEVICE if backend == "triton" else torch.device("cpu")
+        leaf = points.clone().to(device).requires_grad_(True)
+        tensors = (start, end, start_normal, end_normal, edge_mask)
         out = signed_distance_to_edges(
-            leaf, mask, start, end, start_normal, end_normal, edge_mask, backend=backend
+            leaf, mask.to(device), *(t.to(device) for t in tensors), backend=backend
         )
         (grad,) = torch.autograd.grad(out.distance.sum(), leaf)
-        results[backend] = (out.distance.detach(), out.valid, grad)
+        results[backend] = (out.distance.detach().cpu(), out.valid.cpu(), grad.cpu())
     # Hand values: inside -4, corner outside sqrt(2), on the vertex 0, right side 2, on an edge 0.
     expected = torch.tensor([-4.0, 2**0.5, 0.0, 2.0, 0.0], dtype=torch.float64)
     distance, valid, grad = results["triton"]
@@ -281,6 +307,7 @@ def test_zero_length_edges_empty_areas_and_lane_less_batches() -> None:
         for ours, theirs in zip(results["triton"], results[reference], strict=True):
             assert torch.equal(ours, theirs) or torch.allclose(ours, theirs, rtol=0, atol=1e-12)
 
+    monkeypatch.setenv("ONTRACK_SEARCH_BACKEND", "triton")
     pred = points[:1].reshape(1, 1, 5, 2).expand(2, 2, 5, 2).contiguous().requires_grad_(True)
     lanes = Centerlines.from_polylines([[], []], dtype=torch.float64)
     loss = direction_consistency_loss(pred.to(DEVICE), lanes.to(device=DEVICE))
@@ -328,7 +355,18 @@ def test_no_host_synchronisation_on_cuda(loss_cases: list) -> None:
             out.total.backward()
             with torch.no_grad():
                 compute_metrics(
-                    ["offroad", "direction"], leaf, area=area, centerlines=lanes, start=start
+                    [
+                        "offroad",
+                        "direction",
+                        "diversity",
+                        "offroad_point_rate",
+                        "offroad_mode_rate",
+                        "wrong_direction_rate",
+                    ],
+                    leaf,
+                    area=area,
+                    centerlines=lanes,
+                    start=start,
                 )
         finally:
             torch.cuda.set_sync_debug_mode("default")
