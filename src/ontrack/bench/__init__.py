@@ -19,6 +19,18 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "time and peak memory of the three losses per batch size\n"
         "             (real nuScenes samples, both search backends, all-pairs offroad next to it)",
     ),
+    "models": (
+        "ontrack.bench.models",
+        "parameter counts and CPU forward+backward time of AutoBots and Wayformer",
+    ),
+    "attack": (
+        "ontrack.bench.attack",
+        "scene attack of a batch (all 18 variants) against one forward pass of the small AutoBots",
+    ),
+    "attack-fidelity": (
+        "ontrack.bench.attack_fidelity",
+        "does the attacked drivable area follow the bent road? (every real sample, ~10 min)",
+    ),
 }
 
 

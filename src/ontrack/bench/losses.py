@@ -32,7 +32,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +45,7 @@ from ontrack.data.readers import read_scenes
 from ontrack.data.scene import Scene
 from ontrack.geometry._numba_kernels import workspace_bytes
 from ontrack.geometry.search import resolve_backend
+from ontrack.io import atomic_write_json
 from ontrack.losses import (
     AuxiliaryLoss,
     LossWeights,
@@ -495,9 +496,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if train_batch:
         print_training_step(device, train_batch, args.repeats)
     if args.out:
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps([asdict(r) for r in rows], indent=2))
-        os.replace(tmp, args.out)
+        atomic_write_json(args.out, rows, sort_keys=False)
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import torch
@@ -18,7 +19,7 @@ from ontrack.geometry.search import (
 )
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
-from ontrack.losses.config import PAPER_MARGINS
+from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.maps.centerlines import Centerlines
 
 
@@ -103,23 +104,19 @@ def direction_terms(
     pred: Tensor,
     centerlines: Centerlines,
     start: Tensor | None = None,
-    distance_margin: float = PAPER_MARGINS.distance_margin,
-    yaw_margin: float = PAPER_MARGINS.yaw_margin,
-    min_step: float = PAPER_MARGINS.min_step,
+    margins: MapLossConfig = PAPER_MARGINS,
     *,
     valid: Tensor | None = None,
 ) -> DirectionTerms:
-    """Per-point direction-consistency costs, see :func:`direction_consistency_loss`."""
+    """Per-point direction-consistency costs, see :func:`direction_consistency_loss`.
+
+    ``margins`` gives ``distance_margin``, ``yaw_margin`` and ``min_step``.
+    """
     pred, mask = check_prediction(pred, valid)
     check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
     pred = to_map_dtype("pred", pred, centerlines.dtype, "the centrelines")
-    for name, value in (
-        ("distance_margin", distance_margin),
-        ("yaw_margin", yaw_margin),
-        ("min_step", min_step),
-    ):
-        if not value >= 0:
-            raise ValueError(f"{name}: expected a non-negative number, got {value}")
+    distance_margin, yaw_margin = margins.distance_margin, margins.yaw_margin
+    min_step = margins.min_step
     B, M, T, _ = pred.shape
     headings = step_headings(pred, mask, start, min_step)
     flat = pred.reshape(B, M * T, 2)
@@ -215,9 +212,10 @@ def direction_consistency_loss(
         centrelines contribute 0 and are left out of the mean.
     """
     check_reduction(reduction)
-    terms = direction_terms(
-        pred, centerlines, start, distance_margin, yaw_margin, min_step, valid=valid
+    margins = replace(
+        PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
     )
+    terms = direction_terms(pred, centerlines, start, margins, valid=valid)
     return reduce(terms.cost.sum(-1), terms.valid.any(-1), reduction)
 
 
