@@ -20,9 +20,9 @@ unset TRITON_INTERPRET ONTRACK_SEARCH_BACKEND  # the compiled kernels, the defau
 # Install with the gpu extra, unless the environment already has what the checks import: the
 # machine may reach no package index, so an installed environment is used as it is. The
 # package itself is always taken from this checkout (PYTHONPATH), never from an older install.
-needed="import torch, triton, numba, shapely, rich, pytest, hypothesis"
-if ! "$PY" -c "$needed" 2>/dev/null; then
-  echo "installing ontrack[gpu,dev] (keeps the installed torch)"
+needed="import torch, triton, numba, shapely, torchmetrics, rich, pytest, hypothesis"
+if ! missing="$("$PY" -c "$needed" 2>&1)"; then
+  echo "${missing##*$'\n'}: installing ontrack[gpu,dev] (keeps the installed torch)"
   "$PY" -m pip install --quiet --timeout 20 --retries 1 -e ".[gpu,dev]" \
     || echo "pip install failed (no index?); continuing with the installed environment" >&2
 fi
