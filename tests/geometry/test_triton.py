@@ -372,3 +372,64 @@ def test_no_host_synchronisation_on_cuda(loss_cases: list) -> None:
             torch.cuda.set_sync_debug_mode("default")
             ontrack.set_checks(previous)
     assert leaf.grad is not None and torch.isfinite(leaf.grad).all()
+
+
+_COMPILE_CHECK = """
+import triton
+from triton.backends.compiler import GPUTarget
+from triton.compiler import ASTSource
+
+from ontrack.geometry import _triton_kernels as k
+
+f, b, i = "*fp64", "*i1", "*i64"
+points = {"points_ptr": f, "point_mask_ptr": b}
+edges = {"start_ptr": f, "end_ptr": f, "start_normal_ptr": f, "end_normal_ptr": f}
+segments = {"start_ptr": f, "end_ptr": f, "seg_mask_ptr": b, "seg_heading_ptr": f}
+blocks = {"BLOCK_P": 64, "BLOCK_E": 64}
+kernels = [
+    (k._nearest_kernel,
+     {**points, "heading_ptr": f, "defined_ptr": b, **segments, "index_ptr": i, "found_ptr": b,
+      "P": "i32", "E": "i32", "dead_zone": "fp32", "margin": "fp32"},
+     {"HEADING": True, **blocks}),
+    (k._signed_distance_kernel,
+     {**points, **edges, "edge_mask_ptr": b, "distance_ptr": f, "gradient_ptr": f,
+      "found_ptr": b, "index_ptr": i, "P": "i32", "E": "i32"},
+     blocks),
+    (k._hinge_sums_kernel,
+     {**points, **edges, "edge_mask_ptr": b, "sums_ptr": f, "valid_ptr": b, "gradient_ptr": f,
+      "G": "i32", "T": "i32", "E": "i32", "margin": "fp32"},
+     {"BLOCK_T": 64, "BLOCK_E": 64}),
+    (k._direction_kernel,
+     {"points_ptr": f, "heading_ptr": f, "point_mask_ptr": b, "defined_ptr": b, **segments,
+      "cost_ptr": f, "gradient_ptr": f, "found_ptr": b, "index_ptr": i, "P": "i32", "E": "i32",
+      "dead_zone": "fp32", "margin": "fp32"},
+     blocks),
+]
+for kernel, signature, constants in kernels:
+    full = {**signature, **dict.fromkeys(constants, "constexpr")}
+    compiled = triton.compile(
+        ASTSource(kernel, full, constexprs=constants), target=GPUTarget("cuda", 90, 32)
+    )
+    assert compiled.asm["cubin"], kernel
+print("compiled", len(kernels))
+"""
+
+
+def test_kernels_compile_for_an_h100() -> None:
+    """The interpreter runs the kernels as Python; this compiles them (ptxas included) for
+    sm_90 without a GPU, so that what only the compiler rejects fails in CI too."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    env["TRITON_DEFAULT_FP_FUSION"] = "1"
+    done = subprocess.run(
+        [sys.executable, "-c", _COMPILE_CHECK],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "compiled 4" in done.stdout

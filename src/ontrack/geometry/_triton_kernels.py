@@ -46,7 +46,8 @@ INTERPRETED_BLOCK_EDGES = 4096
 #: from the per-point kernel.
 MAX_FUSED_STEPS = 1024
 
-_PI = math.pi
+#: Globals read inside a kernel must be compile-time constants.
+_PI = tl.constexpr(math.pi)
 
 
 @triton.jit
