@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from ontrack._lazy import lazy_attributes
 
 if TYPE_CHECKING:
+    from ontrack._validation import checks_enabled, set_checks
     from ontrack.maps import (
         Centerlines,
         DrivableArea,
@@ -30,11 +31,13 @@ __all__ = [
     "DrivableArea",
     "RoadEdges",
     "__version__",
+    "checks_enabled",
     "contains",
     "nearest_centerline_point",
+    "set_checks",
     "signed_distance",
 ]
 
-__getattr__, __dir__ = lazy_attributes(
-    __name__, {name: "ontrack.maps" for name in __all__ if name != "__version__"}
-)
+_LAZY = {name: "ontrack.maps" for name in __all__ if name != "__version__"}
+_LAZY.update(set_checks="ontrack._validation", checks_enabled="ontrack._validation")
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)
