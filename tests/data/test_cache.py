@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from ontrack.data import cache as cache_mod
+from ontrack.data import schema
 from ontrack.data.cache import (
     CacheError,
     ReaderOptions,
@@ -35,8 +36,7 @@ def _shard_bytes(path: Path) -> dict[str, bytes]:
 
 
 def _same(a: AgentSample, b: AgentSample) -> None:
-    ragged = ("area_edges", "centerline_points", "centerline_yaw", "centerline_polyline")
-    for name in (*cache_mod._FIXED_FIELDS, *ragged):
+    for name in (*schema.array_field_names(), "yaw"):
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
     assert (a.scenario_id, a.track_id) == (b.scenario_id, b.track_id)

@@ -14,6 +14,7 @@ from typing import Any, Self
 import torch
 from torch import Tensor
 
+from ontrack.data import schema
 from ontrack.geometry.frames import to_world
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
@@ -23,6 +24,10 @@ AGENT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
 
 #: Map polyline type ids used in ``polyline_type``.
 POLYLINE_TYPES = ("LANE", "LANE_CONNECTOR", "ROAD_LINE", "ROAD_EDGE", "CROSSWALK", "OTHER")
+
+
+# origin and yaw: float64 whatever the batch's dtype (see AgentBatch.to)
+_POSE_FIELDS = frozenset(f.name for f in schema.fields_of_kind("pose"))
 
 
 @dataclass(frozen=True)
@@ -118,7 +123,7 @@ class AgentBatch:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, Tensor):
-                keep = f.name in ("origin", "yaw")
+                keep = f.name in _POSE_FIELDS
                 cast = dtype if value.is_floating_point() and not keep else None
                 changes[f.name] = value.to(device=device, dtype=cast)
             elif isinstance(value, OrientedBoundary | Centerlines):

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from ontrack.data import schema
 from ontrack.data.readers import (
     Av2MapOptions,
     ReadReport,
@@ -78,28 +79,6 @@ __all__ = [
 FORMAT_VERSION = 3
 
 SourceFormat = Literal["auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic"]
-
-_FIXED_FIELDS = (
-    "agent_position",
-    "agent_heading",
-    "agent_velocity",
-    "agent_size",
-    "agent_type",
-    "agent_valid",
-    "polyline_position",
-    "polyline_direction",
-    "polyline_type",
-    "polyline_valid",
-    "future",
-    "future_valid",
-    "origin",
-    "yaw",
-)
-_RAGGED = {
-    "area": ("area_edges",),
-    "centerline": ("centerline_points", "centerline_yaw", "centerline_polyline"),
-}
-_STRINGS = ("scenario_id", "track_id", "split_key", "extras_json")
 
 
 class CacheError(RuntimeError):
@@ -529,46 +508,30 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
 
 
 def samples_to_arrays(samples: Sequence[AgentSample], config: SampleConfig) -> dict[str, Any]:
-    """Pack samples into the shard arrays (see the module docs)."""
-    n, h, f = config.num_agents, config.history_steps, config.future_steps
-    lp, sp = config.max_polylines, config.polyline_points
-    empty: dict[str, tuple[tuple[int, ...], Any]] = {
-        "agent_position": ((n, h, 2), np.float32),
-        "agent_heading": ((n, h), np.float32),
-        "agent_velocity": ((n, h, 2), np.float32),
-        "agent_size": ((n, 2), np.float32),
-        "agent_type": ((n,), np.int64),
-        "agent_valid": ((n, h), np.bool_),
-        "polyline_position": ((lp, sp, 2), np.float32),
-        "polyline_direction": ((lp, sp, 2), np.float32),
-        "polyline_type": ((lp,), np.int64),
-        "polyline_valid": ((lp, sp), np.bool_),
-        "future": ((f, 2), np.float32),
-        "future_valid": ((f,), np.bool_),
-        "origin": ((2,), np.float64),
-        "yaw": ((), np.float64),
-    }
+    """Pack samples into the shard arrays, column by column of :data:`ontrack.data.schema.FIELDS`.
+
+    Fixed fields and poses are stacked; each ragged group is concatenated, with
+    ``<group>_offsets`` (``B + 1`` int64); strings are unicode columns and the extras one JSON
+    column ``extras_json``; ``split_key`` repeats ``extras["split_key"]`` so that splitting a
+    cache reads one column.
+    """
     out: dict[str, Any] = {}
-    for name, (shape, dtype) in empty.items():
+    for f in schema.fields_of_kind("fixed", "pose"):
+        dtype = np.dtype(f.dtype)
         if samples:
-            out[name] = np.stack([np.asarray(getattr(s, name), dtype=dtype) for s in samples])
+            out[f.name] = np.stack([np.asarray(getattr(s, f.name), dtype=dtype) for s in samples])
         else:
-            out[name] = np.zeros((0, *shape), dtype=dtype)
-    ragged_shapes = {
-        "area_edges": ((4, 2), np.float32),
-        "centerline_points": ((2,), np.float32),
-        "centerline_yaw": ((), np.float32),
-        "centerline_polyline": ((), np.int64),
-    }
-    for group, names in _RAGGED.items():
-        lengths = [len(getattr(s, names[0])) for s in samples]
-        out[f"{group}_offsets"] = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
-        for name in names:
-            shape, dtype = ragged_shapes[name]
-            parts = [np.asarray(getattr(s, name), dtype=dtype) for s in samples]
-            out[name] = np.concatenate(parts) if parts else np.zeros((0, *shape), dtype=dtype)
-    out["scenario_id"] = np.array([s.scenario_id for s in samples], dtype=np.str_)
-    out["track_id"] = np.array([s.track_id for s in samples], dtype=np.str_)
+            out[f.name] = np.zeros((0, *schema.resolve_shape(f, config)), dtype=dtype)
+    for group in schema.RAGGED_GROUPS.values():
+        lengths = [len(getattr(s, group.fields[0])) for s in samples]
+        out[f"{group.name}_offsets"] = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
+    for f in schema.fields_of_kind("ragged"):
+        dtype = np.dtype(f.dtype)
+        parts = [np.asarray(getattr(s, f.name), dtype=dtype) for s in samples]
+        empty = np.zeros(schema.resolve_shape(f, config, ragged_length=0), dtype=dtype)
+        out[f.name] = np.concatenate(parts) if parts else empty
+    for f in schema.fields_of_kind("string"):
+        out[f.name] = np.array([getattr(s, f.name) for s in samples], dtype=np.str_)
     out["split_key"] = np.array([str(s.extras.get("split_key", "")) for s in samples], np.str_)
     out["extras_json"] = np.array([encode_extras(s.extras) for s in samples], dtype=np.str_)
     return out
@@ -576,18 +539,19 @@ def samples_to_arrays(samples: Sequence[AgentSample], config: SampleConfig) -> d
 
 def sample_from_arrays(arrays: dict[str, NDArray[Any]], i: int) -> AgentSample:
     """Sample ``i`` of a shard's arrays (copies out of any memory map)."""
-    values: dict[str, Any] = {name: np.array(arrays[name][i]) for name in _FIXED_FIELDS}
-    for group, names in _RAGGED.items():
-        lo, hi = (int(v) for v in arrays[f"{group}_offsets"][i : i + 2])
-        for name in names:
+    values: dict[str, Any] = {}
+    for f in schema.fields_of_kind("fixed", "pose"):
+        value = np.array(arrays[f.name][i])
+        values[f.name] = float(value) if f.kind == "pose" and not f.shape else value
+    for group in schema.RAGGED_GROUPS.values():
+        lo, hi = (int(v) for v in arrays[f"{group.name}_offsets"][i : i + 2])
+        for name in group.fields:
             values[name] = np.array(arrays[name][lo:hi])
-    values["yaw"] = float(values["yaw"])
-    return AgentSample(
-        **values,
-        scenario_id=str(arrays["scenario_id"][i]),
-        track_id=str(arrays["track_id"][i]),
-        extras=decode_extras(str(arrays["extras_json"][i])),
-    )
+    for f in schema.fields_of_kind("string"):
+        values[f.name] = str(arrays[f.name][i])
+    (extras,) = schema.fields_of_kind("extras")
+    values[extras.name] = decode_extras(str(arrays["extras_json"][i]))
+    return AgentSample(**values)
 
 
 # ------------------------------------------------------------------------------ preparation

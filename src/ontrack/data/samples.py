@@ -64,6 +64,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from ontrack.data import schema
 from ontrack.data.batch import AGENT_TYPES, POLYLINE_TYPES, AgentBatch
 from ontrack.data.scene import Scene, Tracks
 
@@ -281,26 +282,8 @@ def make_sample_id(scenario_id: str, track_id: str, current_index: int) -> str:
     return f"{scenario_id}/{track_id}@{current_index}"
 
 
-#: Fields of :class:`AgentSample` that are arrays.
-ARRAY_FIELDS = (
-    "agent_position",
-    "agent_heading",
-    "agent_velocity",
-    "agent_size",
-    "agent_type",
-    "agent_valid",
-    "polyline_position",
-    "polyline_direction",
-    "polyline_type",
-    "polyline_valid",
-    "future",
-    "future_valid",
-    "area_edges",
-    "centerline_points",
-    "centerline_yaw",
-    "centerline_polyline",
-    "origin",
-)
+#: Fields of :class:`AgentSample` that are arrays (from :data:`ontrack.data.schema.FIELDS`).
+ARRAY_FIELDS = schema.array_field_names()
 
 
 _NUSCENES_SCENE = re.compile(r"^(scene-\d+)")
@@ -986,7 +969,6 @@ def collate_samples(
     """
     if not samples:
         raise ValueError("samples: expected at least one sample")
-    first = samples[0]
 
     def stack(name: str) -> Tensor:
         arrays = [getattr(s, name) for s in samples]
@@ -999,54 +981,65 @@ def collate_samples(
         t = torch.as_tensor(np.stack(arrays), device=device)
         return t.to(dtype) if t.is_floating_point() else t
 
-    fixed = {
-        name: stack(name)
-        for name in (
-            "agent_position",
-            "agent_heading",
-            "agent_velocity",
-            "agent_size",
-            "agent_type",
-            "agent_valid",
-            "polyline_position",
-            "polyline_direction",
-            "polyline_type",
-            "polyline_valid",
-            "future",
-            "future_valid",
-        )
-    }
-    area = _boundary_class(samples).from_edge_arrays(
+    values: dict[str, Any] = {f.name: stack(f.name) for f in schema.fields_of_kind("fixed")}
+    for group in schema.RAGGED_GROUPS.values():
+        values[group.batch_attribute] = _RAGGED_COLLATORS[group.name](samples, dtype, device)
+    for f in schema.fields_of_kind("pose"):
+        pose = np.stack([np.asarray(getattr(s, f.name), dtype=np.float64) for s in samples])
+        values[f.name] = torch.as_tensor(pose, dtype=torch.float64, device=device)
+    for f in schema.fields_of_kind("string"):
+        values[f.name] = tuple(str(getattr(s, f.name)) for s in samples)
+    for f in schema.fields_of_kind("extras"):
+        values[f.name] = tuple(dict(getattr(s, f.name)) for s in samples)
+    return AgentBatch(**values)
+
+
+def _collate_area(
+    samples: Sequence[AgentSample], dtype: torch.dtype, device: torch.device | str | None
+) -> OrientedBoundary:
+    return _boundary_class(samples).from_edge_arrays(
         [s.area_edges for s in samples], dtype=dtype, device=device
     )
-    width = max(len(s.centerline_points) for s in samples)
-    b = len(samples)
-    pts = np.zeros((b, width, 2), dtype=np.float64)
-    yaws = np.zeros((b, width), dtype=np.float64)
-    ids = np.zeros((b, width), dtype=np.int64)
-    mask = np.zeros((b, width), dtype=bool)
-    for i, s in enumerate(samples):
-        c = len(s.centerline_points)
-        pts[i, :c] = s.centerline_points
-        yaws[i, :c] = s.centerline_yaw
-        ids[i, :c] = s.centerline_polyline
-        mask[i, :c] = True
-    centerlines = Centerlines(
-        points=torch.as_tensor(pts, dtype=dtype, device=device),
-        yaw=torch.as_tensor(yaws, dtype=dtype, device=device),
-        polyline=torch.as_tensor(ids, device=device),
+
+
+def _pad_group(
+    samples: Sequence[AgentSample], group: schema.RaggedGroup
+) -> tuple[dict[str, NDArray[Any]], BoolArray]:
+    """The group's fields zero-padded to the batch's largest length, and the mask.
+
+    Returns:
+        ``(padded, mask)``: field name -> ``(B, W, ...)`` array (floating fields float64) and
+        the ``(B, W)`` bool mask of real entries, ``W`` the largest length in the batch.
+    """
+    lengths = [len(getattr(s, group.fields[0])) for s in samples]
+    width = max(lengths)
+    mask = np.arange(width)[None, :] < np.asarray(lengths)[:, None]
+    padded: dict[str, NDArray[Any]] = {}
+    for f in schema.FIELDS:
+        if f.group != group.name:
+            continue
+        rest = np.shape(getattr(samples[0], f.name))[1:]
+        # floating fields pad in float64, which keeps whatever precision the samples carry;
+        # the cast to the batch's dtype happens once, on the tensor
+        kind = np.dtype(f.dtype)
+        out = np.zeros((len(samples), width, *rest), np.float64 if kind.kind == "f" else kind)
+        for i, s in enumerate(samples):
+            out[i, : lengths[i]] = getattr(s, f.name)
+        padded[f.name] = out
+    return padded, mask
+
+
+def _collate_centerlines(
+    samples: Sequence[AgentSample], dtype: torch.dtype, device: torch.device | str | None
+) -> Centerlines:
+    padded, mask = _pad_group(samples, schema.RAGGED_GROUPS["centerline"])
+    return Centerlines(
+        points=torch.as_tensor(padded["centerline_points"], dtype=dtype, device=device),
+        yaw=torch.as_tensor(padded["centerline_yaw"], dtype=dtype, device=device),
+        polyline=torch.as_tensor(padded["centerline_polyline"], device=device),
         mask=torch.as_tensor(mask, device=device),
     )
-    del first
-    return AgentBatch(
-        **fixed,
-        area=area,
-        centerlines=centerlines,
-        origin=torch.as_tensor(np.stack([s.origin for s in samples]), dtype=torch.float64).to(
-            device
-        ),
-        yaw=torch.as_tensor([s.yaw for s in samples], dtype=torch.float64, device=device),
-        scenario_id=tuple(s.scenario_id for s in samples),
-        track_id=tuple(s.track_id for s in samples),
-        extras=tuple(dict(s.extras) for s in samples),
-    )
+
+
+#: Ragged group -> the function that pads it into its :class:`AgentBatch` attribute.
+_RAGGED_COLLATORS = {"area": _collate_area, "centerline": _collate_centerlines}
