@@ -41,24 +41,31 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, is_dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
 from ontrack.data import schema
+from ontrack.data.formats import SourceFormat
 from ontrack.data.readers import (
-    Av2MapOptions,
     ReadReport,
-    ScenarioNetOptions,
     detect_sources,
-    read_scenes,
 )
-from ontrack.data.readers.scenarionet import index_scenarionet_dir
+from ontrack.data.readers.registry import (
+    READERS,
+    ReadContext,
+    ReaderOptions,
+    Source,
+    Unit,
+    files_under,
+    forced_sources,
+    is_synthetic_spec,
+    reader_for,
+)
 from ontrack.data.samples import AgentSample, SampleConfig, extract_samples
 from ontrack.data.scene import Scene
-from ontrack.data.synthetic import SyntheticConfig, generate_scene
 from ontrack.io import atomic_write_bytes, atomic_write_json
 
 __all__ = [
@@ -67,9 +74,11 @@ __all__ = [
     "PrepareResult",
     "ReaderOptions",
     "SampleDataset",
+    "SourceFormat",
     "SourceSampleCounts",
     "Unit",
     "cache_key",
+    "is_synthetic_spec",
     "iter_unit_samples",
     "list_units",
     "prepare_cache",
@@ -78,50 +87,9 @@ __all__ = [
 #: Bumped whenever the shard layout or the sample extraction changes meaning.
 FORMAT_VERSION = 3
 
-SourceFormat = Literal["auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic"]
-
 
 class CacheError(RuntimeError):
     """A cache directory is incomplete, corrupt or was prepared with other settings."""
-
-
-@dataclass(frozen=True)
-class ReaderOptions:
-    """Reader settings that change what the readers produce (all enter the cache key).
-
-    Attributes:
-        scenarionet: options for ScenarioNet pickles.
-        av2_map: options for Argoverse 2 maps.
-        av2_backend: ``"auto"``, ``"av2"`` or ``"plain"``.
-        nuscenes_map_root: directory of nuScenes ``*_drivable_area.json`` files for global-frame
-            nuScenes scenes; None uses one found under the source path.
-        nuscenes_margin: crop margin (m) of those drivable areas.
-        synthetic: generator settings for the ``synthetic`` format.
-    """
-
-    scenarionet: ScenarioNetOptions | None = None
-    av2_map: Av2MapOptions | None = None
-    av2_backend: Literal["auto", "av2", "plain"] = "auto"
-    nuscenes_map_root: str | None = None
-    nuscenes_margin: float = 100.0
-    synthetic: SyntheticConfig | None = None
-
-
-@dataclass(frozen=True)
-class Unit:
-    """The smallest piece of a source that is read on its own.
-
-    Attributes:
-        source: the source it belongs to, ``"<format>:<path>"`` (counts are kept per source).
-        format: ``"scenarionet"`` (one pickle), ``"av2"``, ``"av2-log"`` or ``"synthetic"``.
-        path: the file or directory; for ``synthetic`` the scene's seed.
-        files: the files whose size and modification time enter the cache key.
-    """
-
-    source: str
-    format: str
-    path: str
-    files: tuple[str, ...] = ()
 
 
 @dataclass
@@ -230,34 +198,6 @@ def decode_extras(text: str) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ units
 
 
-def _files_under(path: Path) -> tuple[str, ...]:
-    if path.is_file():
-        return (str(path),)
-    return tuple(str(p) for p in sorted(path.rglob("*")) if p.is_file())
-
-
-def _parse_synthetic(spec: str) -> tuple[int, int]:
-    """``"synthetic:N[:SEED]"`` or ``"N[:SEED]"`` -> (N, SEED)."""
-    body = spec.removeprefix("synthetic").lstrip(":")
-    parts = [p for p in body.split(":") if p]
-    try:
-        n = int(parts[0]) if parts else 64
-        seed = int(parts[1]) if len(parts) > 1 else 0
-    except ValueError as exc:
-        raise ValueError(
-            f"synthetic source {spec!r}: expected 'synthetic:N' or 'synthetic:N:SEED'"
-        ) from exc
-    if n < 0:
-        raise ValueError(f"synthetic source {spec!r}: N must be >= 0")
-    return n, seed
-
-
-def is_synthetic_spec(source: str | os.PathLike[str]) -> bool:
-    """True for ``"synthetic"`` / ``"synthetic:N[:SEED]"`` source specifications."""
-    s = str(source)
-    return s == "synthetic" or s.startswith("synthetic:")
-
-
 def list_units(
     source: str | os.PathLike[str],
     format: SourceFormat = "auto",
@@ -283,54 +223,33 @@ def list_units(
     """
     opts = options or ReaderOptions()
     if format == "synthetic" or (format == "auto" and is_synthetic_spec(source)):
-        n, seed = _parse_synthetic(str(source))
-        seeds: list[int] = (
-            np.random.SeedSequence(seed).generate_state(n, dtype=np.uint32).tolist() if n else []
-        )
-        name = f"synthetic:{n}:{seed}"
-        return [Unit(name, "synthetic", str(k)) for k in seeds], [], None
+        seeds, _ = READERS["synthetic"].list_units(Source("synthetic", Path(str(source))))
+        return seeds, [], None
     p = Path(source).resolve()
     if not p.exists():
         raise FileNotFoundError(f"source {p} does not exist")
     skips: list[tuple[str, str, str]] = []
     if format == "auto":
-        sources, unrecognised = detect_sources(p)
+        found, unrecognised = detect_sources(p)
         skips.extend(("other", "unrecognised file", str(f)) for f in unrecognised)
-        found = [(s.format, s.path) for s in sources]
-    elif format in ("scenarionet", "nuscenes-mini"):
-        found = [("scenarionet-file" if p.is_file() else "scenarionet", p)]
-        if format == "nuscenes-mini" and opts.nuscenes_map_root is None:
-            maps, _ = detect_sources(p)
-            found += [(s.format, s.path) for s in maps if s.format == "nuscenes-map"]
-    elif format in ("av2", "av2-log"):
-        found = [(format, p)]
     else:
-        raise ValueError(f"format: unknown {format!r}")
+        known = opts.nuscenes_map_root is not None
+        found = forced_sources(p, format, lambda q: [] if known else detect_sources(q)[0])
     map_root = opts.nuscenes_map_root
     if map_root is None:
-        roots = [str(path) for fmt, path in found if fmt == "nuscenes-map"]
+        roots = [str(s.path) for s in found if s.format == "nuscenes-map"]
         map_root = roots[0] if roots else None
     if format == "nuscenes-mini" and map_root is None:
         raise ValueError(
             f"format nuscenes-mini: no *_drivable_area.json under {p}; pass nuscenes_map_root"
         )
     units: list[Unit] = []
-    for fmt, path in found:
-        if fmt == "nuscenes-map":
+    for src in found:
+        if src.format == "nuscenes-map":
             continue
-        if fmt == "scenarionet":
-            name = f"scenarionet:{path}"
-            idx = index_scenarionet_dir(path)
-            skips.extend((name, "missing file", str(f)) for f in idx.missing)
-            skips.extend((name, "not in dataset index", str(f)) for f in idx.unindexed)
-            missing = set(idx.missing)
-            units.extend(
-                Unit(name, "scenarionet", str(f), (str(f),)) for f in idx.files if f not in missing
-            )
-        elif fmt == "scenarionet-file":
-            units.append(Unit(f"scenarionet:{path}", "scenarionet", str(path), (str(path),)))
-        else:
-            units.append(Unit(f"{fmt}:{path}", fmt, str(path), _files_under(path)))
+        got, listing_skips = reader_for(src.format).list_units(src)
+        units.extend(got)
+        skips.extend(listing_skips)
     return units, skips, map_root
 
 
@@ -339,32 +258,11 @@ def read_unit(
 ) -> tuple[list[Scene], ReadReport]:
     """Read the scenes of one unit; reader skips, repairs and warnings land in the report."""
     opts = options or ReaderOptions()
-    rep = ReadReport()
-    if unit.format == "synthetic":
-        scene = generate_scene(int(unit.path), opts.synthetic)
-        rep.add_read(unit.source)
-        return [scene], rep
-    fmt: Literal["scenarionet", "av2", "av2-log"]
-    if unit.format == "scenarionet":
-        fmt = "scenarionet"
-    elif unit.format == "av2":
-        fmt = "av2"
-    elif unit.format == "av2-log":
-        fmt = "av2-log"
-    else:
+    if unit.format not in READERS:
         raise ValueError(f"unit {unit.path}: unknown format {unit.format!r}")
-    scenes = list(
-        read_scenes(
-            unit.path,
-            fmt,
-            report=rep,
-            scenarionet_options=opts.scenarionet,
-            av2_map_options=opts.av2_map,
-            av2_backend=opts.av2_backend,
-            nuscenes_map_root=map_root,
-            nuscenes_margin=opts.nuscenes_margin,
-        )
-    )
+    context = ReadContext(opts, Path(map_root) if map_root is not None else None)
+    rep = ReadReport()
+    scenes = list(READERS[unit.format].read(Path(unit.path), unit.source, rep, context))
     return scenes, rep
 
 
@@ -423,7 +321,7 @@ def cache_key(
     Returns:
         ``(key, inputs)``: a 20-hex-digit key and the JSON-able inputs it was computed from.
     """
-    map_files = _files_under(Path(map_root)) if map_root else ()
+    map_files = files_under(Path(map_root)) if map_root else ()
     inputs: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "sample_config": config,

@@ -36,8 +36,6 @@ __all__ = [
     "plot_sample",
 ]
 
-_FORMATS = ("auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic")
-
 
 def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple[int, int]:
     """(inside, total) valid future points of the targets, against each sample's own area.
@@ -114,7 +112,14 @@ def _reader_options(args: argparse.Namespace) -> ReaderOptions:
 
 
 def _add_sample_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--format", choices=_FORMATS, default="auto", help="source format")
+    from ontrack.data.formats import FORMAT_HELP, SOURCE_FORMATS
+
+    p.add_argument(
+        "--format",
+        choices=SOURCE_FORMATS,
+        default="auto",
+        help="source format: " + "; ".join(f"{k}: {v}" for k, v in FORMAT_HELP.items()),
+    )
     p.add_argument("--nuscenes-map-root", help="directory of nuScenes *_drivable_area.json")
     g = p.add_argument_group("sample settings (defaults: SampleConfig)")
     g.add_argument("--history-steps", type=int)

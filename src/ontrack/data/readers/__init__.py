@@ -15,6 +15,10 @@ directory with ``*_drivable_area.json``                        map data (used, n
 any other directory                                            searched recursively
 =============================================================  ===============
 
+Each format is one :class:`~ontrack.data.readers.registry.Reader` of
+:data:`~ontrack.data.readers.registry.READERS` (detect, list units, read); the cache lists and
+reads its units through the same readers.
+
 Whole nuScenes scenes from the older ScenarioNet converter (global map frame; see
 :mod:`~ontrack.data.readers.nuscenes_maps`) get the GeoJSON drivable area attached when a map
 directory is known: passed as ``nuscenes_map_root`` or found by the detection pass under the
@@ -26,15 +30,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 from typing import Literal
 
 from ontrack.data.errors import DataFormatError
+from ontrack.data.formats import SourceFormat
 from ontrack.data.readers.argoverse2 import (
     Av2MapOptions,
-    is_av2_log_dir,
-    is_av2_scenario_dir,
     read_av2_log,
     read_av2_map,
     read_av2_scenario,
@@ -45,20 +48,30 @@ from ontrack.data.readers.nuscenes_maps import (
     load_drivable_area_geojson,
     read_nuscenes_scene,
 )
+from ontrack.data.readers.registry import (
+    READERS,
+    ReadContext,
+    Reader,
+    ReaderOptions,
+    Source,
+    forced_sources,
+    reader_for,
+    source_name,
+)
 from ontrack.data.readers.report import ReadReport, SourceCounts
 from ontrack.data.readers.scenarionet import (
-    INDEX_FILES,
     ScenarioNetOptions,
-    is_scenarionet_dir,
     iter_scenarionet_dir,
     read_scenarionet_pickle,
 )
 from ontrack.data.scene import Scene
 
 __all__ = [
+    "READERS",
     "Av2MapOptions",
     "DataFormatError",
     "ReadReport",
+    "Reader",
     "ScenarioNetOptions",
     "Source",
     "SourceCounts",
@@ -75,30 +88,27 @@ __all__ = [
     "read_scenes",
 ]
 
-Format = Literal["auto", "scenarionet", "av2", "av2-log"]
 _OTHER = "other"
-
-
-@dataclass(frozen=True)
-class Source:
-    """One readable thing found by :func:`detect_sources`.
-
-    Attributes:
-        format: ``"scenarionet"``, ``"scenarionet-file"`` (a single pickle), ``"av2"``,
-            ``"av2-log"`` or ``"nuscenes-map"`` (GeoJSON drivable areas; no scenes).
-        path: the directory or file.
-    """
-
-    format: str
-    path: Path
 
 
 def _is_nuscenes_map_dir(p: Path) -> bool:
     return p.is_dir() and any(p.glob("*_drivable_area.json"))
 
 
+def _detect_one(p: Path) -> Source | None:
+    """The source ``p`` is by itself, asking the registered readers in order."""
+    for reader in READERS.values():
+        found = reader.detect(p)
+        if found is not None:
+            return found
+    return None
+
+
 def detect_sources(path: str | os.PathLike[str]) -> tuple[list[Source], list[Path]]:
     """Find the readable sources under ``path`` (see the module table).
+
+    Each registered reader (:data:`~ontrack.data.readers.registry.READERS`) is asked in turn
+    whether ``path`` is one of its sources; directories that none claims are searched.
 
     Args:
         path: a file or directory.
@@ -113,22 +123,13 @@ def detect_sources(path: str | os.PathLike[str]) -> tuple[list[Source], list[Pat
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(str(p))
+    found = _detect_one(p)
+    if found is not None:
+        return [found], []
     if p.is_file():
-        if p.name in INDEX_FILES:
-            return [Source("scenarionet", p.parent)], []
-        if p.suffix == ".pkl":
-            return [Source("scenarionet-file", p)], []
-        if p.suffix == ".parquet" and p.name.startswith("scenario_"):
-            return [Source("av2", p)], []
         if p.name.endswith("_drivable_area.json"):
             return [Source("nuscenes-map", p.parent)], []
         return [], [p]
-    if is_scenarionet_dir(p):
-        return [Source("scenarionet", p)], []
-    if is_av2_log_dir(p):
-        return [Source("av2-log", p)], []
-    if is_av2_scenario_dir(p):
-        return [Source("av2", p)], []
     sources: list[Source] = []
     unrecognised: list[Path] = []
     if _is_nuscenes_map_dir(p):
@@ -148,17 +149,9 @@ def detect_sources(path: str | os.PathLike[str]) -> tuple[list[Source], list[Pat
     return sources, unrecognised
 
 
-def _needs_nuscenes_area(scene: Scene) -> bool:
-    return (
-        scene.source == "nuscenes"
-        and bool(scene.attributes.get("legacy_nuscenes_converter"))
-        and scene.attributes.get("drivable_area_source") == "none"
-    )
-
-
 def read_scenes(
     path: str | os.PathLike[str],
-    format: Format = "auto",
+    format: SourceFormat = "auto",
     *,
     report: ReadReport | None = None,
     on_error: Literal["skip", "raise"] = "skip",
@@ -172,7 +165,9 @@ def read_scenes(
 
     Args:
         path: a file or directory (see the module table).
-        format: force a format for ``path`` itself instead of detecting it (``"auto"``).
+        format: force a format for ``path`` itself instead of detecting it (``"auto"``); see
+            :data:`~ontrack.data.formats.SourceFormat` (``"synthetic"``: ``path`` is the
+            specification ``"synthetic:N[:SEED]"``).
         report: where to count scenes read and skipped, per source ``"<format>:<path>"``; files
             that match no format are counted under ``"other"`` as ``"unrecognised file"``.
         on_error: ``"skip"`` counts a bad file (reason ``"DataFormatError"`` etc.) and goes on;
@@ -194,80 +189,41 @@ def read_scenes(
     """
     rep = report if report is not None else ReadReport()
     p = Path(path)
+    options = ReaderOptions(
+        scenarionet=scenarionet_options,
+        av2_map=av2_map_options,
+        av2_backend=av2_backend,
+        nuscenes_margin=nuscenes_margin,
+    )
+    ctx = ReadContext(options, on_error=on_error)
+    if format == "synthetic":
+        synthetic = READERS["synthetic"]
+        units, _ = synthetic.list_units(Source("synthetic", p))
+        for unit in units:
+            yield from synthetic.read(Path(unit.path), unit.source, rep, ctx)
+        return
     if format == "auto":
         sources, unrecognised = detect_sources(p)
     else:
-        fmt = "scenarionet-file" if (format == "scenarionet" and p.is_file()) else format
-        sources, unrecognised = [Source(fmt, p)], []
+        sources = forced_sources(
+            p, format, (lambda q: []) if nuscenes_map_root is not None else _maps_under
+        )
+        unrecognised = []
     for f in unrecognised:
         rep.add_skip(_OTHER, "unrecognised file", f)
     map_root = Path(nuscenes_map_root) if nuscenes_map_root is not None else None
     if map_root is None:
         found = [s.path for s in sources if s.format == "nuscenes-map"]
         map_root = found[0] if found else None
-
+    ctx = replace(ctx, map_root=map_root)
     for src in sources:
         if src.format == "nuscenes-map":
             continue
-        name = f"{src.format.removesuffix('-file')}:{src.path}"
+        name = source_name(src)
         rep.counts(name)
-        if src.format == "scenarionet":
-            yield from _scenarionet_stream(
-                src, name, rep, on_error, scenarionet_options, map_root, nuscenes_margin
-            )
-            continue
-        try:
-            if src.format == "scenarionet-file":
-                scene = read_scenarionet_pickle(src.path, scenarionet_options)
-                scene = _maybe_attach(scene, name, rep, map_root, nuscenes_margin)
-            elif src.format == "av2":
-                scene = read_av2_scenario(src.path, av2_map_options, backend=av2_backend)
-            elif src.format == "av2-log":
-                scene = read_av2_log(src.path, av2_map_options, backend=av2_backend)
-            else:  # pragma: no cover - formats are closed above
-                raise ValueError(f"unknown format {src.format!r}")
-        except (DataFormatError, FileNotFoundError) as exc:
-            if on_error == "raise":
-                raise
-            rep.add_skip(name, type(exc).__name__, src.path, str(exc))
-            continue
-        rep.add_read(name, scene.attributes.get("repairs"))
-        yield scene
+        yield from reader_for(src.format).read(src.path, name, rep, ctx)
 
 
-def _maybe_attach(
-    scene: Scene, name: str, rep: ReadReport, map_root: Path | None, margin: float
-) -> Scene:
-    if not _needs_nuscenes_area(scene):
-        return scene
-    if map_root is None:
-        rep.add_warning(name, "no drivable area")
-        return scene
-    return attach_nuscenes_drivable_area(scene, map_root, margin)
-
-
-def _scenarionet_stream(
-    src: Source,
-    name: str,
-    rep: ReadReport,
-    on_error: Literal["skip", "raise"],
-    options: ScenarioNetOptions | None,
-    map_root: Path | None,
-    margin: float,
-) -> Iterator[Scene]:
-    # iter_scenarionet_dir counts into a private report so that the attach step can still turn a
-    # read scene into a skip; merge its skips under our source name.
-    inner = ReadReport()
-    for scene in iter_scenarionet_dir(src.path, options, report=inner, on_error=on_error):
-        try:
-            scene = _maybe_attach(scene, name, rep, map_root, margin)
-        except (KeyError, FileNotFoundError, DataFormatError) as exc:
-            if on_error == "raise":
-                raise
-            rep.add_skip(name, "no drivable area", scene.attributes["path"], str(exc))
-            continue
-        rep.add_read(name, scene.attributes.get("repairs"))
-        yield scene
-    for c in inner.sources.values():
-        rep.counts(name).skipped.update(c.skipped)
-    rep.skipped_items.extend((name, path, msg) for _, path, msg in inner.skipped_items)
+def _maps_under(path: Path) -> list[Source]:
+    """The nuScenes map directories detected under ``path`` (none when it does not exist)."""
+    return detect_sources(path)[0] if path.exists() else []
