@@ -144,7 +144,8 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     orig = a.attack_kind == "none"
     assert row.original.estimate == pytest.approx(off[orig].mean())
     assert row.attacked.estimate == pytest.approx(off[~orig].mean())
-    assert row.original.count == 10 and row.attacked.count == 40
+    # The attacked interval resamples whole samples (10), not the 40 (sample, variant) rows.
+    assert row.original.count == 10 and row.attacked.count == 10
     # Table I uses the original rows only.
     assert report.rows[0].values["offroad"].estimate == pytest.approx(off[orig].mean())
     # Per sample: attacked mean = original + mean(|p|) + 0.5 = original + 2.
@@ -160,6 +161,7 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     base_att = off[~orig].mean()
     rob_att = b.metrics["offroad"][b.attack_kind != "none"]
     assert rb.change.estimate == pytest.approx(100 * (rob_att.mean() - base_att) / base_att)
+    assert rb.change.count == 10  # paired over samples (each: its mean over the variants)
     md = render(report, "md")
     assert "## Table II" in md and "ripple_road" in md
     with_paper = build_report([a, b], paper="av2")

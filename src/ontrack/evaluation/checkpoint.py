@@ -7,9 +7,13 @@ prediction files) and writes its rows to ``OUT/.ranks/rank-<r>.*.parquet``; the 
 global rank 0 merges them in the source's order into the evaluation directory and removes the
 rank files. So one process and ``N`` processes write the same ``per_sample.parquet``.
 
-Room for the scene attack: :class:`EvaluationModule` takes a ``variants`` function that turns a
+The scene attack: :class:`EvaluationModule` takes a ``variants`` function that turns a
 batch into the list of :class:`~ontrack.evaluation.scoring.Variant` to predict and score (by
-default only the original batch).
+default only the original batch); :class:`AttackVariants` is the one ``--attack`` uses (the
+original batch, then :func:`ontrack.attack.attack_batch`'s copies, so the data is read once and
+the model predicts on every attacked batch). Predictions on attacked variants go to
+:data:`~ontrack.evaluation.schema.ATTACKED_PREDICTIONS_FILE`, predictions.parquet keeps the
+original scenes only.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ from torch.utils.data import DataLoader, Dataset
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
 from ontrack.evaluation.predictions import PredictionFileError
-from ontrack.evaluation.schema import NO_ATTACK, PROBABILITY_TOLERANCE
+from ontrack.evaluation.schema import (
+    ATTACK_COLUMNS,
+    ATTACKED_PREDICTIONS_FILE,
+    NO_ATTACK,
+    PROBABILITY_TOLERANCE,
+    SAMPLE_ID_COLUMN,
+)
 from ontrack.evaluation.scoring import (
     MetricOptions,
     Variant,
@@ -50,7 +60,7 @@ from ontrack.evaluation.scoring import (
 )
 from ontrack.models.base import TrajectoryModel
 
-__all__ = ["EvaluationModule", "load_checkpoint_model", "run_checkpoint"]
+__all__ = ["AttackVariants", "EvaluationModule", "load_checkpoint_model", "run_checkpoint"]
 
 _RANKS = ".ranks"
 _ORDER = "_order"
@@ -139,6 +149,36 @@ class _PredictData(L.LightningDataModule):
         return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
 
+class AttackVariants:
+    """The ``variants`` hook of the scene attack: the original batch, then each attacked copy.
+
+    Args:
+        variants: the ``(kind, power)`` pairs (:func:`ontrack.attack.parse_variants`).
+        speed_correction: slow each target down to the variant's feasibility limit.
+    """
+
+    def __init__(self, variants: Sequence[tuple[str, float]], speed_correction: bool) -> None:
+        if not variants:
+            raise ValueError("--attack: expected at least one variant")
+        self.variants = [(str(k), float(p)) for k, p in variants]
+        self.speed_correction = speed_correction
+
+    def __call__(self, batch: AgentBatch) -> list[Variant]:
+        """``[Variant(NO_ATTACK, 0, batch), Variant(kind, power, attacked batch), ...]``."""
+        from ontrack.attack import attack_batch
+
+        out = [Variant(NO_ATTACK, 0.0, batch)]
+        for a in attack_batch(batch, self.variants, speed_correction=self.speed_correction):
+            out.append(Variant(a.kind, a.power, a.batch))
+        return out
+
+
+def _attack_columns(schema: pa.Schema) -> pa.Schema:
+    return schema.append(pa.field(ATTACK_COLUMNS[0], pa.string())).append(
+        pa.field(ATTACK_COLUMNS[1], pa.float64())
+    )
+
+
 class EvaluationModule(L.LightningModule):
     """Predict and score batches; write this process's rows at the end of the predict epoch.
 
@@ -166,6 +206,8 @@ class EvaluationModule(L.LightningModule):
         self.strict = strict
         self._rows: list[dict[str, list[Any]]] = []
         self._predictions: list[dict[str, list[Any]]] = []
+        self._attacked: list[dict[str, list[Any]]] = []
+        self._speed_corrected = 0
         self._normalised = 0
         self._modes: Counter[int] = Counter()
 
@@ -192,11 +234,20 @@ class EvaluationModule(L.LightningModule):
             )
             rows[_ORDER] = [(o, k) for o in order]
             self._rows.append(rows)
-            if v.kind == NO_ATTACK:
+            modes = pred.shape[1]
+            if v.kind != NO_ATTACK:
+                self._speed_corrected += sum(
+                    float(e.get("attack_speed_scale", 1.0)) < 1.0 for e in v.batch.extras
+                )
+                a_rows = prediction_rows(v.batch, pred, prob)
+                a_rows[ATTACK_COLUMNS[0]] = [v.kind] * len(a_rows[SAMPLE_ID_COLUMN])
+                a_rows[ATTACK_COLUMNS[1]] = [float(v.power)] * len(a_rows[SAMPLE_ID_COLUMN])
+                a_rows[_ORDER] = [(o, k) for o in order for _ in range(modes)]
+                self._attacked.append(a_rows)
+            else:
                 self._normalised += int(off.sum())
                 self._modes[int(pred.shape[1])] += v.batch.batch_size
                 p_rows = prediction_rows(v.batch, pred, prob)
-                modes = pred.shape[1]
                 p_rows[_ORDER] = [o for o in order for _ in range(modes)]
                 self._predictions.append(p_rows)
         return len(order) * len(variants)
@@ -206,8 +257,19 @@ class EvaluationModule(L.LightningModule):
         rank = self.trainer.global_rank
         ranks = Path(self.out_dir) / _RANKS
         ranks.mkdir(parents=True, exist_ok=True)
-        _write_rank(ranks, rank, self._rows, self._predictions, self._normalised, self._modes)
-        self._rows, self._predictions = [], []
+        _write_rank(
+            ranks,
+            rank,
+            self._rows,
+            self._predictions,
+            self._attacked,
+            {
+                "normalised_probabilities": self._normalised,
+                "speed_corrected": self._speed_corrected,
+                "mode_counts": {str(k): v for k, v in self._modes.items()},
+            },
+        )
+        self._rows, self._predictions, self._attacked = [], [], []
         self.trainer.strategy.barrier("ontrack-evaluation-rows")
 
 
@@ -219,49 +281,65 @@ def _with_order(
     return table.append_column(_ORDER, pa.array(order, type=order_type))
 
 
+_PAIR = pa.struct([("sample", pa.int64()), ("variant", pa.int64())])
+
+
+def _with_pair_order(rows: list[dict[str, list[Any]]], schema: pa.Schema) -> pa.Table:
+    table = rows_table(rows, schema)
+    order = [{"sample": o, "variant": k} for part in rows for o, k in part[_ORDER]]
+    return table.append_column(_ORDER, pa.array(order, type=_PAIR))
+
+
+def _sort_pair_order(table: pa.Table) -> pa.Table:
+    """Sort by (sample, variant) (a stable sort keeps the modes of a row in order)."""
+    flat = table.column(_ORDER).combine_chunks().flatten()
+    table = table.append_column("_s", flat[0]).append_column("_v", flat[1])
+    table = table.sort_by([("_s", "ascending"), ("_v", "ascending")])
+    return table.drop_columns([_ORDER, "_s", "_v"])
+
+
 def _write_rank(
     ranks: Path,
     rank: int,
     rows: list[dict[str, list[Any]]],
     predictions: list[dict[str, list[Any]]],
-    normalised: int,
-    modes: Counter[int],
+    attacked: list[dict[str, list[Any]]],
+    info: dict[str, Any],
 ) -> None:
     from ontrack.io import atomic_write_bytes, atomic_write_json
 
-    pair = pa.struct([("sample", pa.int64()), ("variant", pa.int64())])
-    per = rows_table(rows, per_sample_schema())
-    order = [{"sample": o, "variant": k} for part in rows for o, k in part[_ORDER]]
-    per = per.append_column(_ORDER, pa.array(order, type=pair))
+    per = _with_pair_order(rows, per_sample_schema())
     pred = _with_order(predictions, predictions_schema(), pa.int64())
     stem = f"rank-{rank:05d}"
     atomic_write_bytes(ranks / f"{stem}.per_sample.parquet", lambda f: pq.write_table(per, f))
     atomic_write_bytes(ranks / f"{stem}.predictions.parquet", lambda f: pq.write_table(pred, f))
-    atomic_write_json(
-        ranks / f"{stem}.json",
-        {
-            "normalised_probabilities": normalised,
-            "mode_counts": {str(k): v for k, v in modes.items()},
-        },
-    )
+    if attacked:
+        att = _with_pair_order(attacked, _attack_columns(predictions_schema()))
+        atomic_write_bytes(ranks / f"{stem}.attacked.parquet", lambda f: pq.write_table(att, f))
+    atomic_write_json(ranks / f"{stem}.json", info)
 
 
-def _merge(ranks: Path) -> tuple[pa.Table, pa.Table, int, Counter[str]]:
+def _merge(ranks: Path) -> tuple[pa.Table, pa.Table, pa.Table | None, dict[str, Any]]:
     per_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.per_sample.parquet"))]
     pred_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.predictions.parquet"))]
-    per = pa.concat_tables(per_parts)
-    flat = per.column(_ORDER).combine_chunks().flatten()
-    per = per.append_column("_s", flat[0]).append_column("_v", flat[1])
-    per = per.sort_by([("_s", "ascending"), ("_v", "ascending")])
-    per = per.drop_columns([_ORDER, "_s", "_v"])
+    att_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.attacked.parquet"))]
+    per = _sort_pair_order(pa.concat_tables(per_parts))
     pred = pa.concat_tables(pred_parts).sort_by([(_ORDER, "ascending")]).drop_columns([_ORDER])
+    attacked = _sort_pair_order(pa.concat_tables(att_parts)) if att_parts else None
     normalised = 0
+    corrected = 0
     modes: Counter[str] = Counter()
     for p in sorted(ranks.glob("rank-*.json")):
         info = json.loads(p.read_text())
         normalised += int(info["normalised_probabilities"])
+        corrected += int(info["speed_corrected"])
         modes.update({k: int(v) for k, v in info["mode_counts"].items()})
-    return per, pred, normalised, modes
+    merged = {
+        "normalised_probabilities": normalised,
+        "speed_corrected": corrected,
+        "mode_counts": dict(sorted(modes.items())),
+    }
+    return per, pred, attacked, merged
 
 
 def _global_rank() -> int:
@@ -289,8 +367,16 @@ def run_checkpoint(
     options: Any = None,
     progress: bool = False,
     variants: Callable[[AgentBatch], list[Variant]] | None = None,
+    attack: Sequence[tuple[str, float]] = (),
+    speed_correction: bool = False,
 ) -> dict[str, Any]:
     """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs)."""
+    if attack and variants is not None:
+        raise ValueError("attack and variants: give one of them (attack builds the variants)")
+    if speed_correction and not attack:
+        raise ValueError("--speed-correction: applies to attacked scenes; give --attack too")
+    if attack:
+        variants = AttackVariants(attack, speed_correction)
     from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.io import fresh_output_dir
 
@@ -335,7 +421,7 @@ def run_checkpoint(
     if not trainer.is_global_zero:
         return {}
     ranks = out_dir / _RANKS
-    per_sample, predictions, normalised, modes = _merge(ranks)
+    per_sample, predictions, attacked, info = _merge(ranks)
     shutil.rmtree(ranks)
     scored = per_sample.num_rows
     counts = {
@@ -351,8 +437,9 @@ def run_checkpoint(
         "samples_without_prediction": {},
         "predictions_without_sample": {},
         "malformed": {},
-        "normalised_probabilities": normalised,
-        "mode_counts": dict(sorted(modes.items())),
+        "normalised_probabilities": info["normalised_probabilities"],
+        "mode_counts": info["mode_counts"],
+        "speed_corrected": info["speed_corrected"],
     }
     model_cfg = hparams.get("model") or {}
     settings = {
@@ -372,11 +459,19 @@ def run_checkpoint(
         "limit": limit,
         "strict": strict,
         "metric_options": metric_options.to_dict(),
+        "attack": [f"{k}:{float(p):g}" for k, p in attack] if attack else None,
+        "speed_correction": bool(speed_correction),
     }
     summary = build_summary(
         name or out_dir.name, per_sample, counts, settings, time.perf_counter() - start
     )
     summary["timing"]["predict_seconds"] = predict_seconds
+    if attacked is not None:
+        from ontrack.io import atomic_write_bytes
+
+        atomic_write_bytes(
+            out_dir / ATTACKED_PREDICTIONS_FILE, lambda f: pq.write_table(attacked, f)
+        )
     write_evaluation(out_dir, per_sample, summary, predictions)
     return summary
 

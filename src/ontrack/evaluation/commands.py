@@ -14,13 +14,16 @@ import sys
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["add_evaluation_commands", "print_summary"]
+__all__ = ["add_evaluation_commands", "print_attack_summary", "print_summary"]
 
 _EPILOG = """\
 examples:
   ontrack evaluate runs/base/checkpoints/last.ckpt --data synthetic:500:7 --out evals/base
   ontrack evaluate last.ckpt --data ../shared/data --out evals/real --batch-size 32
   ontrack evaluate last.ckpt --data cache/<key> --out evals/ddp --devices 2 --strategy ddp
+  ontrack evaluate last.ckpt --data synthetic:500:100003 --out evals/attacked --attack all
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/bent \
+      --attack smooth_turn:2,ripple_road:-1 --speed-correction
   ontrack evaluate --predictions submission.parquet --data ../shared/data --out evals/theirs
   ontrack evaluate --predictions nuscenes.json --data ../shared/data/nuscenes-prediction-samples \\
       --out evals/nuscenes --strict
@@ -33,6 +36,13 @@ divisor of it (nuScenes' 12 points at 2 Hz are scored on ground-truth steps 5, 1
 Write the samples to predict with: ontrack data export SOURCE --out samples.parquet
 A checkpoint's samples are cut with its own training sample settings; the sample settings
 below apply to --predictions.
+
+scene attack (--attack, checkpoints only): the model predicts on the original scenes and on
+every requested variant in one pass over the data; per_sample.parquet gets one row per sample
+and variant (attack_kind, attack_power), summary.json an "attack" object (Offroad and every
+metric per variant, per kind and overall, worst-case SOR / HOR over powers per sample), and
+attacked_predictions.parquet the predictions on the bent scenes. Prediction files are scored on
+the original scenes only, so --attack with --predictions is an error.
 """
 
 
@@ -85,6 +95,12 @@ def _run(args: argparse.Namespace) -> int:
         return fail("give either a checkpoint (CKPT) or --predictions FILE, not both or neither")
     if args.batch_size < 1:
         return fail(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.predictions is not None and (args.attack or args.speed_correction):
+        return fail(
+            "--attack / --speed-correction: prediction files are scored on the original scenes "
+            "only (their predictions were made on unattacked inputs); evaluate a checkpoint "
+            "(CKPT) with --attack instead"
+        )
     from ontrack.data.cache import CacheError
     from ontrack.evaluation.predictions import PredictionFileError
     from ontrack.io import OutputExistsError
@@ -131,6 +147,8 @@ def _run(args: argparse.Namespace) -> int:
                 format=args.format,
                 options=_reader_options(args),
                 progress=not args.json,
+                attack=args.attack,
+                speed_correction=args.speed_correction,
             )
     except (
         FileNotFoundError,
@@ -150,7 +168,50 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(to_jsonable(summary), sort_keys=True))
     else:
         print_summary(summary, args.out)
+        if "attack" in summary:
+            print_attack_summary(summary)
     return 0
+
+
+def print_attack_summary(summary: Mapping[str, Any]) -> None:
+    """Print the scene-attack part of a summary: Offroad and SOR / HOR per variant and kind."""
+    from rich.console import Console
+    from rich.table import Table
+
+    attack = summary["attack"]
+    original = summary["metrics"]["offroad"]["estimate"]
+    table = Table(
+        title=f"scene attack: {attack['counts']['variants']} variants, "
+        f"{attack['counts']['attacked_rows']} attacked rows, "
+        f"{attack['counts']['speed_corrected']} speed-corrected "
+        f"(Offroad on the original scenes: {original:.4f})"
+    )
+    for column in ("variant", "Offroad", "95% interval", "SOR", "HOR"):
+        table.add_column(column, justify="left" if column == "variant" else "right")
+
+    def add(label: str, block: Mapping[str, Any], sor: str = "", hor: str = "") -> None:
+        off = block["offroad"]
+        table.add_row(
+            label, f"{off['estimate']:.4f}", f"{off['low']:.4f} - {off['high']:.4f}", sor, hor
+        )
+
+    worst = attack["worst_case"]
+    for label, block in attack["metrics"]["per_variant"].items():
+        add(label, block)
+    for kind, block in attack["metrics"]["per_kind"].items():
+        add(
+            f"{kind} (all powers; SOR / HOR: worst case)",
+            block,
+            f"{worst['sor']['per_kind'][kind]['estimate']:.4f}",
+            f"{worst['hor']['per_kind'][kind]['estimate']:.4f}",
+        )
+    add(
+        "attacked (all variants)",
+        attack["metrics"]["overall"],
+        f"{worst['sor']['all']['estimate']:.4f}",
+        f"{worst['hor']['all']['estimate']:.4f}",
+    )
+    Console().print(table)
 
 
 def add_evaluation_commands(subparsers: Any) -> None:
@@ -185,6 +246,19 @@ def add_evaluation_commands(subparsers: Any) -> None:
         "--strict",
         action="store_true",
         help="any unmatched or malformed row, or probabilities not summing to 1, is an error",
+    )
+    p.add_argument(
+        "--attack",
+        metavar="VARIANTS",
+        help="also evaluate scene-attack variants (checkpoints only): 'all' (the paper's 18 "
+        "Table II variants), KIND (every power) or KIND:POWER items, comma-separated, e.g. "
+        "smooth_turn:2,ripple_road:-1; kinds: smooth_turn, double_turn, ripple_road",
+    )
+    p.add_argument(
+        "--speed-correction",
+        action="store_true",
+        help="with --attack: slow each target's history down to the bent road's feasible "
+        "speed sqrt(0.7 g R_min) (the corrected rows are counted in the summary)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_sample_arguments(p)

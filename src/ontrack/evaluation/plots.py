@@ -7,6 +7,12 @@ off-road points marked. The scenes come from the source an evaluation was scored
 :func:`~ontrack.data.sources.load_samples`); the modes from its ``predictions.parquet`` (world
 frame), mapped to the agent frame with :func:`~ontrack.data.samples.to_agent`.
 
+With ``attack=(kind, power)`` every evaluation gets two panels per sample: the original scene
+with its modes, and the attacked scene (rebuilt with :func:`ontrack.attack.attack_sample`, the
+deterministic warp the evaluation applied) with the modes the model predicted on it, read from
+the evaluation's ``attacked_predictions.parquet`` (written by ``ontrack evaluate CKPT --attack``;
+the plot never re-runs a model, so what it draws is what was scored).
+
 :func:`plot_curve` draws Offroad and minADE against the auxiliary weight ``alpha`` of the
 checkpoint each evaluation scored (``settings["run_config"]``: ``aux.weights.alpha``, 0 for
 ``aux.type: none``), with the summaries' intervals.
@@ -125,8 +131,13 @@ def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> li
     return [by_id[s] for s in sample_ids]
 
 
-def _metric_text(evaluation: Evaluation, sample_id: str) -> str:
-    key = row_keys(np.array([sample_id], object), np.array([NO_ATTACK], object), np.zeros(1))[0]
+def _metric_text(
+    evaluation: Evaluation, sample_id: str, attack: tuple[str, float] | None = None
+) -> str:
+    kind, power = attack if attack is not None else (NO_ATTACK, 0.0)
+    key = row_keys(
+        np.array([sample_id], object), np.array([kind], object), np.array([float(power)])
+    )[0]
     hit = np.flatnonzero(evaluation.keys == key)
     if len(hit) == 0:
         return "not evaluated"
@@ -152,6 +163,7 @@ def plot_scenes(
     count: int = 3,
     of: str | None = None,
     panel_size: float = 4.2,
+    attack: tuple[str, float] | None = None,
 ) -> Figure:
     """Draw samples with the modes of every evaluation (module docstring).
 
@@ -164,9 +176,12 @@ def plot_scenes(
         count: how many ``worst`` samples.
         of: name or directory of the evaluation ``worst`` ranks by (the first when None).
         panel_size: inches per panel.
+        attack: also draw this scene-attack variant ``(kind, power)`` next to each original
+            panel (module docstring).
 
     Returns:
-        The figure (axes ``[row][col]``: sample ``row``, evaluation ``col``).
+        The figure (axes ``[row][col]``: sample ``row``, evaluation ``col``; with ``attack``,
+        evaluation ``col // 2``, the attacked scene in the odd columns).
 
     Raises:
         ValueError: for neither or both of ``sample_ids`` and ``worst``, an unknown sample or
@@ -196,7 +211,22 @@ def plot_scenes(
     else:
         ids = list(dict.fromkeys(sample_ids or ()))
     samples = _load_scene_samples(evaluations[0], ids)
-    predictions = [load_predictions(e, ids) for e in evaluations]
+    # Panels: (evaluation, attack variant or None), one column each.
+    panels: list[tuple[Evaluation, tuple[str, float] | None]] = []
+    for e in evaluations:
+        panels.append((e, None))
+        if attack is not None:
+            panels.append((e, (attack[0], float(attack[1]))))
+    predictions = [load_predictions(e, ids, a) for e, a in panels]
+    scenes: list[list[AgentSample]] = []
+    if attack is not None:
+        from ontrack.attack import attack_sample, parse_variants
+
+        parse_variants(f"{attack[0]}:{attack[1]}")  # a clear error for an unknown kind
+        bent = [attack_sample(s, attack[0], float(attack[1])) for s in samples]
+        scenes = [[s, b] * len(evaluations) for s, b in zip(samples, bent, strict=True)]
+    else:
+        scenes = [[s] * len(evaluations) for s in samples]
     agent_modes: list[list[tuple[np.ndarray, np.ndarray] | None]] = []
     for sample in samples:
         row: list[tuple[np.ndarray, np.ndarray] | None] = []
@@ -217,24 +247,26 @@ def plot_scenes(
     # The colour scale spans the probabilities shown, so that close probabilities still differ.
     low, high = (min(finite), max(finite)) if finite else (0.0, 1.0)
     norm = Normalize(low, high if high > low else low + 1e-6)
-    rows, cols = len(samples), len(evaluations)
+    rows, cols = len(samples), len(panels)
     fig = Figure(
         figsize=(panel_size * cols + 1.2, panel_size * rows + 0.3), dpi=100, layout="constrained"
     )
     grid = fig.subplots(rows, cols, squeeze=False)
     for r, sample in enumerate(samples):
         extent = scene_extent(sample, [m[0] for m in agent_modes[r] if m is not None])
-        for c, evaluation in enumerate(evaluations):
+        for c, (evaluation, variant) in enumerate(panels):
             ax = grid[r][c]
-            title = f"{evaluation.name}: {_metric_text(evaluation, sample.sample_id)}"
+            scene = scenes[r][c]
+            label = evaluation.name if variant is None else f"{variant[0]}:{variant[1]:g}"
+            title = f"{label}: {_metric_text(evaluation, sample.sample_id, variant)}"
             if c == 0:
                 title = f"{sample.sample_id[:52]}\n{title}"
-            draw_scene(ax, sample, extent, title=title)
+            draw_scene(ax, scene, extent, title=title)
             modes = agent_modes[r][c]
             if modes is None:
                 ax.text(0.5, 0.5, "no prediction", transform=ax.transAxes, ha="center")
             else:
-                draw_modes(ax, sample, modes[0], modes[1], norm=norm)
+                draw_modes(ax, scene, modes[0], modes[1], norm=norm)
     handles, labels = grid[0][0].get_legend_handles_labels()
     seen = dict(zip(labels, handles, strict=True))
     for row_axes in grid:

@@ -12,9 +12,11 @@ only, and the report says so in a note with the counts.
 When some evaluation holds attacked rows (``attack_kind != "none"``) a Table II section follows:
 Offroad on the original scenes and on the attacked ones (the plain mean over every attacked
 row: all variants and samples, as the paper's Table II), optionally per attack kind or per
-(kind, power); the attacked-vs-original change pairs each sample's original value with the mean
-of its attacked variants; the change against the baseline pairs identical (sample, kind, power)
-rows.
+(kind, power). The statistics of the attacked Offroad resample whole samples, each sample's
+attacked value being its mean over its variants (the estimate is then the mean over every
+attacked row when every variant is defined): its interval, the attacked-vs-original change
+(paired with the sample's original value) and the change against the baseline (paired with the
+baseline's attacked value of the same sample).
 
 :func:`render` writes a report as Markdown, CSV (one row per number, for machines) or LaTeX;
 :func:`print_report` shows it as Rich tables.
@@ -99,10 +101,11 @@ class AttackRow:
     Attributes:
         name: the evaluation's name.
         original: Offroad on the original scenes.
-        attacked: Offroad over every attacked row.
+        attacked: Offroad over the attacked rows (per-sample means over the variants, resampled
+            by sample).
         increase: attacked vs original (%), paired per sample.
-        change: attacked Offroad against the baseline's (%), paired per (sample, kind, power);
-            None for the baseline.
+        change: attacked Offroad against the baseline's (%), paired per sample (each sample's
+            mean over its variants); None for the baseline.
         detail: column label -> attacked Offroad of that kind (or kind and power).
     """
 
@@ -273,6 +276,19 @@ def _fill(
                 report.notes.append(f"{names[i]}: no attacked rows (Table II shows n/a)")
 
 
+def _attacked_means(e: Evaluation) -> dict[str, float]:
+    """sample_id -> the mean Offroad over that sample's attacked variants (finite values only).
+
+    The unit of the Table II statistics: a sample's variants share its scene and its model
+    inputs, so resampling them as independent draws would give too narrow intervals.
+    """
+    off = e.values("offroad")
+    sums: dict[str, list[float]] = {}
+    for i in np.flatnonzero(~e.original & np.isfinite(off)):
+        sums.setdefault(str(e.sample_id[i]), []).append(float(off[i]))
+    return {s: float(np.mean(v)) for s, v in sums.items()}
+
+
 def _attack_row(
     e: Evaluation,
     name: str,
@@ -282,25 +298,30 @@ def _attack_row(
 ) -> AttackRow:
     off = e.values("offroad")
     attacked = ~e.original
+    means = _attacked_means(e)
     # Pair each sample's original value with the mean of its attacked variants.
     orig_index = _index_by_sample(e, e.original)
-    sums: dict[str, list[float]] = {}
-    for i in np.flatnonzero(attacked & np.isfinite(off)):
-        sums.setdefault(str(e.sample_id[i]), []).append(float(off[i]))
-    common = [s for s in sums if s in orig_index]
+    common = [s for s in means if s in orig_index]
     increase = paired_change(
         np.array([off[orig_index[s]] for s in common], dtype=np.float64),
-        np.array([np.mean(sums[s]) for s in common], dtype=np.float64),
+        np.array([means[s] for s in common], dtype=np.float64),
         **kw,
     )
     change = None
     if base is not None:
-        ib, io_ = _pairs(base, e, ~base.original, attacked)
-        change = paired_change(base.values("offroad")[ib], off[io_], **kw)
+        # Whole samples are resampled: each sample's attacked value is its mean over the
+        # variants, for the baseline and for this model alike.
+        base_means = _attacked_means(base)
+        paired = [s for s in base_means if s in means]
+        change = paired_change(
+            np.array([base_means[s] for s in paired], dtype=np.float64),
+            np.array([means[s] for s in paired], dtype=np.float64),
+            **kw,
+        )
     row = AttackRow(
         name=name,
         original=bootstrap_mean(off[e.original], **kw),
-        attacked=bootstrap_mean(off[attacked], **kw),
+        attacked=bootstrap_mean(np.array(list(means.values()), dtype=np.float64), **kw),
         increase=increase,
         change=change,
     )

@@ -28,6 +28,8 @@ examples:
   ontrack plot evals/base evals/offroad --worst offroad --count 3 --out worst.png
   ontrack plot evals/base --sample-id 'scene-0103_aa/bb@4' --out one.pdf
   ontrack plot curve sweep/evaluations/* --out curve.svg     # Offroad and minADE vs alpha
+  ontrack plot evals/attacked --worst offroad --attack smooth_turn:3 --out bent.png
+      # original and attacked scene side by side (needs ontrack evaluate CKPT --attack)
 """
 
 _SWEEP_EPILOG = """\
@@ -102,6 +104,16 @@ def _plot(args: argparse.Namespace) -> int:
             if not dirs:
                 raise ValueError("plot: expected at least one evaluation directory")
             evaluations = [load_evaluation(d) for d in dirs]
+            attack = None
+            if args.attack is not None:
+                from ontrack.attack import parse_variants
+
+                variants = parse_variants(args.attack)
+                if len(variants) != 1:
+                    raise ValueError(
+                        f"--attack {args.attack!r}: expected one KIND:POWER, e.g. smooth_turn:2"
+                    )
+                attack = (variants[0].kind, variants[0].power)
             plot_scenes(
                 evaluations,
                 out,
@@ -109,6 +121,7 @@ def _plot(args: argparse.Namespace) -> int:
                 worst=args.worst,
                 count=args.count,
                 of=args.of,
+                attack=attack,
             )
         print(f"figure written to {out}")
     except (EvaluationFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
@@ -199,6 +212,12 @@ def add_report_commands(subparsers: Any) -> None:
     plot.add_argument("--count", type=int, default=3, help="how many --worst samples")
     plot.add_argument(
         "--of", help="the evaluation --worst ranks by (name or directory; default: the first)"
+    )
+    plot.add_argument(
+        "--attack",
+        metavar="KIND:POWER",
+        help="draw this scene-attack variant next to each original panel, with the modes the "
+        "model predicted on it (evaluations made with ontrack evaluate CKPT --attack)",
     )
     plot.set_defaults(handler=_plot)
 

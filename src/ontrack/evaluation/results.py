@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ontrack.evaluation.schema import (
     ATTACK_COLUMNS,
+    ATTACKED_PREDICTIONS_FILE,
     AV2_SUBMISSION_COLUMNS,
     KEY_COLUMNS,
     NO_ATTACK,
@@ -224,13 +225,17 @@ class SamplePredictions:
 
 
 def load_predictions(
-    evaluation: Evaluation, sample_ids: list[str] | None = None
+    evaluation: Evaluation,
+    sample_ids: list[str] | None = None,
+    attack: tuple[str, float] | None = None,
 ) -> dict[str, SamplePredictions]:
     """The predictions of an evaluation directory, grouped by sample.
 
     Args:
         evaluation: the evaluation whose ``predictions.parquet`` is read.
         sample_ids: only these samples (all when None).
+        attack: instead, the predictions on this scene-attack variant ``(kind, power)``, from
+            ``attacked_predictions.parquet`` (world frame of the bent scene).
 
     Returns:
         sample_id -> its modes, in file order.
@@ -239,18 +244,35 @@ def load_predictions(
         EvaluationFormatError: for a missing file or column, or modes of one sample with
             different lengths.
     """
-    file = evaluation.path / PREDICTIONS_FILE
+    import pyarrow.compute as pc
+
+    file = evaluation.path / (PREDICTIONS_FILE if attack is None else ATTACKED_PREDICTIONS_FILE)
     if not file.is_file():
-        raise _fail(file, "missing (the plot draws the modes written by `ontrack evaluate`)")
+        why = (
+            "the plot draws the modes written by `ontrack evaluate`"
+            if attack is None
+            else "written by `ontrack evaluate CKPT --attack ...`; this evaluation has no "
+            "predictions on attacked scenes"
+        )
+        raise _fail(file, f"missing ({why})")
     columns = [*AV2_SUBMISSION_COLUMNS, "sample_id"]
+    if attack is not None:
+        columns += list(ATTACK_COLUMNS)
     schema = pq.read_schema(file)
     for name in columns:
         if name not in schema.names:
             raise _fail(file, f"column {name!r} is missing (has: {', '.join(schema.names)})")
     table = pq.read_table(file, columns=columns)
+    if attack is not None:
+        kind, power = attack
+        chosen = pc.and_(
+            pc.equal(table.column(ATTACK_COLUMNS[0]), kind),
+            pc.equal(table.column(ATTACK_COLUMNS[1]), float(power)),
+        )
+        table = table.filter(chosen)
+        if table.num_rows == 0:
+            raise _fail(file, f"no predictions for the attack variant {kind}:{power:g}")
     if sample_ids is not None:
-        import pyarrow.compute as pc
-
         table = table.filter(pc.is_in(table.column("sample_id"), pa.array(sample_ids)))
     ids = table.column("sample_id").to_pylist()
     xs = table.column("predicted_trajectory_x").to_pylist()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -187,6 +187,8 @@ def evaluate_checkpoint(
     options: ReaderOptions | None = None,
     progress: bool = False,
     variants: Callable[[AgentBatch], list[Variant]] | None = None,
+    attack: str | Sequence[tuple[str, float]] | None = None,
+    speed_correction: bool = False,
 ) -> dict[str, Any]:
     """Run a checkpoint of ``ontrack train`` over ``data`` and score it.
 
@@ -216,13 +218,26 @@ def evaluate_checkpoint(
         progress: show Lightning's progress bar over batches.
         variants: batch -> the :class:`~ontrack.evaluation.scoring.Variant` to predict and
             score (the scene attack's warped copies next to the original); the original only
-            when None.
+            when None. Give ``attack`` instead for the scene attack.
+        attack: scene-attack variants evaluated next to the original scenes in the same pass
+            over the data: ``"all"`` (the paper's 18 Table II variants), a spec such as
+            ``"smooth_turn:2,ripple_road:-1"`` (:func:`ontrack.attack.parse_variants`) or
+            ``(kind, power)`` pairs. Each variant adds one row per sample (its
+            ``attack_kind`` / ``attack_power``), its predictions go to
+            attacked_predictions.parquet and the summary gains the ``attack`` object (per
+            variant, per kind, overall, worst-case SOR / HOR; see
+            :mod:`ontrack.evaluation.schema`).
+        speed_correction: slow each attacked target's history down to the feasibility limit
+            of its variant (``ontrack.attack.attack_batch``); the rows concerned are counted
+            in ``counts["speed_corrected"]``. Needs ``attack``.
 
     Returns:
         The summary (on the rank-0 process; other ranks of a ``ddp`` launch return ``{}``).
 
     Raises:
         ImportError: without the ``train`` extra (lightning), with the install command.
+        ValueError: for a bad ``attack`` spec, ``attack`` together with ``variants``, or
+            ``speed_correction`` without ``attack``.
         FileNotFoundError: for a missing checkpoint or source.
         OutputExistsError: if ``out`` already holds something.
     """
@@ -233,8 +248,12 @@ def evaluate_checkpoint(
             'evaluating a checkpoint needs Lightning: pip install "ontrack[train]" '
             "(scoring a predictions file does not)"
         ) from exc
+    from ontrack.attack import parse_variants
     from ontrack.evaluation.checkpoint import run_checkpoint
 
+    chosen: Sequence[tuple[str, float]] = (
+        parse_variants(attack) if attack is None or isinstance(attack, str) else attack
+    )
     return run_checkpoint(
         checkpoint,
         data,
@@ -252,4 +271,6 @@ def evaluate_checkpoint(
         options=options,
         progress=progress,
         variants=variants,
+        attack=chosen,
+        speed_correction=speed_correction,
     )

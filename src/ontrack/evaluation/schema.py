@@ -23,7 +23,37 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   key, field) of what was counted in ``counts``.
 - :data:`PREDICTIONS_FILE`: the predictions in the Argoverse 2 submission schema
   (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``; written by
-  checkpoint evaluations, readable by ``ontrack evaluate --predictions``.
+  checkpoint evaluations, readable by ``ontrack evaluate --predictions`` (original scenes only).
+- :data:`ATTACKED_PREDICTIONS_FILE` (checkpoint evaluations with ``--attack``): the model's
+  predictions on every attacked variant, in the columns of :data:`PREDICTIONS_FILE` plus the
+  :data:`ATTACK_COLUMNS`. Their world frame is the *bent* scene's (the warp acts in the agent
+  frame, whose pose is unchanged, so ``to_agent`` with the sample's origin and yaw gives the
+  agent frame of the attacked sample). ``ontrack plot --attack`` draws them; they are not a
+  prediction file for ``--predictions`` (which scores original scenes only).
+
+Scene attack (``ontrack evaluate CKPT --attack all``): per_sample.parquet holds, per sample, the
+original row (``attack_kind == NO_ATTACK``, power 0) followed by one row per requested variant
+in the order asked (``attack_kind`` a name of ``ontrack.attack.KINDS``, ``attack_power`` in
+metres); every row is scored against its own scene (the attacked drivable area, centrelines and
+warped ground truth). summary.json then has an :data:`ATTACK_SUMMARY_KEY` object:
+
+- ``variants``: the variants as ``"KIND:POWER"`` strings, in order.
+- ``metrics``: ``{"overall": {metric: Interval}, "per_kind": {kind: {...}}, "per_variant":
+  {"KIND:POWER": {...}}}``. A per-variant value is the mean over the samples (one row each);
+  ``overall`` and ``per_kind`` are the mean over samples of each sample's mean over the
+  variants concerned (equal to the mean over all those rows when every variant of every sample
+  is defined), and their intervals resample whole samples (the variants of one sample are not
+  independent draws).
+- ``worst_case``: ``{"sor": {"all": Interval, "per_kind": {kind: Interval}}, "hor": {...}}``,
+  the original benchmark's per-scene worst case over powers. For a sample and variant,
+  SOR = ``offroad_point_rate`` (the fraction of all predicted points, **every mode** and every
+  step, that lie outside the drivable area: signed distance > 0, no margin) and HOR =
+  ``offroad_mode_rate`` (the fraction of modes with at least one point outside: each mode is
+  scored as the original benchmark scores its single prediction, "any point off-road").
+  The worst case of a sample is the maximum over the powers of one kind (``per_kind``) or over
+  every requested variant (``all``); the intervals are bootstrap means of it over samples.
+- ``counts``: ``{"variants": N, "attacked_rows": ..., "speed_corrected": rows whose target
+  history was slowed down by ``--speed-correction`` (0 without it)}``.
 
 Predictions from elsewhere (``ontrack evaluate --predictions FILE``) come as the Argoverse 2
 submission Parquet (:data:`AV2_SUBMISSION_COLUMNS`, optional ``sample_id``; rows of one key are
@@ -40,7 +70,9 @@ every metric is then computed on those ``T`` points (``settings.prediction_steps
 from __future__ import annotations
 
 __all__ = [
+    "ATTACKED_PREDICTIONS_FILE",
     "ATTACK_COLUMNS",
+    "ATTACK_SUMMARY_KEY",
     "AV2_SUBMISSION_COLUMNS",
     "COUNT_KEYS",
     "EXPORT_COLUMNS",
@@ -60,6 +92,10 @@ __all__ = [
 PER_SAMPLE_FILE = "per_sample.parquet"
 SUMMARY_FILE = "summary.json"
 PREDICTIONS_FILE = "predictions.parquet"
+ATTACKED_PREDICTIONS_FILE = "attacked_predictions.parquet"
+
+#: Key of the scene-attack object of summary.json (module docstring).
+ATTACK_SUMMARY_KEY = "attack"
 
 #: Columns that identify a sample (``sample_id`` is unique within a source).
 KEY_COLUMNS = ("sample_id", "scenario_id", "track_id", "timestamp", "dataset")
@@ -102,7 +138,8 @@ PROBABILITY_TOLERANCE = 1e-5
 #: left out), ``normalised_probabilities`` (predictions whose probabilities were rescaled to
 #: sum 1), ``mode_counts`` (modes -> predictions; several values are allowed and reported),
 #: ``skipped`` (reason -> candidates of the source that did not become samples, as counted by
-#: ``data prepare``), ``listing_skipped`` (files that were not read, with reason).
+#: ``data prepare``), ``listing_skipped`` (files that were not read, with reason),
+#: ``speed_corrected`` (attacked rows whose target was slowed down by the speed correction).
 COUNT_KEYS = (
     "samples",
     "predictions",
@@ -116,6 +153,7 @@ COUNT_KEYS = (
     "mode_counts",
     "skipped",
     "listing_skipped",
+    "speed_corrected",
 )
 
 #: Keys of ``summary["settings"]``: ``data`` (the ``--data`` string), ``checkpoint`` and
@@ -124,7 +162,8 @@ COUNT_KEYS = (
 #: ``sample_config`` (``SampleConfig.to_dict()``), ``run_config`` (the checkpoint's resolved
 #: training configuration, or None), ``model`` (name or None), ``batch_size``, ``device``,
 #: ``devices``, ``limit``, ``strict``, ``metric_options`` (margins and thresholds of the
-#: metrics), ``ontrack_version``.
+#: metrics), ``attack`` (the scene-attack variants as ``"KIND:POWER"`` strings, None without
+#: ``--attack``), ``speed_correction`` (bool), ``ontrack_version``.
 SETTINGS_KEYS = (
     "data",
     "checkpoint",
@@ -140,6 +179,8 @@ SETTINGS_KEYS = (
     "limit",
     "strict",
     "metric_options",
+    "attack",
+    "speed_correction",
     "ontrack_version",
 )
 

@@ -34,6 +34,7 @@ from torch import Tensor
 from ontrack.data.batch import AgentBatch
 from ontrack.evaluation.schema import (
     ATTACK_COLUMNS,
+    ATTACK_SUMMARY_KEY,
     AV2_SUBMISSION_COLUMNS,
     KEY_COLUMNS,
     NO_ATTACK,
@@ -60,6 +61,7 @@ __all__ = [
     "predictions_schema",
     "score_batch",
     "step_index",
+    "summarise_attack",
     "summarise_metrics",
     "write_evaluation",
 ]
@@ -286,6 +288,88 @@ def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
     return out
 
 
+#: Per-(sample, variant) quantities whose worst case over powers summary.json reports (schema).
+WORST_CASE_METRICS = {"sor": "offroad_point_rate", "hor": "offroad_mode_rate"}
+
+
+def _variant_label(kind: str, power: float) -> str:
+    return f"{kind}:{power:g}"
+
+
+def _per_sample_reduce(
+    sample_ids: np.ndarray, values: np.ndarray, mask: np.ndarray, reduce: str
+) -> np.ndarray:
+    """One value per sample: the mean or max of its finite ``values`` among the ``mask`` rows.
+
+    Samples with no finite value are left out (so a bootstrap over the result counts samples).
+    """
+    groups: dict[Any, list[float]] = {}
+    for sid, v in zip(sample_ids[mask], values[mask], strict=True):
+        if math.isfinite(v):
+            groups.setdefault(sid, []).append(float(v))
+    fn = np.mean if reduce == "mean" else np.max
+    return np.array([fn(g) for g in groups.values()], dtype=np.float64)
+
+
+def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
+    """The scene-attack object of summary.json (see :mod:`ontrack.evaluation.schema`).
+
+    Returns:
+        None when ``per_sample`` holds no attacked row.
+    """
+    kinds = np.asarray(per_sample.column("attack_kind").to_pylist(), dtype=object)
+    powers = np.asarray(per_sample.column("attack_power").to_numpy(), dtype=np.float64)
+    attacked = kinds != NO_ATTACK
+    if not attacked.any():
+        return None
+    sample_ids = np.asarray(per_sample.column("sample_id").to_pylist(), dtype=object)
+    labels = np.array(
+        [_variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
+    )
+    variants = list(dict.fromkeys(labels[attacked]))
+    kind_order = list(dict.fromkeys(kinds[attacked]))
+    columns = {
+        name: np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
+        for name in METRIC_NAMES
+    }
+
+    def block(mask: np.ndarray, per_variant: bool) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, values in columns.items():
+            if per_variant:
+                v = values[mask]
+            else:
+                v = _per_sample_reduce(sample_ids, values, mask, "mean")
+            out[name] = bootstrap_mean(v).to_dict()
+        return out
+
+    worst: dict[str, Any] = {}
+    for key, name in WORST_CASE_METRICS.items():
+        values = columns[name]
+        worst[key] = {
+            "metric": name,
+            "all": bootstrap_mean(
+                _per_sample_reduce(sample_ids, values, attacked, "max")
+            ).to_dict(),
+            "per_kind": {
+                k: bootstrap_mean(
+                    _per_sample_reduce(sample_ids, values, attacked & (kinds == k), "max")
+                ).to_dict()
+                for k in kind_order
+            },
+        }
+    return {
+        "variants": variants,
+        "metrics": {
+            "overall": block(attacked, per_variant=False),
+            "per_kind": {k: block(attacked & (kinds == k), per_variant=False) for k in kind_order},
+            "per_variant": {v: block(labels == v, per_variant=True) for v in variants},
+        },
+        "worst_case": worst,
+        "counts": {"variants": len(variants), "attacked_rows": int(attacked.sum())},
+    }
+
+
 def probabilities_off(prob: Tensor, mode_valid: Tensor | None = None) -> int:
     """How many rows of ``(B, M)`` probabilities do not sum to 1 (within the tolerance)."""
     p = prob.detach().to(torch.float64)
@@ -324,14 +408,24 @@ def build_summary(
 ) -> dict[str, Any]:
     """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`)."""
     scored = int(counts.get("predictions_matched", 0))
-    return {
+    summary: dict[str, Any] = {
         "name": name,
         "metrics": summarise_metrics(per_sample),
-        "counts": dict(counts),
-        "settings": {**settings, "ontrack_version": _version()},
+        "counts": {"speed_corrected": 0, **counts},
+        "settings": {
+            "attack": None,
+            "speed_correction": False,
+            **settings,
+            "ontrack_version": _version(),
+        },
         "timing": {
             "seconds": seconds,
             "samples_per_second": scored / seconds if seconds > 0 else None,
         },
         "problems": list(problems or []),
     }
+    attack = summarise_attack(per_sample)
+    if attack is not None:
+        attack["counts"]["speed_corrected"] = int(summary["counts"]["speed_corrected"])
+        summary[ATTACK_SUMMARY_KEY] = attack
+    return summary

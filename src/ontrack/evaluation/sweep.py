@@ -191,6 +191,7 @@ def run_study(
     device: str = "cpu",
     limit: int | None = None,
     settings: dict[str, Any] | None = None,
+    attack: str | None = None,
 ) -> StudyResult:
     """Train, evaluate and report a set of runs (module docstring).
 
@@ -204,6 +205,9 @@ def run_study(
         device: evaluation device.
         limit: evaluate only the first samples of ``test_source``.
         settings: more settings to record in ``study.json`` (and check on reruns).
+        attack: evaluate every checkpoint with these scene-attack variants too (``"all"``:
+            the paper's Table II; see :func:`~ontrack.evaluation.run.evaluate_checkpoint`),
+            so that the report shows Table II.
 
     Returns:
         What was trained, evaluated and written.
@@ -231,6 +235,8 @@ def run_study(
         "limit": limit,
         "runs": [asdict(s) | {"overrides": list(s.overrides)} for s in specs],
     }
+    if attack is not None:  # recorded only when asked: earlier studies keep their record
+        record["attack"] = attack
     _check_study_dir(root, record)
     result = StudyResult(out=root)
 
@@ -288,6 +294,7 @@ def run_study(
             device=device,
             limit=limit,
             name=s.name,
+            attack=attack,
         )
         os.replace(partial, target)
         result.evaluated.append(s.slug)

@@ -15,6 +15,12 @@ disjoint from training, and writes ``DIR/report.md`` / ``DIR/report.csv`` (``ont
 Table I with paired intervals against the AutoBots baseline). The offroad loss-weight study is
 ``ontrack sweep``; ``ontrack report DIR/evaluations/*`` and ``ontrack plot`` work on the result.
 
+``python -m ontrack.training.experiments paper-table2 --out DIR`` is the paper's Table II on
+the same machinery: the AutoBots baseline, + Offroad (from scratch) and + All (fine-tuned from
+the baseline), each evaluated with the scene attack (``ontrack evaluate --attack all``: the
+original scenes and the 18 variants) on the held-out scenes; ``DIR/report.md`` then holds
+Table II, and ``ontrack report DIR/evaluations/* --paper nuscenes`` shows it beside the paper's.
+
 ``python -m ontrack.training.experiments throughput --out DIR`` measures training samples/s of
 AutoBots (paper and small sizes) with and without the three auxiliary losses.
 
@@ -39,7 +45,11 @@ import torch
 
 from ontrack.data.samples import SampleConfig
 
-__all__ = ["main", "paper_table", "paper_table_runs", "throughput"]
+__all__ = ["TABLE2_SLUGS", "main", "paper_table", "paper_table2", "paper_table_runs", "throughput"]
+
+#: The runs of :func:`paper_table2` (slugs of :func:`paper_table_runs`): the paper's Table II
+#: AutoBots rows.
+TABLE2_SLUGS = ("autobots", "autobots_offroad", "autobots_all_ft")
 
 #: Sample settings of ``data=synthetic`` (the training runs) and of the test scenes.
 SAMPLE_CONFIG = SampleConfig(
@@ -125,6 +135,52 @@ def paper_table_runs(
     return runs
 
 
+def _shared_overrides(out: Path, scenes: int, seed: int) -> list[str]:
+    return [
+        f"data.synthetic_scenes={scenes}",
+        f"data.synthetic_seed={seed}",
+        f"data.cache_dir={out / 'cache'}",
+        "data.val_fraction=0.1",
+        "trainer.enable_progress_bar=false",
+        "trainer.log_every_n_steps=50",
+        "trainer.limit_val_batches=4",
+        "trainer.checkpoint_every_n_steps=200",
+        f"seed={seed}",
+    ]
+
+
+def paper_table2(
+    out: Path,
+    *,
+    scenes: int = 2000,
+    test_scenes: int = 500,
+    seed: int = 0,
+    jobs: int = 1,
+    **runs: Any,
+) -> Any:
+    """Train, attack-evaluate and report the paper's Table II rows (module docstring).
+
+    The same runs, budgets and held-out scenes as :func:`paper_table` (its baseline, + Offroad
+    and + All rows, :data:`TABLE2_SLUGS`), each evaluated on the original scenes and the 18
+    scene-attack variants.
+
+    Returns:
+        The :class:`~ontrack.evaluation.sweep.StudyResult`.
+    """
+    from ontrack.evaluation.sweep import run_study
+
+    specs = [r for r in paper_table_runs(**runs) if r.slug in TABLE2_SLUGS]
+    return run_study(
+        out,
+        specs,
+        test_source=f"synthetic:{test_scenes}:{seed + 100003}",
+        shared_overrides=_shared_overrides(out, scenes, seed),
+        jobs=jobs,
+        settings={"kind": "paper-table2"},
+        attack="all",
+    )
+
+
 def paper_table(
     out: Path,
     *,
@@ -149,22 +205,11 @@ def paper_table(
     """
     from ontrack.evaluation.sweep import run_study
 
-    shared = [
-        f"data.synthetic_scenes={scenes}",
-        f"data.synthetic_seed={seed}",
-        f"data.cache_dir={out / 'cache'}",
-        "data.val_fraction=0.1",
-        "trainer.enable_progress_bar=false",
-        "trainer.log_every_n_steps=50",
-        "trainer.limit_val_batches=4",
-        "trainer.checkpoint_every_n_steps=200",
-        f"seed={seed}",
-    ]
     return run_study(
         out,
         paper_table_runs(**runs),
         test_source=f"synthetic:{test_scenes}:{seed + 100003}",
-        shared_overrides=shared,
+        shared_overrides=_shared_overrides(out, scenes, seed),
         jobs=jobs,
         settings={"kind": "paper-table"},
     )
@@ -317,6 +362,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     table.add_argument("--diversity-alpha", type=float, default=0.05)
     table.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS)
     table.add_argument("--jobs", type=int, default=2, help="trainings at once")
+    table2 = sub.add_parser(
+        "paper-table2", help="the paper's Table II (scene attack) on synthetic scenes"
+    )
+    table2.add_argument("--out", type=Path, required=True)
+    table2.add_argument("--scenes", type=int, default=2000)
+    table2.add_argument("--test-scenes", type=int, default=500)
+    table2.add_argument("--steps", type=int, default=600)
+    table2.add_argument("--finetune-steps", type=int, default=200)
+    table2.add_argument("--offroad-alpha", type=float, default=0.03)
+    table2.add_argument("--direction-alpha", type=float, default=0.05)
+    table2.add_argument("--diversity-alpha", type=float, default=0.05)
+    table2.add_argument("--jobs", type=int, default=2, help="trainings at once")
     tp = sub.add_parser("throughput", help="training samples/s with and without the aux losses")
     tp.add_argument("--out", type=Path, default=None)
     tp.add_argument("--batch-size", type=int, default=32)
@@ -335,6 +392,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             direction_alpha=args.direction_alpha,
             diversity_alpha=args.diversity_alpha,
             parts=args.parts,
+        )
+    elif args.command == "paper-table2":
+        paper_table2(
+            args.out,
+            scenes=args.scenes,
+            test_scenes=args.test_scenes,
+            jobs=args.jobs,
+            steps=args.steps,
+            finetune_steps=args.finetune_steps,
+            offroad_alpha=args.offroad_alpha,
+            direction_alpha=args.direction_alpha,
+            diversity_alpha=args.diversity_alpha,
         )
     else:
         throughput(args.out, batch_size=args.batch_size, repeats=args.repeats, threads=args.threads)

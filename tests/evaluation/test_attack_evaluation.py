@@ -1,0 +1,209 @@
+"""``ontrack evaluate --attack``: attacked rows next to the original ones, SOR / HOR, Table II.
+
+A tiny checkpoint (two training steps) on real nuScenes samples; a few variants keep it fast.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from ontrack.cli import main
+from ontrack.evaluation import evaluate_checkpoint
+from ontrack.evaluation.report import build_report, render
+from ontrack.evaluation.results import load_evaluation
+from ontrack.evaluation.schema import (
+    ATTACK_COLUMNS,
+    ATTACKED_PREDICTIONS_FILE,
+    AV2_SUBMISSION_COLUMNS,
+    NO_ATTACK,
+    SAMPLE_ID_COLUMN,
+)
+from ontrack.metrics import METRICS
+
+LIMIT = 3
+VARIANTS = "smooth_turn:3,ripple_road:-2,ripple_road:2"
+EXPECTED = [("smooth_turn", 3.0), ("ripple_road", -2.0), ("ripple_road", 2.0)]
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from ontrack.training.run import prepare_run, train
+
+    run_dir = tmp_path_factory.mktemp("run")
+    settings, cfg = prepare_run(
+        [
+            "model=autobots_tiny",
+            "data.synthetic_scenes=8",
+            "data.batch_size=4",
+            "trainer.max_steps=2",
+            "trainer.enable_progress_bar=false",
+            "trainer.num_threads=1",
+            f"run_dir={run_dir}",
+        ]
+    )
+    train(settings, cfg, print_summary=False)
+    return settings.last_checkpoint
+
+
+@pytest.fixture(scope="module")
+def evaluations(
+    checkpoint: Path, sample_data: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, Path, Path, dict]:
+    data = str(sample_data / "nuscenes-prediction-samples")
+    root = tmp_path_factory.mktemp("evals")
+    evaluate_checkpoint(checkpoint, data, root / "plain", batch_size=2, limit=LIMIT)
+    summary = evaluate_checkpoint(
+        checkpoint,
+        data,
+        root / "attacked",
+        batch_size=2,
+        limit=LIMIT,
+        attack=VARIANTS,
+        speed_correction=True,
+    )
+    return data, root / "plain", root / "attacked", summary
+
+
+def test_rows_per_variant_and_original_rows_equal_a_plain_evaluation(
+    evaluations: tuple[str, Path, Path, dict],
+) -> None:
+    _, plain, attacked, summary = evaluations
+    rows = pq.read_table(attacked / "per_sample.parquet")
+    base = pq.read_table(plain / "per_sample.parquet")
+    assert rows.num_rows == LIMIT * (1 + len(EXPECTED))
+    assert rows.column_names == base.column_names
+    kinds = rows.column("attack_kind").to_pylist()
+    powers = rows.column("attack_power").to_pylist()
+    # Per sample: the original row, then the variants in the order asked.
+    expected = [(NO_ATTACK, 0.0), *EXPECTED] * LIMIT
+    assert list(zip(kinds, powers, strict=True)) == expected
+    original = rows.filter(np.array([k == NO_ATTACK for k in kinds]))
+    assert original.equals(base)  # bit for bit: the attack changes nothing of the original
+    # Every attacked row is scored on its own (bent) scene: Offroad moves.
+    off = np.asarray(rows.column("offroad").to_numpy(), np.float64).reshape(LIMIT, -1)
+    assert np.all(np.isfinite(off))
+    assert not np.allclose(off[:, 1:], off[:, :1])
+    assert summary["settings"]["attack"] == ["smooth_turn:3", "ripple_road:-2", "ripple_road:2"]
+    assert summary["settings"]["speed_correction"] is True
+    assert summary["counts"]["rows"] == rows.num_rows
+    assert summary["counts"]["predictions_matched"] == LIMIT
+    a = summary["attack"]
+    assert a["counts"]["attacked_rows"] == LIMIT * len(EXPECTED)
+    assert a["counts"]["speed_corrected"] == summary["counts"]["speed_corrected"] >= 0
+    assert set(a["metrics"]["per_variant"]) == set(summary["settings"]["attack"])
+    assert set(a["metrics"]["overall"]) == set(METRICS)
+    # per-variant values: the plain mean over that variant's rows
+    ripple2 = off[:, 3]
+    got = a["metrics"]["per_variant"]["ripple_road:2"]["offroad"]["estimate"]
+    assert got == pytest.approx(float(ripple2.mean()))
+    # overall / per kind: per-sample means over the variants, then over samples
+    ripple = a["metrics"]["per_kind"]["ripple_road"]["offroad"]
+    assert ripple["estimate"] == pytest.approx(float(off[:, 2:].mean(1).mean()))
+    assert ripple["count"] == LIMIT
+    overall = a["metrics"]["overall"]["offroad"]["estimate"]
+    assert overall == pytest.approx(float(off[:, 1:].mean()))
+
+
+def test_attacked_predictions_file(evaluations: tuple[str, Path, Path, dict]) -> None:
+    _, plain, attacked, _ = evaluations
+    original = pq.read_table(attacked / "predictions.parquet")
+    assert original.equals(pq.read_table(plain / "predictions.parquet"))
+    bent = pq.read_table(attacked / ATTACKED_PREDICTIONS_FILE)
+    assert bent.column_names == [*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN, *ATTACK_COLUMNS]
+    assert bent.num_rows == original.num_rows * len(EXPECTED)
+    assert NO_ATTACK not in set(bent.column("attack_kind").to_pylist())
+
+
+def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, dict]) -> None:
+    _, _, attacked, summary = evaluations
+    rows = pq.read_table(attacked / "per_sample.parquet").to_pylist()
+    worst = summary["attack"]["worst_case"]
+    for key, column in (("sor", "offroad_point_rate"), ("hor", "offroad_mode_rate")):
+        by_sample: dict[str, dict[str, float]] = {}
+        for r in rows:
+            if r["attack_kind"] == NO_ATTACK:
+                continue
+            per = by_sample.setdefault(r["sample_id"], {})
+            kind = r["attack_kind"]
+            per[kind] = max(per.get(kind, -math.inf), r[column])
+            per["all"] = max(per.get("all", -math.inf), r[column])
+        for scope in ("all", "smooth_turn", "ripple_road"):
+            hand = sum(s[scope] for s in by_sample.values()) / len(by_sample)
+            got = worst[key]["all"] if scope == "all" else worst[key]["per_kind"][scope]
+            assert got["estimate"] == pytest.approx(hand), (key, scope)
+            assert got["count"] == LIMIT
+    # HOR of one mode is 0 or 1: the per-row rate is a multiple of 1 / modes.
+    for r in rows:
+        assert r["offroad_mode_rate"] * r["num_modes"] == pytest.approx(
+            round(r["offroad_mode_rate"] * r["num_modes"])
+        )
+        # a mode's off-road point fraction is at most its "any point off-road" indicator
+        assert 0.0 <= r["offroad_point_rate"] <= r["offroad_mode_rate"] + 1e-12
+
+
+def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, dict]) -> None:
+    _, _, attacked, _ = evaluations
+    e = load_evaluation(attacked)
+    report = build_report([e, e], attack_detail="kind")
+    row, twin = report.attack_rows
+    off = e.metrics["offroad"].reshape(LIMIT, -1)
+    assert row.original.estimate == pytest.approx(float(off[:, 0].mean()))
+    assert row.attacked.estimate == pytest.approx(float(off[:, 1:].mean()))
+    assert row.attacked.count == LIMIT
+    per_sample = off[:, 1:].mean(1)
+    assert row.increase.estimate == pytest.approx(
+        100 * (per_sample.mean() - off[:, 0].mean()) / off[:, 0].mean()
+    )
+    assert twin.change is not None and twin.change.estimate == pytest.approx(0.0)
+    assert set(row.detail) == {"smooth_turn", "ripple_road"}
+    md = render(build_report([e], paper="nuscenes"), "md")
+    assert "## Table II" in md and "The paper's Table II (nuscenes, Offroad)" in md
+
+
+def test_attack_with_predictions_is_an_error(
+    evaluations: tuple[str, Path, Path, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data, plain, _, _ = evaluations
+    code = main(
+        [
+            "evaluate",
+            "--predictions",
+            str(plain / "predictions.parquet"),
+            "--data",
+            data,
+            "--out",
+            str(tmp_path / "x"),
+            "--attack",
+            "all",
+        ]
+    )
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "prediction files are scored on the original scenes only" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_plot_attacked_scene_next_to_original(
+    evaluations: tuple[str, Path, Path, dict], tmp_path: Path
+) -> None:
+    from ontrack.evaluation.plots import plot_scenes
+
+    _, _, attacked, _ = evaluations
+    e = load_evaluation(attacked)
+    sid = str(e.sample_id[0])
+    fig = plot_scenes([e], tmp_path / "bent.png", sample_ids=[sid], attack=("smooth_turn", 3.0))
+    assert (tmp_path / "bent.png").stat().st_size > 0
+    axes = fig.axes
+    assert "smooth_turn:3" in axes[1].get_title()
+    # The attacked panel draws other modes than the original one (predicted on the bent scene).
+    lines0 = [ln.get_xydata() for ln in axes[0].lines]
+    lines1 = [ln.get_xydata() for ln in axes[1].lines]
+    assert len(lines0) == len(lines1)
+    assert any(not np.allclose(a, b) for a, b in zip(lines0, lines1, strict=True))
+    with pytest.raises(Exception, match="no predictions for the attack variant"):
+        plot_scenes([e], tmp_path / "none.png", sample_ids=[sid], attack=("double_turn", 1.0))
