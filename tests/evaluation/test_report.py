@@ -167,7 +167,8 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     with_paper = build_report([a, b], paper="av2")
     md = render(with_paper, "md")
     assert "## The paper's Table II (av2, Offroad)" in md
-    assert "| AutoBots + Offroad | 0.210 | 1.010 | +381% |" in md  # (1.01 - 0.21) / 0.21
+    # (1.01 - 0.21) / 0.21 and (1.01 - 1.19) / 1.19
+    assert "| AutoBots + Offroad | 0.210 | 1.010 | +381% | -15% |" in md
     rows = list(csv.DictReader(io.StringIO(render(with_paper, "csv"))))
     attacked = {r["model"]: r for r in rows if r["metric"] == "offroad_attacked"}
     assert float(attacked["base"]["estimate"]) == pytest.approx(base_att)

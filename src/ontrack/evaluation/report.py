@@ -462,14 +462,38 @@ def _sections(report: Report) -> list[_Section]:
             out.append(
                 _Section(
                     f"The paper's Table II ({report.paper}, Offroad)",
-                    ["model", "original", "attacked", "attacked vs original"],
                     [
-                        [n, _fmt(o), _fmt(a), f"{100 * (a - o) / o:+.0f}%"]
+                        "model",
+                        "original",
+                        "attacked",
+                        "attacked vs original",
+                        "attacked vs its baseline",
+                    ],
+                    [
+                        [
+                            n,
+                            _fmt(o),
+                            _fmt(a),
+                            f"{100 * (a - o) / o:+.0f}%",
+                            _paper_attacked_change(report.paper, n),
+                        ]
                         for n, (o, a) in TABLE2[report.paper].items()
                     ],
                 )
             )
     return out
+
+
+def _paper_attacked_change(paper: PaperDataset, name: str) -> str:
+    """The paper's attacked Offroad of a row against its own baseline's, in %.
+
+    The paper's abstract quotes the average of such reductions (37%).
+    """
+    base = baseline_of(name)
+    if base == name:
+        return "-"
+    a, ref = TABLE2[paper][name][1], TABLE2[paper][base][1]
+    return f"{100 * (a - ref) / ref:+.0f}%"
 
 
 def _markdown(report: Report) -> str:
