@@ -207,3 +207,11 @@ def test_plot_attacked_scene_next_to_original(
     assert any(not np.allclose(a, b) for a, b in zip(lines0, lines1, strict=True))
     with pytest.raises(Exception, match="no predictions for the attack variant"):
         plot_scenes([e], tmp_path / "none.png", sample_ids=[sid], attack=("double_turn", 1.0))
+
+
+def test_speed_correction_needs_attack(checkpoint: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="--speed-correction: applies to attacked scenes"):
+        evaluate_checkpoint(checkpoint, "synthetic:2:0", tmp_path / "x", speed_correction=True)
+    with pytest.raises(ValueError, match="attack variant 'sharp_turn:2'"):
+        evaluate_checkpoint(checkpoint, "synthetic:2:0", tmp_path / "y", attack="sharp_turn:2")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

@@ -44,7 +44,8 @@ warped ground truth). summary.json then has an :data:`ATTACK_SUMMARY_KEY` object
   variants concerned (equal to the mean over all those rows when every variant of every sample
   is defined), and their intervals resample whole samples (the variants of one sample are not
   independent draws).
-- ``worst_case``: ``{"sor": {"all": Interval, "per_kind": {kind: Interval}}, "hor": {...}}``,
+- ``worst_case``: ``{"sor": {"metric", "all": Interval, "per_kind": {kind: Interval}},
+  "hor": {...}}`` (``metric``: the per_sample.parquet column it is computed from),
   the original benchmark's per-scene worst case over powers. For a sample and variant,
   SOR = ``offroad_point_rate`` (the fraction of all predicted points, **every mode** and every
   step, that lie outside the drivable area: signed distance > 0, no margin) and HOR =
