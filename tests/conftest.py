@@ -6,6 +6,13 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+if not torch.cuda.is_available():
+    # Triton reads TRITON_INTERPRET once, when it is first imported, and importing Lightning
+    # imports it: set it before any test module is collected, so that the Triton kernels run in
+    # the interpreter on CPU tensors (tests/geometry/test_triton.py) whatever ran first.
+    os.environ.setdefault("TRITON_INTERPRET", "1")
 
 
 def sample_data_root() -> Path:

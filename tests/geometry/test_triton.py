@@ -26,7 +26,7 @@ if importlib.util.find_spec("triton") is None:
 
 CUDA = torch.cuda.is_available()
 if not CUDA:
-    # Read when the kernels are decorated, i.e. at their first import: set it before.
+    # Read by Triton at its first import (tests/conftest.py sets it before any collection).
     os.environ.setdefault("TRITON_INTERPRET", "1")
 DEVICE = torch.device("cuda" if CUDA else "cpu")
 
