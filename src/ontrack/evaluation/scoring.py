@@ -156,10 +156,10 @@ def score_batch(
         does not score a mode) and the mode count.
     """
     opts = options or MetricOptions()
-    b = batch.to(dtype=SCORE_DTYPE)
-    p = pred.detach().to(device=b.future.device, dtype=SCORE_DTYPE)
-    idx = step_index(b.future.shape[1], p.shape[2])
-    gt, gt_valid = b.future, b.future_valid
+    # Only what the metrics read goes to SCORE_DTYPE (not the model inputs: agents, polylines).
+    p = pred.detach().to(device=batch.future.device, dtype=SCORE_DTYPE)
+    idx = step_index(batch.future.shape[1], p.shape[2])
+    gt, gt_valid = batch.future.to(SCORE_DTYPE), batch.future_valid
     if idx is not None:
         idx = idx.to(gt.device)
         gt, gt_valid = gt[:, idx], gt_valid[:, idx]
@@ -174,20 +174,20 @@ def score_batch(
         p,
         gt=gt,
         prob=prob.detach().to(p.device, SCORE_DTYPE),
-        area=b.area,
-        centerlines=b.centerlines,
-        start=b.start,
+        area=batch.area.to(dtype=SCORE_DTYPE),
+        centerlines=batch.centerlines.to(dtype=SCORE_DTYPE),
+        start=batch.start.to(SCORE_DTYPE),
         gt_valid=gt_valid,
         mode_valid=None if every_mode else modes,
         per_mode=_PER_MODE,
         **opts.to_dict(),
     )
-    n = b.batch_size
-    extras = b.extras
+    n = batch.batch_size
+    extras = batch.extras
     rows: dict[str, list[Any]] = {
-        "sample_id": list(b.sample_id),
-        "scenario_id": list(b.scenario_id),
-        "track_id": list(b.track_id),
+        "sample_id": list(batch.sample_id),
+        "scenario_id": list(batch.scenario_id),
+        "track_id": list(batch.track_id),
         "timestamp": [float(e["timestamp"]) for e in extras],
         "dataset": [str(e.get("source", "")) for e in extras],
         "attack_kind": [kind] * n,
