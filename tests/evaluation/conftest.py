@@ -114,3 +114,24 @@ def nuscenes_export(sample_data: Path, tmp_path_factory: pytest.TempPathFactory)
     path = tmp_path_factory.mktemp("export-nu") / "samples.parquet"
     export_samples(sample_data / "nuscenes-prediction-samples", path)
     return path
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny AutoBots trained for 2 steps (for evaluation plumbing, not for accuracy)."""
+    from ontrack.training.run import prepare_run, train
+
+    run_dir = tmp_path_factory.mktemp("run")
+    settings, cfg = prepare_run(
+        [
+            "model=autobots_tiny",
+            "data.synthetic_scenes=8",
+            "data.batch_size=4",
+            "trainer.max_steps=2",
+            "trainer.enable_progress_bar=false",
+            "trainer.num_threads=1",
+            f"run_dir={run_dir}",
+        ]
+    )
+    train(settings, cfg, print_summary=False)
+    return settings.last_checkpoint

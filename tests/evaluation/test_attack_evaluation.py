@@ -31,26 +31,6 @@ EXPECTED = [("smooth_turn", 3.0), ("ripple_road", -2.0), ("ripple_road", 2.0)]
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from ontrack.training.run import prepare_run, train
-
-    run_dir = tmp_path_factory.mktemp("run")
-    settings, cfg = prepare_run(
-        [
-            "model=autobots_tiny",
-            "data.synthetic_scenes=8",
-            "data.batch_size=4",
-            "trainer.max_steps=2",
-            "trainer.enable_progress_bar=false",
-            "trainer.num_threads=1",
-            f"run_dir={run_dir}",
-        ]
-    )
-    train(settings, cfg, print_summary=False)
-    return settings.last_checkpoint
-
-
-@pytest.fixture(scope="module")
 def evaluations(
     checkpoint: Path, sample_data: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[str, Path, Path, dict]:
