@@ -181,23 +181,12 @@ def nearest_elements(
     if pair_cost is not None and heading is not None:
         raise ValueError("pair_cost and heading are exclusive")
     chosen = resolve_backend(backend, points.device, custom_cost=pair_cost is not None)
-    if chosen == "numba":
-        return numba_nearest_elements(
-            points,
-            point_mask,
-            seg_start,
-            seg_end,
-            seg_mask,
-            dead_zone=dead_zone,
-            point_heading=None if heading is None else heading.point_heading,
-            point_defined=None if heading is None else heading.point_defined,
-            segment_heading=None if heading is None else heading.segment_heading,
-            margin=0.0 if heading is None else heading.margin,
-        )
-    if chosen == "triton":
-        from ontrack.geometry._triton_kernels import triton_nearest_elements
-
-        return triton_nearest_elements(
+    if chosen in ("numba", "triton"):
+        if chosen == "numba":
+            kernel = numba_nearest_elements
+        else:
+            from ontrack.geometry._triton_kernels import triton_nearest_elements as kernel
+        return kernel(
             points,
             point_mask,
             seg_start,

@@ -380,31 +380,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     tp.add_argument("--repeats", type=int, default=6)
     tp.add_argument("--threads", type=int, nargs="*", default=[1, 2])
     args = parser.parse_args(argv)
-    if args.command == "paper-table":
-        paper_table(
-            args.out,
-            scenes=args.scenes,
-            test_scenes=args.test_scenes,
-            jobs=args.jobs,
-            steps=args.steps,
-            finetune_steps=args.finetune_steps,
-            offroad_alpha=args.offroad_alpha,
-            direction_alpha=args.direction_alpha,
-            diversity_alpha=args.diversity_alpha,
-            parts=args.parts,
-        )
-    elif args.command == "paper-table2":
-        paper_table2(
-            args.out,
-            scenes=args.scenes,
-            test_scenes=args.test_scenes,
-            jobs=args.jobs,
-            steps=args.steps,
-            finetune_steps=args.finetune_steps,
-            offroad_alpha=args.offroad_alpha,
-            direction_alpha=args.direction_alpha,
-            diversity_alpha=args.diversity_alpha,
-        )
+    if args.command in ("paper-table", "paper-table2"):
+        shared = {
+            "scenes": args.scenes,
+            "test_scenes": args.test_scenes,
+            "jobs": args.jobs,
+            "steps": args.steps,
+            "finetune_steps": args.finetune_steps,
+            "offroad_alpha": args.offroad_alpha,
+            "direction_alpha": args.direction_alpha,
+            "diversity_alpha": args.diversity_alpha,
+        }
+        if args.command == "paper-table":
+            paper_table(args.out, parts=args.parts, **shared)
+        else:
+            paper_table2(args.out, **shared)
     else:
         throughput(args.out, batch_size=args.batch_size, repeats=args.repeats, threads=args.threads)
     return 0
