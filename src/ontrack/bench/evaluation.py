@@ -1,26 +1,29 @@
 """Throughput of checkpoint evaluation against the training loop's own validation pass.
 
-``ontrack bench evaluation CKPT --data SOURCE [--batch-size 64] [--repeats 3]``
-loads the samples of ``SOURCE`` once (cut with the checkpoint's sample settings), then, on the
-same samples, with the same batch size, DataLoader settings (collation in the main process, as
-the training configs of synthetic and sample data have it) and torch threads, times
+``ontrack bench evaluation CKPT --data SOURCE [--batch-size 64] [--repeats 5]``
+loads the samples of ``SOURCE`` once (cut with the checkpoint's sample settings), then, on
+those same sample objects, with the same batch size, DataLoader settings (collation in the
+main process, as the training configs of synthetic and sample data have it) and torch threads,
+times
 
-- ``evaluate``: :func:`ontrack.evaluation.evaluate_checkpoint` (Lightning predict loop: model,
-  every metric in float64 per sample, per-mode values, world-frame predictions, the rank
-  files), and
+- ``evaluate``: the predict loop of :func:`ontrack.evaluation.evaluate_checkpoint` (model,
+  every metric in float64 per sample, per-mode values, world-frame predictions, the rows as
+  Arrow tables), and
 - ``validate``: ``Trainer.validate`` of the training module (model, model loss, auxiliary
   terms, every metric in float32 accumulated by torchmetrics, the manoeuvre coverage, and the
   epoch-end computation of the results),
 
 alternating the order of the two in each repeat (E V, V E, ...), after one warm-up run of each
 on the first two batches (kernel loading, allocator, first-call costs) that is not counted. It
-prints samples/s of each as the median over ``--repeats`` with the range (min-max), the
-evaluation's total time (loading the samples included) next to them. On shared machines whole
-passes are noisy, so it also times the per-batch work of the two loops alternately on the same
-batches (``evaluate``: ``EvaluationModule.predict_step``; ``validate``: the work of
+prints samples/s of each as the median over ``--repeats`` with the range (min-max), and the
+ratio evaluate / validate of each repeat (median and range): two passes run back to back
+share the machine's state, so on a shared machine their ratio is steadier than either rate.
+It also times the per-batch work of the two loops alternately on the same batches
+(``evaluate``: ``EvaluationModule.predict_step``; ``validate``: the work of
 ``validation_step``: model, training objective, metric and coverage updates, without
-Lightning's logging, which favours validation), which cancels most of the noise. Needs
-``ontrack[train]``.
+Lightning's logging, which favours validation), which cancels most of the remaining noise, and
+one whole ``evaluate_checkpoint`` call as a user runs it (reading the source, the loop, the
+bootstrap intervals; writing the files excluded). Needs ``ontrack[train]``.
 """
 
 from __future__ import annotations
@@ -45,9 +48,11 @@ def _spread(seconds: Sequence[float], n: int) -> dict[str, float]:
 
 
 def measure(
-    checkpoint: str, data: str, *, batch_size: int = 64, repeats: int = 3, limit: int | None = None
+    checkpoint: str, data: str, *, batch_size: int = 64, repeats: int = 5, limit: int | None = None
 ) -> dict[str, Any]:
     """Run the comparison (module docs); returns the figures."""
+    import warnings
+
     import torch
     from torch.utils.data import DataLoader
 
@@ -55,9 +60,13 @@ def measure(
     from ontrack.data.samples import collate_samples
     from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.evaluation import evaluate_checkpoint
-    from ontrack.evaluation.checkpoint import checkpoint_sample_config, load_checkpoint_model
+    from ontrack.evaluation.checkpoint import (
+        checkpoint_sample_config,
+        load_checkpoint_model,
+        run_checkpoint,
+    )
     from ontrack.training.module import load_model_weights
-    from ontrack.training.run import bare_cpu_trainer, build_module
+    from ontrack.training.run import bare_cpu_trainer, build_module, ignore_known_warnings
     from ontrack.training.schema import parse_settings
 
     model, hparams = load_checkpoint_model(checkpoint)
@@ -80,37 +89,40 @@ def measure(
         )
 
     evaluate: list[float] = []
-    evaluate_total: list[float] = []
     validate: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
-        runs = iter(range(2 * repeats + 1))
+        runs = iter(range(2 * repeats + 2))
 
-        def run_evaluate(count: int | None) -> tuple[float, float]:
-            summary = evaluate_checkpoint(
+        def run_evaluate(count: int) -> float:
+            summary = run_checkpoint(
                 checkpoint, data, Path(tmp) / f"e{next(runs)}", batch_size=batch_size,
-                limit=count,
+                limit=count, loaded=loaded,
             )  # fmt: skip
-            timing = summary["timing"]
-            return float(timing["predict_seconds"]), float(timing["seconds"])
+            return float(summary["timing"]["predict_seconds"])
 
         def run_validate(count: int) -> float:
             data_loader = loader(count)
             t0 = time.perf_counter()
-            bare_cpu_trainer().validate(module, dataloaders=data_loader, verbose=False)
+            with warnings.catch_warnings():
+                ignore_known_warnings()
+                bare_cpu_trainer().validate(module, dataloaders=data_loader, verbose=False)
             return time.perf_counter() - t0
 
         warm = min(n, 2 * batch_size)  # not counted: kernels, allocator, first calls
-        run_evaluate(warm if limit is None else min(warm, limit))
+        run_evaluate(warm)
         run_validate(warm)
         for k in range(repeats):
             passes: list[Callable[[], None]] = [
-                lambda: _append_pair(run_evaluate(limit), evaluate, evaluate_total),
+                lambda: evaluate.append(run_evaluate(n)),
                 lambda: validate.append(run_validate(n)),
             ]
             for p in passes if k % 2 == 0 else passes[::-1]:
                 p()
+        whole = evaluate_checkpoint(
+            checkpoint, data, Path(tmp) / "whole", batch_size=batch_size, limit=limit
+        )
     per_batch = _interleaved(module, samples, batch_size, repeats)
-    ev, va = _spread(evaluate, n), _spread(validate, n)
+    ratios = [v / e for e, v in zip(evaluate, validate, strict=True)]  # rate_E / rate_V
     return {
         **per_batch,
         "data": data,
@@ -119,17 +131,18 @@ def measure(
         "repeats": repeats,
         "threads": torch.get_num_threads(),
         "load_seconds": load_seconds,
-        "evaluate_samples_per_second": ev,
-        "validate_samples_per_second": va,
-        "evaluate_total_samples_per_second": _spread(evaluate_total, n),
+        "evaluate_samples_per_second": _spread(evaluate, n),
+        "validate_samples_per_second": _spread(validate, n),
+        "evaluate_over_validate": {
+            "median": statistics.median(ratios),
+            "min": min(ratios),
+            "max": max(ratios),
+        },
+        "whole_evaluate_samples_per_second": float(whole["timing"]["samples_per_second"]),
+        "whole_evaluate_seconds": float(whole["timing"]["seconds"]),
         "evaluate_runs": evaluate,
         "validate_runs": validate,
     }
-
-
-def _append_pair(pair: tuple[float, float], first: list[float], second: list[float]) -> None:
-    first.append(pair[0])
-    second.append(pair[1])
 
 
 def _interleaved(
@@ -182,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("checkpoint")
     parser.add_argument("--data", required=True)
     parser.add_argument("--batch-size", type=int, default=64)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--limit", type=int)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -206,7 +219,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = [
         ("evaluate (predict loop)", "evaluate_samples_per_second"),
         ("validate (training loop)", "validate_samples_per_second"),
-        ("evaluate, total (loading included)", "evaluate_total_samples_per_second"),
         ("evaluate, per-batch work (alternating)", "per_batch_evaluate_samples_per_second"),
         ("validate, per-batch work (alternating)", "per_batch_validate_samples_per_second"),
     ]
@@ -214,12 +226,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         v = r[key]
         table.add_row(label, f"{v['median']:.1f}", f"{v['min']:.1f}-{v['max']:.1f}")
     Console().print(table)
-    ratio = r["evaluate_samples_per_second"]["median"] / r["validate_samples_per_second"]["median"]
+    ratio = r["evaluate_over_validate"]
     per_batch = (
         r["per_batch_evaluate_samples_per_second"]["median"]
         / r["per_batch_validate_samples_per_second"]["median"]
     )
-    print(f"evaluate / validate: {ratio:.3f} (whole loops), {per_batch:.3f} (per-batch work)")
+    print(
+        f"evaluate / validate: {ratio['median']:.3f} (range {ratio['min']:.3f}-"
+        f"{ratio['max']:.3f} over {r['repeats']} paired repeats), {per_batch:.3f} "
+        "(per-batch work)"
+    )
+    print(
+        f"ontrack evaluate as a whole (reading the source, the loop, the intervals): "
+        f"{r['whole_evaluate_samples_per_second']:.1f} samples/s "
+        f"({r['whole_evaluate_seconds']:.1f} s; reading alone took {r['load_seconds']:.1f} s)"
+    )
     return 0
 
 

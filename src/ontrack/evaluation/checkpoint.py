@@ -3,9 +3,11 @@
 Each process runs the model over its share of the samples (a disjoint, unpadded
 :class:`~lightning.pytorch.overrides.distributed.UnrepeatedDistributedSampler` shard under DDP),
 scores every batch with :func:`~ontrack.evaluation.scoring.score_batch` (the same scorer as
-prediction files) and writes its rows to ``OUT/.ranks/rank-<r>.*.parquet``; the process of
-global rank 0 merges them in the source's order into the evaluation directory and removes the
-rank files. So one process and ``N`` processes write the same ``per_sample.parquet``.
+prediction files) and, under DDP, writes its rows to ``OUT/.ranks/rank-<r>.*.parquet``; the
+process of global rank 0 merges them in the source's order into the evaluation directory and
+removes the rank files. A single process hands its rows to the same merge in memory (no rank
+files: they would only be written and read back). So one process and ``N`` processes write the
+same ``per_sample.parquet``.
 
 The scene attack: :class:`EvaluationModule` takes a ``variants`` function that turns a
 batch into the list of :class:`~ontrack.evaluation.scoring.Variant` to predict and score (by
@@ -25,10 +27,10 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import lightning as L
 import pyarrow as pa
@@ -61,6 +63,9 @@ from ontrack.evaluation.scoring import (
     write_evaluation,
 )
 from ontrack.models.base import TrajectoryModel
+
+if TYPE_CHECKING:
+    from ontrack.data.sources import LoadedSamples
 
 __all__ = [
     "AttackVariants",
@@ -233,6 +238,8 @@ class EvaluationModule(L.LightningModule):
         self._speed_corrected = 0
         self._normalised = 0
         self._modes: Counter[int] = Counter()
+        #: This process's rows after the predict epoch when it is the only process.
+        self.part: _RankPart | None = None
 
     def predict_step(self, batch: AgentBatch, batch_idx: int) -> int:
         """Predict every variant of ``batch`` and keep its rows; returns the rows added."""
@@ -276,23 +283,28 @@ class EvaluationModule(L.LightningModule):
         return len(order) * len(variants)
 
     def on_predict_epoch_end(self) -> None:
-        """Write this process's rows, then wait for every process."""
-        rank = self.trainer.global_rank
-        ranks = Path(self.out_dir) / _RANKS
-        ranks.mkdir(parents=True, exist_ok=True)
-        _write_rank(
-            ranks,
-            rank,
-            self._rows,
-            self._predictions,
-            self._attacked,
-            {
+        """Keep this process's rows as tables; under DDP write them, then wait for every process."""
+        part = _RankPart(
+            per_sample=_with_pair_order(self._rows, per_sample_schema()),
+            predictions=_with_order(self._predictions, predictions_schema(), pa.int64()),
+            attacked=(
+                _with_pair_order(self._attacked, _attack_columns(predictions_schema()))
+                if self._attacked
+                else None
+            ),
+            info={
                 "normalised_probabilities": self._normalised,
                 "speed_corrected": self._speed_corrected,
                 "mode_counts": {str(k): v for k, v in self._modes.items()},
             },
         )
         self._rows, self._predictions, self._attacked = [], [], []
+        if self.trainer.world_size == 1:
+            self.part = part
+            return
+        ranks = Path(self.out_dir) / _RANKS
+        ranks.mkdir(parents=True, exist_ok=True)
+        part.write(ranks, self.trainer.global_rank)
         self.trainer.strategy.barrier("ontrack-evaluation-rows")
 
 
@@ -319,45 +331,63 @@ def _sort_pair_order(table: pa.Table) -> pa.Table:
     return table.drop_columns([_ORDER, "_s", "_v"])
 
 
-def _write_rank(
-    ranks: Path,
-    rank: int,
-    rows: list[dict[str, Any]],
-    predictions: list[dict[str, Any]],
-    attacked: list[dict[str, Any]],
-    info: dict[str, Any],
-) -> None:
-    from ontrack.io import atomic_write_bytes, atomic_write_json
+@dataclass(frozen=True)
+class _RankPart:
+    """The rows of one process, each table with its ``_order`` column (position in the source)."""
 
-    per = _with_pair_order(rows, per_sample_schema())
-    pred = _with_order(predictions, predictions_schema(), pa.int64())
-    stem = f"rank-{rank:05d}"
-    atomic_write_bytes(ranks / f"{stem}.per_sample.parquet", lambda f: pq.write_table(per, f))
-    atomic_write_bytes(ranks / f"{stem}.predictions.parquet", lambda f: pq.write_table(pred, f))
-    if attacked:
-        att = _with_pair_order(attacked, _attack_columns(predictions_schema()))
-        atomic_write_bytes(ranks / f"{stem}.attacked.parquet", lambda f: pq.write_table(att, f))
-    atomic_write_json(ranks / f"{stem}.json", info)
+    per_sample: pa.Table
+    predictions: pa.Table
+    attacked: pa.Table | None
+    info: dict[str, Any]
+
+    def write(self, ranks: Path, rank: int) -> None:
+        """Write the part as ``ranks/rank-<rank>.*`` (atomically, file by file)."""
+        from ontrack.io import atomic_write_bytes, atomic_write_json
+
+        stem = ranks / f"rank-{rank:05d}"
+        tables = {"per_sample": self.per_sample, "predictions": self.predictions}
+        if self.attacked is not None:
+            tables["attacked"] = self.attacked
+        for kind, table in tables.items():
+            atomic_write_bytes(Path(f"{stem}.{kind}.parquet"), partial(pq.write_table, table))
+        atomic_write_json(Path(f"{stem}.json"), self.info)
+
+    @staticmethod
+    def read_all(ranks: Path) -> list[_RankPart]:
+        """Every part written to ``ranks``, by rank."""
+        parts = []
+        for info_file in sorted(ranks.glob("rank-*.json")):
+            stem = str(info_file)[: -len(".json")]
+            attacked = Path(f"{stem}.attacked.parquet")
+            parts.append(
+                _RankPart(
+                    per_sample=pq.read_table(f"{stem}.per_sample.parquet"),
+                    predictions=pq.read_table(f"{stem}.predictions.parquet"),
+                    attacked=pq.read_table(attacked) if attacked.exists() else None,
+                    info=json.loads(info_file.read_text()),
+                )
+            )
+        return parts
 
 
-def _merge(ranks: Path) -> tuple[pa.Table, pa.Table, pa.Table | None, dict[str, Any]]:
-    per_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.per_sample.parquet"))]
-    pred_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.predictions.parquet"))]
-    att_parts = [pq.read_table(p) for p in sorted(ranks.glob("rank-*.attacked.parquet"))]
-    per = _sort_pair_order(pa.concat_tables(per_parts))
-    pred = pa.concat_tables(pred_parts).sort_by([(_ORDER, "ascending")]).drop_columns([_ORDER])
+def _merge(
+    parts: Sequence[_RankPart],
+) -> tuple[pa.Table, pa.Table, pa.Table | None, dict[str, Any]]:
+    """The parts' rows in the source's order, and their counts added up."""
+    per = _sort_pair_order(pa.concat_tables([p.per_sample for p in parts]))
+    pred = (
+        pa.concat_tables([p.predictions for p in parts])
+        .sort_by([(_ORDER, "ascending")])
+        .drop_columns([_ORDER])
+    )
+    att_parts = [p.attacked for p in parts if p.attacked is not None]
     attacked = _sort_pair_order(pa.concat_tables(att_parts)) if att_parts else None
-    normalised = 0
-    corrected = 0
     modes: Counter[str] = Counter()
-    for p in sorted(ranks.glob("rank-*.json")):
-        info = json.loads(p.read_text())
-        normalised += int(info["normalised_probabilities"])
-        corrected += int(info["speed_corrected"])
-        modes.update({k: int(v) for k, v in info["mode_counts"].items()})
+    for p in parts:
+        modes.update({k: int(v) for k, v in p.info["mode_counts"].items()})
     merged = {
-        "normalised_probabilities": normalised,
-        "speed_corrected": corrected,
+        "normalised_probabilities": sum(int(p.info["normalised_probabilities"]) for p in parts),
+        "speed_corrected": sum(int(p.info["speed_corrected"]) for p in parts),
         "mode_counts": dict(sorted(modes.items())),
     }
     return per, pred, attacked, merged
@@ -391,8 +421,14 @@ def run_checkpoint(
     attack: Sequence[tuple[str, float]] = (),
     speed_correction: bool = False,
     split: str = "all",
+    loaded: LoadedSamples | None = None,
 ) -> dict[str, Any]:
-    """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs)."""
+    """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs).
+
+    ``loaded``: the samples of ``data`` already loaded with the checkpoint's sample settings
+    (:func:`checkpoint_sample_config`), so that a caller comparing loops over the same samples
+    (``ontrack bench evaluation``) reads them once; ``limit`` then keeps their first ``limit``.
+    """
     if attack and variants is not None:
         raise ValueError("attack and variants: give one of them (attack builds the variants)")
     if speed_correction and not attack:
@@ -410,9 +446,16 @@ def run_checkpoint(
         out_dir.mkdir(parents=True, exist_ok=True)
     model, hparams = load_checkpoint_model(checkpoint)
     config = checkpoint_sample_config(hparams, model)
-    loaded = load_samples(
-        data, None if is_cache_dir(data) else config, format=format, options=options, limit=limit
-    )
+    if loaded is None:
+        loaded = load_samples(
+            data,
+            None if is_cache_dir(data) else config,
+            format=format,
+            options=options,
+            limit=limit,
+        )
+    elif limit is not None:
+        loaded = replace(loaded, samples=loaded.samples[:limit])
     samples = loaded.samples
     split_info: dict[str, Any] = {"side": "all"}
     not_in_split: dict[str, int] = {}
@@ -454,9 +497,13 @@ def run_checkpoint(
     predict_seconds = time.perf_counter() - predict_start
     if not trainer.is_global_zero:
         return {}
-    ranks = out_dir / _RANKS
-    per_sample, predictions, attacked, info = _merge(ranks)
-    shutil.rmtree(ranks)
+    if module.part is not None:  # one process: its rows never went to disk
+        parts = [module.part]
+    else:
+        ranks = out_dir / _RANKS
+        parts = _RankPart.read_all(ranks)
+        shutil.rmtree(ranks)
+    per_sample, predictions, attacked, info = _merge(parts)
     scored = per_sample.num_rows
     counts = {
         "samples": len(samples),
@@ -498,9 +545,7 @@ def run_checkpoint(
         "speed_correction": bool(speed_correction),
         "split": split_info,
     }
-    summary = build_summary(
-        name or out_dir.name, per_sample, counts, settings, time.perf_counter() - start
-    )
+    summary = build_summary(name or out_dir.name, per_sample, counts, settings, start)
     summary["timing"]["predict_seconds"] = predict_seconds
     if attacked is not None:
         from ontrack.io import atomic_write_bytes

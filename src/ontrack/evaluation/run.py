@@ -164,7 +164,7 @@ def evaluate_predictions(
         per_sample,
         counts,
         settings,
-        time.perf_counter() - start,
+        start,
         problems.examples,
     )
     write_evaluation(out_dir, per_sample, summary)

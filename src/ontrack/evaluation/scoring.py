@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -430,14 +431,22 @@ def build_summary(
     per_sample: Any,
     counts: Mapping[str, Any],
     settings: Mapping[str, Any],
-    seconds: float,
+    started: float,
     problems: list[str] | None = None,
 ) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`)."""
+    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`).
+
+    ``started`` is :func:`time.perf_counter` when the evaluation began: ``timing`` covers
+    everything up to the finished summary (loading, prediction, scoring, the intervals), not
+    the writing of the files.
+    """
     scored = int(counts.get("predictions_matched", 0))
+    metrics = summarise_metrics(per_sample)
+    attack = summarise_attack(per_sample)
+    seconds = time.perf_counter() - started
     summary: dict[str, Any] = {
         "name": name,
-        "metrics": summarise_metrics(per_sample),
+        "metrics": metrics,
         "counts": {"speed_corrected": 0, **counts},
         "settings": {
             "attack": None,
@@ -451,7 +460,6 @@ def build_summary(
         },
         "problems": list(problems or []),
     }
-    attack = summarise_attack(per_sample)
     if attack is not None:
         attack["counts"]["speed_corrected"] = int(summary["counts"]["speed_corrected"])
         summary[ATTACK_SUMMARY_KEY] = attack
