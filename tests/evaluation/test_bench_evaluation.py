@@ -20,9 +20,7 @@ def test_both_loops_score_every_sample(checkpoint: Path) -> None:
     for key in ("evaluate_samples_per_second", "validate_samples_per_second"):
         spread = r[key]
         assert 0 < spread["min"] <= spread["median"] <= spread["max"]
-    assert r["whole_evaluate_samples_per_second"] == pytest.approx(
-        n / r["whole_evaluate_seconds"]
-    )
+    assert r["whole_evaluate_samples_per_second"] == pytest.approx(n / r["whole_evaluate_seconds"])
 
 
 def test_prints_the_paired_ratio(checkpoint: Path, capsys: pytest.CaptureFixture[str]) -> None:
