@@ -1,0 +1,60 @@
+"""Reports of evaluation directories: the paper's Table I and II, with paired statistics.
+
+:func:`build_report` reads nothing but what :func:`~ontrack.evaluation.results.load_evaluation`
+returns and computes, per evaluation and metric, the mean over the original-scene rows with a
+percentile bootstrap interval (:func:`~ontrack.evaluation.stats.bootstrap_mean`), and for every
+evaluation but the baseline the relative change of each metric against the baseline, in percent,
+with a **paired** bootstrap interval over the samples both evaluated
+(:func:`~ontrack.evaluation.stats.paired_change`; rows are matched on ``sample_id`` and the
+attack columns). Evaluations of different sample sets are compared on their common samples
+only, and the report says so in a note with the counts.
+
+When some evaluation holds attacked rows (``attack_kind != "none"``) a Table II section follows:
+Offroad on the original scenes and on the attacked ones (the plain mean over every attacked
+row: all variants and samples, as the paper's Table II), optionally per attack kind or per
+(kind, power). The statistics of the attacked Offroad resample whole samples, each sample's
+attacked value being its mean over its variants (the estimate is then the mean over every
+attacked row when every variant is defined): its interval, the attacked-vs-original change
+(paired with the sample's original value) and the change against the baseline (paired with the
+baseline's attacked value of the same sample).
+
+:func:`render` writes a report as Markdown, CSV (one row per number, for machines) or LaTeX;
+:func:`print_report` shows it as Rich tables.
+
+The package's modules: :mod:`~ontrack.evaluation.report.tables` (what a report holds),
+:mod:`~ontrack.evaluation.report.evaluations` (:func:`build_report`),
+:mod:`~ontrack.evaluation.report.across_seeds` (:func:`build_seed_report`),
+:mod:`~ontrack.evaluation.report.render` (:func:`render`) and
+:mod:`~ontrack.evaluation.report.console` (:func:`print_report`).
+"""
+
+from __future__ import annotations
+
+from ontrack.evaluation.report.across_seeds import SeedGroup, build_seed_report
+from ontrack.evaluation.report.console import print_report
+from ontrack.evaluation.report.evaluations import build_report
+from ontrack.evaluation.report.render import render
+from ontrack.evaluation.report.tables import (
+    COLUMNS,
+    AttackRow,
+    Check,
+    CheckResult,
+    Report,
+    ReportFormat,
+    ReportRow,
+)
+
+__all__ = [
+    "COLUMNS",
+    "AttackRow",
+    "Check",
+    "CheckResult",
+    "Report",
+    "ReportFormat",
+    "ReportRow",
+    "SeedGroup",
+    "build_report",
+    "build_seed_report",
+    "print_report",
+    "render",
+]

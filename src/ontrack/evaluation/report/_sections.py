@@ -1,0 +1,295 @@
+"""A report as titled tables of text: what Markdown, LaTeX and the console show alike.
+
+Numbers are formatted here once: means with their interval (``1.234 [1.1, 1.3]``), changes in
+percent (``-12.3% [-20.1, -4.5]``), ``n/a`` for an undefined number, ``-`` for none.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ontrack.evaluation.paper import TABLE1, TABLE1_METRICS, TABLE2, PaperDataset, baseline_of
+from ontrack.evaluation.report.tables import COLUMNS, CheckResult, Report
+from ontrack.evaluation.stats import Interval
+
+
+def _fmt(value: float) -> str:
+    if not math.isfinite(value):
+        return "n/a" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    magnitude = abs(value)
+    if magnitude >= 100:
+        return f"{value:.1f}"
+    if magnitude >= 10:
+        return f"{value:.2f}"
+    return f"{value:.3f}"
+
+
+def _fmt_interval(iv: Interval) -> str:
+    if not math.isfinite(iv.estimate):
+        return "n/a"
+    if iv.low == iv.high == iv.estimate:
+        return _fmt(iv.estimate)
+    return f"{_fmt(iv.estimate)} [{_fmt(iv.low)}, {_fmt(iv.high)}]"
+
+
+def _fmt_change(iv: Interval | None) -> str:
+    if iv is None:
+        return "-"
+    if not math.isfinite(iv.estimate):
+        return "n/a"
+    return f"{iv.estimate:+.1f}% [{iv.low:+.1f}, {iv.high:+.1f}]"
+
+
+@dataclass
+class Section:
+    """One table: its title, column headers and rows of cells (as many cells as headers)."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+
+
+def fmt_verdict(result: CheckResult) -> str:
+    """A check's outcome: ``PASS``, ``FAIL`` or ``n/a``."""
+    return "n/a" if result.passed is None else ("PASS" if result.passed else "FAIL")
+
+
+def _metric_groups(metrics: Sequence[str]) -> list[tuple[str, list[str], list[str]]]:
+    """The paper's Table I columns, then the rest ("More metrics"), each in report order.
+
+    Returns:
+        (title, metrics, column labels) of each group that has metrics.
+    """
+    groups = [
+        ("Table I", [m for m in metrics if m in TABLE1_METRICS]),
+        ("More metrics", [m for m in metrics if m not in TABLE1_METRICS]),
+    ]
+    return [(title, group, [COLUMNS[m] for m in group]) for title, group in groups if group]
+
+
+def _seed_sections(report: Report) -> list[Section]:
+    """The sections of a report across seeds (:func:`build_seed_report`)."""
+    level = _level(report)
+    out = []
+    compared = [r for r in report.rows if r.against is not None]
+    for title, metrics, labels in _metric_groups(report.metrics):
+        out.append(
+            Section(
+                f"{title}: mean across seeds [{level} Student-t interval across seeds]",
+                ["model", "seeds", "samples", *labels],
+                [
+                    [
+                        r.name,
+                        str(r.seeds),
+                        str(r.samples),
+                        *(_fmt_interval(r.values[m]) for m in metrics),
+                    ]
+                    for r in report.rows
+                ],
+            )
+        )
+        if compared:
+            out.append(
+                Section(
+                    f"{title}: change against its baseline, %: mean of the per-seed paired "
+                    f"changes [{level} Student-t interval across seeds]",
+                    ["model", "seeds", "against", *labels],
+                    [
+                        [
+                            r.name,
+                            str(next(iter(r.change.values())).count if r.change else 0),
+                            r.against or "",
+                            *(_fmt_change(r.change[m]) for m in metrics),
+                        ]
+                        for r in compared
+                    ],
+                )
+            )
+            out.append(
+                Section(
+                    f"{title}: change against its baseline, % [paired {level} bootstrap over the "
+                    "(seed, sample) pairs both evaluated, pooled over seeds]",
+                    ["model", "pairs", "against", *labels],
+                    [
+                        [
+                            r.name,
+                            str(r.paired),
+                            r.against or "",
+                            *(_fmt_change(r.pooled[m]) for m in metrics),
+                        ]
+                        for r in compared
+                    ],
+                )
+            )
+    if report.attack_rows:
+        out.append(
+            Section(
+                f"Table II: Offroad on original and attacked scenes, mean across seeds [{level} "
+                "Student-t interval across seeds; pooled: paired bootstrap over (seed, sample)]",
+                [
+                    "model",
+                    "against",
+                    "original",
+                    "attacked",
+                    "attacked vs original",
+                    "attacked vs its baseline",
+                    "(pooled)",
+                ],
+                [
+                    [
+                        a.name,
+                        r.against or "-",
+                        _fmt_interval(a.original),
+                        _fmt_interval(a.attacked),
+                        _fmt_change(a.increase),
+                        _fmt_change(a.change),
+                        _fmt_change(a.pooled),
+                    ]
+                    for a, r in zip(report.attack_rows, report.rows, strict=True)
+                ],
+            )
+        )
+    if report.checks:
+        out.append(
+            Section(
+                "Acceptance checks (change against its baseline, %: mean of per-seed changes "
+                f"[{level} interval across seeds])",
+                ["model", "against", "metric", "change", "target", "result"],
+                [
+                    [
+                        c.name,
+                        c.against or "-",
+                        COLUMNS.get(c.check.metric, "Offroad (attacked)"),
+                        _fmt_change(c.change),
+                        c.check.target(),
+                        fmt_verdict(c),
+                    ]
+                    for c in report.checks
+                ],
+            )
+        )
+    return out
+
+
+def sections(report: Report) -> list[Section]:
+    """The tables of a report, in the order they are shown."""
+    if report.across_seeds:
+        return _seed_sections(report)
+    level = _level(report)
+    out = []
+    for title, metrics, labels in _metric_groups(report.metrics):
+        out.append(
+            Section(
+                f"{title}: mean [{level} bootstrap interval]",
+                ["model", "samples", *labels],
+                [
+                    [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in metrics)]
+                    for r in report.rows
+                ],
+            )
+        )
+        if len(report.rows) > 1:
+            out.append(
+                Section(
+                    f"{title}: change against {report.baseline}, % [paired {level} interval over "
+                    "the samples both evaluated]",
+                    ["model", "pairs", *labels],
+                    [
+                        [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in metrics)]
+                        for r in report.rows[1:]
+                    ],
+                )
+            )
+    if report.paper is not None:
+        table = TABLE1[report.paper]
+        metrics = [m for m in report.metrics if m in next(iter(table.values()))]
+        rows = []
+        for name, values in table.items():
+            ref = table[baseline_of(name)]
+            cells = []
+            for m in metrics:
+                cell = _fmt(values[m])
+                if name != baseline_of(name):
+                    cell += f" ({_paper_change(values[m], ref[m])})"
+                cells.append(cell)
+            rows.append([name, *cells])
+        out.append(
+            Section(
+                f"The paper's Table I ({report.paper}; change against its own baseline)",
+                ["model", *(COLUMNS[m] for m in metrics)],
+                rows,
+            )
+        )
+    if report.attack_rows:
+        details = sorted({label for r in report.attack_rows for label in r.detail})
+        out.append(
+            Section(
+                f"Table II: Offroad on original and attacked scenes ({level} intervals)",
+                [
+                    "model",
+                    "original",
+                    "attacked",
+                    "attacked vs original",
+                    f"attacked vs {report.baseline}",
+                    *details,
+                ],
+                [
+                    [
+                        r.name,
+                        _fmt_interval(r.original),
+                        _fmt_interval(r.attacked),
+                        _fmt_change(r.increase),
+                        _fmt_change(r.change),
+                        *(_fmt_interval(r.detail[d]) if d in r.detail else "n/a" for d in details),
+                    ]
+                    for r in report.attack_rows
+                ],
+            )
+        )
+        if report.paper is not None:
+            out.append(
+                Section(
+                    f"The paper's Table II ({report.paper}, Offroad)",
+                    [
+                        "model",
+                        "original",
+                        "attacked",
+                        "attacked vs original",
+                        "attacked vs its baseline",
+                    ],
+                    [
+                        [
+                            n,
+                            _fmt(o),
+                            _fmt(a),
+                            _paper_change(a, o),
+                            _paper_attacked_change(report.paper, n),
+                        ]
+                        for n, (o, a) in TABLE2[report.paper].items()
+                    ],
+                )
+            )
+    return out
+
+
+def _paper_attacked_change(paper: PaperDataset, name: str) -> str:
+    """The paper's attacked Offroad of a row against its own baseline's, in %.
+
+    The paper's abstract quotes the average of such reductions (37%).
+    """
+    base = baseline_of(name)
+    if base == name:
+        return "-"
+    return _paper_change(TABLE2[paper][name][1], TABLE2[paper][base][1])
+
+
+def _paper_change(value: float, reference: float) -> str:
+    """A change of the paper's numbers, in whole percent (``"-44%"``): they have two digits."""
+    return f"{100 * (value - reference) / reference:+.0f}%"
+
+
+def _level(report: Report) -> str:
+    """The report's confidence level as text: ``"95%"``."""
+    return f"{100 * report.confidence:g}%"

@@ -1,0 +1,144 @@
+"""A report as text: Markdown, CSV (one row per number, for machines) or LaTeX."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+
+from ontrack.evaluation.paper import TABLE1, TABLE2
+from ontrack.evaluation.report._sections import fmt_verdict, sections
+from ontrack.evaluation.report.tables import Report, ReportFormat, ReportRow
+from ontrack.evaluation.stats import Interval
+
+
+def _markdown(report: Report) -> str:
+    lines = [f"# {report.title or 'Evaluation report'} (baseline: {report.baseline})", ""]
+    for s in sections(report):
+        lines += [f"## {s.title}", "", "| " + " | ".join(s.header) + " |"]
+        lines.append("|---|" + "---:|" * (len(s.header) - 1))
+        lines += ["| " + " | ".join(r) + " |" for r in s.rows]
+        lines.append("")
+    if report.notes:
+        lines += ["Notes:", "", *(f"- {n}" for n in report.notes), ""]
+    return "\n".join(lines)
+
+
+_TEX_ESCAPES = {"&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}"}
+
+
+def _tex_escape(text: str) -> str:
+    return "".join(_TEX_ESCAPES.get(c, c) for c in text)
+
+
+def _latex(report: Report) -> str:
+    lines = [f"% ontrack report, baseline: {_tex_escape(report.baseline)}"]
+    for s in sections(report):
+        lines += [
+            f"% {_tex_escape(s.title)}",
+            r"\begin{tabular}{l" + "r" * (len(s.header) - 1) + "}",
+            r"\toprule",
+            " & ".join(_tex_escape(h) for h in s.header) + r" \\",
+            r"\midrule",
+            *(" & ".join(_tex_escape(c) for c in r) + r" \\" for r in s.rows),
+            r"\bottomrule",
+            r"\end{tabular}",
+            "",
+        ]
+    lines += [f"% note: {_tex_escape(n)}" for n in report.notes]
+    return "\n".join(lines) + "\n"
+
+
+_CSV_HEADER = (
+    "table",
+    "model",
+    "metric",
+    "estimate",
+    "low",
+    "high",
+    "count",
+    "change_pct",
+    "change_low",
+    "change_high",
+    "change_count",
+    "against",
+)
+
+
+def _csv(report: Report) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(_CSV_HEADER)
+
+    def nums(iv: Interval | None) -> list[object]:
+        if iv is None:
+            return ["", "", "", ""]
+        return [_num(iv.estimate), _num(iv.low), _num(iv.high), iv.count]
+
+    seeds = report.across_seeds
+
+    def against_of(r: ReportRow) -> str:
+        # Across seeds every compared row names its baseline; else all but the first compare
+        # with the report's baseline.
+        return r.against or ("" if r is report.rows[0] or seeds else report.baseline)
+
+    for r in report.rows:
+        against = against_of(r)
+        for m in report.metrics:
+            w.writerow(["table1", r.name, m, *nums(r.values[m]), *nums(r.change.get(m)), against])
+        if seeds and r.against is not None:
+            for m in report.metrics:
+                w.writerow(
+                    ["table1_pooled", r.name, m, *nums(None), *nums(r.pooled.get(m)), against]
+                )
+    # Table II rows are the Table I rows' order (or none at all).
+    for a, r in zip(report.attack_rows, report.rows if report.attack_rows else [], strict=True):
+        against = against_of(r)
+        w.writerow(["table2", a.name, "offroad_original", *nums(a.original), *nums(None), ""])
+        w.writerow(
+            ["table2", a.name, "offroad_attacked", *nums(a.attacked), *nums(a.change), against]
+        )
+        if seeds and a.pooled is not None:
+            w.writerow(
+                ["table2_pooled", a.name, "offroad_attacked", *nums(None), *nums(a.pooled), against]
+            )
+        w.writerow(
+            ["table2", a.name, "attacked_vs_original_pct", *nums(a.increase), *nums(None), ""]
+        )
+        for label, iv in a.detail.items():
+            w.writerow(["table2", a.name, f"offroad_attacked[{label}]", *nums(iv), *nums(None), ""])
+    for c in report.checks:
+        label = f"{c.check.metric} ({c.check.target()}): {fmt_verdict(c)}"
+        w.writerow(["check", c.name, label, *nums(None), *nums(c.change), c.against])
+    if report.paper is not None:
+        for name, values in TABLE1[report.paper].items():
+            for m, v in values.items():
+                w.writerow(
+                    [f"paper_table1_{report.paper}", name, m, v, "", "", "", *nums(None), ""]
+                )
+        if report.attack_rows:
+            for name, (o, a_) in TABLE2[report.paper].items():
+                for m, v in (("offroad_original", o), ("offroad_attacked", a_)):
+                    w.writerow(
+                        [f"paper_table2_{report.paper}", name, m, v, "", "", "", *nums(None), ""]
+                    )
+    return buf.getvalue()
+
+
+def _num(value: float) -> object:
+    return "" if math.isnan(value) else repr(float(value))
+
+
+def render(report: Report, format: ReportFormat) -> str:
+    """The report as ``"md"`` (Markdown), ``"csv"`` (one row per number) or ``"tex"`` text.
+
+    Raises:
+        ValueError: for another format.
+    """
+    if format == "md":
+        return _markdown(report)
+    if format == "csv":
+        return _csv(report)
+    if format == "tex":
+        return _latex(report)
+    raise ValueError(f"format: expected one of md, csv, tex, got {format!r}")
