@@ -114,7 +114,7 @@ def test_checkpoint_evaluation_is_quiet(
     lightning_notices: list[str],
 ) -> None:
     """No device banners, adverts or torch's LeafSpec deprecation around the predict loop."""
-    from ontrack.training.run import KNOWN_NOTICES
+    from ontrack.training.notices import KNOWN_NOTICES
 
     data = str(sample_data / "nuscenes-prediction-samples")
     evaluate_checkpoint(checkpoint, data, tmp_path / "quiet", batch_size=4, limit=2)

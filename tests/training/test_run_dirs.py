@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from ontrack.cli import main
-from ontrack.data.datamodule import EmptySplitError, assign_split, split_with_fallback
+from ontrack.data.split import EmptySplitError, assign_split, split_with_fallback
 
 from .conftest import TINY
 
@@ -165,7 +165,8 @@ def test_train_prints_no_third_party_noise(
 
 def test_training_outside_the_cli_is_as_quiet(tmp_path: Path, lightning_notices: list[str]) -> None:
     """A sweep's pool worker calls train() in a fresh process: no banners there either."""
-    from ontrack.training.run import KNOWN_NOTICES, prepare_run, train
+    from ontrack.training.notices import KNOWN_NOTICES
+    from ontrack.training.run import prepare_run, train
 
     settings, cfg = prepare_run([*TINY, *STEPS, f"run_dir={tmp_path / 'run'}"])
     train(settings, cfg, print_summary=False)

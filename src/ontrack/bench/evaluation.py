@@ -66,8 +66,10 @@ def measure(
         run_checkpoint,
     )
     from ontrack.training.module import load_model_weights
-    from ontrack.training.run import bare_cpu_trainer, build_module, ignore_known_warnings
+    from ontrack.training.notices import ignore_known_warnings
+    from ontrack.training.run import build_module
     from ontrack.training.schema import parse_settings
+    from ontrack.training.trainer import bare_cpu_trainer
 
     model, hparams = load_checkpoint_model(checkpoint)
     config = checkpoint_sample_config(hparams, model)

@@ -471,7 +471,7 @@ def run_checkpoint(
     accelerator = "gpu" if device == "cuda" else device
     metric_options = MetricOptions()
     module = EvaluationModule(model, out_dir, metric_options, variants, strict)
-    from ontrack.training.run import ignore_known_warnings, quiet_known_notices
+    from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
 
     quiet_known_notices()
     trainer = L.Trainer(
@@ -567,8 +567,8 @@ def select_run_split(
 ) -> tuple[list[AgentSample], dict[str, Any], dict[str, int]]:
     """The samples on ``side`` of a checkpoint's training split, with what was left out.
 
-    The split is the training run's (:class:`~ontrack.data.datamodule.RunSplit` from the
-    checkpoint, :func:`~ontrack.data.datamodule.select_split`), so the user cannot give other
+    The split is the training run's (:class:`~ontrack.data.split.RunSplit` from the
+    checkpoint, :func:`~ontrack.data.split.select_split`), so the user cannot give other
     fractions or another seed by mistake.
 
     Args:
@@ -586,7 +586,7 @@ def select_run_split(
         EmptySplitError: (a ``ValueError``) when no sample is on ``side``, naming the source,
             the side and the run's fractions.
     """
-    from ontrack.data.datamodule import SIDES, RunSplit, select_split
+    from ontrack.data.split import SIDES, RunSplit, select_split
 
     ckpt = torch.load(Path(checkpoint), map_location="cpu", weights_only=False, mmap=True)
     run = RunSplit.from_checkpoint(ckpt if isinstance(ckpt, Mapping) else {})

@@ -236,7 +236,7 @@ def evaluate_checkpoint(
         split: ``"all"`` scores every sample of ``data``; ``"train"``, ``"val"`` or
             ``"test"`` only those on that side of the checkpoint's training split (the
             fractions and seed of its saved configuration, the fallback's moves of its saved
-            data-module state: see :func:`ontrack.data.datamodule.select_split`); the others
+            data-module state: see :func:`ontrack.data.split.select_split`); the others
             are counted in ``counts["not_in_split"]`` by side.
 
     Returns:

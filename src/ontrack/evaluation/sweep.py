@@ -207,7 +207,7 @@ def _adoption_notes(out: Path, specs: Sequence[RunSpec], shared: Sequence[str]) 
     """
     from omegaconf import OmegaConf
 
-    from ontrack.training.run import _diff, compose_config
+    from ontrack.training.compose import compose_config, config_diff
 
     record = out / STUDY_FILE
     known = set()
@@ -222,7 +222,9 @@ def _adoption_notes(out: Path, specs: Sequence[RunSpec], shared: Sequence[str]) 
         new = compose_config(_run_overrides(out, spec, shared))
         ignore = (*_PLACE_KEYS, "model") if spec.finetune_from is not None else _PLACE_KEYS
         previous = {str(k): v for k, v in old.items()} if isinstance(old, dict) else {}
-        changes = [c for c in _diff(previous, new) if not c.split(":", 1)[0].startswith(ignore)]
+        changes = [
+            c for c in config_diff(previous, new) if not c.split(":", 1)[0].startswith(ignore)
+        ]
         if changes:
             notes.append(
                 f"adopted run {spec.slug} differs from its recipe (saved -> the study's): "

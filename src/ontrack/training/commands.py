@@ -79,7 +79,7 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"ontrack {args.command}: configuration error: {exc}", file=sys.stderr)
         return 2
     if args.show:
-        from ontrack.training.run import to_yaml
+        from ontrack.training.compose import to_yaml
 
         print(to_yaml(config), end="")
         return 0

@@ -15,7 +15,9 @@ so the same command run twice gives two runs side by side.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,9 @@ __all__ = [
     "RunState",
     "choose_run_dir",
     "finished_summary",
+    "is_ddp_child",
+    "resumes",
+    "run_name",
     "run_state",
 ]
 
@@ -160,3 +165,47 @@ def _check_resumable(
         raise RunDirError(
             "resume", f"resume=true but {run_dir / 'checkpoints' / 'last.ckpt'} does not exist"
         )
+
+
+def run_name(cfg: Mapping[str, Any]) -> str:
+    """``<model>-<size>-<aux>[-ft]-<hash>``: the automatic run directory name of a configuration.
+
+    The hash is of the resolved configuration without ``resume`` and ``run_dir``, so the same
+    run asked for twice gets the same name (and :func:`choose_run_dir` the next free ``-k``).
+    """
+    body = {k: v for k, v in cfg.items() if k not in ("resume", "run_dir")}
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+    model = cfg.get("model", {}) or {}
+    aux = cfg.get("aux", {}) or {}
+    width = (model.get("kwargs") or {}).get("d_model")
+    size = f"d{width}" if width else str(model.get("preset", ""))
+    stem = f"{model.get('name', 'model')}-{size}-{aux.get('type', 'none')}"
+    if (cfg.get("finetune") or {}).get("checkpoint"):
+        stem += "-ft"
+    return f"{stem}-{digest[:8]}"
+
+
+def is_ddp_child() -> bool:
+    """Whether this process is a DDP worker that Lightning's launcher started (rank > 0)."""
+    return os.environ.get("LOCAL_RANK", "0") != "0" or os.environ.get("NODE_RANK", "0") != "0"
+
+
+def resumes(run_dir: Path, last: Path, resume: ResumeMode) -> bool:
+    """Whether the run about to start in ``run_dir`` continues from its checkpoint ``last``.
+
+    The last check before a run writes (its directory was chosen by :func:`choose_run_dir`):
+    ``resume=true`` always continues, ``auto`` when ``last`` exists, ``false`` never.
+
+    Raises:
+        RunDirError: ``run_dir`` holds a finished run, or it is not empty and ``resume=false``
+            (except in a DDP worker: the directory is the one rank 0 just started).
+    """
+    state = run_state(run_dir)
+    if state == "finished":
+        raise RunDirError(
+            "run_dir", f"{finished_summary(run_dir)} is a finished run and is never re-entered"
+        )
+    resume_run = resume == "true" or (resume == "auto" and last.is_file())
+    if not resume_run and state != "new" and resume == "false" and not is_ddp_child():
+        raise RunDirError("run_dir", f"{run_dir} is not empty; resume=false never overwrites it")
+    return resume_run
