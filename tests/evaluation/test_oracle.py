@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import pickle
 import re
 from pathlib import Path
@@ -109,6 +110,12 @@ def _check(
         assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
         assert cols["brier_min_fde"][r] == pytest.approx(brier[best], abs=1e-5), sid
 
+        if export.column("target_type")[i].as_py() != "VEHICLE":
+            # map metrics describe vehicles: a pedestrian on the pavement is not off road
+            assert math.isnan(cols["offroad"][r]), sid
+            assert all(math.isnan(v) for v in cols["offroad_per_mode"][r]), sid
+            compared += 1
+            continue
         origin = np.array(
             [export.column("origin_x")[i].as_py(), export.column("origin_y")[i].as_py()]
         )
@@ -146,6 +153,12 @@ def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
     assert counts["malformed"] == {} and counts["normalised_probabilities"] == 0
     per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")
     assert _check(sample_data, export, pred, per_sample, np.arange(60)) == export.num_rows
+    # Waymo's tracks_to_predict holds a pedestrian: scored for accuracy, left out of the map
+    # metrics, and the summary's counts say so
+    types = export.column("target_type").to_pylist()
+    assert types.count("PEDESTRIAN") >= 1
+    assert summary["metrics"]["min_ade"]["count"] == export.num_rows
+    assert summary["metrics"]["offroad"]["count"] == types.count("VEHICLE")
 
 
 def test_nuscenes_json_at_2hz_matches_av2_and_shapely(

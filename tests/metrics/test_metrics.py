@@ -155,3 +155,44 @@ def test_ground_truth_of_real_samples_is_on_road_and_with_traffic(sample_data: P
     assert results["offroad_point_rate"].value.max().item() == 0.0
     assert results["wrong_direction_rate"].value.mean().item() < 0.05
     assert set(METRICS) >= set(results)
+
+
+def test_map_metrics_leave_out_targets_they_do_not_describe() -> None:
+    """``map_valid`` False (a pedestrian target): no map metric, accuracy unchanged."""
+    ring = [[[0, 0], [10, 0], [10, 10], [0, 10]]]
+    area = DrivableArea.from_rings([ring, ring], dtype=torch.float64)
+    xs = np.arange(-5.0, 20.0)
+    lane = [np.stack([xs, np.full_like(xs, 5.0)], 1)]
+    lanes = Centerlines.from_polylines([lane, lane], dtype=torch.float64)
+    one = torch.tensor([[[5.0, 5.0], [8.0, 5.0]], [[5.0, 5.0], [12.0, 6.0]]], dtype=torch.float64)
+    pred = torch.stack([one, one])  # two identical samples, each with a mode leaving the road
+    gt = torch.tensor([[5.0, 5.0], [9.0, 5.0]], dtype=torch.float64).expand(2, 2, 2)
+    prob = torch.full((2, 2), 0.5, dtype=torch.float64)
+    inputs = dict(gt=gt, prob=prob, area=area, centerlines=lanes)
+    map_names = {
+        "offroad",
+        "direction",
+        "diversity",
+        "offroad_point_rate",
+        "offroad_mode_rate",
+        "wrong_direction_rate",
+    }
+    per_mode = ("offroad", "direction")
+    everyone = compute_metrics(list(METRICS), pred, **inputs, per_mode=per_mode)
+    results = compute_metrics(
+        list(METRICS), pred, **inputs, map_valid=torch.tensor([True, False]), per_mode=per_mode
+    )
+    assert map_names < set(METRICS)
+    for name in METRICS:
+        value, valid = results[name]
+        # the vehicle keeps exactly the values it has when every target counts
+        torch.testing.assert_close(value[0], everyone[name].value[0])
+        assert bool(valid[0])
+        assert bool(valid[1]) == (name not in map_names), name
+    assert float(everyone["offroad"].value[1]) > 0  # it would be scored off road otherwise
+    for name in per_mode:
+        value, valid = results[f"{name}_per_mode"]
+        assert bool(valid[0].all()) and not bool(valid[1].any())
+        torch.testing.assert_close(value[0], everyone[f"{name}_per_mode"].value[0])
+    with pytest.raises(ValueError, match="map_valid"):
+        compute_metrics(["offroad"], pred, area=area, map_valid=torch.tensor([1, 0]))

@@ -71,6 +71,46 @@ def test_aux_changes_gradients_of_all_modes() -> None:
     assert bool((per_mode > 0).all()), "every mode gets a gradient from the aux loss"
 
 
+def test_a_pedestrian_target_adds_no_auxiliary_term() -> None:
+    """Map terms describe vehicles: a pedestrian's modes get no auxiliary gradient, the
+    offroad term is the mean over the vehicles' modes only, and validation leaves the
+    pedestrian out of the map metrics."""
+    from dataclasses import replace
+
+    from ontrack.data.batch import AGENT_TYPES
+    from ontrack.losses.offroad import offroad_per_mode
+
+    torch.manual_seed(0)
+    model = build_model("autobots", preset="tiny", future_steps=30)
+    module = TrajectoryLightningModule(model, AuxSettings(type="all", weights=WEIGHTS["all"]))
+    batch = make_synthetic_batch(3, seed=4)
+    kinds = batch.agent_type.clone()
+    kinds[1, 0] = AGENT_TYPES.index("PEDESTRIAN")
+    mixed = replace(batch, agent_type=kinds)
+    with torch.no_grad():
+        output = module(mixed)
+    # pull the modes far off the road so that every term has something to say
+    pred = (output.trajectories + torch.tensor([0.0, 30.0])).requires_grad_(True)
+    _, aux, _ = module.objective(mixed, replace(output, trajectories=pred))
+    (aux.offroad + aux.direction - aux.diversity).backward()  # the model's own loss left out
+    assert pred.grad is not None
+    assert float(pred.grad[1].abs().sum()) == 0.0
+    assert float(pred.grad[0].abs().sum()) > 0 and float(pred.grad[2].abs().sum()) > 0
+    per_mode, mode_valid = offroad_per_mode(
+        pred.detach(), batch.area, module.aux_settings.margins.offroad_margin
+    )
+    vehicles = torch.tensor([True, False, True])
+    expected = per_mode[vehicles][mode_valid[vehicles]].mean()
+    assert float(per_mode[1].sum()) > 0  # the pedestrian would have counted
+    torch.testing.assert_close(aux.offroad.detach(), expected)
+
+    module.val_metrics.update(**module._metric_inputs(mixed, replace(output, trajectories=pred)))
+    counts = dict(zip(module.val_metrics.names, module.val_metrics.count.tolist(), strict=True))
+    module.val_metrics.reset()
+    assert counts["min_ade"] == 3
+    assert counts["offroad"] == counts["direction"] == counts["diversity"] == 2
+
+
 def test_validation_metrics_cover_every_metric() -> None:
     from ontrack.metrics import METRICS
 

@@ -22,6 +22,12 @@ from ontrack.maps.centerlines import Centerlines
 #: Agent type ids used in ``agent_type`` (index into :data:`ontrack.data.scene.OBJECT_TYPES`).
 AGENT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
 
+#: Target types the map-compliance terms describe (offroad, direction consistency, the
+#: feasibility-gated diversity, their rates): vehicles keep to the drivable area and follow
+#: the lanes' direction; pedestrians and cyclists leave both legitimately (pavements,
+#: crossings). Other targets (Waymo's ``tracks_to_predict`` holds them) get no map term.
+MAP_TARGET_TYPES = ("VEHICLE",)
+
 #: Map polyline type ids used in ``polyline_type``.
 POLYLINE_TYPES = ("LANE", "LANE_CONNECTOR", "ROAD_LINE", "ROAD_EDGE", "CROSSWALK", "OTHER")
 
@@ -89,6 +95,21 @@ class AgentBatch:
     def map_kind(self) -> tuple[str, ...]:
         """``B`` map kinds (``"drivable_area"``, ``"road_edges"``, ``"none"``) of the samples."""
         return tuple(str(e.get("map_kind", "drivable_area")) for e in self.extras)
+
+    @property
+    def map_target(self) -> Tensor:
+        """``(B,)`` bool: the target is of a :data:`MAP_TARGET_TYPES` type (map terms apply)."""
+        ids = [AGENT_TYPES.index(t) for t in MAP_TARGET_TYPES]
+        return torch.isin(self.agent_type[:, 0], torch.tensor(ids, device=self.agent_type.device))
+
+    def map_target_mask(self) -> Tensor | None:
+        """:attr:`map_target`, or None when it holds for every sample.
+
+        The ``map_valid`` / ``valid`` argument of the metrics and losses: None keeps their
+        unmasked path (and its results bit for bit) for batches of vehicles only.
+        """
+        mask = self.map_target
+        return None if bool(mask.all()) else mask
 
     @property
     def sample_id(self) -> tuple[str, ...]:

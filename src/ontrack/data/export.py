@@ -1,10 +1,12 @@
 """``ontrack data export``: the samples of a source as one Parquet table in world coordinates.
 
 One row per sample (the columns of :data:`ontrack.evaluation.schema.EXPORT_COLUMNS`): its key,
-the world pose of its agent frame and the target's history and ground-truth future in world
-coordinates. This is what another model needs to predict exactly the samples that
-``ontrack evaluate`` scores: the samples are selected and their skips counted by
-:func:`ontrack.data.sources.load_samples`, as by ``data prepare``.
+the target's type (``VEHICLE``, ``PEDESTRIAN``, ...: the map metrics score vehicles only, see
+:data:`ontrack.data.batch.MAP_TARGET_TYPES`), the world pose of its agent frame and the
+target's history and ground-truth future in world coordinates. This is what another model
+needs to predict exactly the samples that ``ontrack evaluate`` scores: the samples are
+selected and their skips counted by :func:`ontrack.data.sources.load_samples`, as by
+``data prepare``.
 
 World coordinates are ``to_world`` of the sample's stored agent-frame values (float32 in the
 agent frame, mapped back in float64), i.e. exactly the ground truth the evaluation compares
@@ -69,6 +71,7 @@ def samples_table(
     """
     import pyarrow as pa
 
+    from ontrack.data.batch import AGENT_TYPES
     from ontrack.evaluation.schema import EXPORT_COLUMNS
     from ontrack.io import to_jsonable
 
@@ -82,6 +85,7 @@ def samples_table(
         cols["timestamp"].append(s.timestamp)
         cols["dataset"].append(str(s.extras.get("source", "")))
         cols["map_name"].append(str(s.extras.get("map_name", "")))
+        cols["target_type"].append(AGENT_TYPES[int(s.agent_type[0])])
         cols["origin_x"].append(float(s.origin[0]))
         cols["origin_y"].append(float(s.origin[1]))
         cols["yaw"].append(float(s.yaw))
@@ -100,6 +104,7 @@ def samples_table(
         "timestamp": pa.float64(),
         "dataset": pa.string(),
         "map_name": pa.string(),
+        "target_type": pa.string(),
         "origin_x": pa.float64(),
         "origin_y": pa.float64(),
         "yaw": pa.float64(),

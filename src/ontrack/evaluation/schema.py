@@ -6,10 +6,12 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   attack is evaluated): the :data:`KEY_COLUMNS`, the :data:`ATTACK_COLUMNS`, one float64 column
   per metric of :mod:`ontrack.metrics` named as its registry names it (``min_ade``, ``min_fde``,
   ``brier_min_fde``, ``offroad``, ...; every name of ``ontrack.metrics.METRICS``; NaN where the
-  metric is not defined for the sample), the :data:`PER_MODE_COLUMNS` (list<float64> columns,
-  one value per mode, in the order of the predictions; NaN for a mode the metric does not
-  score) and :data:`NUM_MODES_COLUMN` (int64). Rows are in the order of the data source (and of
-  :data:`ATTACK_COLUMNS` variants within a sample); ``sample_id`` + attack columns are unique.
+  metric is not defined for the sample: no valid step, no map, or, for the map metrics, a
+  target that is not a vehicle, see ``ontrack.data.batch.MAP_TARGET_TYPES``), the
+  :data:`PER_MODE_COLUMNS` (list<float64> columns, one value per mode, in the order of the
+  predictions; NaN for a mode the metric does not score) and :data:`NUM_MODES_COLUMN`
+  (int64). Rows are in the order of the data source (and of :data:`ATTACK_COLUMNS` variants
+  within a sample); ``sample_id`` + attack columns are unique.
 - :data:`SUMMARY_FILE`: JSON ``{"name", "metrics": {name: Interval.to_dict()}, "counts": {...},
   "settings": {...}, "timing": {...}, "problems": [...]}``. ``metrics`` are bootstrap means
   over the rows with ``attack_kind == NO_ATTACK`` (see
@@ -200,6 +202,7 @@ SETTINGS_KEYS = (
 EXPORT_COLUMNS = (
     *KEY_COLUMNS,
     "map_name",
+    "target_type",
     "origin_x",
     "origin_y",
     "yaw",

@@ -181,6 +181,7 @@ def score_batch(
         start=batch.start.to(SCORE_DTYPE),
         gt_valid=gt_valid,
         mode_valid=None if every_mode else modes,
+        map_valid=batch.map_target_mask(),
         per_mode=_PER_MODE,
         **opts.to_dict(),
     )

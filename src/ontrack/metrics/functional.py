@@ -195,6 +195,7 @@ class _Context:
     start: Tensor | None
     gt_valid: Tensor | None
     mode_valid: Tensor | None
+    map_valid: Tensor | None
     margins: MapLossConfig
     miss_threshold: float
     _offroad: OffroadTerms | None = None
@@ -207,7 +208,12 @@ class _Context:
 
     @property
     def point_valid(self) -> Tensor | None:
-        return None if self.mode_valid is None else self.mode_valid.unsqueeze(-1)
+        """Points the map terms score: valid modes of samples whose map metrics are defined."""
+        modes = self.mode_valid
+        if self.map_valid is not None:
+            samples = self.map_valid.view(-1, 1)
+            modes = samples if modes is None else modes & samples
+        return None if modes is None else modes.unsqueeze(-1)
 
     def offroad(self) -> OffroadTerms:
         if self._offroad is None:
@@ -274,7 +280,8 @@ def _diversity_metric(ctx: _Context) -> MetricResult:
         else ctx.mode_valid
     )
     value = diversity_loss(ctx.pred, feasible, valid=ctx.point_valid)
-    return MetricResult(value, valid_modes.any(1))
+    defined = valid_modes.any(1)
+    return MetricResult(value, defined if ctx.map_valid is None else defined & ctx.map_valid)
 
 
 def _offroad_point_rate(ctx: _Context) -> MetricResult:
@@ -349,6 +356,7 @@ def compute_metrics(
     start: Tensor | None = None,
     gt_valid: Tensor | None = None,
     mode_valid: Tensor | None = None,
+    map_valid: Tensor | None = None,
     offroad_margin: float = PAPER_MARGINS.offroad_margin,
     distance_margin: float = PAPER_MARGINS.distance_margin,
     yaw_margin: float = PAPER_MARGINS.yaw_margin,
@@ -373,6 +381,12 @@ def compute_metrics(
     ``per_mode`` names metrics of :data:`PER_MODE_METRICS` whose per-mode values are wanted
     too (``offroad``, ``direction``); they share the map terms of the per-sample metrics.
 
+    ``map_valid`` (``(B,)`` bool, e.g. :attr:`~ontrack.data.batch.AgentBatch.map_target`) marks
+    the samples whose map metrics are defined: ``offroad``, ``direction``, ``diversity`` (its
+    gate is the drivable area), the three rates and the per-mode values are not valid
+    elsewhere (a pedestrian on the pavement is not off road); the accuracy metrics are not
+    affected. None: every sample.
+
     Returns:
         name -> :class:`MetricResult` with ``(B,)`` values and validity; for each name ``n`` of
         ``per_mode`` also ``f"{n}_per_mode"`` with ``(B, M)`` values and validity.
@@ -390,6 +404,8 @@ def compute_metrics(
     check_prediction(pred, None)
     if start is not None:
         check_same_batch("start", start, pred.shape[0], "pred")
+    if map_valid is not None:
+        map_valid = check_mask("map_valid", map_valid, (pred.shape[0],), pred.device)
     ctx = _Context(
         pred.detach(),
         gt,
@@ -399,6 +415,7 @@ def compute_metrics(
         start,
         gt_valid,
         mode_valid,
+        map_valid,
         MapLossConfig(offroad_margin, distance_margin, yaw_margin, min_step, feasibility_threshold),
         miss_threshold,
     )

@@ -7,7 +7,9 @@ The objective of every training step is
 with ``L_model = model.loss(output, batch)`` and the three auxiliary terms evaluated by
 :class:`~ontrack.losses.AuxiliaryLoss` on **all** predicted modes (none are masked: the ground
 truth's validity says nothing about where a prediction may go), against the batch's drivable
-area, centrelines and current positions. The auxiliary terms run in float32 with autocast off,
+area, centrelines and current positions, for the targets the map terms describe
+(:data:`~ontrack.data.batch.MAP_TARGET_TYPES`: a pedestrian target adds no auxiliary term,
+and its map metrics are left out). The auxiliary terms run in float32 with autocast off,
 so mixed precision never reaches the geometry.
 
 Metrics: every metric of :data:`ontrack.metrics.METRICS` (the paper's six and the rates) on
@@ -151,6 +153,7 @@ class TrajectoryLightningModule(L.LightningModule):
         w = self.aux_settings.weights
         needs_area = w.offroad > 0 or w.diversity > 0
         device_type = output.trajectories.device.type
+        map_target = batch.map_target_mask()
         with torch.autocast(device_type=device_type, enabled=False):
             pred = output.trajectories.float()
             aux = self.aux_loss(
@@ -158,6 +161,7 @@ class TrajectoryLightningModule(L.LightningModule):
                 area=batch.area.to(dtype=torch.float32) if needs_area else None,
                 centerlines=batch.centerlines.to(dtype=torch.float32) if w.direction > 0 else None,
                 start=batch.start.float(),
+                valid=None if map_target is None else map_target.view(-1, 1, 1),
                 original_loss=original.float(),
             )
         parts = {f"model_{k}": v for k, v in parts.items() if k != "loss"}
@@ -221,6 +225,7 @@ class TrajectoryLightningModule(L.LightningModule):
             "centerlines": batch.centerlines.to(dtype=torch.float32),
             "start": batch.start.float(),
             "gt_valid": batch.future_valid,
+            "map_valid": batch.map_target_mask(),
         }
 
     def _parts(
