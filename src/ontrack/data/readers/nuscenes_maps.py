@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import json
 import os
 from collections.abc import Iterator
 from dataclasses import replace
@@ -34,6 +33,7 @@ from numpy.typing import ArrayLike
 from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.errors import DataFormatError
+from ontrack.data.readers._files import load_json
 from ontrack.data.readers._geometry import rings_from_geometry
 from ontrack.data.readers.report import ReadReport
 from ontrack.data.readers.scenarionet import (
@@ -113,11 +113,7 @@ def drivable_area_file(map_root: str | os.PathLike[str], map_name: str) -> Path:
 @functools.lru_cache(maxsize=8)
 def _load_geojson_cached(path: str, mtime_ns: int) -> BaseGeometry:
     p = Path(path)
-    try:
-        with p.open("rb") as f:
-            obj: Any = json.load(f)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataFormatError(p, "<file>", "valid JSON", f"{type(exc).__name__}: {exc}") from exc
+    obj: Any = load_json(p)
     if isinstance(obj, dict) and obj.get("type") == "Feature":
         obj = obj.get("geometry")
     if isinstance(obj, dict) and obj.get("type") == "FeatureCollection":

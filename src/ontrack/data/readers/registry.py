@@ -36,13 +36,13 @@ from ontrack.data.readers.argoverse2 import (
 from ontrack.data.readers.nuscenes_maps import attach_nuscenes_drivable_area
 from ontrack.data.readers.report import ReadReport
 from ontrack.data.readers.scenarionet import (
-    INDEX_FILES,
     ScenarioNetOptions,
     index_scenarionet_dir,
     is_scenarionet_dir,
     iter_scenarionet_dir,
     read_scenarionet_pickle,
 )
+from ontrack.data.readers.scenarionet.dataset import INDEX_FILES
 from ontrack.data.scene import Scene
 from ontrack.data.synthetic import SyntheticConfig, generate_scene
 

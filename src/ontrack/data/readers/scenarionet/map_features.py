@@ -1,0 +1,272 @@
+"""ScenarioNet map features -> :class:`~ontrack.data.scene.MapData`.
+
+How the map is built:
+
+- drivable area: the features whose id starts with ``boundary_`` are closed rings whose even-odd
+  fill is the drivable area (this is how the nuScenes prediction samples carry it). They are
+  used when ``use_boundary_rings`` allows (see
+  :class:`~ontrack.data.readers.scenarionet.options.ScenarioNetOptions`), or replaced by
+  rings supplied by the caller.
+- road edges: ``ROAD_EDGE_*`` features with a ``polyline`` (Waymo-style sources, which have no
+  drivable polygons; Waymo's ``ROAD_EDGE_BOUNDARY`` and ``ROAD_EDGE_MEDIAN``). Their
+  orientation (road on the left) is fixed here, at conversion time, by one rule
+  (:func:`~ontrack.data.readers.scenarionet.options.road_edge_orientation_rule`): sources in
+  :data:`~ontrack.data.readers.scenarionet.options.SOURCE_ORIENTED_DATASETS` (Waymo,
+  whose road edges are stored with the road on their left, the convention of Waymo's own
+  offroad metric) keep the stored orientation; any other source is oriented by
+  :func:`~ontrack.data.readers._geometry.orient_road_edges` (the nearest lane-centreline point
+  to each edge segment must lie on the segment's left; a length-weighted majority vote decides,
+  per polyline, whether to reverse it). On the Waymo sample scenarios the stored orientation
+  puts every valid future point of every vehicle target on the road side and the reverse puts
+  none there; the vote, on the stored polylines, would reverse 2 of 147, one of them (feature
+  142) the middle piece of a chain of three that meet head to tail, so there the vote and not
+  the source is wrong (on the joined chains it reverses 1 of 88, by a 0.52 majority, with no
+  vehicle within 10 m to tell). Before either, polylines that continue each other head to
+  tail are joined into one (:func:`~ontrack.data.readers._geometry.join_polyline_chains`;
+  count in ``scene.attributes["road_edges_joined"]``), so that a joint is an ordinary vertex
+  of the signed distance and not two free ends. ``ROAD_EDGE_*`` features that only have a
+  ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
+  ``scene.attributes["sidewalk_polygons"]``.
+- centrelines: ``LANE_SURFACE_STREET`` and ``LANE_FREEWAY`` polylines; yaw is recomputed from
+  the xy geometry (a third column is never trusted as yaw: it is elevation for Waymo and a stored
+  heading for nuScenes). ``LANE_SURFACE_UNSTRUCTURE`` (nuScenes lane connectors) are centrelines
+  with ``centerline_is_connector=True``.
+- road lines: other ``ROAD_LINE_*`` polylines; crosswalks: ``CROSSWALK`` polygons.
+- model-input-only features (``MapData.other_polylines``, never used by the losses): bike
+  lanes (``LANE_BIKE_LANE`` polylines), driveways (``DRIVEWAY`` polygons, closed) and stop
+  signs (``STOP_SIGN`` positions, one point each).
+- anything else (speed bumps, ...) is counted in ``scene.attributes["ignored_map_features"]``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ontrack.data.errors import DataFormatError
+from ontrack.data.readers._geometry import (
+    EdgeOrientation,
+    centerline_with_yaw,
+    drop_repeated_points,
+    join_polyline_chains,
+    open_ring,
+    orient_road_edges,
+)
+from ontrack.data.readers.scenarionet.loading import field_of, float_array
+from ontrack.data.readers.scenarionet.options import (
+    ScenarioNetOptions,
+    road_edge_orientation_rule,
+)
+from ontrack.data.scene import FloatArray, MapData
+
+__all__ = ["convert_map"]
+
+CENTERLINE_TYPES = frozenset({"LANE_SURFACE_STREET", "LANE_FREEWAY"})
+CONNECTOR_TYPES = frozenset({"LANE_SURFACE_UNSTRUCTURE"})
+CROSSWALK_TYPES = frozenset({"CROSSWALK"})
+OTHER_POLYLINE_TYPES = frozenset({"LANE_BIKE_LANE"})
+OTHER_POLYGON_TYPES = frozenset({"DRIVEWAY"})
+OTHER_POINT_TYPES = frozenset({"STOP_SIGN"})
+
+
+def _polyline(feat: Mapping[str, Any], key: str, path: Path, where: str) -> FloatArray:
+    a = float_array(field_of(feat, key, path, where), path, f"{where}.{key}", [(None, None)])
+    if a.shape[1] < 2:
+        raise DataFormatError(path, f"{where}.{key}", "shape (N, 2|3)", f"shape {a.shape}")
+    return a[:, :2]
+
+
+def _other_feature(
+    feat: Mapping[str, Any], ftype: str, path: Path, where: str
+) -> FloatArray | None:
+    """A model-input-only feature as a polyline, closed polygon or ``(1, 2)`` point."""
+    if ftype in OTHER_POINT_TYPES:
+        point = float_array(
+            field_of(feat, "position", path, where), path, f"{where}.position", [(None,)]
+        )
+        if len(point) < 2:
+            raise DataFormatError(path, f"{where}.position", "shape (2|3,)", f"shape {point.shape}")
+        return point[None, :2].copy()
+    if ftype in OTHER_POLYGON_TYPES:
+        ring = open_ring(_polyline(feat, "polygon", path, where))
+        return None if ring is None else np.concatenate([ring, ring[:1]])
+    return _line(feat, path, where)
+
+
+def _line(feat: Mapping[str, Any], path: Path, where: str) -> FloatArray | None:
+    """The feature's ``polyline`` without repeated points; None when under 2 points remain."""
+    line = drop_repeated_points(_polyline(feat, "polyline", path, where))
+    return line if len(line) >= 2 else None
+
+
+def _drivable_rings(
+    options: ScenarioNetOptions,
+    use_rings: bool,
+    boundary: list[FloatArray],
+    has_edges: bool,
+    used: Counter[str],
+    ignored: Counter[str],
+) -> tuple[tuple[FloatArray, ...], str]:
+    """The drivable rings of a scenario and where they come from (counting the boundary rings).
+
+    Caller-supplied rings win; else the ``boundary_*`` rings when allowed; else, with road
+    edges, no rings (the drivable area is the road side of the edges, ``"road_edges"``); else
+    none (``"none"``). Unused or replaced boundary rings are counted in ``ignored``.
+    """
+    if options.drivable_rings is None and not (use_rings and boundary) and has_edges:
+        if boundary:
+            ignored["boundary_ring_unused"] += len(boundary)
+        return (), "road_edges"  # the road side of the edges
+    if options.drivable_rings is not None:
+        if boundary:
+            ignored["boundary_ring_replaced"] += len(boundary)
+        return tuple(options.drivable_rings), "external"
+    if use_rings and boundary:
+        used["boundary_ring"] += len(boundary)
+        return tuple(boundary), "boundary_rings"
+    if boundary:
+        ignored["boundary_ring_unused"] += len(boundary)
+    return (), "none"
+
+
+def convert_map(
+    raw: Mapping[str, Any], path: Path, options: ScenarioNetOptions, legacy: bool, dataset: str
+) -> tuple[MapData, dict[str, Any]]:
+    """Convert ``raw["map_features"]`` (see the module docs).
+
+    Args:
+        raw: the scenario dict.
+        path: its file, for error messages.
+        options: conversion options.
+        legacy: whether the file comes from the older nuScenes converter
+            (:func:`~ontrack.data.readers.scenarionet.options.is_legacy_nuscenes`).
+        dataset: ``metadata.dataset``.
+
+    Returns:
+        ``(map_data, attributes)``, the scene attributes ``drivable_area_source``,
+        ``road_edges_joined``, ``road_edge_orientation_rule``, ``road_edge_orientation``,
+        ``road_edges_undecided``, ``sidewalk_polygons``, ``map_feature_counts``,
+        ``ignored_map_features`` and ``legacy_nuscenes_converter``.
+
+    Raises:
+        DataFormatError: a missing key or wrong shape, naming the feature.
+    """
+    feats = field_of(raw, "map_features", path, "")
+    if not isinstance(feats, Mapping):
+        raise DataFormatError(path, "map_features", "a dict", type(feats).__name__)
+    use_rings = options.use_boundary_rings
+    if use_rings is None:
+        use_rings = not legacy
+    legacy_conn = options.legacy_connectors
+    if legacy_conn is None:
+        legacy_conn = legacy
+
+    boundary: list[FloatArray] = []
+    centerlines: list[FloatArray] = []
+    connector: list[bool] = []
+    edges: list[FloatArray] = []
+    lines: list[FloatArray] = []
+    line_types: list[str] = []
+    crosswalks: list[FloatArray] = []
+    others: list[FloatArray] = []
+    other_types: list[str] = []
+    sidewalks: list[FloatArray] = []
+    used: Counter[str] = Counter()
+    ignored: Counter[str] = Counter()
+    for fid, feat in feats.items():
+        where = f"map_features['{fid}']"
+        ftype = str(field_of(feat, "type", path, where))
+        if str(fid).startswith("boundary_") and "polyline" in feat:
+            ring = open_ring(_polyline(feat, "polyline", path, where))
+            if ring is None:
+                ignored["degenerate_boundary_ring"] += 1
+            else:
+                boundary.append(ring)
+            continue
+        if ftype in CENTERLINE_TYPES or ftype in CONNECTOR_TYPES:
+            cl = centerline_with_yaw(_polyline(feat, "polyline", path, where))
+            if cl is None:
+                ignored[f"degenerate_{ftype}"] += 1
+                continue
+            is_conn = ftype in CONNECTOR_TYPES or (
+                legacy_conn and "speed_limit_kmh" in feat and "polygon" not in feat
+            )
+            centerlines.append(cl)
+            connector.append(is_conn)
+            used["connector" if is_conn else "lane"] += 1
+        elif ftype.startswith("ROAD_EDGE"):
+            if "polyline" in feat:
+                e = _line(feat, path, where)
+                if e is None:
+                    ignored[f"degenerate_{ftype}"] += 1
+                    continue
+                edges.append(e)
+                used["road_edge"] += 1
+            elif "polygon" in feat:
+                sidewalks.append(_polyline(feat, "polygon", path, where))
+                used["sidewalk_polygon"] += 1
+            else:
+                raise DataFormatError(path, where, "a 'polyline' or 'polygon'", "neither")
+        elif ftype.startswith("ROAD_LINE"):
+            ln = _line(feat, path, where)
+            if ln is None:
+                ignored[f"degenerate_{ftype}"] += 1
+                continue
+            lines.append(ln)
+            line_types.append(ftype)
+            used["road_line"] += 1
+        elif ftype in CROSSWALK_TYPES:
+            cw = open_ring(_polyline(feat, "polygon", path, where))
+            if cw is None:
+                ignored[f"degenerate_{ftype}"] += 1
+                continue
+            crosswalks.append(cw)
+            used["crosswalk"] += 1
+        elif ftype in OTHER_POLYLINE_TYPES | OTHER_POLYGON_TYPES | OTHER_POINT_TYPES:
+            shape = _other_feature(feat, ftype, path, where)
+            if shape is None:
+                ignored[f"degenerate_{ftype}"] += 1
+                continue
+            others.append(shape)
+            other_types.append(ftype)
+            used[ftype.lower()] += 1
+        else:
+            ignored[ftype] += 1
+
+    attrs: dict[str, Any] = {}
+    rings, attrs["drivable_area_source"] = _drivable_rings(
+        options, use_rings, boundary, bool(edges), used, ignored
+    )
+
+    orientation: tuple[EdgeOrientation, ...] = ()
+    rule = road_edge_orientation_rule(dataset, options.orient_road_edges)
+    chains, attrs["road_edges_joined"] = join_polyline_chains(edges)
+    if chains and rule == "nearest lane":
+        edges_t, orientation = orient_road_edges(
+            chains, centerlines, max_distance=options.road_edge_search_radius
+        )
+    else:
+        edges_t = chains
+    attrs["road_edge_orientation_rule"] = rule
+    attrs["road_edge_orientation"] = orientation
+    attrs["road_edges_undecided"] = sum(not o.decided for o in orientation)
+    attrs["sidewalk_polygons"] = tuple(sidewalks)
+    attrs["map_feature_counts"] = dict(used)
+    attrs["ignored_map_features"] = dict(ignored)
+    attrs["legacy_nuscenes_converter"] = legacy
+    md = MapData(
+        drivable_rings=rings,
+        centerlines=tuple(centerlines),
+        centerline_is_connector=np.asarray(connector, dtype=bool),
+        road_edges=edges_t,
+        road_lines=tuple(lines),
+        road_line_types=tuple(line_types),
+        crosswalks=tuple(crosswalks),
+        other_polylines=tuple(others),
+        other_polyline_types=tuple(other_types),
+    )
+    return md, attrs
