@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
@@ -131,6 +132,32 @@ def test_scenario_missing_column(tmp_path: Path, av2_scenario_dir: Path, column:
             read_av2_scenario(tmp_path, backend=backend)  # type: ignore[arg-type]
         assert err.value.field == column
         assert str(err.value).startswith(f"{bad}: field '{column}'")
+
+
+def test_scenario_nan_state_invalidates_the_step(tmp_path: Path, av2_scenario_dir: Path) -> None:
+    parquet, map_json = find_scenario_files(av2_scenario_dir)
+    table = pq.read_table(parquet)
+    row = 7
+    x = table.column("position_x").to_numpy().copy()
+    x[row] = np.nan
+    bad = table.set_column(table.schema.get_field_index("position_x"), "position_x", pa.array(x))
+    pq.write_table(bad, tmp_path / parquet.name)
+    shutil.copy(map_json, tmp_path / map_json.name)
+    clean = read_av2_scenario(av2_scenario_dir, backend="plain")
+    got = read_av2_scenario(tmp_path, backend="plain")
+    agent = clean.tracks.ids.index(str(table.column("track_id")[row]))
+    step = table.column("timestep")[row].as_py()
+    assert clean.tracks.valid[agent, step] and not got.tracks.valid[agent, step]
+    assert got.attributes["repairs"] == {"nan_state": 1}
+    for name in ("position", "heading", "velocity"):
+        arr = getattr(got.tracks, name)
+        assert np.all(arr[agent, step] == 0.0), name
+        keep = np.ones(clean.tracks.valid.shape, dtype=bool)
+        keep[agent, step] = False
+        assert np.array_equal(arr[keep], getattr(clean.tracks, name)[keep]), name
+    expected_valid = clean.tracks.valid.copy()
+    expected_valid[agent, step] = False
+    assert np.array_equal(got.tracks.valid, expected_valid)
 
 
 def test_scenario_corrupt_parquet(tmp_path: Path, av2_scenario_dir: Path) -> None:

@@ -148,6 +148,24 @@ def _iter_polygons(geom: BaseGeometry) -> Iterable[shapely.Polygon]:
             yield from _iter_polygons(g)
 
 
+def _ring_polygons(rings: Sequence[FloatArray]) -> list[BaseGeometry]:
+    """One shapely polygon per ring with an area (closing point optional), in order.
+
+    Rings with fewer than 3 distinct vertices are dropped; an invalid (e.g. self-touching)
+    polygon is repaired with ``buffer(0)``.
+    """
+    polys: list[BaseGeometry] = []
+    for ring in rings:
+        r = open_ring(ring)
+        if r is None:
+            continue
+        poly = shapely.Polygon(r)
+        if not poly.is_valid:
+            poly = poly.buffer(0)
+        polys.append(poly)
+    return polys
+
+
 def polygons_to_rings(polygons: Sequence[FloatArray]) -> tuple[FloatArray, ...]:
     """Union possibly overlapping simple polygons and return the rings of the union.
 
@@ -162,15 +180,7 @@ def polygons_to_rings(polygons: Sequence[FloatArray]) -> tuple[FloatArray, ...]:
     Returns:
         Rings of the union, see :func:`rings_from_geometry`.
     """
-    polys = []
-    for p in polygons:
-        r = open_ring(p)
-        if r is None:
-            continue
-        poly = shapely.Polygon(r)
-        if not poly.is_valid:
-            poly = poly.buffer(0)
-        polys.append(poly)
+    polys = _ring_polygons(polygons)
     if not polys:
         return ()
     return rings_from_geometry(shapely.unary_union(polys))
@@ -190,15 +200,7 @@ def even_odd_geometry(rings: Sequence[FloatArray]) -> BaseGeometry:
     Returns:
         A (possibly empty) shapely geometry.
     """
-    polys: list[BaseGeometry] = []
-    for ring in rings:
-        r = open_ring(ring)
-        if r is None:
-            continue
-        poly = shapely.Polygon(r)
-        if not poly.is_valid:
-            poly = poly.buffer(0)
-        polys.append(poly)
+    polys = _ring_polygons(rings)
     if not polys:
         return shapely.Polygon()
     while len(polys) > 1:
