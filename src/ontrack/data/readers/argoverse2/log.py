@@ -17,6 +17,7 @@ periods after the first one (the sweeps jitter by a few ms; the actual times are
 :data:`EGO_SIZE`. Velocities are finite differences of the city positions over the actual sweep
 times (central where both neighbours are valid, one-sided at track ends, zero for a single
 observation).
+
 The map is read by :func:`~ontrack.data.readers.argoverse2.maps.read_av2_map`.
 """
 
