@@ -338,7 +338,7 @@ def test_backend_switch(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_no_host_synchronisation_on_cuda(loss_cases: list) -> None:
     """Forward and backward of the three losses and the metrics never wait for the GPU."""
     from ontrack.losses import AuxiliaryLoss, LossWeights
-    from ontrack.metrics import compute_metrics
+    from ontrack.metrics import MAP_METRICS, compute_metrics
 
     _, pred, area, centerlines, start = loss_cases[0]
     area = area.to(device=DEVICE)
@@ -355,14 +355,7 @@ def test_no_host_synchronisation_on_cuda(loss_cases: list) -> None:
             out.total.backward()
             with torch.no_grad():
                 compute_metrics(
-                    [
-                        "offroad",
-                        "direction",
-                        "diversity",
-                        "offroad_point_rate",
-                        "offroad_mode_rate",
-                        "wrong_direction_rate",
-                    ],
+                    list(MAP_METRICS),
                     leaf,
                     area=area,
                     centerlines=lanes,

@@ -10,6 +10,7 @@ import torch
 
 from ontrack import Centerlines, DrivableArea
 from ontrack.metrics import (
+    MAP_METRICS,
     METRICS,
     MinADE,
     TrajectoryMetrics,
@@ -169,20 +170,13 @@ def test_map_metrics_leave_out_targets_they_do_not_describe() -> None:
     gt = torch.tensor([[5.0, 5.0], [9.0, 5.0]], dtype=torch.float64).expand(2, 2, 2)
     prob = torch.full((2, 2), 0.5, dtype=torch.float64)
     inputs = dict(gt=gt, prob=prob, area=area, centerlines=lanes)
-    map_names = {
-        "offroad",
-        "direction",
-        "diversity",
-        "offroad_point_rate",
-        "offroad_mode_rate",
-        "wrong_direction_rate",
-    }
+    map_names = set(MAP_METRICS)
     per_mode = ("offroad", "direction")
     everyone = compute_metrics(list(METRICS), pred, **inputs, per_mode=per_mode)
     results = compute_metrics(
         list(METRICS), pred, **inputs, map_valid=torch.tensor([True, False]), per_mode=per_mode
     )
-    assert map_names < set(METRICS)
+    assert map_names < set(METRICS) and "min_ade" not in map_names
     for name in METRICS:
         value, valid = results[name]
         # the vehicle keeps exactly the values it has when every target counts

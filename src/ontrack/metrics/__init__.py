@@ -14,6 +14,7 @@ from ontrack.metrics.classes import (
     WrongDirectionRate,
 )
 from ontrack.metrics.functional import (
+    MAP_METRICS,
     METRICS,
     PAPER_METRICS,
     PER_MODE_METRICS,
@@ -26,6 +27,7 @@ from ontrack.metrics.functional import (
 )
 
 __all__ = [
+    "MAP_METRICS",
     "METRICS",
     "PAPER_METRICS",
     "PER_MODE_METRICS",

@@ -324,6 +324,17 @@ METRICS: dict[str, Callable[[_Context], MetricResult]] = {
 }
 
 
+#: The metrics that read the map: not defined where ``compute_metrics``' ``map_valid`` is False.
+MAP_METRICS = (
+    "offroad",
+    "direction",
+    "diversity",
+    "offroad_point_rate",
+    "offroad_mode_rate",
+    "wrong_direction_rate",
+)
+
+
 def _offroad_modes(ctx: _Context) -> MetricResult:
     terms = ctx.offroad()
     return MetricResult(terms.penalty.sum(-1), terms.valid.any(-1))
@@ -382,10 +393,10 @@ def compute_metrics(
     too (``offroad``, ``direction``); they share the map terms of the per-sample metrics.
 
     ``map_valid`` (``(B,)`` bool, e.g. :attr:`~ontrack.data.batch.AgentBatch.map_target`) marks
-    the samples whose map metrics are defined: ``offroad``, ``direction``, ``diversity`` (its
-    gate is the drivable area), the three rates and the per-mode values are not valid
-    elsewhere (a pedestrian on the pavement is not off road); the accuracy metrics are not
-    affected. None: every sample.
+    the samples whose map metrics are defined: the :data:`MAP_METRICS` (``diversity`` too: its
+    gate is the drivable area) and the per-mode values are not valid elsewhere (a pedestrian
+    on the pavement is not off road); the accuracy metrics are not affected. None: every
+    sample.
 
     Returns:
         name -> :class:`MetricResult` with ``(B,)`` values and validity; for each name ``n`` of
