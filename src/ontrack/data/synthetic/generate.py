@@ -13,7 +13,7 @@ from ontrack.data.scene import FloatArray, MapData, Scene, Tracks
 from ontrack.data.synthetic.config import LAYOUTS, SyntheticConfig
 from ontrack.data.synthetic.roads import build_curved, build_intersection, build_straight
 from ontrack.data.synthetic.vehicles import (
-    make_route,
+    layout_route,
     maneuvers_of,
     overlaps,
     place_target,
@@ -61,9 +61,7 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
     target = place_target(rng, layout, cfg, t)
     vehicles = [target]
     n_wanted = int(rng.integers(cfg.num_vehicles[0], cfg.num_vehicles[1] + 1))
-    lengths = np.array(
-        [float(np.sum(np.hypot(*np.diff(ln.points[:, :2], axis=0).T))) for ln in layout.lanes]
-    )
+    lengths = np.array([ln.length for ln in layout.lanes])
     horizon = cfg.speed_range[1] * cfg.num_steps * cfg.dt + 2 * cfg.edge_margin
     for _ in range((n_wanted - 1) * cfg.placement_attempts):
         if len(vehicles) >= n_wanted:
@@ -72,7 +70,7 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
         lane_len = float(lengths[lane])
         s0 = float(rng.uniform(min(cfg.edge_margin, lane_len), lane_len))
         ids = random_route(rng, layout.lanes, lane, s0 + horizon)
-        route = make_route(layout.lanes, ids, cfg)
+        route = layout_route(layout, ids, cfg)
         veh = vehicle_on(
             rng,
             route,

@@ -6,6 +6,7 @@ package docs for the geometry.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -103,6 +104,11 @@ class Lane:
     maneuver: str | None = None
     successors: list[int] = field(default_factory=list)
 
+    @functools.cached_property
+    def length(self) -> float:
+        """Polyline length in metres (computed once: ``points`` never change after building)."""
+        return float(np.sum(np.hypot(*np.diff(self.points[:, :2], axis=0).T)))
+
 
 @dataclass
 class Layout:
@@ -116,6 +122,8 @@ class Layout:
     target_lanes: list[list[int]]  # candidate lanes of the target, grouped by approach
     lanes_per_direction: dict[str, int]
     center: FloatArray | None = None
+    # Routes already built on this layout (see vehicles.layout_route), by lane ids and settings.
+    routes: dict[tuple[Any, ...], Any] = field(default_factory=dict, repr=False, compare=False)
 
 
 def _road_lines_for(ref: FloatArray, n: int, w: float) -> tuple[list[FloatArray], list[str]]:

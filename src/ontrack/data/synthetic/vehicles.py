@@ -6,6 +6,7 @@ See the package docs for the speed controller, the lateral offset and the placem
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +32,10 @@ class Route:
     lane_start: FloatArray  # arc length at which each lane of the route starts
     v_allow: FloatArray  # (N,) speed cap including braking ahead of curves
 
+    def __post_init__(self) -> None:
+        # Unit tangents at the samples, computed once: every pose lookup needs them.
+        self._tangent = np.stack([np.cos(self.yaw), np.sin(self.yaw)], axis=1)
+
     @property
     def length(self) -> float:
         """Route length, metres."""
@@ -43,26 +48,36 @@ class Route:
         the sample headings as tangents, so positions and headings are smooth (a polyline would
         concentrate the turning at its vertices and make finite-difference accelerations spiky).
         """
+        pos, yaw, _ = self._pose(s, offset)
+        return pos, yaw
+
+    def _pose(self, s: FloatArray, offset: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`pose` and the unit tangent ``(T, 2)`` (cos, sin) of its yaw."""
         s = np.clip(s, self.s[0], self.s[-1])
-        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.s) - 2)
+        i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self.s) - 2)
         h = self.s[i + 1] - self.s[i]
         u = ((s - self.s[i]) / h)[:, None]
-        t0 = np.stack([np.cos(self.yaw[i]), np.sin(self.yaw[i])], axis=1) * h[:, None]
-        t1 = np.stack([np.cos(self.yaw[i + 1]), np.sin(self.yaw[i + 1])], axis=1) * h[:, None]
+        t0 = self._tangent[i] * h[:, None]
+        t1 = self._tangent[i + 1] * h[:, None]
         p0, p1 = self.xy[i], self.xy[i + 1]
+        # Shared terms are computed once; every sum keeps its order (the same bits as written
+        # out in full).
         u2, u3 = u**2, u**3
+        two_u3, three_u2, six_u2, six_u = 2 * u3, 3 * u2, 6 * u2, 6 * u
         pos = (
-            (2 * u3 - 3 * u2 + 1) * p0
+            (two_u3 - three_u2 + 1) * p0
             + (u3 - 2 * u2 + u) * t0
-            + (-2 * u3 + 3 * u2) * p1
+            + (-two_u3 + three_u2) * p1
             + (u3 - u2) * t1
         )
-        der = (6 * u2 - 6 * u) * p0 + (3 * u2 - 4 * u + 1) * t0
-        der = der + (-6 * u2 + 6 * u) * p1 + (3 * u2 - 2 * u) * t1
+        der = (six_u2 - six_u) * p0 + (three_u2 - 4 * u + 1) * t0
+        der = der + (-six_u2 + six_u) * p1 + (three_u2 - 2 * u) * t1
         raw = np.arctan2(der[:, 1], der[:, 0])
         yaw = self.yaw[i] + wrap_angle(raw - self.yaw[i])
-        normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
-        return np.asarray(pos + offset[:, None] * normal, dtype=np.float64), yaw
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        normal = np.stack([-sin, cos], axis=1)
+        tangent = np.stack([cos, sin], axis=1)
+        return np.asarray(pos + offset[:, None] * normal, dtype=np.float64), yaw, tangent
 
 
 def make_route(lanes: Sequence[Lane], ids: Sequence[int], cfg: SyntheticConfig) -> Route:
@@ -74,19 +89,66 @@ def make_route(lanes: Sequence[Lane], ids: Sequence[int], cfg: SyntheticConfig) 
     yaw = np.unwrap(pts[:, 2])
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
     kappa = np.gradient(yaw, s) if len(s) > 1 else np.zeros(1)
-    lane_lengths = [
-        float(np.sum(np.hypot(*np.diff(lanes[i].points[:, :2], axis=0).T))) for i in ids
-    ]
+    lane_lengths = [lanes[i].length for i in ids]
     lane_start = np.concatenate([[0.0], np.cumsum(lane_lengths)[:-1]])
     v_lim = np.minimum(
         cfg.speed_range[1], np.sqrt(cfg.max_lateral_accel / np.maximum(np.abs(kappa), 1e-9))
     )
     b = cfg.planning_decel_fraction * cfg.max_decel
-    v_allow = v_lim.copy()
-    ds = np.diff(s)
-    for i in range(len(s) - 2, -1, -1):
-        v_allow[i] = min(v_allow[i], math.sqrt(v_allow[i + 1] ** 2 + 2 * b * ds[i]))
+    # A backward recurrence, run on Python floats: the same IEEE operations as on numpy scalars
+    # (``x ** 2`` is ``pow`` in both), without their per-element overhead.
+    cap = v_lim.tolist()
+    ds = np.diff(s).tolist()
+    for i in range(len(cap) - 2, -1, -1):
+        cap[i] = min(cap[i], math.sqrt(cap[i + 1] ** 2 + 2 * b * ds[i]))
+    v_allow = np.array(cap, dtype=np.float64)
     return Route(list(ids), xy, yaw, s, kappa, lane_start, v_allow)
+
+
+def layout_route(layout: Layout, ids: Sequence[int], cfg: SyntheticConfig) -> Route:
+    """``make_route(layout.lanes, ids, cfg)``, built once per layout, lane ids and speed settings.
+
+    Vehicles of a scene often drive the same lane sequence; the route is a pure function of the
+    lanes and of the settings in the key, so the cached one is identical. Routes are never
+    modified once built, so vehicles may share them.
+    """
+    key = (
+        tuple(ids),
+        cfg.speed_range[1],
+        cfg.max_lateral_accel,
+        cfg.planning_decel_fraction,
+        cfg.max_decel,
+    )
+    route: Route | None = layout.routes.get(key)
+    if route is None:
+        route = layout.routes[key] = make_route(layout.lanes, ids, cfg)
+    return route
+
+
+def _interp_at(x: float, xp: Sequence[float], fp: Sequence[float]) -> float:
+    """``np.interp(x, xp, fp)`` for one float, with numpy's arithmetic (the same bits).
+
+    ``xp`` increasing (ties allowed), ``fp`` the same length, both non-empty; ``x`` outside
+    ``xp`` takes the end value, NaN stays NaN. For the step-by-step controller, where a numpy
+    call per scalar would cost more than the arithmetic.
+    """
+    if x != x:  # NaN
+        return x
+    n = len(xp)
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    j = bisect_right(xp, x) - 1  # the last j with xp[j] <= x, as numpy's search finds it
+    if j == n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    res = slope * (x - xp[j]) + fp[j]
+    if res != res:  # numpy tries the other end when one direction gives NaN
+        res = slope * (x - xp[j + 1]) + fp[j + 1]
+        if res != res and fp[j] == fp[j + 1]:
+            res = fp[j]
+    return res
 
 
 def _simulate(
@@ -106,26 +168,29 @@ def _simulate(
     The controller is Markov in ``(s, v)``: simulating from any intermediate state with the rest of
     the offsets reproduces the rest of the trajectory exactly.
     """
+    # A forward recurrence, run on Python floats (the same IEEE operations as on numpy scalars,
+    # lookups with numpy's interpolation formula) without the per-step numpy overhead.
     dt = cfg.dt
-    n_steps = len(offset)
-    s = np.empty(n_steps)
-    v = np.empty(n_steps)
-    s[0], v[0] = s0, v0
-    rs, va, rk = route.s, route.v_allow, route.kappa
-    for t in range(1, n_steps):
-        sp, vp = s[t - 1], v[t - 1]
-        cap = float(np.interp(sp + vp * dt, rs, va))
+    tau, max_accel, neg_max_decel = cfg.speed_time_constant, cfg.max_accel, -cfg.max_decel
+    rs, va, rk = route.s.tolist(), route.v_allow.tolist(), route.kappa.tolist()
+    off = np.asarray(offset, dtype=np.float64).tolist()
+    sp, vp = float(s0), float(v0)
+    s, v = [sp], [vp]
+    for t in range(1, len(off)):
+        cap = _interp_at(sp + vp * dt, rs, va)
         target = min(v_des, cap)
         if target >= vp:
-            acc = min((target - vp) / cfg.speed_time_constant, cfg.max_accel)
+            acc = min((target - vp) / tau, max_accel)
         else:
-            acc = max((target - vp) / dt, -cfg.max_decel)
+            acc = max((target - vp) / dt, neg_max_decel)
         vn = max(vp + acc * dt, 0.0)
-        mid_kappa = float(np.interp(sp + 0.5 * vp * dt, rs, rk))
-        factor = 1.0 - mid_kappa * 0.5 * (offset[t - 1] + offset[t])
-        s[t] = sp + 0.5 * (vp + vn) * dt / factor
-        v[t] = vn
-    return s, v
+        mid_kappa = _interp_at(sp + 0.5 * vp * dt, rs, rk)
+        factor = 1.0 - mid_kappa * 0.5 * (off[t - 1] + off[t])
+        sp = sp + 0.5 * (vp + vn) * dt / factor
+        vp = vn
+        s.append(sp)
+        v.append(vp)
+    return np.array(s, dtype=np.float64), np.array(v, dtype=np.float64)
 
 
 @dataclass
@@ -142,6 +207,7 @@ class Vehicle:
     width: float
     valid: NDArray[np.bool_]
     _states: tuple[FloatArray, FloatArray, FloatArray] | None = None
+    _disc_centres: FloatArray | None = None
 
     def states(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Positions ``(T, 2)``, wrapped headings ``(T,)`` and velocities ``(T, 2)`` (cached)."""
@@ -149,10 +215,21 @@ class Vehicle:
             self._states = self._compute_states()
         return self._states
 
+    @property
+    def reach(self) -> float:
+        """Distance from the centre to the outer disc centres (see :func:`_discs`)."""
+        return max(self.length / 2 - self.width / 2, 0.0)
+
+    def discs(self) -> FloatArray:
+        """Footprint disc centres ``(T, 3, 2)`` at every step (see :func:`_discs`; cached)."""
+        if self._disc_centres is None:
+            pos, yaw, _ = self.states()
+            self._disc_centres = _discs(pos, yaw, self.length, self.width)
+        return self._disc_centres
+
     def _compute_states(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        pos, yaw = self.route.pose(self.s, self.offset)
-        tangent = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-        normal = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
+        pos, yaw, tangent = self.route._pose(self.s, self.offset)
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
         along = self.v  # the offset point moves at the controlled speed (see _simulate)
         vel = along[:, None] * tangent + self.offset_rate[:, None] * normal
         return pos, wrap_angle(yaw), vel
@@ -185,12 +262,18 @@ def overlaps(a: Vehicle, b: Vehicle, cfg: SyntheticConfig) -> bool:
     both = a.valid & b.valid
     if not both.any():
         return False
-    pa, ya, _ = a.states()
-    pb, yb, _ = b.states()
-    da = _discs(pa[both], ya[both], a.length, a.width)
-    db = _discs(pb[both], yb[both], b.length, b.width)
+    limit = (a.width + b.width) / 2 + cfg.min_clearance
+    # Disc centres lie within ``reach`` of the vehicle's centre, so at steps whose centres are
+    # farther apart than both reaches plus the limit no disc pair comes close; the margin (1 mm)
+    # is far above rounding, so only steps that cannot decide the answer are left out.
+    near = a.reach + b.reach + limit + 1e-3
+    d = a.states()[0] - b.states()[0]
+    steps = both & (d[:, 0] ** 2 + d[:, 1] ** 2 <= near * near)
+    if not steps.any():
+        return False
+    da, db = a.discs()[steps], b.discs()[steps]
     dist = np.linalg.norm(da[:, :, None, :] - db[:, None, :, :], axis=-1)
-    return bool(np.any(dist < (a.width + b.width) / 2 + cfg.min_clearance))
+    return bool(np.any(dist < limit))
 
 
 def random_route(
@@ -200,8 +283,7 @@ def random_route(
     ids = [start]
     total = 0.0
     while True:
-        pts = lanes[ids[-1]].points
-        total += float(np.sum(np.hypot(*np.diff(pts[:, :2], axis=0).T)))
+        total += lanes[ids[-1]].length
         succ = lanes[ids[-1]].successors
         if total >= min_length or not succ:
             return ids
@@ -243,7 +325,7 @@ def place_target(
         if succ:
             conn = succ[int(rng.integers(len(succ)))]
             ids += [conn, *layout.lanes[conn].successors[:1]]
-        route = make_route(layout.lanes, ids, cfg)
+        route = layout_route(layout, ids, cfg)
         v_des = float(rng.uniform(*cfg.speed_range))
         v0 = float(rng.uniform(*cfg.speed_range))
         if intersection:
@@ -286,7 +368,7 @@ def maneuvers_of(
     out: list[dict[str, Any]] = []
     s_cur, v_cur = float(target.s[cur]), float(target.v[cur])
     for name, ids in options:
-        route = target.route if ids == target.route.lanes else make_route(layout.lanes, ids, cfg)
+        route = target.route if ids == target.route.lanes else layout_route(layout, ids, cfg)
         s, _ = _simulate(route, s_cur, v_cur, target.v_des, target.offset[cur:], cfg)
         end, _ = route.pose(s[-1:], target.offset[-1:])
         keep = route.s > s_cur
