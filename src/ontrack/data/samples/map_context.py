@@ -29,32 +29,90 @@ _LANE, _CONNECTOR, _ROAD_LINE, _ROAD_EDGE, _CROSSWALK, _OTHER = range(6)
 assert POLYLINE_TYPES[_CROSSWALK] == "CROSSWALK"
 
 
-def _resample_polyline(
-    points: FloatArray, spacing: float, closed: bool
-) -> tuple[FloatArray, FloatArray] | None:
-    """Points every ``spacing`` metres along a polyline and the unit direction at each."""
-    p = np.asarray(points, dtype=np.float64)[:, :2]
-    if len(p) == 0 or not np.isfinite(p).all():
-        return None
-    if closed and len(p) > 1 and not np.array_equal(p[0], p[-1]):
-        p = np.concatenate([p, p[:1]])
-    keep = np.ones(len(p), dtype=bool)
-    keep[1:] = np.any(p[1:] != p[:-1], axis=1)
-    p = p[keep]
-    if len(p) < 2:
-        return None
-    seg = np.diff(p, axis=0)
-    length = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0.0], np.cumsum(length)])
-    total = float(cum[-1])
-    s = np.arange(0.0, total, spacing)
-    if not closed and total - s[-1] > 1e-9:
-        s = np.concatenate([s, [total]])
-    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
-    t = (s - cum[idx]) / length[idx]
-    xy = p[idx] + t[:, None] * seg[idx]
-    unit = seg[idx] / length[idx, None]
-    return xy, unit
+def _resample_polylines(
+    lines: Sequence[tuple[Any, bool]], spacing: float
+) -> list[tuple[FloatArray, FloatArray] | None]:
+    """Points every ``spacing`` metres along each polyline and the unit direction at each.
+
+    Args:
+        lines: ``(points, closed)`` per polyline, points ``(N, >=2)`` (extra columns ignored). A
+            closed polyline gets its first point appended when its last one differs.
+        spacing: distance between samples along each polyline, metres (> 0).
+
+    Returns:
+        Per polyline ``(xy (K, 2), unit (K, 2))``, samples at arc lengths ``0, spacing, ...``
+        (an open polyline also at its end), or None for an empty or non-finite polyline or one
+        with fewer than two distinct points. Consecutive duplicate points are dropped first.
+
+    All polylines go through each array operation together; only the running sums and the
+    searches run per polyline (a sum over the concatenation would round differently), so each
+    result is bit for bit what the polyline would give on its own.
+    """
+    out: list[tuple[FloatArray, FloatArray] | None] = [None] * len(lines)
+    arrays = [np.asarray(points, dtype=np.float64)[:, :2] for points, _ in lines]
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    if not sizes.any():
+        return out
+    raw = np.concatenate(arrays)
+    raw_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    nonempty = sizes > 0
+    finite_rows = np.isfinite(raw).all(axis=1)
+    finite = np.zeros(len(lines), dtype=bool)
+    finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
+    closed = np.array([c for _, c in lines], dtype=bool)
+    last = raw_start + sizes - 1
+    ends_differ = np.zeros(len(lines), dtype=bool)
+    multi = finite & (sizes > 1)
+    ends_differ[multi] = np.any(raw[raw_start[multi]] != raw[last[multi]], axis=1)
+    close = closed & multi & ends_differ
+    # Rows of the finite polylines, each closed one followed by its first point again.
+    take = np.flatnonzero(np.repeat(finite, sizes))
+    line_of = np.repeat(np.arange(len(lines)), sizes)[take]
+    take = np.insert(take, np.searchsorted(take, last[close], side="right"), raw_start[close])
+    line_of = np.insert(
+        line_of,
+        np.searchsorted(line_of, np.flatnonzero(close), side="right"),
+        np.flatnonzero(close),
+    )
+    if len(take) == 0:
+        return out
+    p = raw[take]
+    first = np.ones(len(p), dtype=bool)
+    first[1:] = line_of[1:] != line_of[:-1]
+    keep = first.copy()
+    keep[1:] |= np.any(p[1:] != p[:-1], axis=1)
+    p, line_of, first = p[keep], line_of[keep], first[keep]
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.concatenate([starts, [len(p)]]))
+    seg_all = p[1:] - p[:-1]
+    length_all = np.hypot(seg_all[:, 0], seg_all[:, 1])
+    cum = np.zeros(len(p))
+    pieces_point, pieces_s = [], []
+    for k, a, n in zip(line_of[starts].tolist(), starts.tolist(), counts.tolist(), strict=True):
+        if n < 2:
+            continue
+        cum_k = cum[a : a + n]
+        cum_k[1:] = np.cumsum(length_all[a : a + n - 1])
+        total = float(cum_k[-1])
+        s = np.arange(0.0, total, spacing)
+        if not lines[k][1] and total - s[-1] > 1e-9:
+            s = np.concatenate([s, [total]])
+        idx = np.clip(np.searchsorted(cum_k, s, side="right") - 1, 0, n - 2)
+        pieces_point.append((k, a + idx))
+        pieces_s.append(s)
+    if not pieces_point:
+        return out
+    row = np.concatenate([r for _, r in pieces_point])  # point at each sample's segment start
+    s_all = np.concatenate(pieces_s)
+    seg, length = seg_all[row], length_all[row]
+    t = (s_all - cum[row]) / length
+    xy = p[row] + t[:, None] * seg
+    unit = seg / length[:, None]
+    at = 0
+    for k, r in pieces_point:
+        out[k] = (xy[at : at + len(r)], unit[at : at + len(r)])
+        at += len(r)
+    return out
 
 
 def _rings_near(
@@ -112,8 +170,8 @@ def _boundary_and_ring_lines(
         boundary = DrivableArea.from_rings([list(polylines)], dtype=torch.float64)
         lines = [
             res
-            for r in polylines
-            if (res := _resample_polyline(np.asarray(r), spacing, closed=True)) is not None
+            for res in _resample_polylines([(r, True) for r in polylines], spacing)
+            if res is not None
         ]
     _AREA_CACHE[key] = (boundary, lines)
     while len(_AREA_CACHE) > _AREA_CACHE_SIZE:
@@ -214,11 +272,13 @@ class SceneContext:
                 continue
             closed = len(o) > 3 and bool(np.array_equal(o[0, :2], o[-1, :2]))
             kinds.append((_OTHER, [o], closed))
-        for ptype, lines, closed in kinds:
-            for line in lines:
-                res = _resample_polyline(np.asarray(line), config.polyline_spacing, closed)
-                if res is not None:
-                    resampled.append((ptype, res))
+        flat = [(ptype, line, closed) for ptype, lines, closed in kinds for line in lines]
+        done = _resample_polylines(
+            [(line, closed) for _, line, closed in flat], config.polyline_spacing
+        )
+        resampled.extend(
+            (ptype, res) for (ptype, _, _), res in zip(flat, done, strict=True) if res is not None
+        )
         # a point feature (stop sign) is one point with no direction
         resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in point_features)
         if not m.road_edges and config.edges_from_drivable_area:
