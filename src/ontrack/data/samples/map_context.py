@@ -97,7 +97,7 @@ def _resample_polylines(
         s = np.arange(0.0, total, spacing)
         if not lines[k][1] and total - s[-1] > 1e-9:
             s = np.concatenate([s, [total]])
-        idx = np.clip(np.searchsorted(cum_k, s, side="right") - 1, 0, n - 2)
+        idx = np.minimum(np.maximum(np.searchsorted(cum_k, s, side="right") - 1, 0), n - 2)
         pieces_point.append((k, a + idx))
         pieces_s.append(s)
     if not pieces_point:

@@ -35,6 +35,27 @@ class Route:
     def __post_init__(self) -> None:
         # Unit tangents at the samples, computed once: every pose lookup needs them.
         self._tangent = np.stack([np.cos(self.yaw), np.sin(self.yaw)], axis=1)
+        self._lookup: tuple[list[float], ...] | None = None
+
+    def lookup_tables(self) -> tuple[list[float], ...]:
+        """``s``, ``v_allow`` and ``kappa`` as Python floats with the slope of each interval.
+
+        For :func:`_interp_at` (slopes as numpy's interpolation computes them; an interval of
+        zero length, never used, gets a non-finite slope). Built once per route.
+        """
+        if self._lookup is None:
+            ds = np.diff(self.s)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                va_slope = np.diff(self.v_allow) / ds
+                kappa_slope = np.diff(self.kappa) / ds
+            self._lookup = (
+                self.s.tolist(),
+                self.v_allow.tolist(),
+                va_slope.tolist(),
+                self.kappa.tolist(),
+                kappa_slope.tolist(),
+            )
+        return self._lookup
 
     @property
     def length(self) -> float:
@@ -96,11 +117,27 @@ def make_route(lanes: Sequence[Lane], ids: Sequence[int], cfg: SyntheticConfig) 
     )
     b = cfg.planning_decel_fraction * cfg.max_decel
     # A backward recurrence, run on Python floats: the same IEEE operations as on numpy scalars
-    # (``x ** 2`` is ``pow`` in both), without their per-element overhead.
+    # (``x ** 2`` is ``pow`` in both), without their per-element overhead. Where both the cap
+    # ahead and the cap here are the top speed, the step leaves the top speed unchanged:
+    # sqrt(vmax ** 2 + 2 b ds) >= sqrt(vmax ** 2) >= vmax for ds >= 0 (rounding is monotone;
+    # the last inequality is checked for this vmax), and min() then returns its first argument.
+    # Such stretches (straight roads) are skipped.
+    vmax = cfg.speed_range[1]
+    skip = b >= 0 and math.sqrt(vmax**2) >= vmax
+    lower = np.flatnonzero(v_lim != vmax)
+    # below[i]: the last index <= i whose cap is not the top speed (-1 if none)
+    below = np.full(len(v_lim), -1, dtype=np.int64)
+    below[lower] = lower
+    below = np.maximum.accumulate(below).tolist()
     cap = v_lim.tolist()
-    ds = np.diff(s).tolist()
-    for i in range(len(cap) - 2, -1, -1):
+    ds = np.diff(s).tolist()  # >= 0: differences of a running sum of lengths
+    i = len(cap) - 2
+    while i >= 0:
+        if skip and cap[i + 1] == vmax and cap[i] == vmax:
+            i = below[i]
+            continue
         cap[i] = min(cap[i], math.sqrt(cap[i + 1] ** 2 + 2 * b * ds[i]))
+        i -= 1
     v_allow = np.array(cap, dtype=np.float64)
     return Route(list(ids), xy, yaw, s, kappa, lane_start, v_allow)
 
@@ -125,12 +162,13 @@ def layout_route(layout: Layout, ids: Sequence[int], cfg: SyntheticConfig) -> Ro
     return route
 
 
-def _interp_at(x: float, xp: Sequence[float], fp: Sequence[float]) -> float:
+def _interp_at(x: float, xp: Sequence[float], fp: Sequence[float], slope: Sequence[float]) -> float:
     """``np.interp(x, xp, fp)`` for one float, with numpy's arithmetic (the same bits).
 
-    ``xp`` increasing (ties allowed), ``fp`` the same length, both non-empty; ``x`` outside
-    ``xp`` takes the end value, NaN stays NaN. For the step-by-step controller, where a numpy
-    call per scalar would cost more than the arithmetic.
+    ``xp`` increasing (ties allowed), ``fp`` the same length, both non-empty, ``slope[j]`` the
+    value of ``(fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])``; ``x`` outside ``xp`` takes the end
+    value, NaN stays NaN. For the step-by-step controller, where a numpy call per scalar would
+    cost more than the arithmetic.
     """
     if x != x:  # NaN
         return x
@@ -142,10 +180,9 @@ def _interp_at(x: float, xp: Sequence[float], fp: Sequence[float]) -> float:
     j = bisect_right(xp, x) - 1  # the last j with xp[j] <= x, as numpy's search finds it
     if j == n - 1 or xp[j] == x:
         return fp[j]
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    res = slope * (x - xp[j]) + fp[j]
+    res = slope[j] * (x - xp[j]) + fp[j]
     if res != res:  # numpy tries the other end when one direction gives NaN
-        res = slope * (x - xp[j + 1]) + fp[j + 1]
+        res = slope[j] * (x - xp[j + 1]) + fp[j + 1]
         if res != res and fp[j] == fp[j + 1]:
             res = fp[j]
     return res
@@ -172,19 +209,19 @@ def _simulate(
     # lookups with numpy's interpolation formula) without the per-step numpy overhead.
     dt = cfg.dt
     tau, max_accel, neg_max_decel = cfg.speed_time_constant, cfg.max_accel, -cfg.max_decel
-    rs, va, rk = route.s.tolist(), route.v_allow.tolist(), route.kappa.tolist()
+    rs, va, va_slope, rk, rk_slope = route.lookup_tables()
     off = np.asarray(offset, dtype=np.float64).tolist()
     sp, vp = float(s0), float(v0)
     s, v = [sp], [vp]
     for t in range(1, len(off)):
-        cap = _interp_at(sp + vp * dt, rs, va)
+        cap = _interp_at(sp + vp * dt, rs, va, va_slope)
         target = min(v_des, cap)
         if target >= vp:
             acc = min((target - vp) / tau, max_accel)
         else:
             acc = max((target - vp) / dt, neg_max_decel)
         vn = max(vp + acc * dt, 0.0)
-        mid_kappa = _interp_at(sp + 0.5 * vp * dt, rs, rk)
+        mid_kappa = _interp_at(sp + 0.5 * vp * dt, rs, rk, rk_slope)
         factor = 1.0 - mid_kappa * 0.5 * (off[t - 1] + off[t])
         sp = sp + 0.5 * (vp + vn) * dt / factor
         vp = vn
@@ -368,8 +405,13 @@ def maneuvers_of(
     out: list[dict[str, Any]] = []
     s_cur, v_cur = float(target.s[cur]), float(target.v[cur])
     for name, ids in options:
-        route = target.route if ids == target.route.lanes else layout_route(layout, ids, cfg)
-        s, _ = _simulate(route, s_cur, v_cur, target.v_des, target.offset[cur:], cfg)
+        if ids == target.route.lanes:
+            # The controller is Markov: from the current state on the target's own route it
+            # repeats the target's steps exactly.
+            route, s = target.route, target.s[cur:]
+        else:
+            route = layout_route(layout, ids, cfg)
+            s, _ = _simulate(route, s_cur, v_cur, target.v_des, target.offset[cur:], cfg)
         end, _ = route.pose(s[-1:], target.offset[-1:])
         keep = route.s > s_cur
         start, _ = route.pose(np.array([s_cur]), np.zeros(1))
