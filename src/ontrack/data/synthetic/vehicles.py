@@ -167,12 +167,14 @@ def _interp_at(x: float, xp: Sequence[float], fp: Sequence[float], slope: Sequen
 
     ``xp`` increasing (ties allowed), ``fp`` the same length, both non-empty, ``slope[j]`` the
     value of ``(fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])``; ``x`` outside ``xp`` takes the end
-    value, NaN stays NaN. For the step-by-step controller, where a numpy call per scalar would
-    cost more than the arithmetic.
+    value, NaN stays NaN (unless ``xp`` has one point). For the step-by-step controller, where
+    a numpy call per scalar would cost more than the arithmetic.
     """
+    n = len(xp)
+    if n == 1:  # numpy returns the only value, even for NaN
+        return fp[0]
     if x != x:  # NaN
         return x
-    n = len(xp)
     if x > xp[n - 1]:
         return fp[n - 1]
     if x < xp[0]:
