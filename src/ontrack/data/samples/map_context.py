@@ -57,31 +57,36 @@ def _resample_polylines(
     raw_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     nonempty = sizes > 0
     finite_rows = np.isfinite(raw).all(axis=1)
-    finite = np.zeros(len(lines), dtype=bool)
-    finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
+    if finite_rows.all():
+        finite = nonempty
+    else:
+        finite = np.zeros(len(lines), dtype=bool)
+        finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
     closed = np.array([c for _, c in lines], dtype=bool)
     last = raw_start + sizes - 1
     ends_differ = np.zeros(len(lines), dtype=bool)
     multi = finite & (sizes > 1)
     ends_differ[multi] = np.any(raw[raw_start[multi]] != raw[last[multi]], axis=1)
     close = closed & multi & ends_differ
-    # Rows of the finite polylines, each closed one followed by its first point again.
-    take = np.flatnonzero(np.repeat(finite, sizes))
-    line_of = np.repeat(np.arange(len(lines)), sizes)[take]
-    take = np.insert(take, np.searchsorted(take, last[close], side="right"), raw_start[close])
-    line_of = np.insert(
-        line_of,
-        np.searchsorted(line_of, np.flatnonzero(close), side="right"),
-        np.flatnonzero(close),
-    )
-    if len(take) == 0:
+    line_of = np.repeat(np.arange(len(lines)), sizes)
+    if finite_rows.all() and not close.any():
+        p = raw
+    else:
+        # Rows of the finite polylines, each closed one followed by its first point again.
+        take = np.flatnonzero(np.repeat(finite, sizes))
+        line_of = line_of[take]
+        at = np.searchsorted(take, last[close], side="right")
+        take = np.insert(take, at, raw_start[close])
+        line_of = np.insert(line_of, at, np.flatnonzero(close))
+        p = raw[take]
+    if len(p) == 0:
         return out
-    p = raw[take]
     first = np.ones(len(p), dtype=bool)
     first[1:] = line_of[1:] != line_of[:-1]
     keep = first.copy()
     keep[1:] |= np.any(p[1:] != p[:-1], axis=1)
-    p, line_of, first = p[keep], line_of[keep], first[keep]
+    if not keep.all():
+        p, line_of, first = p[keep], line_of[keep], first[keep]
     starts = np.flatnonzero(first)
     counts = np.diff(np.concatenate([starts, [len(p)]]))
     seg_all = p[1:] - p[:-1]

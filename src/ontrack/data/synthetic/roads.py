@@ -30,12 +30,26 @@ def _right(d: FloatArray) -> FloatArray:
     return np.array([d[1], -d[0]], dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=512)
+def _unit_steps(n: int) -> tuple[FloatArray, FloatArray]:
+    """``t = np.linspace(0, 1, n)`` as a column ``(n, 1)`` and ``1 - t`` (read-only, cached).
+
+    Layouts sample many segments with the same number of points; the arrays are exactly what
+    the two expressions give, computed once.
+    """
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    rest = 1 - t
+    t.setflags(write=False)
+    rest.setflags(write=False)
+    return t, rest
+
+
 def _sample_segment(p0: FloatArray, p1: FloatArray) -> FloatArray:
     """Sample the segment ``p0 -> p1`` about every metre as (x, y, yaw), both ends included."""
     length = float(np.hypot(*(p1 - p0)))
     n = max(2, math.ceil(length / _SAMPLE_SPACING) + 1)
-    t = np.linspace(0.0, 1.0, n)[:, None]
-    xy = p0[None, :] * (1 - t) + p1[None, :] * t
+    t, rest = _unit_steps(n)
+    xy = p0[None, :] * rest + p1[None, :] * t
     yaw = np.full((n, 1), math.atan2(p1[1] - p0[1], p1[0] - p0[0]))
     return np.concatenate([xy, yaw], axis=1)
 
@@ -51,7 +65,7 @@ def _sample_bezier(ctrl: FloatArray) -> FloatArray:
         der = der + 3 * t**2 * (ctrl[3] - ctrl[2])
         return pts, der
 
-    dense_t = np.linspace(0.0, 1.0, _BEZIER_DENSE)
+    dense_t = _unit_steps(_BEZIER_DENSE)[0][:, 0]
     dense, _ = evaluate(dense_t)
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
     n = max(2, math.ceil(cum[-1] / _SAMPLE_SPACING) + 1)
