@@ -268,6 +268,9 @@ def _orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
     """
     if not rings:
         return []
+    if len(rings) == 1:  # no other ring can contain it: it bounds filled area
+        ring = rings[0]
+        return [ring if _signed_area(ring) > 0 else ring[::-1].copy()]
     owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rings)])
     starts = np.concatenate(rings)
     ends = np.concatenate([np.roll(r, -1, axis=0) for r in rings])

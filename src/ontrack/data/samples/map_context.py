@@ -56,10 +56,11 @@ def _resample_polylines(
     raw = np.concatenate(arrays)
     raw_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     nonempty = sizes > 0
-    finite_rows = np.isfinite(raw).all(axis=1)
-    if finite_rows.all():
+    all_finite = bool(np.isfinite(raw).all())
+    if all_finite:
         finite = nonempty
     else:
+        finite_rows = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
         finite = np.zeros(len(lines), dtype=bool)
         finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
     closed = np.array([c for _, c in lines], dtype=bool)
@@ -69,7 +70,7 @@ def _resample_polylines(
     ends_differ[multi] = np.any(raw[raw_start[multi]] != raw[last[multi]], axis=1)
     close = closed & multi & ends_differ
     line_of = np.repeat(np.arange(len(lines)), sizes)
-    if finite_rows.all() and not close.any():
+    if all_finite and not close.any():
         p = raw
     else:
         # Rows of the finite polylines, each closed one followed by its first point again.
@@ -84,7 +85,7 @@ def _resample_polylines(
     first = np.ones(len(p), dtype=bool)
     first[1:] = line_of[1:] != line_of[:-1]
     keep = first.copy()
-    keep[1:] |= np.any(p[1:] != p[:-1], axis=1)
+    keep[1:] |= (p[1:, 0] != p[:-1, 0]) | (p[1:, 1] != p[:-1, 1])
     if not keep.all():
         p, line_of, first = p[keep], line_of[keep], first[keep]
     starts = np.flatnonzero(first)
