@@ -76,9 +76,9 @@ def _resample_polylines(
         # Rows of the finite polylines, each closed one followed by its first point again.
         take = np.flatnonzero(np.repeat(finite, sizes))
         line_of = line_of[take]
-        at = np.searchsorted(take, last[close], side="right")
-        take = np.insert(take, at, raw_start[close])
-        line_of = np.insert(line_of, at, np.flatnonzero(close))
+        insert_at = np.searchsorted(take, last[close], side="right")
+        take = np.insert(take, insert_at, raw_start[close])
+        line_of = np.insert(line_of, insert_at, np.flatnonzero(close))
         p = raw[take]
     if len(p) == 0:
         return out
