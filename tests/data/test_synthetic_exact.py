@@ -27,6 +27,7 @@ from ontrack.data.synthetic.vehicles import (
     _interp_at,
     make_route,
     overlaps,
+    overlaps_any,
     random_route,
     vehicle_on,
 )
@@ -102,6 +103,7 @@ def test_overlap_test_equals_the_test_over_every_step() -> None:
             v0, v_des = (float(x) for x in rng.uniform(*cfg.speed_range, size=2))
             vehicles.append(vehicle_on(rng, route, s0, v0, v_des, cfg, t))
         for i, a in enumerate(vehicles):
+            pair_answers = []
             for b in vehicles[:i]:
                 both = a.valid & b.valid
                 pa, ya, _ = a.states()
@@ -112,7 +114,9 @@ def test_overlap_test_equals_the_test_over_every_step() -> None:
                 limit = (a.width + b.width) / 2 + cfg.min_clearance
                 expected = bool(np.any(dist < limit))
                 assert overlaps(a, b, cfg) == expected
-                answers.append(expected)
+                pair_answers.append(expected)
+            assert overlaps_any(a, vehicles[:i], cfg) == any(pair_answers)
+            answers += pair_answers
     assert any(answers) and not all(answers)  # both outcomes were exercised
 
 

@@ -15,7 +15,7 @@ from ontrack.data.synthetic.roads import build_curved, build_intersection, build
 from ontrack.data.synthetic.vehicles import (
     layout_route,
     maneuvers_of,
-    overlaps,
+    overlaps_any,
     place_target,
     random_route,
     vehicle_on,
@@ -82,7 +82,7 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
         )
         if not veh.valid[cfg.current_index]:
             continue
-        if any(overlaps(veh, other, cfg) for other in vehicles):
+        if overlaps_any(veh, vehicles, cfg):
             continue
         vehicles.append(veh)
 

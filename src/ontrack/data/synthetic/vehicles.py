@@ -298,21 +298,33 @@ def _discs(pos: FloatArray, yaw: FloatArray, length: float, width: float) -> Flo
 
 def overlaps(a: Vehicle, b: Vehicle, cfg: SyntheticConfig) -> bool:
     """True if the footprints of ``a`` and ``b`` come closer than ``min_clearance``."""
-    both = a.valid & b.valid
-    if not both.any():
+    return overlaps_any(a, [b], cfg)
+
+
+def overlaps_any(a: Vehicle, others: Sequence[Vehicle], cfg: SyntheticConfig) -> bool:
+    """True if ``a`` overlaps any of ``others`` (:func:`overlaps` with each, in one pass).
+
+    The footprints are discs (see :func:`_discs`); two vehicles overlap where they are both
+    valid and two of their discs are closer than the sum of the radii plus ``min_clearance``.
+    """
+    if not others:
         return False
-    limit = (a.width + b.width) / 2 + cfg.min_clearance
+    widths = np.array([b.width for b in others])
+    reaches = np.array([b.reach for b in others])
+    limits = (a.width + widths) / 2 + cfg.min_clearance
     # Disc centres lie within ``reach`` of the vehicle's centre, so at steps whose centres are
     # farther apart than both reaches plus the limit no disc pair comes close; the margin (1 mm)
     # is far above rounding, so only steps that cannot decide the answer are left out.
-    near = a.reach + b.reach + limit + 1e-3
-    d = a.states()[0] - b.states()[0]
-    steps = both & (d[:, 0] ** 2 + d[:, 1] ** 2 <= near * near)
-    if not steps.any():
-        return False
-    da, db = a.discs()[steps], b.discs()[steps]
-    dist = np.linalg.norm(da[:, :, None, :] - db[:, None, :, :], axis=-1)
-    return bool(np.any(dist < limit))
+    near = a.reach + reaches + limits + 1e-3
+    d = a.states()[0][None] - np.stack([b.states()[0] for b in others])
+    both = a.valid[None] & np.stack([b.valid for b in others])
+    steps = both & (d[..., 0] ** 2 + d[..., 1] ** 2 <= (near * near)[:, None])
+    for k in np.flatnonzero(steps.any(axis=1)).tolist():
+        da, db = a.discs()[steps[k]], others[k].discs()[steps[k]]
+        dist = np.linalg.norm(da[:, :, None, :] - db[:, None, :, :], axis=-1)
+        if np.any(dist < limits[k]):
+            return True
+    return False
 
 
 def random_route(
