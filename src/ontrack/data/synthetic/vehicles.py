@@ -69,10 +69,12 @@ class Route:
         the sample headings as tangents, so positions and headings are smooth (a polyline would
         concentrate the turning at its vertices and make finite-difference accelerations spiky).
         """
-        pos, yaw, _ = self._pose(s, offset)
+        pos, yaw, _ = self.pose_and_tangent(s, offset)
         return pos, yaw
 
-    def _pose(self, s: FloatArray, offset: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def pose_and_tangent(
+        self, s: FloatArray, offset: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`pose` and the unit tangent ``(T, 2)`` (cos, sin) of its yaw."""
         s = np.clip(s, self.s[0], self.s[-1])
         i = np.minimum(np.maximum(np.searchsorted(self.s, s, side="right") - 1, 0), len(self.s) - 2)
@@ -267,7 +269,7 @@ class Vehicle:
         return self._disc_centres
 
     def _compute_states(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        pos, yaw, tangent = self.route._pose(self.s, self.offset)
+        pos, yaw, tangent = self.route.pose_and_tangent(self.s, self.offset)
         normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
         along = self.v  # the offset point moves at the controlled speed (see _simulate)
         vel = along[:, None] * tangent + self.offset_rate[:, None] * normal
