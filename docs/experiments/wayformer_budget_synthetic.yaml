@@ -1,11 +1,12 @@
-# Wayformer against AutoBots at five times Table I's budget (3000 steps), one seed: does the
-# tiny Wayformer leave its input-independent anchors (docs/results/wayformer.md) when it
-# trains longer? A diagnostic, not a Table I row (one seed).
-#   ontrack study docs/experiments/wayformer_budget_synthetic.yaml --out studies/wayformer_budget --jobs 2
+# Wayformer against AutoBots at five times Table I's budget (3000 steps): does the tiny
+# Wayformer leave its input-independent anchors (docs/results/wayformer.md) when it trains
+# longer? Measured so far on seed 0 only (docs/results/wayformer_budget.md):
+#   ontrack study docs/experiments/wayformer_budget_synthetic.yaml --out studies/wayformer_budget --jobs 2 --seeds 0
+# The same command without --seeds adds seeds 1 and 2 to the same directory.
 name: wayformer_budget_synthetic
-title: "Wayformer against AutoBots at 3000 steps on synthetic scenes (tiny, 1 seed)"
+title: "Wayformer against AutoBots at 3000 steps on synthetic scenes (tiny)"
 test_source: synthetic:500:100003
-seeds: [0]
+seeds: [0, 1, 2]
 shared:
   - data.synthetic_scenes=2000
   - data.synthetic_seed=0

@@ -226,6 +226,22 @@ def test_seed_report_checks_pass_fail_and_na(tmp_path: Path) -> None:
         build_seed_report(groups, checks=[Check("nope", "offroad", change_at_most=0)])
 
 
+def test_one_seed_shows_no_interval_across_seeds(tmp_path: Path) -> None:
+    """A t-interval needs two seeds: with one, the table gives the estimate alone (not a
+    zero-width interval that reads as certainty); the pooled bootstrap still has one."""
+    data = {row: {0: seeds[0]} for row, seeds in _fabricate(tmp_path).items()}
+    groups = _groups(tmp_path, data)[:2]
+    report = build_seed_report(groups, resamples=200)
+    change = report.rows[1].change["offroad"]
+    assert change.count == 1
+    md = render(report, "md")
+    cand = [line for line in md.splitlines() if line.startswith("| Cand |")]
+    assert len(cand) >= 3  # means, across-seed changes, pooled changes
+    assert f"| {change.estimate:+.1f}% |" in cand[1]
+    pooled = next(line for line in cand if "| 20 | Base |" in line)
+    assert "% [" in pooled
+
+
 def test_seed_report_table_ii_across_seeds(tmp_path: Path) -> None:
     rng = np.random.default_rng(9)
     ids = IDS[:6]

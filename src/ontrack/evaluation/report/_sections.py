@@ -29,7 +29,7 @@ def _fmt(value: float) -> str:
 def _fmt_interval(iv: Interval) -> str:
     if not math.isfinite(iv.estimate):
         return "n/a"
-    if iv.low == iv.high == iv.estimate:
+    if iv.count < 2 or iv.low == iv.high == iv.estimate:
         return _fmt(iv.estimate)
     return f"{_fmt(iv.estimate)} [{_fmt(iv.low)}, {_fmt(iv.high)}]"
 
@@ -39,6 +39,8 @@ def _fmt_change(iv: Interval | None) -> str:
         return "-"
     if not math.isfinite(iv.estimate):
         return "n/a"
+    if iv.count < 2:  # one seed (or one pair): no interval exists, none is shown
+        return f"{iv.estimate:+.1f}%"
     return f"{iv.estimate:+.1f}% [{iv.low:+.1f}, {iv.high:+.1f}]"
 
 
