@@ -7,7 +7,7 @@ prediction files) and, under DDP, writes its rows to ``OUT/.ranks/rank-<r>.*.par
 process of global rank 0 merges them in the source's order into the evaluation directory and
 removes the rank files. A single process hands its rows to the same merge in memory (no rank
 files: they would only be written and read back). So one process and ``N`` processes write the
-same ``per_sample.parquet``.
+same ``per_sample.parquet`` (the rows and their merge: :mod:`ontrack.evaluation._rank_rows`).
 
 The scene attack: :class:`EvaluationModule` takes a ``variants`` function that turns a
 batch into the list of :class:`~ontrack.evaluation.scoring.Variant` to predict and score (by
@@ -20,20 +20,18 @@ original scenes only.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import lightning as L
-import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 import torch.distributed as dist
@@ -42,6 +40,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
+from ontrack.evaluation._rank_rows import ORDER_COLUMN, RANKS_DIR, RankPart, merge_parts
 from ontrack.evaluation.predictions import PredictionFileError
 from ontrack.evaluation.schema import (
     ATTACK_COLUMNS,
@@ -55,10 +54,7 @@ from ontrack.evaluation.scoring import (
     MetricOptions,
     Variant,
     build_summary,
-    per_sample_schema,
     prediction_rows,
-    predictions_schema,
-    rows_table,
     score_batch,
     write_evaluation,
 )
@@ -74,9 +70,6 @@ __all__ = [
     "run_checkpoint",
     "select_run_split",
 ]
-
-_RANKS = ".ranks"
-_ORDER = "_order"
 
 
 def load_checkpoint_model(
@@ -129,7 +122,7 @@ class _Indexed(Dataset[AgentSample]):
 
     def __getitem__(self, i: int) -> AgentSample:
         s = self.samples[i]
-        return replace(s, extras={**s.extras, _ORDER: i})
+        return replace(s, extras={**s.extras, ORDER_COLUMN: i})
 
 
 def predict_collate(attacked: bool) -> Callable[[Sequence[AgentSample]], AgentBatch]:
@@ -201,12 +194,6 @@ class AttackVariants:
         return out
 
 
-def _attack_columns(schema: pa.Schema) -> pa.Schema:
-    return schema.append(pa.field(ATTACK_COLUMNS[0], pa.string())).append(
-        pa.field(ATTACK_COLUMNS[1], pa.float64())
-    )
-
-
 class EvaluationModule(L.LightningModule):
     """Predict and score batches; write this process's rows at the end of the predict epoch.
 
@@ -239,12 +226,12 @@ class EvaluationModule(L.LightningModule):
         self._normalised = 0
         self._modes: Counter[int] = Counter()
         #: This process's rows after the predict epoch when it is the only process.
-        self.part: _RankPart | None = None
+        self.part: RankPart | None = None
 
     def predict_step(self, batch: AgentBatch, batch_idx: int) -> int:
         """Predict every variant of ``batch`` and keep its rows; returns the rows added."""
         variants = self.variants(batch) if self.variants else [Variant(NO_ATTACK, 0.0, batch)]
-        order = [int(e[_ORDER]) for e in batch.extras]
+        order = [int(e[ORDER_COLUMN]) for e in batch.extras]
         for k, v in enumerate(variants):
             output = self.model(v.batch)
             pred = output.trajectories.detach().float()
@@ -262,7 +249,7 @@ class EvaluationModule(L.LightningModule):
             rows = score_batch(
                 v.batch, pred, prob, kind=v.kind, power=v.power, options=self.options
             )
-            rows[_ORDER] = [(o, k) for o in order]
+            rows[ORDER_COLUMN] = [(o, k) for o in order]
             self._rows.append(rows)
             modes = pred.shape[1]
             if v.kind != NO_ATTACK:
@@ -272,27 +259,23 @@ class EvaluationModule(L.LightningModule):
                 a_rows = prediction_rows(v.batch, pred, prob)
                 a_rows[ATTACK_COLUMNS[0]] = [v.kind] * len(a_rows[SAMPLE_ID_COLUMN])
                 a_rows[ATTACK_COLUMNS[1]] = [float(v.power)] * len(a_rows[SAMPLE_ID_COLUMN])
-                a_rows[_ORDER] = [(o, k) for o in order for _ in range(modes)]
+                a_rows[ORDER_COLUMN] = [(o, k) for o in order for _ in range(modes)]
                 self._attacked.append(a_rows)
             else:
                 self._normalised += int(off.sum())
                 self._modes[int(pred.shape[1])] += v.batch.batch_size
                 p_rows = prediction_rows(v.batch, pred, prob)
-                p_rows[_ORDER] = [o for o in order for _ in range(modes)]
+                p_rows[ORDER_COLUMN] = [o for o in order for _ in range(modes)]
                 self._predictions.append(p_rows)
         return len(order) * len(variants)
 
     def on_predict_epoch_end(self) -> None:
         """Keep this process's rows as tables; under DDP write them, then wait for every process."""
-        part = _RankPart(
-            per_sample=_with_pair_order(self._rows, per_sample_schema()),
-            predictions=_with_order(self._predictions, predictions_schema(), pa.int64()),
-            attacked=(
-                _with_pair_order(self._attacked, _attack_columns(predictions_schema()))
-                if self._attacked
-                else None
-            ),
-            info={
+        part = RankPart.from_rows(
+            self._rows,
+            self._predictions,
+            self._attacked,
+            {
                 "normalised_probabilities": self._normalised,
                 "speed_corrected": self._speed_corrected,
                 "mode_counts": {str(k): v for k, v in self._modes.items()},
@@ -302,95 +285,10 @@ class EvaluationModule(L.LightningModule):
         if self.trainer.world_size == 1:
             self.part = part
             return
-        ranks = Path(self.out_dir) / _RANKS
+        ranks = Path(self.out_dir) / RANKS_DIR
         ranks.mkdir(parents=True, exist_ok=True)
         part.write(ranks, self.trainer.global_rank)
         self.trainer.strategy.barrier("ontrack-evaluation-rows")
-
-
-def _with_order(rows: list[dict[str, Any]], schema: pa.Schema, order_type: pa.DataType) -> pa.Table:
-    table = rows_table(rows, schema)
-    order = [o for part in rows for o in part[_ORDER]]
-    return table.append_column(_ORDER, pa.array(order, type=order_type))
-
-
-_PAIR = pa.struct([("sample", pa.int64()), ("variant", pa.int64())])
-
-
-def _with_pair_order(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
-    table = rows_table(rows, schema)
-    order = [{"sample": o, "variant": k} for part in rows for o, k in part[_ORDER]]
-    return table.append_column(_ORDER, pa.array(order, type=_PAIR))
-
-
-def _sort_pair_order(table: pa.Table) -> pa.Table:
-    """Sort by (sample, variant) (a stable sort keeps the modes of a row in order)."""
-    flat = table.column(_ORDER).combine_chunks().flatten()
-    table = table.append_column("_s", flat[0]).append_column("_v", flat[1])
-    table = table.sort_by([("_s", "ascending"), ("_v", "ascending")])
-    return table.drop_columns([_ORDER, "_s", "_v"])
-
-
-@dataclass(frozen=True)
-class _RankPart:
-    """The rows of one process, each table with its ``_order`` column (position in the source)."""
-
-    per_sample: pa.Table
-    predictions: pa.Table
-    attacked: pa.Table | None
-    info: dict[str, Any]
-
-    def write(self, ranks: Path, rank: int) -> None:
-        """Write the part as ``ranks/rank-<rank>.*`` (atomically, file by file)."""
-        from ontrack.io import atomic_write_bytes, atomic_write_json
-
-        stem = ranks / f"rank-{rank:05d}"
-        tables = {"per_sample": self.per_sample, "predictions": self.predictions}
-        if self.attacked is not None:
-            tables["attacked"] = self.attacked
-        for kind, table in tables.items():
-            atomic_write_bytes(Path(f"{stem}.{kind}.parquet"), partial(pq.write_table, table))
-        atomic_write_json(Path(f"{stem}.json"), self.info)
-
-    @staticmethod
-    def read_all(ranks: Path) -> list[_RankPart]:
-        """Every part written to ``ranks``, by rank."""
-        parts = []
-        for info_file in sorted(ranks.glob("rank-*.json")):
-            stem = str(info_file)[: -len(".json")]
-            attacked = Path(f"{stem}.attacked.parquet")
-            parts.append(
-                _RankPart(
-                    per_sample=pq.read_table(f"{stem}.per_sample.parquet"),
-                    predictions=pq.read_table(f"{stem}.predictions.parquet"),
-                    attacked=pq.read_table(attacked) if attacked.exists() else None,
-                    info=json.loads(info_file.read_text()),
-                )
-            )
-        return parts
-
-
-def _merge(
-    parts: Sequence[_RankPart],
-) -> tuple[pa.Table, pa.Table, pa.Table | None, dict[str, Any]]:
-    """The parts' rows in the source's order, and their counts added up."""
-    per = _sort_pair_order(pa.concat_tables([p.per_sample for p in parts]))
-    pred = (
-        pa.concat_tables([p.predictions for p in parts])
-        .sort_by([(_ORDER, "ascending")])
-        .drop_columns([_ORDER])
-    )
-    att_parts = [p.attacked for p in parts if p.attacked is not None]
-    attacked = _sort_pair_order(pa.concat_tables(att_parts)) if att_parts else None
-    modes: Counter[str] = Counter()
-    for p in parts:
-        modes.update({k: int(v) for k, v in p.info["mode_counts"].items()})
-    merged = {
-        "normalised_probabilities": sum(int(p.info["normalised_probabilities"]) for p in parts),
-        "speed_corrected": sum(int(p.info["speed_corrected"]) for p in parts),
-        "mode_counts": dict(sorted(modes.items())),
-    }
-    return per, pred, attacked, merged
 
 
 def _global_rank() -> int:
@@ -500,10 +398,10 @@ def run_checkpoint(
     if module.part is not None:  # one process: its rows never went to disk
         parts = [module.part]
     else:
-        ranks = out_dir / _RANKS
-        parts = _RankPart.read_all(ranks)
+        ranks = out_dir / RANKS_DIR
+        parts = RankPart.read_all(ranks)
         shutil.rmtree(ranks)
-    per_sample, predictions, attacked, info = _merge(parts)
+    per_sample, predictions, attacked, info = merge_parts(parts)
     scored = per_sample.num_rows
     counts = {
         "samples": len(samples),
