@@ -1,8 +1,7 @@
 # Wayformer against AutoBots at five times Table I's budget (3000 steps): does the tiny
 # Wayformer leave its input-independent anchors (docs/results/wayformer.md) when it trains
-# longer? Measured so far on seed 0 only (docs/results/wayformer_budget.md):
-#   ontrack study docs/experiments/wayformer_budget_synthetic.yaml --out studies/wayformer_budget --jobs 2 --seeds 0
-# The same command without --seeds adds seeds 1 and 2 to the same directory.
+# longer? Measured over the three seeds (docs/results/wayformer_budget.md):
+#   ontrack study docs/experiments/wayformer_budget_synthetic.yaml --out studies/wayformer_budget --jobs 2
 name: wayformer_budget_synthetic
 title: "Wayformer against AutoBots at 3000 steps on synthetic scenes (tiny)"
 test_source: synthetic:500:100003
