@@ -11,16 +11,7 @@ for what spans fields or needs a registry (epoch and step budgets, the auxiliary
 ``aux.type``, the model horizon against the data's, model names). Each raises a
 :class:`~ontrack.training.settings.ConfigError` that names the key, before anything is trained.
 
-The configuration tree::
-
-    model:    name, preset, kwargs                    -> build_model(name, preset, **kwargs)
-    optim:    name, lr, weight_decay, schedule, ...   -> optimiser and LR schedule
-    aux:      type, preset, weights, margins          -> AuxiliaryLoss
-    data:     dataset, source, cache_dir, batch_size, sample (SampleConfig fields), ...
-    trainer:  accelerator, devices, num_nodes, strategy, precision, max_steps, ...
-    eval:     miss_threshold, coverage_threshold, train_metrics, monitor
-    finetune: checkpoint, lr, max_epochs, max_steps, schedule
-    run_dir, seed, resume
+The configuration tree is drawn in :mod:`ontrack.training.settings`.
 """
 
 from __future__ import annotations
