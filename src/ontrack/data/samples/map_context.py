@@ -331,7 +331,8 @@ def _runs(index: IntArray, ids: IntArray) -> IntArray:
         return np.zeros(0, dtype=np.int64)
     brk = np.ones(len(index), dtype=bool)
     brk[1:] = (np.diff(index) != 1) | (ids[1:] != ids[:-1])
-    return np.cumsum(brk) - 1
+    runs: IntArray = np.cumsum(brk) - 1
+    return runs
 
 
 def crop_polylines(
