@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,10 +16,17 @@ import pytest
 import torch
 
 from ontrack.io import (
+    LOCK_FILE,
+    IncompleteOutputError,
+    OutputBusyError,
     OutputExistsError,
     atomic_write_bytes,
     atomic_write_json,
+    check_complete,
+    claim_output_dir,
+    claim_output_file,
     fresh_output_dir,
+    lock_state,
     to_jsonable,
 )
 
@@ -66,3 +77,143 @@ def test_fresh_output_dir_refuses_results(tmp_path: Path) -> None:
     with pytest.raises(OutputExistsError, match="already exists and is not empty"):
         fresh_output_dir(out)
     assert (out / "per_sample.parquet").read_bytes() == b"results"
+
+
+def test_claimed_dir_is_exclusive_while_written(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    with claim_output_dir(out) as d:
+        assert (d / LOCK_FILE).is_file()
+        with (
+            pytest.raises(OutputBusyError, match=rf"being written by pid {os.getpid()}"),
+            claim_output_dir(out),
+        ):
+            pass
+        with pytest.raises(IncompleteOutputError, match="still being written"):
+            check_complete(out)
+        (d / "summary.json").write_text("{}")
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]  # lock removed last
+    check_complete(out)
+    with (
+        pytest.raises(OutputExistsError, match="already exists and is not empty"),
+        claim_output_dir(out),
+    ):
+        pass
+    assert (out / "summary.json").read_text() == "{}"
+
+
+def test_failed_claim_leaves_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "eval"
+    with pytest.raises(RuntimeError, match="scoring failed"), claim_output_dir(out) as d:
+        (d / "per_sample.parquet").write_bytes(b"partial")
+        (d / "ranks").mkdir()
+        raise RuntimeError("scoring failed")
+    assert not out.exists()
+    empty = tmp_path / "given"
+    empty.mkdir()
+    with pytest.raises(KeyboardInterrupt), claim_output_dir(empty) as d:
+        (d / "x").write_text("partial")
+        raise KeyboardInterrupt
+    assert empty.is_dir() and not any(empty.iterdir())  # the user's directory stays
+
+
+def test_claim_refuses_files_and_unwritable_places(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("user data")
+    with pytest.raises(OutputExistsError, match="is a file"), claim_output_dir(blocker):
+        pass
+    with pytest.raises(OutputExistsError, match="cannot create"), claim_output_dir(blocker / "sub"):
+        pass
+    with (
+        pytest.raises(OutputExistsError, match="cannot create its directory"),
+        claim_output_file(blocker / "report.md"),
+    ):
+        pass
+    assert blocker.read_text() == "user data"
+
+
+_HOLD_CLAIM = """
+import sys, time
+from ontrack.io import claim_output_dir
+with claim_output_dir(sys.argv[1]) as d:
+    (d / "per_sample.parquet").write_bytes(b"partial")
+    print("claimed", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_killed_writer_leaves_a_directory_no_one_trusts(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_CLAIM, str(out)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "claimed"
+        assert lock_state(out / LOCK_FILE) == "held"
+        with pytest.raises(OutputBusyError, match=rf"pid {proc.pid}"), claim_output_dir(out):
+            pass
+    finally:
+        proc.kill()
+        proc.wait()
+    assert lock_state(out / LOCK_FILE) == "stale"  # the OS released the lock
+    with pytest.raises(IncompleteOutputError, match="stopped before it finished"):
+        check_complete(out)
+    with pytest.raises(IncompleteOutputError, match="incomplete output"), claim_output_dir(out):
+        pass
+    assert (out / "per_sample.parquet").read_bytes() == b"partial"  # never deleted by others
+
+
+_RACE = """
+import sys, time
+from ontrack.io import OutputExistsError, claim_output_dir, claim_output_file
+kind, path, start = sys.argv[1], sys.argv[2], float(sys.argv[3])
+time.sleep(max(0.0, start - time.time()))
+try:
+    if kind == "dir":
+        with claim_output_dir(path) as d:
+            time.sleep(0.2)
+            (d / "who").write_text(sys.argv[4])
+    else:
+        with claim_output_file(path) as publish:
+            time.sleep(0.2)
+            publish(lambda f: f.write(sys.argv[4].encode()))
+except OutputExistsError as exc:
+    print(exc)
+    sys.exit(2)
+"""
+
+
+@pytest.mark.parametrize("kind", ["dir", "file"])
+def test_processes_started_together_never_both_succeed(tmp_path: Path, kind: str) -> None:
+    out = tmp_path / ("eval" if kind == "dir" else "report.md")
+    start = time.time() + 1.5
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACE, kind, str(out), str(start), f"writer{k}"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for k in range(4)
+    ]
+    codes = [p.wait(timeout=60) for p in procs]
+    assert sorted(codes) == [0, 2, 2, 2], codes
+    winner = f"writer{codes.index(0)}"
+    written = (out / "who") if kind == "dir" else out
+    assert written.read_text() == winner
+    for p, code in zip(procs, codes, strict=True):
+        assert p.stdout is not None
+        message = p.stdout.read()
+        if code == 2:
+            assert str(out) in message and ("being written" in message or "exists" in message)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no lock or staged file
+
+
+def test_claimed_file_is_published_once(tmp_path: Path) -> None:
+    target = tmp_path / "fig.png"
+    with claim_output_file(target) as publish:
+        publish(lambda f: f.write(b"first"))
+        with pytest.raises(OutputExistsError, match="already exists"):
+            publish(lambda f: f.write(b"second"))
+    assert target.read_bytes() == b"first"
+    with pytest.raises(OutputExistsError, match="already exists"), claim_output_file(target):
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig.png"]
