@@ -155,7 +155,7 @@ def _prepare(args: argparse.Namespace) -> int:
             units_per_shard=args.units_per_shard,
             progress=not args.json,
         )
-    except (FileNotFoundError, ValueError, CacheError) as exc:
+    except (FileExistsError, FileNotFoundError, ValueError, CacheError) as exc:
         print(f"ontrack data prepare: error: {exc}", file=sys.stderr)
         return 2
     out: dict[str, Any] = {
@@ -278,14 +278,18 @@ def inspect_source(
 
 
 def plot_sample(sample: AgentSample, out: str | Path) -> None:
-    """Draw one sample (agent frame) to an image file (format from its extension).
+    """Draw one sample (agent frame) to a new image file (format from its extension).
 
     Shows the drivable area, centrelines with direction arrows, the other agents' histories,
     the target's history and its ground-truth future (:mod:`ontrack.data.drawing`).
+
+    Raises:
+        FileExistsError: ``out`` exists or another process is writing it (never overwritten).
     """
     from matplotlib.figure import Figure
 
     from ontrack.data.drawing import draw_scene, scene_extent
+    from ontrack.io import claim_output_file
 
     fig = Figure(figsize=(7, 7), dpi=110)
     ax = fig.add_subplot()
@@ -293,7 +297,9 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     draw_scene(ax, sample, window, title=f"{sample.sample_id[:64]} (agent frame, m)")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out)
+    path = Path(out)
+    with claim_output_file(path, what=f"--plot {path}") as publish:
+        publish(lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".") or "png"))
 
 
 def _print_skipped_files(report: dict[str, Any]) -> None:
@@ -307,6 +313,13 @@ def _inspect(args: argparse.Namespace) -> int:
     from ontrack.data.cache import CacheError
     from ontrack.data.sources import UnreadableFileError
 
+    if args.plot and (Path(args.plot).exists() or Path(args.plot).is_symlink()):
+        print(
+            f"ontrack data inspect: error: --plot {args.plot}: already exists; choose a new "
+            "file (never overwritten)",
+            file=sys.stderr,
+        )
+        return 2
     try:
         report, samples = inspect_source(
             args.source,
@@ -331,7 +344,11 @@ def _inspect(args: argparse.Namespace) -> int:
         return 2
     if args.plot and samples:
         index = args.sample or 0
-        plot_sample(samples[index], args.plot)
+        try:
+            plot_sample(samples[index], args.plot)
+        except FileExistsError as exc:
+            print(f"ontrack data inspect: error: {exc}", file=sys.stderr)
+            return 2
         report["plot"] = {"path": str(args.plot), "sample": index}
     if args.json:
         print(json.dumps(report, sort_keys=True))

@@ -144,33 +144,30 @@ def export_samples(
         limit: export only the first ``limit`` samples.
 
     Raises:
-        FileExistsError: if ``out`` exists.
+        FileExistsError: if ``out`` exists or another process is writing it
+            (:func:`ontrack.io.claim_output_file`).
         FileNotFoundError, ValueError: for a source :func:`load_samples` cannot read.
     """
     import pyarrow.parquet as pq
 
     from ontrack.data.sources import load_samples
-    from ontrack.io import atomic_write_bytes
+    from ontrack.io import claim_output_file
 
     target = Path(out)
-    if target.exists():
-        raise FileExistsError(
-            f"{target}: already exists; choose a new --out (earlier results are never overwritten)"
+    with claim_output_file(target, what=f"--out {target}") as publish:
+        loaded: LoadedSamples = load_samples(
+            source, config, format=format, options=options, limit=limit
         )
-    loaded: LoadedSamples = load_samples(
-        source, config, format=format, options=options, limit=limit
-    )
-    skipped = dict(sorted(loaded.skipped.items()))
-    table = samples_table(
-        loaded.samples,
-        {
-            "source": str(source),
-            "sample_config": loaded.config.to_dict(),
-            "samples": len(loaded.samples),
-            "skipped": skipped,
-            "listing_skipped": loaded.listing_skipped,
-        },
-    )
-    target.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(target, lambda f: pq.write_table(table, f))
+        skipped = dict(sorted(loaded.skipped.items()))
+        table = samples_table(
+            loaded.samples,
+            {
+                "source": str(source),
+                "sample_config": loaded.config.to_dict(),
+                "samples": len(loaded.samples),
+                "skipped": skipped,
+                "listing_skipped": loaded.listing_skipped,
+            },
+        )
+        publish(lambda f: pq.write_table(table, f))
     return ExportResult(target, len(loaded.samples), skipped, loaded.listing_skipped)

@@ -26,6 +26,7 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -334,125 +335,126 @@ def run_checkpoint(
     if attack:
         variants = AttackVariants(attack, speed_correction)
     from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.io import fresh_output_dir
+    from ontrack.io import claim_output_dir
 
     start = time.perf_counter()
-    if _global_rank() == 0:
-        out_dir = fresh_output_dir(out)
-    else:  # a process launched by DDP: rank 0 created the directory
-        out_dir = Path(out)
-        out_dir.mkdir(parents=True, exist_ok=True)
-    model, hparams = load_checkpoint_model(checkpoint)
-    config = checkpoint_sample_config(hparams, model)
-    if loaded is None:
-        loaded = load_samples(
-            data,
-            None if is_cache_dir(data) else config,
-            format=format,
-            options=options,
-            limit=limit,
-        )
-    elif limit is not None:
-        loaded = replace(loaded, samples=loaded.samples[:limit])
-    samples = loaded.samples
-    split_info: dict[str, Any] = {"side": "all"}
-    not_in_split: dict[str, int] = {}
-    if split != "all":
-        samples, split_info, not_in_split = select_run_split(
-            checkpoint, loaded.samples, split, str(data), by_time=not is_cache_dir(data)
-        )
-    if loaded.config.future_steps != model.future_steps:
-        raise ValueError(
-            f"{data}: samples have {loaded.config.future_steps} future steps, the checkpoint's "
-            f"model predicts {model.future_steps}"
-        )
-    accelerator = "gpu" if device == "cuda" else device
-    metric_options = MetricOptions()
-    module = EvaluationModule(model, out_dir, metric_options, variants, strict)
-    from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
+    with ExitStack() as claim:
+        if _global_rank() == 0:
+            out_dir = claim.enter_context(claim_output_dir(out))
+        else:  # a process launched by DDP: rank 0 claimed the directory
+            out_dir = Path(out)
+            out_dir.mkdir(parents=True, exist_ok=True)
+        model, hparams = load_checkpoint_model(checkpoint)
+        config = checkpoint_sample_config(hparams, model)
+        if loaded is None:
+            loaded = load_samples(
+                data,
+                None if is_cache_dir(data) else config,
+                format=format,
+                options=options,
+                limit=limit,
+            )
+        elif limit is not None:
+            loaded = replace(loaded, samples=loaded.samples[:limit])
+        samples = loaded.samples
+        split_info: dict[str, Any] = {"side": "all"}
+        not_in_split: dict[str, int] = {}
+        if split != "all":
+            samples, split_info, not_in_split = select_run_split(
+                checkpoint, loaded.samples, split, str(data), by_time=not is_cache_dir(data)
+            )
+        if loaded.config.future_steps != model.future_steps:
+            raise ValueError(
+                f"{data}: samples have {loaded.config.future_steps} future steps, the checkpoint's "
+                f"model predicts {model.future_steps}"
+            )
+        accelerator = "gpu" if device == "cuda" else device
+        metric_options = MetricOptions()
+        module = EvaluationModule(model, out_dir, metric_options, variants, strict)
+        from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
 
-    quiet_known_notices()
-    trainer = L.Trainer(
-        accelerator=accelerator,
-        devices=devices,
-        num_nodes=num_nodes,
-        strategy=strategy,
-        precision="32-true",
-        logger=False,
-        enable_checkpointing=False,
-        enable_model_summary=False,
-        enable_progress_bar=progress,
-        use_distributed_sampler=False,
-    )
-    predict_start = time.perf_counter()
-    with warnings.catch_warnings():
-        ignore_known_warnings()
-        trainer.predict(
-            module,
-            datamodule=_PredictData(samples, batch_size, num_workers, variants is not None),
-            return_predictions=False,
+        quiet_known_notices()
+        trainer = L.Trainer(
+            accelerator=accelerator,
+            devices=devices,
+            num_nodes=num_nodes,
+            strategy=strategy,
+            precision="32-true",
+            logger=False,
+            enable_checkpointing=False,
+            enable_model_summary=False,
+            enable_progress_bar=progress,
+            use_distributed_sampler=False,
         )
-    predict_seconds = time.perf_counter() - predict_start
-    if not trainer.is_global_zero:
-        return {}
-    if module.part is not None:  # one process: its rows never went to disk
-        parts = [module.part]
-    else:
-        ranks = out_dir / RANKS_DIR
-        parts = RankPart.read_all(ranks)
-        shutil.rmtree(ranks)
-    per_sample, predictions, attacked, info = merge_parts(parts)
-    scored = per_sample.num_rows
-    counts = {
-        "samples": len(samples),
-        "skipped": dict(sorted(loaded.skipped.items())),
-        "listing_skipped": loaded.listing_skipped,
-        "predictions": len(samples),
-        "prediction_rows": predictions.num_rows,
-        "predictions_matched": int(
-            sum(k == NO_ATTACK for k in per_sample.column("attack_kind").to_pylist())
-        ),
-        "rows": scored,
-        "samples_without_prediction": {},
-        "predictions_without_sample": {},
-        "malformed": {},
-        "normalised_probabilities": info["normalised_probabilities"],
-        "mode_counts": info["mode_counts"],
-        "speed_corrected": info["speed_corrected"],
-        "not_in_split": not_in_split,
-    }
-    model_cfg = hparams.get("model") or {}
-    settings = {
-        "data": str(data),
-        "checkpoint": str(checkpoint),
-        "predictions": None,
-        "predictions_format": None,
-        "prediction_steps": model.future_steps,
-        "sample_config": loaded.config.to_dict(),
-        "run_config": _plain(hparams),
-        "model": model_cfg.get("name") if isinstance(model_cfg, Mapping) else None,
-        "batch_size": batch_size,
-        "device": device,
-        "devices": devices,
-        "num_nodes": num_nodes,
-        "strategy": strategy,
-        "limit": limit,
-        "strict": strict,
-        "metric_options": metric_options.to_dict(),
-        "attack": [f"{k}:{float(p):g}" for k, p in attack] if attack else None,
-        "speed_correction": bool(speed_correction),
-        "split": split_info,
-    }
-    summary = build_summary(name or out_dir.name, per_sample, counts, settings, start)
-    summary["timing"]["predict_seconds"] = predict_seconds
-    if attacked is not None:
-        from ontrack.io import atomic_write_bytes
+        predict_start = time.perf_counter()
+        with warnings.catch_warnings():
+            ignore_known_warnings()
+            trainer.predict(
+                module,
+                datamodule=_PredictData(samples, batch_size, num_workers, variants is not None),
+                return_predictions=False,
+            )
+        predict_seconds = time.perf_counter() - predict_start
+        if not trainer.is_global_zero:
+            return {}
+        if module.part is not None:  # one process: its rows never went to disk
+            parts = [module.part]
+        else:
+            ranks = out_dir / RANKS_DIR
+            parts = RankPart.read_all(ranks)
+            shutil.rmtree(ranks)
+        per_sample, predictions, attacked, info = merge_parts(parts)
+        scored = per_sample.num_rows
+        counts = {
+            "samples": len(samples),
+            "skipped": dict(sorted(loaded.skipped.items())),
+            "listing_skipped": loaded.listing_skipped,
+            "predictions": len(samples),
+            "prediction_rows": predictions.num_rows,
+            "predictions_matched": int(
+                sum(k == NO_ATTACK for k in per_sample.column("attack_kind").to_pylist())
+            ),
+            "rows": scored,
+            "samples_without_prediction": {},
+            "predictions_without_sample": {},
+            "malformed": {},
+            "normalised_probabilities": info["normalised_probabilities"],
+            "mode_counts": info["mode_counts"],
+            "speed_corrected": info["speed_corrected"],
+            "not_in_split": not_in_split,
+        }
+        model_cfg = hparams.get("model") or {}
+        settings = {
+            "data": str(data),
+            "checkpoint": str(checkpoint),
+            "predictions": None,
+            "predictions_format": None,
+            "prediction_steps": model.future_steps,
+            "sample_config": loaded.config.to_dict(),
+            "run_config": _plain(hparams),
+            "model": model_cfg.get("name") if isinstance(model_cfg, Mapping) else None,
+            "batch_size": batch_size,
+            "device": device,
+            "devices": devices,
+            "num_nodes": num_nodes,
+            "strategy": strategy,
+            "limit": limit,
+            "strict": strict,
+            "metric_options": metric_options.to_dict(),
+            "attack": [f"{k}:{float(p):g}" for k, p in attack] if attack else None,
+            "speed_correction": bool(speed_correction),
+            "split": split_info,
+        }
+        summary = build_summary(name or out_dir.name, per_sample, counts, settings, start)
+        summary["timing"]["predict_seconds"] = predict_seconds
+        if attacked is not None:
+            from ontrack.io import atomic_write_bytes
 
-        atomic_write_bytes(
-            out_dir / ATTACKED_PREDICTIONS_FILE, lambda f: pq.write_table(attacked, f)
-        )
-    write_evaluation(out_dir, per_sample, summary, predictions)
-    return summary
+            atomic_write_bytes(
+                out_dir / ATTACKED_PREDICTIONS_FILE, lambda f: pq.write_table(attacked, f)
+            )
+        write_evaluation(out_dir, per_sample, summary, predictions)
+        return summary
 
 
 def select_run_split(

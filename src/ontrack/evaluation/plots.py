@@ -73,10 +73,11 @@ def _check_out(out: str | os.PathLike[str]) -> Path:
 
 
 def _save(fig: Figure, path: Path) -> None:
-    """Write the figure atomically, in the format of the file's extension."""
-    from ontrack.io import atomic_write_bytes
+    """Publish the figure once (:func:`ontrack.io.claim_output_file`), in its extension's format."""
+    from ontrack.io import claim_output_file
 
-    atomic_write_bytes(path, lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".")))
+    with claim_output_file(path, what=f"--out {path}") as publish:
+        publish(lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".")))
 
 
 def _pick(evaluations: Sequence[Evaluation], of: str | None) -> Evaluation:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -59,28 +60,29 @@ def _format_of(args: argparse.Namespace) -> str:
 def _report(args: argparse.Namespace) -> int:
     from ontrack.evaluation.report import build_report, print_report, render
     from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
-    from ontrack.io import atomic_write_text
+    from ontrack.io import claim_output_file
 
     try:
-        out = None if args.out is None else Path(args.out)
-        if out is not None and out.exists():
-            raise FileExistsError(
-                f"--out {out}: already exists; choose a new file (reports never overwrite)"
+        with ExitStack() as claim:
+            publish = (
+                None
+                if args.out is None
+                else claim.enter_context(claim_output_file(args.out, what=f"--out {args.out}"))
             )
-        evaluations = [load_evaluation(d) for d in args.directories]
-        report = build_report(
-            evaluations,
-            baseline=args.baseline,
-            paper=args.paper,
-            attack_detail=args.attack_detail,
-            resamples=args.resamples,
-            seed=args.seed,
-        )
-        print_report(report)
-        if out is not None:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(out, render(report, _format_of(args)))  # type: ignore[arg-type]
-            print(f"report written to {out}")
+            evaluations = [load_evaluation(d) for d in args.directories]
+            report = build_report(
+                evaluations,
+                baseline=args.baseline,
+                paper=args.paper,
+                attack_detail=args.attack_detail,
+                resamples=args.resamples,
+                seed=args.seed,
+            )
+            print_report(report)
+            if publish is not None:
+                text = render(report, _format_of(args)).encode()  # type: ignore[arg-type]
+                publish(lambda f: f.write(text))
+                print(f"report written to {args.out}")
     except (EvaluationFormatError, FileExistsError, ValueError) as exc:
         return _error("report", exc)
     return 0

@@ -151,13 +151,20 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
         per-mode column.
 
     Raises:
-        EvaluationFormatError: for a missing directory or file, a missing key or attack column,
+        EvaluationFormatError: for a missing directory or file, a directory still being written
+            or left incomplete by a killed writer, a missing key or attack column,
             a metric column that is not numeric, a null key, or two rows with the same
             ``(sample_id, attack_kind, attack_power)``; the message names the file and column.
     """
+    from ontrack.io import IncompleteOutputError, check_complete
+
     root = Path(path)
     if not root.is_dir():
         raise EvaluationFormatError(f"{root}: not an evaluation directory (does not exist)")
+    try:
+        check_complete(root)
+    except IncompleteOutputError as exc:
+        raise EvaluationFormatError(str(exc)) from None
     summary = _read_summary(root)
     file = root / PER_SAMPLE_FILE
     if not file.is_file():

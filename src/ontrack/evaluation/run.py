@@ -93,82 +93,82 @@ def evaluate_predictions(
         score_batch,
         write_evaluation,
     )
-    from ontrack.io import fresh_output_dir
+    from ontrack.io import claim_output_dir
 
     start = time.perf_counter()
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
-    out_dir = fresh_output_dir(out)
-    config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
-    loaded = load_samples(data, config, format=format, options=options, limit=limit)
-    problems = ProblemLog(strict=strict)
-    pfile = read_predictions(predictions, loaded.config.future_steps, problems)
-    samples = loaded.samples
-    matched = match_predictions(
-        pfile, [(s.scenario_id, s.track_id, s.sample_id) for s in samples], problems
-    )
-    order = sorted(matched)
-    metric_options = MetricOptions()
-    rows: list[dict[str, Any]] = []
-    chunks = range(0, len(order), batch_size)
-    for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not progress):
-        idx = order[lo : lo + batch_size]
-        batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
-        entries = [matched[i] for i in idx]
-        m = max(len(e.probabilities) for e in entries)
-        t = pfile.steps
-        world = torch.zeros((len(idx), m, t, 2), dtype=torch.float64)
-        prob = torch.zeros((len(idx), m), dtype=torch.float64)
-        modes = torch.zeros((len(idx), m), dtype=torch.bool)
-        for j, e in enumerate(entries):
-            k = len(e.probabilities)
-            world[j, :k] = torch.tensor(e.trajectories)
-            prob[j, :k] = torch.tensor(e.probabilities)
-            modes[j, :k] = True
-        pred = to_agent(world, batch.origin, batch.yaw)
-        rows.append(score_batch(batch, pred, prob, modes, options=metric_options))
-    per_sample = rows_table(rows, per_sample_schema())
-    mode_counts = Counter(len(matched[i].probabilities) for i in order)
-    counts = {
-        **_source_counts(loaded),
-        "predictions": pfile.keys,
-        "prediction_rows": pfile.rows,
-        "predictions_matched": len(order),
-        "rows": per_sample.num_rows,
-        "samples_without_prediction": problems.count("samples_without_prediction"),
-        "predictions_without_sample": problems.count("predictions_without_sample"),
-        "malformed": problems.count("malformed"),
-        "normalised_probabilities": problems.normalised,
-        "mode_counts": {str(k): v for k, v in sorted(mode_counts.items())},
-        "not_in_split": {},
-    }
-    settings = {
-        "data": str(data),
-        "checkpoint": None,
-        "predictions": str(predictions),
-        "predictions_format": pfile.format,
-        "prediction_steps": pfile.steps,
-        "sample_config": loaded.config.to_dict(),
-        "run_config": None,
-        "model": None,
-        "batch_size": batch_size,
-        "device": "cpu",
-        "devices": 1,
-        "limit": limit,
-        "strict": strict,
-        "metric_options": metric_options.to_dict(),
-        "split": {"side": "all"},
-    }
-    summary = build_summary(
-        name or out_dir.name,
-        per_sample,
-        counts,
-        settings,
-        start,
-        problems.examples,
-    )
-    write_evaluation(out_dir, per_sample, summary)
-    return summary
+    with claim_output_dir(out) as out_dir:
+        config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
+        loaded = load_samples(data, config, format=format, options=options, limit=limit)
+        problems = ProblemLog(strict=strict)
+        pfile = read_predictions(predictions, loaded.config.future_steps, problems)
+        samples = loaded.samples
+        matched = match_predictions(
+            pfile, [(s.scenario_id, s.track_id, s.sample_id) for s in samples], problems
+        )
+        order = sorted(matched)
+        metric_options = MetricOptions()
+        rows: list[dict[str, Any]] = []
+        chunks = range(0, len(order), batch_size)
+        for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not progress):
+            idx = order[lo : lo + batch_size]
+            batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
+            entries = [matched[i] for i in idx]
+            m = max(len(e.probabilities) for e in entries)
+            t = pfile.steps
+            world = torch.zeros((len(idx), m, t, 2), dtype=torch.float64)
+            prob = torch.zeros((len(idx), m), dtype=torch.float64)
+            modes = torch.zeros((len(idx), m), dtype=torch.bool)
+            for j, e in enumerate(entries):
+                k = len(e.probabilities)
+                world[j, :k] = torch.tensor(e.trajectories)
+                prob[j, :k] = torch.tensor(e.probabilities)
+                modes[j, :k] = True
+            pred = to_agent(world, batch.origin, batch.yaw)
+            rows.append(score_batch(batch, pred, prob, modes, options=metric_options))
+        per_sample = rows_table(rows, per_sample_schema())
+        mode_counts = Counter(len(matched[i].probabilities) for i in order)
+        counts = {
+            **_source_counts(loaded),
+            "predictions": pfile.keys,
+            "prediction_rows": pfile.rows,
+            "predictions_matched": len(order),
+            "rows": per_sample.num_rows,
+            "samples_without_prediction": problems.count("samples_without_prediction"),
+            "predictions_without_sample": problems.count("predictions_without_sample"),
+            "malformed": problems.count("malformed"),
+            "normalised_probabilities": problems.normalised,
+            "mode_counts": {str(k): v for k, v in sorted(mode_counts.items())},
+            "not_in_split": {},
+        }
+        settings = {
+            "data": str(data),
+            "checkpoint": None,
+            "predictions": str(predictions),
+            "predictions_format": pfile.format,
+            "prediction_steps": pfile.steps,
+            "sample_config": loaded.config.to_dict(),
+            "run_config": None,
+            "model": None,
+            "batch_size": batch_size,
+            "device": "cpu",
+            "devices": 1,
+            "limit": limit,
+            "strict": strict,
+            "metric_options": metric_options.to_dict(),
+            "split": {"side": "all"},
+        }
+        summary = build_summary(
+            name or out_dir.name,
+            per_sample,
+            counts,
+            settings,
+            start,
+            problems.examples,
+        )
+        write_evaluation(out_dir, per_sample, summary)
+        return summary
 
 
 def evaluate_checkpoint(

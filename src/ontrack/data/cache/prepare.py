@@ -30,7 +30,7 @@ from ontrack.data.readers.registry import (
     Unit,
 )
 from ontrack.data.samples import AgentSample, SampleConfig
-from ontrack.io import atomic_write_json
+from ontrack.io import OutputBusyError, OutputLock, atomic_write_json
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,45 @@ def prepare_cache(
     else:
         atomic_write_json(config_path, {"key": key, "inputs": inputs, "source": str(source)})
     chunks = [tuple(units[i : i + units_per_shard]) for i in range(0, len(units), units_per_shard)]
+    # One process per job: the same job started twice would write the same shards.
+    job_lock = OutputLock.acquire(
+        directory / f".prepare-{shard_index}-of-{num_shards}.lock",
+        f"cache {directory} (job {shard_index} of {num_shards})",
+    )
+    try:
+        return _prepare_job(
+            directory,
+            key,
+            chunks,
+            shard_index,
+            num_shards,
+            listing_skips,
+            cfg,
+            opts,
+            map_root,
+            progress,
+            workers,
+            t0,
+        )
+    finally:
+        job_lock.release(remove=True)
+
+
+def _prepare_job(
+    directory: Path,
+    key: str,
+    chunks: list[tuple[Unit, ...]],
+    shard_index: int,
+    num_shards: int,
+    listing_skips: list[tuple[str, str, str]],
+    cfg: SampleConfig,
+    opts: ReaderOptions,
+    map_root: str | None,
+    progress: bool,
+    workers: int,
+    t0: float,
+) -> PrepareResult:
+    """Write this job's missing shards (its claim is held), then the manifest if all are done."""
     mine = [k for k in range(len(chunks)) if k % num_shards == shard_index]
     # leftovers of killed runs of this job's shards
     for k in mine:
@@ -267,5 +306,12 @@ def _maybe_write_manifest(
         "skipped": dict(sorted(skipped.items())),
         "listing_skipped": [list(s) for s in listing_skips],
     }
-    atomic_write_json(directory / "manifest.json", manifest)
+    try:
+        lock = OutputLock.acquire(directory / ".manifest.lock", f"{directory / 'manifest.json'}")
+    except OutputBusyError:
+        return manifest  # another job is writing this very manifest
+    try:
+        atomic_write_json(directory / "manifest.json", manifest)
+    finally:
+        lock.release(remove=True)
     return manifest
