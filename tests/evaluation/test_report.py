@@ -179,6 +179,34 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     assert power["smooth_turn:+2"].estimate == pytest.approx(off[sel].mean())
 
 
+def test_attack_detail_resamples_whole_samples(tmp_path: Path) -> None:
+    # A sample's variants of one kind move together (same scene, same inputs): the interval of
+    # a kind must come from the 10 samples, not from its 20 (sample, power) rows.
+    from ontrack.evaluation.stats import bootstrap_mean
+
+    rng = np.random.default_rng(11)
+    per_sample = rng.gamma(2.0, 2.0, 10)
+    ids, kinds, powers, off = [], [], [], []
+    for i, value in enumerate(per_sample):
+        for kind, power in (("none", 0.0), ("double_turn", -1.0), ("double_turn", 2.0)):
+            ids.append(f"s{i}")
+            kinds.append(kind)
+            powers.append(power)
+            off.append(value if kind == "none" else value + 0.1 * power)
+    n = len(ids)
+    metrics = {"min_ade": np.ones(n), "offroad": np.array(off)}
+    e = load_evaluation(
+        write_evaluation(tmp_path / "e", ids, metrics, attack_kind=kinds, attack_power=powers)
+    )
+    kind = build_report([e], attack_detail="kind").attack_rows[0].detail["double_turn"]
+    expected = bootstrap_mean(per_sample + 0.05)  # each sample's mean over its two powers
+    assert kind.count == 10
+    assert kind.estimate == pytest.approx(expected.estimate)
+    assert (kind.low, kind.high) == pytest.approx((expected.low, expected.high))
+    rows_only = bootstrap_mean(np.array(off)[np.array(kinds) != "none"])
+    assert kind.high - kind.low > 1.2 * (rows_only.high - rows_only.low)
+
+
 def test_formats_and_paper_numbers(tmp_path: Path) -> None:
     rng = np.random.default_rng(4)
     metrics = _base_metrics(rng)

@@ -74,15 +74,23 @@ def matched_rows(
     return np.asarray(ib, dtype=np.int64), np.asarray(io_, dtype=np.int64)
 
 
-def attacked_means(e: Evaluation) -> dict[str, float]:
+def attacked_means(e: Evaluation, rows: NDArray[np.bool_] | None = None) -> dict[str, float]:
     """sample_id -> the mean Offroad over that sample's attacked variants (finite values only).
 
     The unit of the Table II statistics: a sample's variants share its scene and its model
     inputs, so resampling them as independent draws would give too narrow intervals.
+
+    Args:
+        e: the evaluation.
+        rows: ``(R,)`` restrict to these rows (one attack kind, say); all attacked rows when
+            None. Original rows are never included.
     """
     off = e.values("offroad")
+    keep = ~e.original & np.isfinite(off)
+    if rows is not None:
+        keep &= rows
     sums: dict[str, list[float]] = {}
-    for i in np.flatnonzero(~e.original & np.isfinite(off)):
+    for i in np.flatnonzero(keep):
         sums.setdefault(str(e.sample_id[i]), []).append(float(off[i]))
     return {s: float(np.mean(v)) for s, v in sums.items()}
 

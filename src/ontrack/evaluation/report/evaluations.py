@@ -15,6 +15,7 @@ import numpy as np
 from ontrack.evaluation.paper import TABLE1_METRICS, PaperDataset
 from ontrack.evaluation.report._pairing import (
     Bootstrap,
+    attacked_means,
     attacked_samples,
     matched_rows,
     present_metrics,
@@ -160,5 +161,9 @@ def _attack_row(
             dtype=object,
         )
         for label in sorted(set(labels[attacked])):
-            row.detail[str(label)] = bootstrap_mean(off[attacked & (labels == label)], **kw)
+            # Whole samples again: a kind's powers of one sample are one draw, not several.
+            per_sample = attacked_means(e, labels == label)
+            row.detail[str(label)] = bootstrap_mean(
+                np.array(list(per_sample.values()), dtype=np.float64), **kw
+            )
     return row
