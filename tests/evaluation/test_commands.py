@@ -43,3 +43,49 @@ def test_evaluate_needs_exactly_one_input(
     )  # fmt: skip
     assert code == 2
     assert f"{missing}: prediction file not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--devices", "0"], "--devices must be at least 1, got 0"),
+        (["--num-nodes", "-1"], "--num-nodes must be at least 1, got -1"),
+        (["--workers", "-2"], "--workers must be 0 or more, got -2"),
+        (["--limit", "0"], "--limit must be at least 1, got 0"),
+    ],
+)
+def test_bad_counts_are_one_line_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], message: str
+) -> None:
+    ckpt = tmp_path / "never-read.ckpt"
+    out = tmp_path / "out"
+    assert main(["evaluate", str(ckpt), "--data", "synthetic:2:0", "--out", str(out), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == f"ontrack evaluate: error: {message}"
+    assert not out.exists()
+
+
+def test_unknown_device_is_a_usage_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["evaluate", "x.ckpt", "--data", "synthetic:2:0", "--out", str(tmp_path), "--device",
+              "tpu"])  # fmt: skip
+    assert stop.value.code == 2
+    assert "--device: invalid choice: 'tpu'" in capsys.readouterr().err
+
+
+def test_out_that_cannot_be_created_fails_before_reading(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("user data")
+    preds = tmp_path / "p.json"
+    preds.write_text("[]")
+    data = str(sample_data / "nuscenes-prediction-samples")
+    for out in (blocker, blocker / "eval"):
+        code = main(["evaluate", "--predictions", str(preds), "--data", data, "--out", str(out)])
+        assert code == 2
+        err = capsys.readouterr().err
+        assert str(out) in err and len(err.strip().splitlines()) == 1, err
+    assert blocker.read_text() == "user data"

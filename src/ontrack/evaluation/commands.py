@@ -102,6 +102,18 @@ def _run(args: argparse.Namespace) -> int:
         return fail("give either a checkpoint (CKPT) or --predictions FILE, not both or neither")
     if args.batch_size < 1:
         return fail(f"--batch-size must be at least 1, got {args.batch_size}")
+    for flag, value in (("--devices", args.devices), ("--num-nodes", args.num_nodes)):
+        if value < 1:
+            return fail(f"{flag} must be at least 1, got {value}")
+    if args.checkpoint is not None and args.device in ("cuda", "gpu"):
+        import torch
+
+        if not torch.cuda.is_available():
+            return fail(f"--device {args.device}: no CUDA device is available here (use cpu)")
+    if args.workers < 0:
+        return fail(f"--workers must be 0 or more, got {args.workers}")
+    if args.limit is not None and args.limit < 1:
+        return fail(f"--limit must be at least 1, got {args.limit}")
     if args.predictions is not None and args.split != "all":
         return fail(
             f"--split {args.split}: a predictions file has no training split; give the "
@@ -248,7 +260,12 @@ def add_evaluation_commands(subparsers: Any) -> None:
     )
     p.add_argument("--out", required=True, help="new evaluation directory (never overwritten)")
     p.add_argument("--batch-size", type=int, default=64, help="samples per batch (default 64)")
-    p.add_argument("--device", default="cpu", help="cpu, gpu (cuda) or auto (checkpoints)")
+    p.add_argument(
+        "--device",
+        default="cpu",
+        choices=("cpu", "cuda", "gpu", "mps", "auto"),
+        help="cpu, gpu (cuda), mps or auto (checkpoints)",
+    )
     p.add_argument("--devices", type=int, default=1, help="processes per node (checkpoints)")
     p.add_argument("--num-nodes", type=int, default=1, help="nodes (checkpoints)")
     p.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp")
