@@ -91,10 +91,11 @@ def test_zero_windows_is_an_error(
     sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     _, truncated, _ = _source_with_bad_files(sample_data, tmp_path)
-    assert main_for_tests(["data", "inspect", str(truncated)]) == 1
+    assert main_for_tests(["data", "inspect", str(truncated)]) == 2
     captured = capsys.readouterr()
-    assert "0 windows from 0 scenes" in captured.out and str(truncated) in captured.out
-    assert f"error: 0 windows from {truncated}" in captured.err
+    (err,) = captured.err.strip().splitlines()
+    assert err.startswith(f"ontrack data inspect: error: {truncated}: no samples")
+    assert "read: DataFormatError 1" in err  # says why: the one file could not be read
 
 
 def test_out_of_range_sample_is_an_error(

@@ -28,6 +28,24 @@ AGENT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
 #: crossings). Other targets (Waymo's ``tracks_to_predict`` holds them) get no map term.
 MAP_TARGET_TYPES = ("VEHICLE",)
 
+#: Map coverage rule, metres: a target has map coverage when, at its current position, some
+#: centreline (segment between consecutive points) lies within this distance *and* the map
+#: boundary (drivable area or road edges) does: inside it, or outside by at most this much.
+#: A target without coverage gets no map term, exactly like a non-vehicle target (its sample
+#: carries ``extras["map_coverage"] = False``, see :attr:`AgentBatch.map_target`, and is
+#: counted under :data:`NO_MAP_COVERAGE`). Why 20 m: on the shared samples every target that
+#: drives on a mapped road is within 6.5 m of a centreline (nuScenes 0.9 m, Argoverse 2 6.0 m,
+#: Waymo 6.5 m) and at most 3.1 m outside the boundary, while the 5 of 349 Argoverse 2
+#: sensor-log windows outside the log's lane map are 74-86 m from every centreline (though
+#: next to or on a patch of drivable area, so "no lane *and* no area" would keep them); 20 m
+#: (five lane widths) separates the two with room on both sides. Both parts are required
+#: because each map metric reads one of them: direction consistency the centrelines, offroad
+#: (and the feasibility gate of diversity) the boundary.
+MAP_COVERAGE_DISTANCE = 20.0
+
+#: The ``map_undefined`` count reason of samples without map coverage.
+NO_MAP_COVERAGE = "no_map_coverage"
+
 #: Map polyline type ids used in ``polyline_type``.
 POLYLINE_TYPES = ("LANE", "LANE_CONNECTOR", "ROAD_LINE", "ROAD_EDGE", "CROSSWALK", "OTHER")
 
@@ -98,12 +116,25 @@ class AgentBatch:
 
     @property
     def map_target(self) -> Tensor:
-        """``(B,)`` bool: the target is of a :data:`MAP_TARGET_TYPES` type (map terms apply)."""
+        """``(B,)`` bool: map terms apply to the sample's target.
+
+        True for a target of a :data:`MAP_TARGET_TYPES` type with map coverage
+        (``extras["map_coverage"]``, see :data:`MAP_COVERAGE_DISTANCE`; a sample without the
+        key, e.g. of a batch built by hand, counts as covered).
+        """
         ids = [AGENT_TYPES.index(t) for t in MAP_TARGET_TYPES]
-        return torch.isin(self.agent_type[:, 0], torch.tensor(ids, device=self.agent_type.device))
+        device = self.agent_type.device
+        typed = torch.isin(self.agent_type[:, 0], torch.tensor(ids, device=device))
+        if len(self.extras) != self.batch_size:
+            return typed
+        covered = [bool(e.get("map_coverage", True)) for e in self.extras]
+        return typed & torch.tensor(covered, dtype=torch.bool, device=device)
 
     def map_target_mask(self) -> Tensor | None:
         """:attr:`map_target`, or None when it holds for every sample.
+
+        The one mask of the map terms: evaluation leaves the map metrics of the other samples
+        undefined (NaN, out of means and counts) and training gives them no auxiliary term.
 
         The ``map_valid`` / ``valid`` argument of the metrics and losses: None keeps their
         unmasked path (and its results bit for bit) for batches of vehicles only.

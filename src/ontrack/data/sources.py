@@ -2,7 +2,11 @@
 
 :func:`load_samples` is what every command that works on a whole source uses (``data inspect``,
 ``data export``, ``evaluate``, ``plot``), so that they all select exactly the same samples and
-count every skipped candidate the same way as ``data prepare``.
+count every skipped candidate the same way as ``data prepare``. It is also where sources are
+refused as a whole, for every command alike: a cache directory without its manifest (an
+interrupted ``data prepare``) or a cache root is an error naming the directory, and a source
+that gives no sample at all is a :class:`~ontrack.data.counts.NoSamplesError` saying what was
+skipped, never "0 of 0 samples".
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ontrack.data.cache import (
+    CacheError,
     ReaderOptions,
     SampleDataset,
     SourceFormat,
@@ -20,10 +25,18 @@ from ontrack.data.cache import (
     list_units,
     read_manifest,
 )
-from ontrack.data.counts import SourceCounts
+from ontrack.data.cache.shards import MANIFEST_FILE
+from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
 from ontrack.data.samples import AgentSample, SampleConfig
 
-__all__ = ["LoadedSamples", "UnreadableFileError", "is_cache_dir", "load_samples"]
+__all__ = [
+    "LoadedSamples",
+    "NoSamplesError",
+    "UnreadableFileError",
+    "check_not_partial_cache",
+    "is_cache_dir",
+    "load_samples",
+]
 
 
 class UnreadableFileError(ValueError):
@@ -61,6 +74,14 @@ class LoadedSamples:
         return total
 
     @property
+    def map_undefined(self) -> Counter[str]:
+        """Reason -> samples kept without map metrics (``"no_map_coverage"``), over all sources."""
+        total: Counter[str] = Counter()
+        for c in self.counts.values():
+            total.update(c.map_undefined)
+        return total
+
+    @property
     def skipped_files(self) -> list[list[str]]:
         """``[path, reason]`` of every file that was not read, over all sources."""
         return [item for c in self.counts.values() for item in c.skipped_files]
@@ -69,7 +90,30 @@ class LoadedSamples:
 def is_cache_dir(source: str | os.PathLike[str]) -> bool:
     """True for a prepared cache directory (one with a ``manifest.json``)."""
     path = Path(source)
-    return path.is_dir() and (path / "manifest.json").is_file()
+    return path.is_dir() and (path / MANIFEST_FILE).is_file()
+
+
+def check_not_partial_cache(source: str | os.PathLike[str]) -> None:
+    """Refuse a directory that is a cache without its manifest, or the root of caches.
+
+    A cache directory is recognised by what ``data prepare`` writes into it before the manifest
+    (``config.json``, ``shard-*.npz`` / ``shard-*.json``); read as a raw source it would give
+    no sample and no error.
+
+    Raises:
+        CacheError: naming the directory: incomplete (run ``data prepare`` again), or a cache
+            root (pass one of the caches below it).
+    """
+    path = Path(source)
+    if not path.is_dir() or is_cache_dir(path):
+        return
+    if (path / "config.json").is_file() or any(path.glob("shard-*.npz")):
+        read_manifest(path)  # raises its "incomplete" message, naming the directory
+    caches = sorted(str(p) for p in path.iterdir() if is_cache_dir(p))
+    if caches:
+        raise CacheError(
+            f"{path}: a cache root, not a cache; pass one of its caches ({', '.join(caches[:3])})"
+        )
 
 
 def load_samples(
@@ -98,11 +142,14 @@ def load_samples(
         FileNotFoundError: if a path source does not exist.
         ValueError: for a malformed source specification, or a ``config`` that differs from a
             cache's own settings.
-        CacheError: for an incomplete cache.
+        CacheError: for an incomplete cache (a directory ``data prepare`` wrote into but did
+            not finish), a cache root, or a shard that differs from the manifest.
+        NoSamplesError: when the source gives no sample (naming it and what was skipped).
         UnreadableFileError: with ``strict``, naming the first unreadable file and why.
     """
     if limit is not None and limit < 1:
         raise ValueError(f"limit: expected a positive number of samples, got {limit}")
+    check_not_partial_cache(source)
     if is_cache_dir(source):
         manifest = read_manifest(source)
         cached = SampleConfig(**manifest["sample_config"])
@@ -138,4 +185,6 @@ def load_samples(
         if limit is not None and len(loaded.samples) >= limit:
             del loaded.samples[limit:]
             break
+    if not loaded.samples:
+        raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded

@@ -8,7 +8,9 @@ follows from its nearest edge alone (Baerentzen and Aanaes' angle-weighted pseud
 
 - :class:`DrivableArea` is the even-odd fill of closed rings. Rings are oriented when the area is
   built (exteriors counter-clockwise, holes clockwise, decided by how many other rings contain
-  each ring), so callers may pass rings with any orientation.
+  each ring), so callers may pass rings with any orientation. A self-intersecting ring (a
+  bow-tie) has no single orientation that puts its fill on the left; it is replaced by the
+  simple rings of its even-odd fill (:func:`even_odd_fill`) first.
 - :class:`RoadEdges` are polylines whose orientation the caller fixes (road on the left); a
   polyline whose last point equals its first is closed.
 """
@@ -56,6 +58,55 @@ def _drop_repeats(points: FloatArray, closed: bool) -> FloatArray:
         while len(points) > 1 and np.all(points[-1] == points[0]):
             points = points[:-1]
     return points
+
+
+def even_odd_fill(ring: ArrayLike) -> Any:
+    """The even-odd fill of one closed ring, self-intersecting or not, as shapely geometry.
+
+    A point is inside when a ray from it crosses the ring an odd number of times: a bow-tie's
+    two lobes are both inside, the centre of a pentagram (wound twice) is not. Computed by noding
+    the ring's lines at their crossings, cutting the plane into faces (``shapely.polygonize``),
+    and keeping the faces whose interior point has an odd crossing count.
+
+    Args:
+        ring: ``(N, 2)`` vertices, closing point optional.
+
+    Returns:
+        A (Multi)Polygon, empty when the fill is.
+    """
+    import shapely
+
+    points = np.asarray(ring, dtype=np.float64)[:, :2]
+    closed = np.concatenate([points, points[:1]])
+    noded = shapely.unary_union(shapely.LineString(closed))
+    faces = list(shapely.get_parts(shapely.polygonize(list(shapely.get_parts(noded)))))
+    if not faces:
+        return shapely.Polygon()
+    probes = torch.as_tensor(
+        np.array([f.representative_point().coords[0] for f in faces]), dtype=torch.float64
+    )
+    odd = even_odd_contains(
+        probes,
+        torch.as_tensor(closed[:-1], dtype=torch.float64),
+        torch.as_tensor(closed[1:], dtype=torch.float64),
+    ).numpy()
+    return shapely.unary_union([f for f, inside in zip(faces, odd, strict=True) if inside])
+
+
+def _even_odd_rings(ring: FloatArray) -> list[FloatArray]:
+    """Open simple rings (exteriors and holes) whose even-odd fill is that of ``ring``."""
+    import shapely
+    from shapely.geometry import Polygon
+
+    fill = even_odd_fill(ring)
+    polygons = [g for g in shapely.get_parts(fill) if isinstance(g, Polygon) and not g.is_empty]
+    rings = []
+    for polygon in polygons:
+        for boundary in [polygon.exterior, *polygon.interiors]:
+            points = _drop_repeats(np.asarray(boundary.coords, dtype=np.float64)[:, :2], True)
+            if len(points) >= 3:
+                rings.append(points)
+    return rings
 
 
 def _signed_area(ring: FloatArray) -> float:
@@ -258,6 +309,16 @@ class OrientedBoundary(PaddedContainer):
         )
 
 
+def _is_simple(rings: Sequence[FloatArray]) -> list[bool]:
+    """Per ring (open, >= 3 distinct points): True when it is simple (no crossing, no touch)."""
+    if not rings:
+        return []
+    import shapely
+
+    closed = [shapely.LinearRing(np.concatenate([r, r[:1]])) for r in rings]
+    return [bool(v) for v in shapely.is_simple(np.array(closed, dtype=object))]
+
+
 def _orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
     """Orient rings so that the even-odd fill lies on their left.
 
@@ -311,9 +372,10 @@ class DrivableArea(OrientedBoundary):
         Args:
             rings: list over the batch of lists of ``(N_i, 2)`` array-likes. A ring may repeat its
                 first point at the end (closing is implied otherwise) and may have either
-                orientation. Consecutive duplicate points (zero-length edges) are removed. Rings
-                must not cross each other; they may touch. A scene may have no rings: its area is
-                empty and queries on it report ``valid=False``.
+                orientation. Consecutive duplicate points (zero-length edges) are removed. A ring
+                that crosses or touches itself is filled even-odd (:func:`even_odd_fill`).
+                Rings must not cross each other; they may touch. A scene may have no rings: its
+                area is empty and queries on it report ``valid=False``.
             dtype: floating dtype of the tensors.
             device: device of the tensors.
 
@@ -335,10 +397,15 @@ class DrivableArea(OrientedBoundary):
                     raise ValueError(
                         f"{name}: expected at least 3 distinct points, got {len(points)}"
                     )
-                if abs(_signed_area(points)) <= 1e-12:
+                cleaned.append((name, points))
+            simple = _is_simple([points for _, points in cleaned])
+            kept = []
+            for (name, points), is_simple in zip(cleaned, simple, strict=True):
+                parts = [points] if is_simple else _even_odd_rings(points)
+                if not parts or all(abs(_signed_area(p)) <= 1e-12 for p in parts):
                     raise ValueError(f"{name}: ring has zero area")
-                cleaned.append(points)
-            oriented = _orient_rings(cleaned)
+                kept.extend(parts)
+            oriented = _orient_rings(kept)
             scenes.append(_concat([_polyline_edges(r, closed=True) for r in oriented]))
         return cls._from_scene_edges(scenes, dtype, device)
 

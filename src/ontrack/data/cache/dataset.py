@@ -12,7 +12,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from ontrack.data.cache.shards import mmap_npz, read_manifest, sample_from_arrays
+from ontrack.data.cache.shards import (
+    mmap_npz,
+    read_manifest,
+    sample_from_arrays,
+    verify_shard,
+)
+from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
 from ontrack.data.samples import AgentSample
 
 
@@ -20,7 +26,10 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
     """Samples of a prepared cache, memory-mapped shard by shard on first use.
 
     Each process (e.g. each DataLoader worker) maps the shards it touches lazily and keeps at
-    most ``max_open_shards`` mapped; nothing but the manifest is read at construction.
+    most ``max_open_shards`` mapped; nothing but the manifest is read at construction. The first
+    time a process opens a shard it checks the file against the manifest's size and SHA-256
+    (:func:`~ontrack.data.cache.shards.verify_shard`: one read of the file, about 0.5 ms per
+    MB), so a damaged shard is an error naming it, never other numbers.
 
     Args:
         path: the cache directory ``<out>/<key>`` (with ``manifest.json``).
@@ -28,7 +37,9 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
         max_open_shards: shards kept mapped per process.
 
     Raises:
-        CacheError: for an incomplete cache or a wrong format version.
+        CacheError: for an incomplete cache or a wrong format version; when a shard is read,
+            for a shard whose bytes differ from the manifest's record.
+        NoSamplesError: for a cache that holds no sample at all.
     """
 
     def __init__(
@@ -43,6 +54,15 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
         counts = [int(s["num_samples"]) for s in self.manifest["shards"]]
         self._starts = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
         total = int(self._starts[-1])
+        if total == 0:
+            sources = {
+                name: SourceCounts.from_dict(entry)
+                for name, entry in self.manifest.get("sources", {}).items()
+            }
+            raise NoSamplesError(
+                f"{self.path}: the cache holds no sample ({describe_skips(sources)}); "
+                "nothing to score or train on"
+            )
         if indices is None:
             self.indices = np.arange(total, dtype=np.int64)
         else:
@@ -51,11 +71,19 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
                 raise IndexError(f"indices: expected values in [0, {total})")
         self.max_open_shards = max_open_shards
         self._open: OrderedDict[int, dict[str, NDArray[Any]]] = OrderedDict()
+        self._verified: set[int] = set()
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_open"] = OrderedDict()  # maps are per process
+        state["_verified"] = set()  # so is the check of the bytes they map
         return state
+
+    def _verify(self, shard: int) -> None:
+        """Check shard ``shard`` against the manifest, once per process."""
+        if shard not in self._verified:
+            verify_shard(self.shard_files[shard], self.manifest["shards"][shard])
+            self._verified.add(shard)
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -68,6 +96,7 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
     def _arrays(self, shard: int) -> dict[str, NDArray[Any]]:
         arrays = self._open.get(shard)
         if arrays is None:
+            self._verify(shard)
             arrays = mmap_npz(self.shard_files[shard])
             self._open[shard] = arrays
             while len(self._open) > self.max_open_shards:
@@ -90,11 +119,17 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
     def split_keys(self) -> list[str]:
         """Split key of every sample of the whole cache (reads only that column)."""
         keys: list[str] = []
-        for f in self.shard_files:
+        for shard, f in enumerate(self.shard_files):
+            self._verify(shard)
             with np.load(f, allow_pickle=False) as z:
                 keys.extend(str(k) for k in z["split_key"])
         return keys
 
     def subset(self, indices: Sequence[int]) -> SampleDataset:
-        """A dataset over the given global indices of the same cache."""
-        return SampleDataset(self.path, indices, self.max_open_shards)
+        """A dataset over the given global indices of the same cache.
+
+        Shards this dataset has verified count as verified for the subset (same process).
+        """
+        out = SampleDataset(self.path, indices, self.max_open_shards)
+        out._verified = self._verified
+        return out

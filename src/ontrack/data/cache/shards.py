@@ -30,12 +30,62 @@ from ontrack.data.readers.registry import (
 from ontrack.data.samples import AgentSample, SampleConfig
 from ontrack.io import atomic_write_bytes
 
-#: Bumped whenever the shard layout or the sample extraction changes meaning.
-FORMAT_VERSION = 3
+#: Bumped whenever the shard layout or the sample extraction changes meaning (4: samples carry
+#: ``extras["map_coverage"]``; manifests record each shard's size).
+FORMAT_VERSION = 4
+
+#: The file whose presence marks a cache directory complete (written last by ``prepare``).
+MANIFEST_FILE = "manifest.json"
 
 
-class CacheError(RuntimeError):
-    """A cache directory is incomplete, corrupt or was prepared with other settings."""
+class CacheError(ValueError):
+    """A cache directory is incomplete, corrupt or was prepared with other settings.
+
+    A ``ValueError``: like any other bad input, commands report it in one line (exit 2).
+    """
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes, as hex (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify_shard(path: str | os.PathLike[str], record: dict[str, Any]) -> None:
+    """Check a shard file against its manifest record (size, then SHA-256).
+
+    Costs one read of the file (about 0.5 ms per MB here; see the README's Data section):
+    :class:`~ontrack.data.cache.SampleDataset` does it once per shard and process.
+
+    Args:
+        path: the shard ``.npz``.
+        record: its entry of the manifest's ``shards`` (``sha256`` and, from format 4, ``size``).
+
+    Raises:
+        CacheError: naming the shard when it is missing, has another size or other bytes than
+            the manifest says: the cache is corrupt and must be prepared again.
+    """
+    p = Path(path)
+    again = (
+        "the cache is corrupt: run `ontrack data prepare` again with the same source and "
+        "settings (it rewrites the damaged shards)"
+    )
+    try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise CacheError(f"{p}: listed in the manifest, cannot be read ({exc}); {again}") from exc
+    expected_size = record.get("size")
+    if expected_size is not None and size != int(expected_size):
+        raise CacheError(f"{p}: {size} bytes, the manifest says {expected_size}; {again}")
+    digest = sha256_file(p)
+    if digest != record.get("sha256"):
+        raise CacheError(
+            f"{p}: sha256 {digest[:16]}... differs from the manifest's "
+            f"{str(record.get('sha256'))[:16]}...; {again}"
+        )
 
 
 def _canonical(value: Any) -> Any:
@@ -236,7 +286,7 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
         CacheError: when the directory has no manifest (preparation not finished) or it is
             unreadable.
     """
-    p = Path(path) / "manifest.json"
+    p = Path(path) / MANIFEST_FILE
     if not p.is_file():
         raise CacheError(
             f"{Path(path)}: no manifest.json: the cache is incomplete (preparation was interrupted "
@@ -250,5 +300,13 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise CacheError(
             f"{p}: format_version {manifest.get('format_version')!r}, this ontrack reads "
             f"{FORMAT_VERSION}; prepare the cache again"
+        )
+    shards = manifest.get("shards")
+    if not isinstance(shards, list) or not all(
+        isinstance(e, dict) and {"file", "num_samples", "sha256"} <= set(e) for e in shards
+    ):
+        raise CacheError(
+            f"{p}: shards: expected a list of {{file, num_samples, sha256}} entries; "
+            "prepare the cache again"
         )
     return manifest

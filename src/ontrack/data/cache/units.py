@@ -9,7 +9,7 @@ import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from ontrack.data.counts import SourceCounts
+from ontrack.data.counts import NoSamplesError, SourceCounts
 from ontrack.data.formats import SourceFormat
 from ontrack.data.readers import (
     ReadReport,
@@ -25,7 +25,7 @@ from ontrack.data.readers.registry import (
     is_synthetic_spec,
     reader_for,
 )
-from ontrack.data.samples import AgentSample, SampleConfig, extract_samples
+from ontrack.data.samples import NO_MAP_COVERAGE, AgentSample, SampleConfig, extract_samples
 from ontrack.data.scene import Scene
 
 
@@ -51,10 +51,14 @@ def list_units(
     Raises:
         FileNotFoundError: if ``source`` is a path that does not exist.
         ValueError: for a malformed synthetic specification or a format that does not match.
+        NoSamplesError: when the source holds no unit at all (an empty directory, only
+            unrecognised files, ``synthetic:0``): checked before anything is read.
     """
     opts = options or ReaderOptions()
     if format == "synthetic" or (format == "auto" and is_synthetic_spec(source)):
         seeds, _ = READERS["synthetic"].list_units(Source("synthetic", Path(str(source))))
+        if not seeds:
+            raise NoSamplesError(f"{source}: no synthetic scene requested (N = 0)")
         return seeds, [], None
     p = Path(source).resolve()
     if not p.exists():
@@ -81,6 +85,14 @@ def list_units(
         got, listing_skips = reader_for(src.format).list_units(src)
         units.extend(got)
         skips.extend(listing_skips)
+    if not units:
+        found_text = (
+            f"{len(skips)} file{'s' if len(skips) != 1 else ''} not readable, e.g. "
+            f"{skips[0][2]} ({skips[0][1]})"
+            if skips
+            else "no file at all"
+        )
+        raise NoSamplesError(f"{p}: nothing any reader can read ({found_text})")
     return units, skips, map_root
 
 
@@ -116,7 +128,9 @@ def iter_unit_samples(
 ) -> Iterator[tuple[Unit, list[AgentSample], SourceCounts]]:
     """Read each unit and extract its samples (serially), with the unit's counts.
 
-    Each sample's ``extras["source_name"]`` is set to its unit's source.
+    Each sample's ``extras["source_name"]`` is set to its unit's source. Samples without map
+    coverage (``extras["map_coverage"]`` False) are counted in the counts' ``map_undefined``
+    under ``"no_map_coverage"``.
     """
     for unit in units:
         scenes, rep = read_unit(unit, options, map_root)
@@ -129,4 +143,7 @@ def iter_unit_samples(
             samples.extend(got)
             counts.windows += len(got)
             counts.skipped.update(skipped)
+            uncovered = sum(not s.extras.get("map_coverage", True) for s in got)
+            if uncovered:
+                counts.map_undefined[NO_MAP_COVERAGE] += uncovered
         yield unit, samples, counts

@@ -7,6 +7,7 @@ stored *open* (no repeated closing point) and their even-odd fill is the drivabl
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -17,6 +18,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.scene import FloatArray
 from ontrack.geometry.frames import wrap_angle  # re-exported for the readers
+from ontrack.maps.boundary import even_odd_fill
 from ontrack.maps.centerlines import polyline_directions
 
 __all__ = [
@@ -31,7 +33,9 @@ __all__ = [
     "polygons_to_rings",
     "polyline_yaw",
     "resample_polyline",
+    "ring_problem",
     "rings_from_geometry",
+    "usable_rings",
     "wrap_angle",
 ]
 
@@ -113,6 +117,58 @@ def open_ring(xy: FloatArray) -> FloatArray | None:
     return pts
 
 
+#: Why a reader cannot use a ring (the reasons of :func:`ring_problem`).
+RING_PROBLEMS = ("non-finite vertex", "fewer than 3 distinct vertices", "zero area")
+
+
+def _ring_polygon(ring: FloatArray) -> BaseGeometry:
+    """The area a ring bounds: its polygon, or, crossing or touching itself, its even-odd fill."""
+    poly = shapely.Polygon(ring)
+    return poly if poly.is_valid else even_odd_fill(ring)
+
+
+def ring_problem(xy: FloatArray) -> str | None:
+    """Why a ring cannot bound an area (one of :data:`RING_PROBLEMS`), or None when it can.
+
+    A self-intersecting ring is usable: it is filled even-odd
+    (:func:`~ontrack.maps.boundary.even_odd_fill`).
+    """
+    pts = np.asarray(xy, dtype=np.float64)[:, :2]
+    if not np.isfinite(pts).all():
+        return RING_PROBLEMS[0]
+    ring = open_ring(pts)
+    if ring is None:
+        return RING_PROBLEMS[1]
+    if _ring_polygon(ring).area <= 1e-12:
+        return RING_PROBLEMS[2]
+    return None
+
+
+def usable_rings(rings: Sequence[FloatArray], what: str) -> tuple[list[FloatArray], Counter[str]]:
+    """The rings a reader can use, as open rings, and the others counted by reason.
+
+    Args:
+        rings: ``(N, 2+)`` rings, closing point optional.
+        what: the kind of ring, for the count (``"boundary"``, ``"drivable area"``, ...).
+
+    Returns:
+        ``(kept, dropped)``: the usable rings in order (open, repeated points dropped) and
+        ``"dropped <what> ring: <reason>" -> count`` for the others, which readers add to the
+        scene's ``attributes["repairs"]`` (and so to the source's counts).
+    """
+    kept: list[FloatArray] = []
+    dropped: Counter[str] = Counter()
+    for xy in rings:
+        problem = ring_problem(xy)
+        if problem is not None:
+            dropped[f"dropped {what} ring: {problem}"] += 1
+            continue
+        ring = open_ring(np.asarray(xy, dtype=np.float64)[:, :2])
+        assert ring is not None  # ring_problem has checked it
+        kept.append(ring)
+    return kept, dropped
+
+
 def rings_from_geometry(geom: BaseGeometry) -> tuple[FloatArray, ...]:
     """All rings (exteriors and interiors) of the polygons in a geometry, as open rings.
 
@@ -151,18 +207,16 @@ def _iter_polygons(geom: BaseGeometry) -> Iterable[shapely.Polygon]:
 def _ring_polygons(rings: Sequence[FloatArray]) -> list[BaseGeometry]:
     """One shapely polygon per ring with an area (closing point optional), in order.
 
-    Rings with fewer than 3 distinct vertices are dropped; an invalid (e.g. self-touching)
-    polygon is repaired with ``buffer(0)``.
+    Rings with fewer than 3 distinct vertices are left out (readers count them first, see
+    :func:`usable_rings`); a ring that crosses or touches itself becomes its even-odd fill
+    (``buffer(0)`` would keep only one lobe of a bow-tie).
     """
     polys: list[BaseGeometry] = []
     for ring in rings:
         r = open_ring(ring)
         if r is None:
             continue
-        poly = shapely.Polygon(r)
-        if not poly.is_valid:
-            poly = poly.buffer(0)
-        polys.append(poly)
+        polys.append(_ring_polygon(r))
     return polys
 
 
@@ -171,8 +225,8 @@ def polygons_to_rings(polygons: Sequence[FloatArray]) -> tuple[FloatArray, ...]:
 
     This is the conversion the design asks for where a source gives several overlapping
     drivable polygons (Argoverse 2): parity over the raw rings would mark overlaps as off-road,
-    parity over the rings of the union does not. Invalid (e.g. self-touching) polygons are repaired
-    with ``buffer(0)`` before the union.
+    parity over the rings of the union does not. A self-intersecting polygon enters the union
+    as its even-odd fill.
 
     Args:
         polygons: ``(N, 2)`` exterior rings, closing point optional.
@@ -191,8 +245,8 @@ def even_odd_geometry(rings: Sequence[FloatArray]) -> BaseGeometry:
 
     Computed as the symmetric difference of the ring polygons (a point is inside iff it is inside
     an odd number of rings), reduced pairwise as a balanced tree so that the cost stays near
-    ``O(n log n)`` overlays instead of ``n`` overlays against an ever larger accumulator. Each ring
-    polygon is repaired with ``buffer(0)`` if invalid.
+    ``O(n log n)`` overlays instead of ``n`` overlays against an ever larger accumulator. A ring
+    that crosses itself enters as its own even-odd fill.
 
     Args:
         rings: ``(N, 2)`` rings, closing point optional.

@@ -24,6 +24,12 @@ Windows and targets (:attr:`SampleConfig.target_selection`):
 Nothing is dropped silently: :func:`extract_samples` returns, next to the samples, a counter of
 every candidate that did not become a sample, by reason (see :data:`SKIP_REASONS`).
 
+Map coverage: a sample whose target has no centreline, or no map boundary, near its current
+position (:data:`MAP_COVERAGE_DISTANCE`, e.g. Argoverse 2 sensor-log windows outside the log's
+lane map) is kept, with ``extras["map_coverage"] = False``: its map metrics are undefined and it
+adds no auxiliary map loss, like a non-vehicle target; sources count it under
+:data:`NO_MAP_COVERAGE`.
+
 Scenes recorded at another rate than :attr:`SampleConfig.sample_rate_hz` are resampled first
 (:func:`resample_scene`, linear in position, velocity and size, shorter-arc in heading).
 
@@ -57,6 +63,7 @@ building samples) and :mod:`~ontrack.data.samples.collate` (batching).
 
 from __future__ import annotations
 
+from ontrack.data.batch import MAP_COVERAGE_DISTANCE, NO_MAP_COVERAGE
 from ontrack.data.samples.collate import collate_samples
 from ontrack.data.samples.config import MAP_KINDS, SKIP_REASONS, SampleConfig
 from ontrack.data.samples.extract import extract_samples
@@ -69,7 +76,9 @@ from ontrack.geometry.frames import to_agent, to_world
 
 __all__ = [
     "ARRAY_FIELDS",
+    "MAP_COVERAGE_DISTANCE",
     "MAP_KINDS",
+    "NO_MAP_COVERAGE",
     "ON_GRID_TOLERANCE",
     "SKIP_REASONS",
     "AgentSample",

@@ -15,6 +15,7 @@ from ontrack.data.samples.map_context import (
     crop_area_edges,
     crop_centerlines,
     crop_polylines,
+    has_map_coverage,
     scene_map_kind,
     within_distance,
 )
@@ -110,6 +111,7 @@ def _make_sample(
         "num_agents_available": int(len(others) + 1),
         "map_kind": ctx.map_kind if len(area_edges) else "none",
         "history_steps_available": int(min(h, current + 1)),
+        "map_coverage": has_map_coverage(area_edges, cl_xy, cl_id),
     }
     if scene.source == "synthetic":
         extras.update(_synthetic_extras(scene, target, origin, yaw))

@@ -3,7 +3,8 @@
 :class:`SceneContext` holds a scene's map boundary, centrelines and map polylines resampled
 every ``polyline_spacing`` metres (world frame); :func:`crop_polylines`,
 :func:`crop_centerlines` and :func:`crop_area_edges` cut one sample's share of them into its
-agent frame (see the package docs of :mod:`ontrack.data.samples` for the window rules).
+agent frame (see the package docs of :mod:`ontrack.data.samples` for the window rules);
+:func:`has_map_coverage` decides whether map terms apply to the sample's target.
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from ontrack.data.batch import POLYLINE_TYPES
+from ontrack.data.batch import MAP_COVERAGE_DISTANCE, POLYLINE_TYPES
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.scene import BoolArray, Float32Array, FloatArray, IntArray, Scene
 from ontrack.geometry.frames import rotate, wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
+from ontrack.maps.queries import signed_distance
 
 _LANE, _CONNECTOR, _ROAD_LINE, _ROAD_EDGE, _CROSSWALK, _OTHER = range(6)
 assert POLYLINE_TYPES[_CROSSWALK] == "CROSSWALK"
@@ -416,3 +418,54 @@ def crop_area_edges(
     y = torch.as_tensor([yaw], dtype=torch.float64)
     cropped = ctx.area.crop(o, radius).to_agent_frame(o, y)
     return cropped.edge_arrays(0).astype(np.float32)
+
+
+def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
+    """Distance from the agent-frame origin to the nearest of the segments (inf for none)."""
+    if len(start) == 0:
+        return math.inf
+    a = np.asarray(start, dtype=np.float64)
+    ab = np.asarray(end, dtype=np.float64) - a
+    length_sq = (ab * ab).sum(1)
+    t = np.clip(-(a * ab).sum(1) / np.where(length_sq > 0, length_sq, 1.0), 0.0, 1.0)
+    return float(np.hypot(*(a + t[:, None] * ab).T).min())
+
+
+def has_map_coverage(
+    area_edges: Float32Array,
+    centerline_points: Float32Array,
+    centerline_polyline: IntArray,
+    distance: float = MAP_COVERAGE_DISTANCE,
+) -> bool:
+    """The map-coverage rule of :data:`~ontrack.data.batch.MAP_COVERAGE_DISTANCE` for a sample.
+
+    Args:
+        area_edges: ``(E, 4, 2)`` the sample's map boundary edges (agent frame).
+        centerline_points: ``(C, 2)`` its centreline points (agent frame).
+        centerline_polyline: ``(C,)`` their run ids (consecutive points of one run are joined
+            by a segment; a lone point counts as a point).
+        distance: the coverage distance, metres.
+
+    Returns:
+        True when some centreline comes within ``distance`` of the target's current position
+        (the origin) and the position is inside the map boundary or outside it by at most
+        ``distance``. A sample with no centreline or no boundary edge has no coverage.
+    """
+    points = np.asarray(centerline_points, dtype=np.float64).reshape(-1, 2)
+    if len(points) == 0 or len(area_edges) == 0:
+        return False
+    joined = np.asarray(centerline_polyline)[1:] == np.asarray(centerline_polyline)[:-1]
+    to_lane = min(
+        float(np.hypot(points[:, 0], points[:, 1]).min()),
+        _distance_to_segments(points[:-1][joined], points[1:][joined]),
+    )
+    if to_lane > distance:
+        return False
+    edges = np.asarray(area_edges, dtype=np.float64)
+    if _distance_to_segments(edges[:, 0], edges[:, 1]) <= distance:
+        return True
+    # farther than `distance` from every edge: covered only from inside (the sign of the
+    # signed distance, which follows the nearest edge's pseudo-normals)
+    boundary = OrientedBoundary.from_edge_arrays([edges], dtype=torch.float64)
+    inside = signed_distance(torch.zeros(1, 1, 2, dtype=torch.float64), boundary)
+    return bool(inside.item() < 0)

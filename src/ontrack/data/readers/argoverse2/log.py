@@ -363,6 +363,7 @@ def read_av2_log(
         repairs["nan_state"] = nan_steps
     if inexact:
         repairs["pose_nearest_timestamp"] = inexact
+    repairs.update(map_info.pop("repairs"))
     return Scene(
         scenario_id=log_id,
         source="av2",

@@ -8,6 +8,9 @@ to equal normalised arc length, about 1 m spacing); lane segments with ``is_inte
 connectors. Only lanes whose ``lane_type`` is in ``lane_types`` (default vehicle and bus lanes)
 become centrelines; others (bike lanes) are counted in ``attributes["ignored_map_features"]``.
 Lane boundaries with a painted mark become road lines (each shared boundary once).
+Drivable-area polygons and crossings that cannot bound an area (a non-finite vertex, fewer than
+3 distinct vertices, zero area) are left out and counted; a self-intersecting one enters the
+union as its even-odd fill.
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ from ontrack.data.readers._geometry import (
     centerline_with_yaw,
     drop_repeated_points,
     midpoint_centerline,
-    open_ring,
     polygons_to_rings,
+    usable_rings,
 )
 from ontrack.data.scene import FloatArray, MapData
 
@@ -179,7 +182,11 @@ def read_av2_map(
 
     Returns:
         ``(map_data, info)`` where ``info`` has ``map_feature_counts``, ``ignored_map_features``,
-        ``centerlines_derived`` (number derived from boundaries) and ``num_drivable_polygons``.
+        ``centerlines_derived`` (number derived from boundaries), ``num_drivable_polygons`` and
+        ``repairs`` (drivable-area polygons and crossings that cannot bound an area,
+        ``"dropped drivable area ring: <reason>"`` -> count, see
+        :func:`~ontrack.data.readers._geometry.usable_rings`; the scene readers add them to
+        the scene's repairs).
 
     Raises:
         DataFormatError: no or empty ``drivable_areas``, missing ``lane_segments``, malformed
@@ -196,7 +203,8 @@ def read_av2_map(
         if isinstance(ls, Mapping) and ls.get("centerline"):
             json_centerlines[str(ls.get("id", key))] = ls["centerline"]
 
-    rings = polygons_to_rings(da_polys)
+    usable_polys, dropped = usable_rings(da_polys, "drivable area")
+    rings = polygons_to_rings(usable_polys)
     centerlines: list[FloatArray] = []
     connector: list[bool] = []
     lines: list[FloatArray] = []
@@ -230,7 +238,8 @@ def read_av2_map(
         centerlines.append(cl)
         connector.append(is_int)
         used["connector" if is_int else "lane"] += 1
-    cws = [r for r in (open_ring(c) for c in crossings) if r is not None]
+    cws, dropped_crossings = usable_rings(crossings, "crosswalk")
+    dropped.update(dropped_crossings)
     used["crosswalk"] = len(cws)
     used["road_line"] = len(lines)
     md = MapData(
@@ -250,5 +259,6 @@ def read_av2_map(
         "centerlines_derived": derived,
         "num_drivable_polygons": len(da_polys),
         "drivable_area_source": "av2-drivable-areas-unioned",
+        "repairs": dict(dropped),
     }
     return md, info

@@ -249,6 +249,8 @@ def read_av2_scenario(
     current = int(steps[observed].max()) if observed.any() else None
 
     map_data, map_info = read_av2_map(map_path, map_options, backend=backend)
+    repairs: dict[str, int] = {"nan_state": nan_steps} if nan_steps else {}
+    repairs.update(map_info.pop("repairs"))
     tracks = arr.to_tracks(ids, (SCENARIO_TYPE_MAP.get(t, "OTHER") for t in raw_type))
     return Scene(
         scenario_id=str(rows["scenario_id"][0]),
@@ -267,7 +269,7 @@ def read_av2_scenario(
             "raw_object_types": tuple(raw_type),
             "track_category": category,
             "size_is_nominal": True,
-            "repairs": {"nan_state": nan_steps} if nan_steps else {},
+            "repairs": repairs,
             **map_info,
         },
     )

@@ -32,6 +32,10 @@ How the map is built:
   heading for nuScenes). ``LANE_SURFACE_UNSTRUCTURE`` (nuScenes lane connectors) are centrelines
   with ``centerline_is_connector=True``.
 - road lines: other ``ROAD_LINE_*`` polylines; crosswalks: ``CROSSWALK`` polygons.
+- rings (boundary rings, crosswalks) that cannot bound an area (a non-finite vertex, fewer
+  than 3 distinct vertices, zero area) are left out and counted in the scene's repairs
+  (``"dropped boundary ring: fewer than 3 distinct vertices"``, ...), which the readers' counts
+  report; a self-intersecting ring is kept and filled even-odd.
 - model-input-only features (``MapData.other_polylines``, never used by the losses): bike
   lanes (``LANE_BIKE_LANE`` polylines), driveways (``DRIVEWAY`` polygons, closed) and stop
   signs (``STOP_SIGN`` positions, one point each).
@@ -55,6 +59,7 @@ from ontrack.data.readers._geometry import (
     join_polyline_chains,
     open_ring,
     orient_road_edges,
+    usable_rings,
 )
 from ontrack.data.readers.scenarionet.loading import field_of, float_array
 from ontrack.data.readers.scenarionet.options import (
@@ -147,7 +152,10 @@ def convert_map(
         dataset: ``metadata.dataset``.
 
     Returns:
-        ``(map_data, attributes)``, the scene attributes ``drivable_area_source``,
+        ``(map_data, attributes)``, the scene attributes ``repairs`` (rings that could not be
+            used, ``"dropped boundary ring: <reason>"`` / ``"dropped crosswalk ring: ..."`` ->
+            count, see :func:`~ontrack.data.readers._geometry.usable_rings`),
+            ``drivable_area_source``,
         ``road_edges_joined``, ``road_edge_orientation_rule``, ``road_edge_orientation``,
         ``road_edges_undecided``, ``sidewalk_polygons``, ``map_feature_counts``,
         ``ignored_map_features`` and ``legacy_nuscenes_converter``.
@@ -165,13 +173,13 @@ def convert_map(
     if legacy_conn is None:
         legacy_conn = legacy
 
-    boundary: list[FloatArray] = []
+    raw_boundary: list[FloatArray] = []
+    raw_crosswalks: list[FloatArray] = []
     centerlines: list[FloatArray] = []
     connector: list[bool] = []
     edges: list[FloatArray] = []
     lines: list[FloatArray] = []
     line_types: list[str] = []
-    crosswalks: list[FloatArray] = []
     others: list[FloatArray] = []
     other_types: list[str] = []
     sidewalks: list[FloatArray] = []
@@ -181,11 +189,7 @@ def convert_map(
         where = f"map_features['{fid}']"
         ftype = str(field_of(feat, "type", path, where))
         if str(fid).startswith("boundary_") and "polyline" in feat:
-            ring = open_ring(_polyline(feat, "polyline", path, where))
-            if ring is None:
-                ignored["degenerate_boundary_ring"] += 1
-            else:
-                boundary.append(ring)
+            raw_boundary.append(_polyline(feat, "polyline", path, where))
             continue
         if ftype in CENTERLINE_TYPES or ftype in CONNECTOR_TYPES:
             cl = centerline_with_yaw(_polyline(feat, "polyline", path, where))
@@ -220,12 +224,7 @@ def convert_map(
             line_types.append(ftype)
             used["road_line"] += 1
         elif ftype in CROSSWALK_TYPES:
-            cw = open_ring(_polyline(feat, "polygon", path, where))
-            if cw is None:
-                ignored[f"degenerate_{ftype}"] += 1
-                continue
-            crosswalks.append(cw)
-            used["crosswalk"] += 1
+            raw_crosswalks.append(_polyline(feat, "polygon", path, where))
         elif ftype in OTHER_POLYLINE_TYPES | OTHER_POLYGON_TYPES | OTHER_POINT_TYPES:
             shape = _other_feature(feat, ftype, path, where)
             if shape is None:
@@ -237,7 +236,12 @@ def convert_map(
         else:
             ignored[ftype] += 1
 
-    attrs: dict[str, Any] = {}
+    # rings the drivable area or the crosswalks cannot use are counted as repairs of the scene
+    boundary, dropped = usable_rings(raw_boundary, "boundary")
+    crosswalks, dropped_crosswalks = usable_rings(raw_crosswalks, "crosswalk")
+    dropped.update(dropped_crosswalks)
+    used["crosswalk"] += len(crosswalks)
+    attrs: dict[str, Any] = {"repairs": dict(dropped)}
     rings, attrs["drivable_area_source"] = _drivable_rings(
         options, use_rings, boundary, bool(edges), used, ignored
     )

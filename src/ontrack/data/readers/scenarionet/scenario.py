@@ -66,7 +66,8 @@ def convert_scenarionet_scenario(
 
     Returns:
         The scene. ``attributes`` holds ``format``, ``path``, ``version``, ``raw_object_types``,
-        ``repairs`` (counts, e.g. ``{"nan_position": 2}``), ``drivable_area_source``,
+        ``repairs`` (counts, e.g. ``{"nan_position": 2}``, and the map's dropped rings),
+        ``drivable_area_source``,
         ``map_feature_counts``, ``ignored_map_features``, ``road_edge_orientation_rule``,
         ``road_edge_orientation`` (one entry per joined road edge), ``road_edges_joined``,
         ``sidewalk_polygons``, ``current_index_rule`` and ``legacy_nuscenes_converter``.
@@ -132,6 +133,7 @@ def convert_scenarionet_scenario(
         raise DataFormatError(p, "current_index", f"an index in [0, {length})", str(current))
 
     map_data, map_attrs = convert_map(raw, p, opts, legacy, dataset)
+    repairs.update(map_attrs.pop("repairs"))
     attributes: dict[str, Any] = {
         "format": SOURCE_NAME,
         "path": str(p),
