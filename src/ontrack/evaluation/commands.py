@@ -71,7 +71,13 @@ def print_summary(summary: Mapping[str, Any], out: str) -> None:
             name, num(m["estimate"]), f"{num(m['low'])} - {num(m['high'])}", str(m["count"])
         )
     console.print(table)
-    keys = ("samples_without_prediction", "predictions_without_sample", "malformed", "skipped")
+    keys = (
+        "samples_without_prediction",
+        "predictions_without_sample",
+        "malformed",
+        "skipped",
+        "map_undefined",
+    )
     for side, n in counts.get("not_in_split", {}).items():
         console.print(f"not in split: {side}: {n}")
     split = summary.get("settings", {}).get("split") or {}

@@ -34,6 +34,7 @@ def _source_counts(loaded: LoadedSamples) -> dict[str, Any]:
         "samples": len(loaded.samples),
         "skipped": dict(sorted(loaded.skipped.items())),
         "listing_skipped": loaded.listing_skipped,
+        "map_undefined": dict(sorted(loaded.map_undefined.items())),
     }
 
 

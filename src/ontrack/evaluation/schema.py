@@ -7,7 +7,8 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   per metric of :mod:`ontrack.metrics` named as its registry names it (``min_ade``, ``min_fde``,
   ``brier_min_fde``, ``offroad``, ...; every name of ``ontrack.metrics.METRICS``; NaN where the
   metric is not defined for the sample: no valid step, no map, or, for the map metrics, a
-  target that is not a vehicle, see ``ontrack.data.batch.MAP_TARGET_TYPES``), the
+  target that is not a vehicle, see ``ontrack.data.batch.MAP_TARGET_TYPES``, or one without
+  map coverage, see ``ontrack.data.batch.MAP_COVERAGE_DISTANCE``), the
   :data:`PER_MODE_COLUMNS` (list<float64> columns, one value per mode, in the order of the
   predictions; NaN for a mode the metric does not score) and :data:`NUM_MODES_COLUMN`
   (int64). Rows are in the order of the data source (and of :data:`ATTACK_COLUMNS` variants
@@ -142,6 +143,8 @@ PROBABILITY_TOLERANCE = 1e-5
 #: sum 1), ``mode_counts`` (modes -> predictions; several values are allowed and reported),
 #: ``skipped`` (reason -> candidates of the source that did not become samples, as counted by
 #: ``data prepare``), ``listing_skipped`` (files that were not read, with reason),
+#: ``map_undefined`` (reason -> loaded samples whose map metrics are undefined, NaN and left
+#: out of their means: ``no_map_coverage``, see ``ontrack.data.batch.MAP_COVERAGE_DISTANCE``),
 #: ``speed_corrected`` (attacked rows whose target was slowed down by the speed correction),
 #: ``not_in_split`` (side -> samples of the source left out because ``--split`` chose another
 #: side of the training run's split; empty for ``--split all``).
@@ -158,6 +161,7 @@ COUNT_KEYS = (
     "mode_counts",
     "skipped",
     "listing_skipped",
+    "map_undefined",
     "speed_corrected",
     "not_in_split",
 )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -20,10 +19,11 @@ from ontrack.data.cache.shards import (
     CacheError,
     cache_key,
     samples_to_arrays,
+    sha256_file,
     write_npz,
 )
 from ontrack.data.cache.units import iter_unit_samples, list_units
-from ontrack.data.counts import SourceCounts
+from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
 from ontrack.data.formats import SourceFormat
 from ontrack.data.readers.registry import (
     ReaderOptions,
@@ -47,14 +47,6 @@ def _shard_name(k: int) -> str:
     return f"shard-{k:05d}"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _run_shard(job: _ShardJob) -> dict[str, Any]:
     """Worker: read the shard's units, extract samples, write the shard, return its record."""
     torch.set_num_threads(1)
@@ -73,7 +65,7 @@ def _run_shard(job: _ShardJob) -> dict[str, Any]:
         "file": npz.name,
         "num_samples": len(samples),
         "size": npz.stat().st_size,
-        "sha256": _sha256(npz),
+        "sha256": sha256_file(npz),
         "units": [u.path for u in job.units],
         "sources": {k: v.to_dict() for k, v in sorted(per_source.items())},
         "seconds": round(time.perf_counter() - t0, 3),
@@ -91,7 +83,7 @@ def _complete_record(directory: Path, shard: int) -> dict[str, Any] | None:
         record: dict[str, Any] = json.loads(meta.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    if record.get("size") != npz.stat().st_size or record.get("sha256") != _sha256(npz):
+    if record.get("size") != npz.stat().st_size or record.get("sha256") != sha256_file(npz):
         return None
     return record
 
@@ -160,6 +152,9 @@ def prepare_cache(
     Raises:
         ValueError: for bad shard arguments.
         CacheError: if the cache directory holds a different key's config.
+        NoSamplesError: when the source holds no unit (before anything is written) or its
+            complete cache holds no sample (the manifest is written, and loading it fails
+            the same way).
     """
     t0 = time.perf_counter()
     cfg = config or SampleConfig()
@@ -257,6 +252,12 @@ def _prepare_job(
     finally:
         bar.close()
     manifest = _maybe_write_manifest(directory, key, len(chunks), listing_skips, cfg)
+    if manifest is not None and int(manifest["num_samples"]) == 0:
+        sources = {k: SourceCounts.from_dict(v) for k, v in manifest["sources"].items()}
+        raise NoSamplesError(
+            f"{directory}: the source gave no samples ({describe_skips(sources)}); "
+            "nothing to train on or score"
+        )
     return PrepareResult(
         path=directory,
         key=key,
@@ -299,7 +300,12 @@ def _maybe_write_manifest(
         "sample_config": config.to_dict(),
         "num_samples": sum(int(r["num_samples"]) for r in records),
         "shards": [
-            {"file": r["file"], "num_samples": r["num_samples"], "sha256": r["sha256"]}
+            {
+                "file": r["file"],
+                "num_samples": r["num_samples"],
+                "size": r["size"],
+                "sha256": r["sha256"],
+            }
             for r in records
         ],
         "sources": {k: v.to_dict() for k, v in sorted(totals.items())},
