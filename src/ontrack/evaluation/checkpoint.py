@@ -63,10 +63,13 @@ from ontrack.models.base import TrajectoryModel
 
 if TYPE_CHECKING:
     from ontrack.data.sources import LoadedSamples
+    from ontrack.training.checkpoint_model import CheckpointModel
 
 __all__ = [
     "AttackVariants",
     "EvaluationModule",
+    "check_sample_settings",
+    "checkpoint_sample_config",
     "load_checkpoint_model",
     "run_checkpoint",
     "select_run_split",
@@ -78,11 +81,17 @@ def load_checkpoint_model(
 ) -> tuple[TrajectoryModel, dict[str, Any]]:
     """The model of a checkpoint written by ``ontrack train``, with its run configuration.
 
+    The model is rebuilt from the checkpoint alone: its
+    :class:`~ontrack.training.checkpoint_model.CheckpointModel` (name, preset, kwargs,
+    horizon and modes), or, for a checkpoint written before it existed, its run configuration.
+
+    Returns:
+        ``(model in eval mode, hyper-parameters)``.
+
     Raises:
         FileNotFoundError: if the file does not exist.
-        ValueError: if it holds no model configuration or its weights do not fit.
+        ValueError: if it describes no model (or a malformed one) or its weights do not fit.
     """
-    from ontrack.models.registry import build_model
     from ontrack.training.module import load_model_weights
 
     path = Path(checkpoint)
@@ -90,26 +99,71 @@ def load_checkpoint_model(
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
     hparams = dict(ckpt.get("hyper_parameters", {})) if isinstance(ckpt, dict) else {}
-    m = hparams.get("model")
-    if not isinstance(m, Mapping) or "name" not in m:
-        raise ValueError(
-            f"checkpoint {path}: no model configuration in its hyper-parameters (was it written "
-            "by ontrack train?)"
-        )
-    model = build_model(
-        str(m["name"]), str(m.get("preset", "paper")), **dict(m.get("kwargs") or {})
-    )
+    model = _description(hparams, path).build(str(path))
     load_model_weights(model, path)
     model.eval()
     return model, hparams
 
 
+def _description(hparams: Mapping[str, Any], source: str | os.PathLike[str]) -> CheckpointModel:
+    from ontrack.training.checkpoint_model import CheckpointModel
+
+    return CheckpointModel.from_hparams(hparams, str(source))
+
+
 def checkpoint_sample_config(hparams: Mapping[str, Any], model: TrajectoryModel) -> SampleConfig:
-    """The sample settings a checkpoint was trained with (future length from the model)."""
-    data = hparams.get("data") or {}
-    sample = dict(data.get("sample") or {}) if isinstance(data, Mapping) else {}
-    sample.setdefault("future_steps", model.future_steps)
-    return SampleConfig(**sample)
+    """The sample settings a checkpoint was trained with (its description's, see above).
+
+    A checkpoint without a recorded horizon takes the model's ``future_steps``.
+    """
+    sample = _description(hparams, "checkpoint").sample
+    if sample.future_steps != model.future_steps:
+        raise ValueError(
+            f"checkpoint: its samples have {sample.future_steps} future steps, its model "
+            f"predicts {model.future_steps}"
+        )
+    return sample
+
+
+def check_sample_settings(
+    checkpoint: str | os.PathLike[str],
+    config: SampleConfig,
+    data: str | os.PathLike[str],
+    given: Mapping[str, Any] | None = None,
+) -> None:
+    """Refuse sample settings other than the checkpoint's, before any sample is read.
+
+    A checkpoint's samples are cut with the settings it was trained with (``config``): a
+    setting given for its evaluation (``--future-steps`` ...) must have the same value, and a
+    prepared cache (``data``) must have been prepared with the same settings (its manifest's
+    ``sample_config``); otherwise the same model would give other numbers without a word.
+
+    Raises:
+        ValueError: naming the checkpoint, the cache or the option, and each differing field
+            with both values.
+    """
+    from ontrack.data.cache import read_manifest
+    from ontrack.data.sources import is_cache_dir
+    from ontrack.training.checkpoint_model import sample_differences
+
+    trained = config.to_dict()
+    for key, value in (given or {}).items():
+        if key not in trained:
+            raise ValueError(f"{key}: not a sample setting (known: {', '.join(trained)})")
+        if value != trained[key]:
+            raise ValueError(
+                f"--{key.replace('_', '-')} {value}: {checkpoint} was trained with {key}="
+                f"{trained[key]}, and its samples are cut with its own settings (leave it out)"
+            )
+    if is_cache_dir(data):
+        cached = SampleConfig(**read_manifest(data)["sample_config"])
+        differences = sample_differences(config, cached)
+        if differences:
+            raise ValueError(
+                f"{data}: the cache was prepared with other sample settings than {checkpoint} "
+                f"was trained with ({'; '.join(differences)}: checkpoint != cache); prepare a "
+                "cache with the checkpoint's settings or evaluate the raw source"
+            )
 
 
 class _Indexed(Dataset[AgentSample]):
@@ -321,8 +375,12 @@ def run_checkpoint(
     speed_correction: bool = False,
     split: str = "all",
     loaded: LoadedSamples | None = None,
+    sample_settings: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs).
+
+    ``sample_settings``: sample settings the caller gave (``--future-steps`` ...); each must
+    be the checkpoint's (:func:`check_sample_settings`).
 
     ``loaded``: the samples of ``data`` already loaded with the checkpoint's sample settings
     (:func:`checkpoint_sample_config`), so that a caller comparing loops over the same samples
@@ -346,6 +404,7 @@ def run_checkpoint(
             out_dir.mkdir(parents=True, exist_ok=True)
         model, hparams = load_checkpoint_model(checkpoint)
         config = checkpoint_sample_config(hparams, model)
+        check_sample_settings(checkpoint, config, data, sample_settings)
         if loaded is None:
             loaded = load_samples(
                 data,

@@ -83,14 +83,36 @@ def run_command(args: argparse.Namespace) -> int:
 
         print(to_yaml(config), end="")
         return 0
-    from ontrack.training.run import train
+    from ontrack.training.run import RunInterruptedError, train
 
     try:
         train(settings, config, print_summary=True)
     except ConfigError as exc:  # found once the data is read: an empty split, a finished run
         print(f"ontrack {args.command}: configuration error: {exc}", file=sys.stderr)
         return 2
+    except RunInterruptedError as exc:
+        from ontrack.training.rundir import is_ddp_child
+
+        if not is_ddp_child():
+            print(f"ontrack {args.command}: {_resume_hint(args, settings, exc)}", file=sys.stderr)
+        return exc.exit_status
     return 0
+
+
+def _resume_hint(args: argparse.Namespace, settings: Any, exc: Any) -> str:
+    """One line: where the interrupted run stopped, what was saved, how to resume it."""
+    run_dir = exc.run_dir or settings.run_dir
+    last = run_dir / "checkpoints" / "last.ckpt"
+    kept = [o for o in args.overrides if not o.lstrip("+~").startswith(("run_dir=", "resume="))]
+    words = ["ontrack", args.command, *([args.checkpoint] if args.checkpoint else []), *kept]
+    again = " ".join([*words, "resume=true", f"run_dir={run_dir}"])
+    if exc.saved:
+        return f"{exc}: saved {last}; to resume, run the same command again (or: {again})"
+    if last.is_file():
+        return (
+            f"{exc}, without a new checkpoint: the same command (or: {again}) resumes from {last}"
+        )
+    return f"{exc}, before its first checkpoint: the same command starts it again from step 0"
 
 
 def add_training_commands(subparsers: Any) -> None:

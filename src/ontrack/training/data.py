@@ -23,7 +23,7 @@ from ontrack.data.datamodule import SampleDataModule, _worker_init
 from ontrack.data.samples import SampleConfig, collate_samples
 from ontrack.training.settings import DataSettings
 
-__all__ = ["TrainingDataModule", "build_datamodule"]
+__all__ = ["TrainingDataModule", "build_datamodule", "run_sample_config"]
 
 
 class TrainingDataModule(SampleDataModule):
@@ -48,6 +48,19 @@ class TrainingDataModule(SampleDataModule):
         return loader
 
 
+def run_sample_config(data: DataSettings, future_steps: int | None = None) -> SampleConfig:
+    """The sample settings a run cuts its samples with: ``data.sample``, then the defaults.
+
+    Args:
+        data: data settings.
+        future_steps: the model's horizon; used when ``data.sample.future_steps`` is not set.
+    """
+    sample = dict(data.sample)
+    if future_steps is not None:
+        sample.setdefault("future_steps", future_steps)
+    return SampleConfig(**sample)
+
+
 def build_datamodule(
     data: DataSettings, *, future_steps: int | None = None, dtype: torch.dtype = torch.float32
 ) -> TrainingDataModule:
@@ -59,9 +72,6 @@ def build_datamodule(
             not set explicitly.
         dtype: floating dtype of the batches.
     """
-    sample = dict(data.sample)
-    if future_steps is not None:
-        sample.setdefault("future_steps", future_steps)
     from ontrack.data.cache import ReaderOptions
 
     map_root = data.nuscenes_map_root
@@ -69,7 +79,7 @@ def build_datamodule(
     return TrainingDataModule(
         data.source,
         data.cache_dir,
-        SampleConfig(**sample),
+        run_sample_config(data, future_steps),
         format=data.format,  # type: ignore[arg-type]
         # resolved as the command line resolves --nuscenes-map-root: the same cache key
         reader_options=ReaderOptions(

@@ -10,14 +10,22 @@ A run directory holds::
     config.yaml          the resolved configuration (evaluation settings included)
     checkpoints/last.ckpt  every ``trainer.checkpoint_every_n_steps`` steps and at the end
     checkpoints/best.ckpt  the best ``eval.monitor`` seen at validation
-    logs/metrics.csv     Lightning CSV logs (appended to on resume, never truncated)
+    logs/metrics.csv     Lightning CSV logs (on resume: cut back to the checkpoint's step, then
+                         appended to, so that each step is logged once)
     metrics.json         written last: final validation metrics, the split and checkpoint
                          they come from, and the evaluation settings; marks the run finished
 
+``config.yaml`` (and ``--show``) holds the settings as the run uses them: the model's kwargs
+with the horizon the data asks for, the trainer's epoch limit as it applies (-1 under a step
+budget). Checkpoints describe their own model and sample settings
+(:mod:`ontrack.training.checkpoint_model`).
+
 Runs never destroy results (:mod:`ontrack.training.rundir`): a finished run is never re-entered,
 ``resume`` continues only an unfinished run (a killed one continues from its last checkpoint
-with the step counter, optimiser, schedule and callbacks restored), and without ``run_dir`` the
-same command run twice gives two directories, ``runs/<model>-<aux>-<hash>`` and ``...-2``.
+with the step counter, optimiser, schedule and callbacks restored) with the same model and data
+settings, and without ``run_dir`` the same command run twice gives two directories,
+``runs/<model>-<aux>-<hash>`` and ``...-2``; two started together claim one each. SIGINT or
+SIGTERM stop a run with a checkpoint (:class:`~ontrack.training.trainer.InterruptGuard`).
 """
 
 from __future__ import annotations
@@ -39,22 +47,33 @@ from ontrack.data.split import EmptySplitError
 from ontrack.io import atomic_write_json, atomic_write_text
 from ontrack.models.base import TrajectoryModel
 from ontrack.models.registry import build_model
+from ontrack.training.checkpoint_model import DESCRIPTION_KEY, CheckpointModel
 from ontrack.training.compose import compose_config, config_diff, to_yaml
-from ontrack.training.data import TrainingDataModule, build_datamodule
+from ontrack.training.data import TrainingDataModule, build_datamodule, run_sample_config
 from ontrack.training.module import TrajectoryLightningModule, load_model_weights
 from ontrack.training.notices import ignore_known_warnings
 from ontrack.training.rundir import (
+    check_same_run,
     choose_run_dir,
+    claimed_run_dir,
     finished_summary,
     is_ddp_child,
     resumes,
     run_name,
+    run_state,
 )
 from ontrack.training.schema import parse_settings
 from ontrack.training.settings import ConfigError, ResumeMode, RunSettings
-from ontrack.training.trainer import bare_cpu_trainer, build_trainer
+from ontrack.training.trainer import (
+    InterruptGuard,
+    RunInterruptedError,
+    bare_cpu_trainer,
+    build_trainer,
+    truncate_log,
+)
 
 __all__ = [
+    "RunInterruptedError",
     "RunResult",
     "build_module",
     "build_trainer",
@@ -110,10 +129,26 @@ def prepare_run(
         print(f"finished run: {finished_summary(previous)}; not re-entered", file=sys.stderr)
     if choice.run_dir != settings.run_dir:
         print(f"this run: {choice.run_dir}", file=sys.stderr)
+    if run_state(choice.run_dir) == "unfinished" and not is_ddp_child():
+        check_same_run(choice.run_dir, settings)  # before anything is built or written
     cfg["resume"] = resume
-    settings = replace(settings, run_dir=choice.run_dir, resume=resume)
+    auto = None if explicit else Path(str(cfg["run_dir"]))
+    settings = replace(settings, run_dir=choice.run_dir, resume=resume, auto_run_dir=auto)
     cfg["run_dir"] = str(settings.run_dir)
+    # The saved configuration (and --show) says what the run uses: the model as built (the
+    # data's horizon included), the trainer's limits and the optimiser as they apply.
+    for group in ("model", "trainer", "optim"):
+        cfg[group] = _plain(asdict(getattr(settings, group)))
     return settings, cfg
+
+
+def _plain(value: Any) -> Any:
+    """Tuples as lists: the settings as configuration values (YAML, hyper-parameters)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
 
 
 def _checkpoint_config(path: Path) -> dict[str, Any]:
@@ -137,6 +172,9 @@ def build_module(
         model: TrajectoryModel = build_model(m.name, m.preset, **m.kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError("model.kwargs", str(exc)) from exc
+    sample = run_sample_config(settings.data, model.future_steps)
+    described = CheckpointModel.of(m.name, m.preset, m.kwargs, model, sample)
+    config = {**(config or {}), DESCRIPTION_KEY: described.to_dict()}
     return TrajectoryLightningModule(
         model,
         settings.aux,
@@ -205,7 +243,40 @@ def train(
         config: the resolved configuration (saved as ``config.yaml`` and in checkpoints).
         callbacks: extra Lightning callbacks.
         print_summary: print the metrics table at the end.
+
+    The run directory is claimed first (:func:`~ontrack.training.rundir.claimed_run_dir`);
+    from then on SIGINT and SIGTERM stop the run with a resumable ``last.ckpt``
+    (:class:`~ontrack.training.trainer.InterruptGuard`).
+
+    Raises:
+        RunInterruptedError: after SIGINT or SIGTERM (the step and whether it was saved).
+        ConfigError: the run directory cannot take the run (held by another process, another
+            run's), or an empty split.
     """
+    guard = InterruptGuard(settings.last_checkpoint)
+    guard.install()  # from here on: data loading and setup included
+    try:
+        with claimed_run_dir(settings) as claimed:
+            if claimed.run_dir != settings.run_dir:
+                config = {**config, "run_dir": str(claimed.run_dir)}
+                guard.checkpoint = claimed.last_checkpoint
+            try:
+                return _train(claimed, config, guard, callbacks, print_summary)
+            except RunInterruptedError as exc:
+                exc.run_dir = claimed.run_dir
+                raise
+    finally:
+        guard.restore()
+
+
+def _train(
+    settings: RunSettings,
+    config: Mapping[str, Any],
+    guard: InterruptGuard,
+    callbacks: Sequence[Callback],
+    print_summary: bool,
+) -> RunResult:
+    """:func:`train` in its claimed run directory, with ``guard`` handling the signals."""
     from omegaconf import OmegaConf
 
     start = time.perf_counter()
@@ -219,7 +290,8 @@ def train(
     if settings.finetune.checkpoint is not None and not resume:
         load_model_weights(module.model, settings.finetune.checkpoint)
     datamodule = _datamodule(settings, module.model)
-    trainer = build_trainer(settings, callbacks=callbacks)
+    trainer = build_trainer(settings, callbacks=[guard, *callbacks])
+    resumed_step = _checkpoint_step(last) if resume else 0
     if trainer.is_global_zero:
         run_dir.mkdir(parents=True, exist_ok=True)
         saved = run_dir / "config.yaml"
@@ -231,11 +303,16 @@ def train(
             if changes:
                 print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
         atomic_write_text(saved, to_yaml(config))
+        # The run logs every step from resumed_step on: rows from there on would be doubled.
+        truncate_log(run_dir / "logs" / "metrics.csv", resumed_step)
     split = _check_split(datamodule, print_notes=trainer.is_global_zero)
+    guard.check(None, saved=False)
     with warnings.catch_warnings():
         ignore_known_warnings()
         trainer.fit(module, datamodule=datamodule, ckpt_path=str(last) if resume else None)
+        guard.check(int(trainer.global_step), saved=True)  # last.ckpt: written at the end
         metrics = evaluate(module, datamodule, trainer)
+        guard.check(int(trainer.global_step), saved=True)
     best = ""
     for cb in trainer.checkpoint_callbacks:
         if isinstance(cb, ModelCheckpoint) and cb.monitor is not None:
@@ -279,6 +356,12 @@ def train(
                 f"{settings.eval.monitor}: {best or 'none (no validation ran)'}",
             )
     return result
+
+
+def _checkpoint_step(path: Path) -> int:
+    """The global step a run continues from when it resumes from ``path``."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+    return int(ckpt.get("global_step", 0)) if isinstance(ckpt, Mapping) else 0
 
 
 def _check_split(datamodule: TrainingDataModule, *, print_notes: bool) -> dict[str, Any]:

@@ -11,6 +11,14 @@ A run directory is one of:
 Without ``run_dir`` the directory is ``runs/<model>-<aux>-<hash>`` (hash of the resolved
 configuration); when that one holds a finished run, the next free ``...-2``, ``...-3`` is used,
 so the same command run twice gives two runs side by side.
+
+A run *claims* its directory before it writes anything (:func:`claimed_run_dir`, the project's
+output-claim rule: :class:`ontrack.io.OutputLock` on :data:`ontrack.io.LOCK_FILE` inside it,
+held while the run trains, released by the operating system if the process dies). Of two runs
+started together on one directory, one trains; the other takes the next free automatic name,
+or, with an explicit ``run_dir``, stops with an error naming the process that holds it. A run
+that enters an unfinished directory must be the same run: its model and data settings must be
+those of the saved ``config.yaml`` (:func:`check_same_run`), checked before anything is written.
 """
 
 from __future__ import annotations
@@ -18,19 +26,24 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Mapping
-from dataclasses import dataclass
+import sys
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from ontrack.training.settings import ConfigError, ResumeMode
+from ontrack.io import LOCK_FILE, OutputBusyError, OutputLock
+from ontrack.training.settings import ConfigError, ResumeMode, RunSettings
 
 __all__ = [
     "FINISHED_FILE",
     "RunDirChoice",
     "RunDirError",
     "RunState",
+    "check_same_run",
     "choose_run_dir",
+    "claimed_run_dir",
     "finished_summary",
     "is_ddp_child",
     "resumes",
@@ -58,7 +71,8 @@ def run_state(run_dir: Path) -> RunState:
         return "finished"
     if (run_dir / "config.yaml").is_file():
         return "unfinished"
-    return "new" if not any(run_dir.iterdir()) else "occupied"
+    # The lock file of a claim (a run that has not written yet, or was killed before) is no run.
+    return "new" if all(p.name == LOCK_FILE for p in run_dir.iterdir()) else "occupied"
 
 
 def finished_summary(run_dir: Path, metrics: Mapping[str, Any] | None = None) -> str:
@@ -209,3 +223,138 @@ def resumes(run_dir: Path, last: Path, resume: ResumeMode) -> bool:
     if not resume_run and state != "new" and resume == "false" and not is_ddp_child():
         raise RunDirError("run_dir", f"{run_dir} is not empty; resume=false never overwrites it")
     return resume_run
+
+
+def check_same_run(run_dir: Path, settings: RunSettings) -> None:
+    """Refuse to enter ``run_dir`` with another model or other data than its saved run's.
+
+    Reads ``run_dir/config.yaml`` (nothing to check when absent) and compares its model and
+    data settings (:func:`~ontrack.training.schema.model_and_data_settings`, defaults filled
+    in) with ``settings``. Trainer, optimiser and evaluation settings may change on resume.
+
+    Raises:
+        RunDirError: naming the run directory and each differing field with both values, or
+            a saved configuration that cannot be read.
+    """
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from ontrack.training.schema import model_and_data_settings
+
+    saved = run_dir / "config.yaml"
+    if not saved.is_file():
+        return
+    try:
+        tree = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
+        if not isinstance(tree, dict):
+            raise ConfigError("config", "expected a mapping")
+        model, data = model_and_data_settings({str(k): v for k, v in tree.items()})
+    except (OSError, OmegaConfBaseException, ConfigError) as exc:
+        raise RunDirError(
+            "run_dir", f"{saved} cannot be read back ({exc}); choose another run_dir"
+        ) from None
+    saved_model, given_model = asdict(model), asdict(settings.model)
+    if model.name != settings.model.name:  # the kwargs of two models do not compare
+        saved_model, given_model = {"name": model.name}, {"name": settings.model.name}
+    differences = [
+        *_differences("model", saved_model, given_model),
+        *_differences("data", asdict(data), asdict(settings.data)),
+    ]
+    if differences:
+        raise RunDirError(
+            "run_dir",
+            f"{run_dir} holds another run (its config.yaml differs in {'; '.join(differences)}); "
+            "a run is resumed with its own model and data settings: choose another run_dir",
+        )
+
+
+def _differences(prefix: str, saved: Any, given: Any) -> list[str]:
+    """``key: saved X, now Y`` for each differing leaf of two nested settings dicts."""
+    if isinstance(saved, dict) and isinstance(given, dict):
+        out: list[str] = []
+        for key in [*saved, *(k for k in given if k not in saved)]:
+            out += _differences(f"{prefix}.{key}", saved.get(key), given.get(key))
+        return out
+    if saved == given or (isinstance(saved, list | tuple) and list(saved) == list(given or [])):
+        return []
+    return [f"{prefix}: saved {saved!r}, now {given!r}"]
+
+
+def _acceptable(candidate: Path, settings: RunSettings, explicit: bool) -> bool:
+    """Whether ``candidate`` can take the run now (raises for an explicit one that cannot)."""
+    if explicit:
+        choose_run_dir(candidate, explicit=True, resume=settings.resume)
+        return True
+    state = run_state(candidate)
+    if state in ("finished", "occupied"):
+        return False
+    return not (state == "unfinished" and settings.resume == "false")
+
+
+@contextmanager
+def claimed_run_dir(settings: RunSettings) -> Iterator[RunSettings]:
+    """Claim the run directory of ``settings`` for this process while the block runs.
+
+    The directory (``settings.run_dir``) is claimed with :class:`~ontrack.io.OutputLock`
+    before anything is written into it, and checked again under the claim: another process may
+    have started, finished or changed it since :func:`choose_run_dir` looked. With an automatic
+    name (``settings.auto_run_dir``) a directory that another process holds (or that it
+    finished meanwhile) is passed over for the next free ``<name>-k`` (printed); with an
+    explicit ``run_dir`` it is an error. The lock file is removed when the block ends, and the
+    directory too if this call created it and nothing else was written into it. A DDP worker
+    (rank > 0) claims nothing: rank 0 holds the claim for the whole run.
+
+    Yields:
+        ``settings`` with the claimed ``run_dir``.
+
+    Raises:
+        RunDirError: an explicit ``run_dir`` held by another process (named), or one that
+            cannot take the run any more; a different run in an unfinished directory
+            (:func:`check_same_run`).
+    """
+    if is_ddp_child():
+        yield settings
+        return
+    base = settings.auto_run_dir
+    explicit = base is None
+    first = settings.run_dir
+    candidates: Iterator[Path] = iter([first])
+    if base is not None:
+        suffix = first.name.removeprefix(base.name).removeprefix("-")
+        start = int(suffix) if suffix.isdigit() else 1
+        candidates = (
+            base if k == 1 else base.with_name(f"{base.name}-{k}") for k in range(start, 10_000)
+        )
+    for candidate in candidates:
+        if not _acceptable(candidate, settings, explicit):
+            continue
+        created = not candidate.exists()
+        candidate.mkdir(parents=True, exist_ok=True)
+        try:
+            lock = OutputLock.acquire(candidate / LOCK_FILE, str(candidate))
+        except OutputBusyError as exc:
+            _remove_if_unused(candidate, created)
+            if explicit:
+                message = str(exc).replace("another output", "another run_dir")
+                raise RunDirError("run_dir", message) from None
+            print(f"{candidate}: another process trains there; next name", file=sys.stderr)
+            continue
+        try:
+            if not _acceptable(candidate, settings, explicit):
+                continue
+            check_same_run(candidate, settings)
+            if candidate != first:
+                print(f"this run: {candidate}", file=sys.stderr)
+            yield replace(settings, run_dir=candidate)
+            return
+        finally:
+            lock.release(remove=True)
+            _remove_if_unused(candidate, created)
+    raise RunDirError("run_dir", f"no free directory next to {first}")  # pragma: no cover
+
+
+def _remove_if_unused(directory: Path, created: bool) -> None:
+    """Remove a directory this process created for a claim when nothing was written into it."""
+    if created:
+        with suppress(OSError):  # not empty (the run wrote), or gone
+            directory.rmdir()

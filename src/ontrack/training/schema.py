@@ -49,7 +49,14 @@ from ontrack.training.settings import (
     one_of,
 )
 
-__all__ = ["SCHEMA", "AuxConfig", "parse_settings", "structured_schema"]
+__all__ = [
+    "SCHEMA",
+    "AuxConfig",
+    "model_and_data_settings",
+    "model_with_data_horizon",
+    "parse_settings",
+    "structured_schema",
+]
 
 _AT_LEAST_0 = in_range(0)
 _POSITIVE = in_range(0, above=True)
@@ -317,7 +324,7 @@ def _aux_settings(values: Mapping[str, Any], dataset: str, model: str) -> AuxSet
     )
 
 
-def _horizon_from_data(model: ModelSettings, data: DataSettings) -> ModelSettings:
+def model_with_data_horizon(model: ModelSettings, data: DataSettings) -> ModelSettings:
     """The model predicts the horizon the data asks for (``data.sample.future_steps``).
 
     A data config that cuts another horizon than the default 60 steps (Waymo's 8 s: 80) sets
@@ -349,6 +356,25 @@ def _finetune_settings(values: Mapping[str, Any], required: bool) -> FinetuneSet
     return ft
 
 
+def _model_and_data(values: Mapping[str, Any]) -> tuple[ModelSettings, DataSettings]:
+    model = _settings(ModelSettings, values["model"])
+    _check_model(model)
+    data = _data_settings(values["data"])
+    return model_with_data_horizon(model, data), data
+
+
+def model_and_data_settings(cfg: Mapping[str, Any]) -> tuple[ModelSettings, DataSettings]:
+    """The model and data settings of a configuration tree, as :func:`parse_settings` makes them.
+
+    What a run *is* (the model it trains and the samples it reads); the rest of the tree (the
+    trainer, the optimiser, the output) may change when a run is resumed.
+
+    Raises:
+        ConfigError: naming the first invalid key.
+    """
+    return _model_and_data(_validated(SCHEMA, cfg))
+
+
 def parse_settings(cfg: Mapping[str, Any], *, finetune: bool = False) -> RunSettings:
     """Validate a configuration tree (plain containers) into :class:`RunSettings`.
 
@@ -364,10 +390,7 @@ def parse_settings(cfg: Mapping[str, Any], *, finetune: bool = False) -> RunSett
         ConfigError: naming the first invalid key.
     """
     values = _validated(SCHEMA, cfg)
-    model = _settings(ModelSettings, values["model"])
-    _check_model(model)
-    data = _data_settings(values["data"])
-    model = _horizon_from_data(model, data)
+    model, data = _model_and_data(values)
     optim = _settings(OptimSettings, values["optim"])
     aux = _aux_settings(values["aux"], data.dataset, model.name)
     trainer = _trainer_settings(values["trainer"])

@@ -323,6 +323,9 @@ class RunSettings:
         seed: global seed.
         resume: ``auto`` (resume when ``run_dir`` holds ``last.ckpt``), ``true`` (must resume),
             ``false`` (start afresh).
+        auto_run_dir: the automatic name ``runs/<name>`` when the user gave no ``run_dir``
+            (``run_dir`` is then it or a free ``<name>-k`` next to it); None when ``run_dir``
+            was given.
     """
 
     model: ModelSettings
@@ -335,6 +338,7 @@ class RunSettings:
     run_dir: Path
     seed: int = 0
     resume: ResumeMode = "auto"
+    auto_run_dir: Path | None = None
 
     @property
     def last_checkpoint(self) -> Path:
