@@ -35,8 +35,9 @@ sample_id for windows of logs) or the nuScenes prediction-challenge JSON (instan
 prediction (M, T, 2), probabilities). T is the samples' future length (60 at 10 Hz) or a
 divisor of it (nuScenes' 12 points at 2 Hz are scored on ground-truth steps 5, 10, ..., 60).
 Write the samples to predict with: ontrack data export SOURCE --out samples.parquet
-A checkpoint's samples are cut with its own training sample settings; the sample settings
-below apply to --predictions.
+A checkpoint's samples are cut with its own training sample settings (stored in it): the sample
+settings below apply to --predictions; given with a checkpoint each must equal the checkpoint's,
+and a prepared cache must have been prepared with them (an error names the field otherwise).
 
 scene attack (--attack, checkpoints only): the model predicts on the original scenes and on
 every requested variant in one pass over the data; per_sample.parquet gets one row per sample
@@ -180,6 +181,7 @@ def _run(args: argparse.Namespace) -> int:
                 attack=args.attack,
                 speed_correction=args.speed_correction,
                 split=args.split,
+                sample_settings=_given_sample_settings(args),
             )
     except (
         FileNotFoundError,
@@ -202,6 +204,16 @@ def _run(args: argparse.Namespace) -> int:
         if "attack" in summary:
             print_attack_summary(summary)
     return 0
+
+
+def _given_sample_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The sample settings given on the command line (a checkpoint checks them)."""
+    from dataclasses import fields
+
+    from ontrack.data.samples import SampleConfig
+
+    given = {f.name: getattr(args, f.name, None) for f in fields(SampleConfig)}
+    return {k: v for k, v in given.items() if v is not None}
 
 
 def print_attack_summary(summary: Mapping[str, Any]) -> None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -193,6 +193,7 @@ def evaluate_checkpoint(
     attack: str | Sequence[tuple[str, float]] | None = None,
     speed_correction: bool = False,
     split: str = "all",
+    sample_settings: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run a checkpoint of ``ontrack train`` over ``data`` and score it.
 
@@ -239,6 +240,10 @@ def evaluate_checkpoint(
             fractions and seed of its saved configuration, the fallback's moves of its saved
             data-module state: see :func:`ontrack.data.split.select_split`); the others
             are counted in ``counts["not_in_split"]`` by side.
+        sample_settings: sample settings given for this evaluation (``--future-steps``
+            ...): each must equal the checkpoint's, which cut its samples; a prepared cache
+            must have been prepared with the checkpoint's settings (a ``ValueError`` names the
+            differing field otherwise).
 
     Returns:
         The summary (on the rank-0 process; other ranks of a ``ddp`` launch return ``{}``).
@@ -284,4 +289,5 @@ def evaluate_checkpoint(
         attack=chosen,
         speed_correction=speed_correction,
         split=split,
+        sample_settings=sample_settings,
     )
