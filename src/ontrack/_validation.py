@@ -7,6 +7,16 @@ import math
 import torch
 from torch import Tensor
 
+#: Largest ``|x|`` or ``|y|``, metres, of the points the metrics score, in their frame (the
+#: agent frame of ontrack's samples, i.e. relative to the sample's origin; prediction files are
+#: checked against their sample's origin). 100 km is more than 100 times the farthest a road
+#: vehicle gets in any benchmark's horizon (8 s at 100 m/s = 800 m) and beyond any sample's
+#: map crop, yet small enough that float64 geometry is exact to ~1e-11 m and float32 to ~1 cm
+#: there, and squared distances (1e10 m^2) are nowhere near overflow. Beyond it the crossing
+#: tests lose their precision (at 1e17 m a float64 step is 16 m: a point far off the road came
+#: out inside) and squares overflow (1e155 gave 0 everywhere): such values are errors.
+COORDINATE_RANGE = 1e5
+
 
 def check_tensor(
     name: str,
@@ -17,6 +27,7 @@ def check_tensor(
     last_dim: int | None = None,
     floating: bool = True,
     finite: bool = True,
+    bound: float | None = None,
 ) -> Tensor:
     """Validate a tensor argument and return it.
 
@@ -28,6 +39,9 @@ def check_tensor(
         last_dim: required size of the last dimension.
         floating: require a floating dtype.
         finite: require every element to be finite (NaN / inf raise).
+        bound: if given, require ``|element| <= bound`` (e.g. :data:`COORDINATE_RANGE`); the
+            message names the first element beyond it. Checked like ``finite`` (see
+            :func:`set_checks`).
 
     Returns:
         The tensor itself.
@@ -58,7 +72,50 @@ def check_tensor(
             torch._assert_async(
                 torch.isfinite(value).all(), f"{name}: contains NaN or infinite values"
             )
+    if bound is not None and _CHECKS.enabled and value.numel():
+        _check_bound(name, value, bound)
     return value
+
+
+def _check_bound(name: str, value: Tensor, bound: float) -> None:
+    magnitude = value.detach().abs()
+    if value.device.type != "cpu":
+        # No host synchronisation off the CPU (as the finite check).
+        torch._assert_async(
+            magnitude.amax() <= bound, f"{name}: a value beyond +-{bound:g} (COORDINATE_RANGE)"
+        )
+        return
+    if float(magnitude.amax()) <= bound:
+        return
+    flat = int(torch.argmax((magnitude > bound).flatten().to(torch.uint8)))
+    index = tuple(int(i) for i in torch.unravel_index(torch.tensor(flat), value.shape))
+    raise ValueError(
+        f"{name}: value {float(value.flatten()[flat]):.6g} at index {index} is beyond "
+        f"+-{bound:g} m (COORDINATE_RANGE: coordinates are expected in the agent frame, "
+        "relative to the sample's origin)"
+    )
+
+
+def check_probabilities(name: str, prob: Tensor, shape: tuple[int, ...]) -> Tensor:
+    """Validate mode probabilities: floating, ``shape``, finite and never negative.
+
+    Raises:
+        ValueError: naming ``name`` and the first negative value, or the expected shape.
+    """
+    check_tensor(name, prob, ndim=len(shape))
+    if tuple(prob.shape) != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {tuple(prob.shape)}")
+    if _CHECKS.enabled and prob.numel():
+        if prob.device.type != "cpu":
+            torch._assert_async((prob >= 0).all(), f"{name}: negative probability")
+        elif bool((prob < 0).any()):
+            flat = int(torch.argmax((prob < 0).flatten().to(torch.uint8)))
+            index = tuple(int(i) for i in torch.unravel_index(torch.tensor(flat), prob.shape))
+            raise ValueError(
+                f"{name}: negative probability {float(prob.flatten()[flat]):.6g} at index "
+                f"{index} (mode probabilities are >= 0)"
+            )
+    return prob
 
 
 class _Checks:

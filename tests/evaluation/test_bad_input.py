@@ -74,7 +74,7 @@ def _negative(t: pa.Table) -> pa.Table:
 
 
 def _duplicate(t: pa.Table) -> pa.Table:
-    return pa.concat_tables([t, t.slice(6, 6)])
+    return pa.concat_tables([t, t.slice(6, 1)])  # an exact copy of row 6: not a 7th mode
 
 
 def _unknown(t: pa.Table) -> pa.Table:
@@ -96,8 +96,8 @@ CASES: list[tuple[str, Callable[[pa.Table], pa.Table], str, str, list[str]]] = [
      ["rows 6-11", "probability", "NaN or inf"]),
     ("negative", _negative, "malformed", "negative probability",
      ["rows 6-11", "probability", "negative value -0.1"]),
-    ("duplicate", _duplicate, "malformed", "duplicate key",
-     ["rows 24-29", "duplicate key", "also start at row 6"]),
+    ("duplicate", _duplicate, "malformed", "duplicate row",
+     ["row 24", "duplicate of row 6", "same trajectory and probability"]),
     ("unknown", _unknown, "predictions_without_sample", "sample_id not in the data",
      ["rows 24-29", "'scene-0000_x_y/x@10'", "no sample of the data has this key"]),
 ]  # fmt: skip
@@ -230,7 +230,7 @@ def test_nuscenes_json_problems_name_entry_and_field(
     entries.append(entries[0])
     path.write_text(json.dumps(entries))
     summary = evaluate_predictions(path, data, tmp_path / "e2", limit=LIMIT)
-    assert summary["counts"]["malformed"] == {"duplicate key": 1, "wrong probabilities shape": 1}
+    assert summary["counts"]["malformed"] == {"duplicate entry": 1, "wrong probabilities shape": 1}
     assert any(
         "entry 1 (key (" in m and "probabilities: expected 6 values" in m
         for m in summary["problems"]

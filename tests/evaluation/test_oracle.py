@@ -79,6 +79,34 @@ def _signed_distance(geometry: BaseGeometry, origin: np.ndarray, points: np.ndar
     return np.where(inside, -d, d).reshape(points.shape[:-1])
 
 
+def _scored_modes(modes: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The modes a prediction file's sample is scored with, by the documented rule.
+
+    Exact copies (same trajectory and probability) count once; the modes go in probability
+    order (descending), ties by the trajectories compared point by point; probabilities that
+    no longer sum to 1 are renormalised. Constant velocity makes copies for a stopped target
+    (every mode of speed factor != 0 at its last position). Returns the modes ``(K, T, 2)``,
+    their probabilities and the number of copies left out.
+    """
+    order = sorted(range(len(prob)), key=lambda m: (-prob[m], *modes[m].ravel().tolist()))
+    kept = [
+        m
+        for k, m in enumerate(order)
+        if k == 0
+        or not (prob[m] == prob[order[k - 1]] and np.array_equal(modes[m], modes[order[k - 1]]))
+    ]
+    p = prob[kept]
+    if abs(p.sum() - 1.0) > 1e-5:
+        p = p / p.sum()
+    return modes[kept], p, len(prob) - len(kept)
+
+
+def _copies(pred: np.ndarray) -> tuple[int, int]:
+    """Exact copies over all samples, and samples whose probabilities are renormalised."""
+    left_out = [_scored_modes(p, probabilities())[2] for p in pred]
+    return sum(left_out), sum(n > 0 for n in left_out)
+
+
 def _check(
     root: Path,
     export: pa.Table,
@@ -94,17 +122,17 @@ def _check(
     }
     fx, fy = export.column("future_x").to_pylist(), export.column("future_y").to_pylist()
     fv = export.column("future_valid").to_pylist()
-    prob = probabilities()
     compared = 0
     for i, sid in enumerate(export.column("sample_id").to_pylist()):
         r = rows[sid]
+        modes, prob, _ = _scored_modes(pred[i], probabilities())
         gt = np.stack([np.asarray(fx[i]), np.asarray(fy[i])], -1)[gt_steps]
         # av2's metrics know no mask: give them the valid steps only (Waymo futures have gaps);
         # the final displacement is then the one at the last valid step, as ours is
         valid = np.asarray(fv[i], dtype=bool)[gt_steps]
-        ade = av2_metrics.compute_ade(pred[i][:, valid], gt[valid])
-        fde = av2_metrics.compute_fde(pred[i][:, valid], gt[valid])
-        brier = av2_metrics.compute_brier_fde(pred[i][:, valid], gt[valid], prob)
+        ade = av2_metrics.compute_ade(modes[:, valid], gt[valid])
+        fde = av2_metrics.compute_fde(modes[:, valid], gt[valid])
+        brier = av2_metrics.compute_brier_fde(modes[:, valid], gt[valid], prob)
         best = int(np.argmin(fde))
         assert cols["min_ade"][r] == pytest.approx(ade.min(), abs=1e-5), sid
         assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
@@ -122,14 +150,14 @@ def _check(
         dataset = export.column("dataset")[i].as_py()
         scenario_id = export.column("scenario_id")[i].as_py()
         if dataset == "waymo":
-            flat = pred[i].reshape(-1, 2)
+            flat = modes.reshape(-1, 2)
             phi = oracle_signed_distance(flat, _waymo_edges(root, scenario_id))
-            phi = phi.reshape(pred[i].shape[:-1])
+            phi = phi.reshape(modes.shape[:-1])
         else:
             map_name = export.column("map_name")[i].as_py()
-            phi = _signed_distance(_geometry(root, dataset, scenario_id, map_name), origin, pred[i])
+            phi = _signed_distance(_geometry(root, dataset, scenario_id, map_name), origin, modes)
         # the sample's area is cropped to MAP_RADIUS: exact where |p - origin| + |phi| <= radius
-        reach = np.hypot(*(pred[i] - origin).transpose(2, 0, 1)) + np.abs(phi)
+        reach = np.hypot(*(modes - origin).transpose(2, 0, 1)) + np.abs(phi)
         assert (reach <= MAP_RADIUS).all(), sid
         per_mode = np.maximum(phi + MARGIN, 0.0).sum(-1)
         np.testing.assert_allclose(cols["offroad_per_mode"][r], per_mode, atol=1e-3, err_msg=sid)
@@ -150,7 +178,10 @@ def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
     counts = summary["counts"]
     assert counts["predictions_matched"] == counts["samples"] == export.num_rows
     assert counts["samples_without_prediction"] == counts["predictions_without_sample"] == {}
-    assert counts["malformed"] == {} and counts["normalised_probabilities"] == 0
+    copies, renormalised = _copies(pred)
+    assert copies > 0  # stopped targets: the rule is exercised on real data
+    assert counts["malformed"] == {"duplicate row": copies}
+    assert counts["normalised_probabilities"] == renormalised
     per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")
     assert _check(sample_data, export, pred, per_sample, np.arange(60)) == export.num_rows
     # Waymo's tracks_to_predict holds a pedestrian: scored for accuracy, left out of the map

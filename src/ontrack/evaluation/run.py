@@ -79,10 +79,12 @@ def evaluate_predictions(
             ``strict`` any problem; the message names the file, row or key and field.
         OutputExistsError: if ``out`` already holds something.
     """
+    import numpy as np
     import torch
     from tqdm import tqdm
 
-    from ontrack.data.samples import collate_samples, to_agent
+    from ontrack.data.cache import read_manifest
+    from ontrack.data.samples import SampleConfig, collate_samples, to_agent
     from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.evaluation.predictions import ProblemLog, match_predictions, read_predictions
     from ontrack.evaluation.scoring import (
@@ -99,14 +101,24 @@ def evaluate_predictions(
     start = time.perf_counter()
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
+    config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
+    # The file needs only the future length: it is checked (schema, types, keys, values)
+    # before the source is read, so that a bad file fails in seconds.
+    horizon = (
+        SampleConfig(**read_manifest(data)["sample_config"])
+        if config is None and is_cache_dir(data)
+        else config or SampleConfig()
+    ).future_steps
+    problems = ProblemLog(strict=strict)
+    pfile = read_predictions(predictions, horizon, problems)
     with claim_output_dir(out) as out_dir:
-        config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
         loaded = load_samples(data, config, format=format, options=options, limit=limit)
-        problems = ProblemLog(strict=strict)
-        pfile = read_predictions(predictions, loaded.config.future_steps, problems)
         samples = loaded.samples
         matched = match_predictions(
-            pfile, [(s.scenario_id, s.track_id, s.sample_id) for s in samples], problems
+            pfile,
+            [(s.scenario_id, s.track_id, s.sample_id) for s in samples],
+            problems,
+            origins=np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
         )
         order = sorted(matched)
         metric_options = MetricOptions()

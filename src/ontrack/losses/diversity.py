@@ -57,8 +57,18 @@ def feasibility_gate(
     return indicator + (ramp - ramp.detach())
 
 
+#: Most ``B x M_i x M x T`` pair-steps that :func:`pairwise_mode_distance` materialises at once
+#: (2^22: about 32 MB per float64 intermediate). The training sizes (B = 128, M = 6, T = 60:
+#: 276k) fit in one piece; 500 modes over a batch of 64 would have needed ~15 GB per tensor.
+PAIR_CHUNK_ELEMENTS = 1 << 22
+
+
 def pairwise_mode_distance(pred: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     """Time-averaged distance between every two modes.
+
+    Memory is bounded whatever ``M``: the pairs are computed for a block of first modes at a
+    time, at most :data:`PAIR_CHUNK_ELEMENTS` pair-steps per block, and only the ``(B, M, M)``
+    result is kept (the values are those of the all-pairs form, block by block).
 
     Args:
         pred: ``(B, M, T, 2)``.
@@ -69,12 +79,20 @@ def pairwise_mode_distance(pred: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]
         ``|y_i(t) - y_j(t)|`` (gradient 0, not NaN, where two modes coincide), and ``pair_valid``
         ``(B, M, M)``: the two modes share at least one valid step.
     """
-    diff = pred.unsqueeze(2) - pred.unsqueeze(1)
-    both = valid.unsqueeze(2) & valid.unsqueeze(1)
-    dist = torch.where(both, safe_norm(diff), 0.0)
-    steps = both.sum(-1)
-    mean = dist.sum(-1) / steps.clamp_min(1).to(pred.dtype)
-    return mean, steps > 0
+    B, M, T = pred.shape[:3]
+    block = max(1, PAIR_CHUNK_ELEMENTS // max(1, B * M * T))
+    means, shared = [], []
+    for lo in range(0, M, block) if M else [0]:
+        first, first_valid = pred[:, lo : lo + block], valid[:, lo : lo + block]
+        diff = first.unsqueeze(2) - pred.unsqueeze(1)
+        both = first_valid.unsqueeze(2) & valid.unsqueeze(1)
+        dist = torch.where(both, safe_norm(diff), 0.0)
+        steps = both.sum(-1)
+        means.append(dist.sum(-1) / steps.clamp_min(1).to(pred.dtype))
+        shared.append(steps > 0)
+    if len(means) == 1:
+        return means[0], shared[0]
+    return torch.cat(means, 1), torch.cat(shared, 1)
 
 
 def diversity_loss(

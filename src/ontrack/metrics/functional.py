@@ -3,6 +3,8 @@
 Every function returns a ``(B,)`` tensor. A sample that a metric cannot score (no valid ground
 truth step, no valid mode, no map) gets 0 there; :func:`compute_metrics` returns the matching
 validity mask, and the metric classes of :mod:`ontrack.metrics.classes` leave such samples out.
+Mode probabilities must be finite and >= 0; :func:`compute_metrics` also refuses coordinates
+beyond :data:`~ontrack._validation.COORDINATE_RANGE` and gives empty results for ``B = 0``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,13 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from ontrack._validation import check_mask, check_same_batch, check_tensor
+from ontrack._validation import (
+    COORDINATE_RANGE,
+    check_mask,
+    check_probabilities,
+    check_same_batch,
+    check_tensor,
+)
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import check_prediction
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
@@ -161,17 +169,18 @@ def brier_min_fde(
     Args:
         pred: ``(B, M, T, 2)``.
         gt: ``(B, T, 2)``.
-        prob: ``(B, M)`` mode probabilities (not renormalised).
+        prob: ``(B, M)`` mode probabilities (not renormalised), finite and >= 0.
         gt_valid: optional ``(B, T)``.
         mode_valid: optional ``(B, M)``.
+
+    Raises:
+        ValueError: for a negative or non-finite probability, or a shape other than ``(B, M)``.
     """
     return _brier(_Errors(*_accuracy_inputs(pred, gt, gt_valid, mode_valid)), prob)
 
 
 def _brier(e: _Errors, prob: Tensor) -> Tensor:
-    check_tensor("prob", prob, ndim=2)
-    if tuple(prob.shape) != tuple(e.modes.shape):
-        raise ValueError(f"prob: expected shape {tuple(e.modes.shape)}, got {tuple(prob.shape)}")
+    check_probabilities("prob", prob, tuple(e.modes.shape))
     best, index = _min_over_modes(_final_errors(e.error, e.steps), e.modes)
     p = prob.to(e.error.dtype).gather(1, index.unsqueeze(1)).squeeze(1)
     return best + (1 - p) ** 2
@@ -398,12 +407,19 @@ def compute_metrics(
     on the pavement is not off road); the accuracy metrics are not affected. None: every
     sample.
 
+    Inputs are checked before any work: ``pred`` and ``gt`` must be finite with every
+    coordinate within :data:`~ontrack._validation.COORDINATE_RANGE` (100 km) of the frame's
+    origin (the agent frame: a ground-truth point of 1e12 m is an error, not a score), ``prob``
+    ``(B, M)`` finite and >= 0. An empty batch (``B = 0``) gives empty results: ``(0,)`` values
+    and validity (``(0, M)`` per mode), no metric computed.
+
     Returns:
         name -> :class:`MetricResult` with ``(B,)`` values and validity; for each name ``n`` of
         ``per_mode`` also ``f"{n}_per_mode"`` with ``(B, M)`` values and validity.
 
     Raises:
-        ValueError: for an unknown name or a missing input a requested metric needs.
+        ValueError: for an unknown name, a missing input a requested metric needs, a negative
+            probability or a coordinate beyond the range (naming the argument and index).
     """
     unknown = [n for n in names if n not in METRICS]
     unknown += [n for n in per_mode if n not in PER_MODE_METRICS]
@@ -412,11 +428,25 @@ def compute_metrics(
             f"names: unknown metrics {unknown}; known: {sorted(METRICS)} "
             f"(per mode: {sorted(PER_MODE_METRICS)})"
         )
-    check_prediction(pred, None)
+    check_tensor("pred", pred, ndim=4, last_dim=2, bound=COORDINATE_RANGE)
+    B, M = pred.shape[:2]
+    if gt is not None:
+        check_tensor("gt", gt, ndim=3, last_dim=2, bound=COORDINATE_RANGE)
+    if prob is not None:
+        check_probabilities("prob", prob, (B, M))
     if start is not None:
-        check_same_batch("start", start, pred.shape[0], "pred")
+        check_same_batch("start", start, B, "pred")
     if map_valid is not None:
-        map_valid = check_mask("map_valid", map_valid, (pred.shape[0],), pred.device)
+        map_valid = check_mask("map_valid", map_valid, (B,), pred.device)
+    if B == 0:
+        # The map kernels have nothing to reduce over; every metric is simply empty.
+        none = torch.zeros(0, M, dtype=torch.bool, device=pred.device)
+        empty = MetricResult(pred.new_zeros(0), none[:, 0])
+        per_mode_empty = MetricResult(pred.new_zeros(0, M), none)
+        return {
+            **{name: empty for name in names},
+            **{f"{name}_per_mode": per_mode_empty for name in per_mode},
+        }
     ctx = _Context(
         pred.detach(),
         gt,
