@@ -120,3 +120,104 @@ def test_checkpoint_evaluation_is_quiet(
     evaluate_checkpoint(checkpoint, data, tmp_path / "quiet", batch_size=4, limit=2)
     assert not [n for n in lightning_notices if n.startswith(KNOWN_NOTICES)], lightning_notices
     assert not [w for w in recwarn if "LeafSpec" in str(w.message)]
+
+
+# ------------------------------------------------- a checkpoint describes its own model
+
+
+@pytest.fixture(scope="module")
+def waymo_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The README's Waymo recipe (``data=waymo_samples``: 80-step futures), 2 steps."""
+    from ontrack.cli import main
+
+    run_dir = tmp_path_factory.mktemp("waymo") / "run"
+    recipe = ["data=waymo_samples", "aux=offroad", "model=autobots_tiny", "trainer.max_steps=2"]
+    quiet = ["trainer.enable_progress_bar=false", "trainer.num_threads=1", f"run_dir={run_dir}"]
+    assert main(["train", *recipe, *quiet]) == 0
+    return run_dir / "checkpoints" / "last.ckpt"
+
+
+def _evaluate(*args: str) -> tuple[int, str]:
+    import contextlib
+    import io
+
+    from ontrack.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = main(["evaluate", *args, "--json"])
+    return status, err.getvalue().strip()
+
+
+def test_the_readme_waymo_recipe_is_scored_on_the_waymo_samples(
+    waymo_checkpoint: Path, sample_data: Path, tmp_path: Path
+) -> None:
+    import json
+
+    waymo = str(sample_data / "waymo-scenarionet")
+    status, err = _evaluate(str(waymo_checkpoint), "--data", waymo, "--out", str(tmp_path / "e"))
+    assert status == 0, err
+    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert summary["settings"]["prediction_steps"] == 80
+    assert summary["settings"]["sample_config"]["future_steps"] == 80
+    assert summary["counts"]["predictions_matched"] == summary["counts"]["samples"] == 16
+    assert summary["metrics"]["min_ade"]["count"] == 16
+
+    # --future-steps with a checkpoint must be the checkpoint's (it was silently ignored).
+    status, err = _evaluate(
+        str(waymo_checkpoint), "--data", waymo, "--out", str(tmp_path / "f"), "--future-steps", "60"
+    )
+    assert status == 2 and len(err.splitlines()) == 1
+    assert "--future-steps 60:" in err and "trained with future_steps=80" in err
+    assert not (tmp_path / "f").exists()
+
+
+def test_a_cache_prepared_with_other_sample_settings_is_refused(
+    waymo_checkpoint: Path, sample_data: Path, tmp_path: Path
+) -> None:
+    from ontrack.cli import main
+
+    waymo = str(sample_data / "waymo-scenarionet")
+    other, same = tmp_path / "other", tmp_path / "same"
+    assert main(["data", "prepare", waymo, "--out", str(other), "--num-agents", "8",
+                 "--future-steps", "80", "--json"]) == 0  # fmt: skip
+    assert main(["data", "prepare", waymo, "--out", str(same), "--future-steps", "80",
+                 "--json"]) == 0  # fmt: skip
+    (other_cache,), (same_cache,) = list(other.iterdir()), list(same.iterdir())
+    status, err = _evaluate(
+        str(waymo_checkpoint), "--data", str(other_cache), "--out", str(tmp_path / "e")
+    )
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert f"{other_cache}: the cache was prepared with other sample settings" in err
+    assert "num_agents 16 != 8" in err and "future_steps" not in err
+    status, err = _evaluate(
+        str(waymo_checkpoint), "--data", str(same_cache), "--out", str(tmp_path / "s")
+    )
+    assert status == 0, err
+
+
+def test_an_old_checkpoint_is_rebuilt_from_its_run_configuration(
+    waymo_checkpoint: Path, tmp_path: Path
+) -> None:
+    """A checkpoint written before the description: the horizon from its data settings."""
+    import torch
+
+    from ontrack.evaluation.checkpoint import checkpoint_sample_config, load_checkpoint_model
+    from ontrack.training.checkpoint_model import DESCRIPTION_KEY
+
+    ckpt = torch.load(waymo_checkpoint, map_location="cpu", weights_only=False)
+    described = ckpt["hyper_parameters"][DESCRIPTION_KEY]
+    assert described["model"]["kwargs"]["future_steps"] == described["future_steps"] == 80
+    assert described["sample"]["future_steps"] == 80 and described["num_modes"] == 6
+    del ckpt["hyper_parameters"][DESCRIPTION_KEY]
+    del ckpt["hyper_parameters"]["model"]["kwargs"]["future_steps"]  # as old runs saved it
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    model, hparams = load_checkpoint_model(old)
+    assert model.future_steps == 80
+    assert checkpoint_sample_config(hparams, model).future_steps == 80
+
+    del ckpt["hyper_parameters"]["model"]
+    torch.save(ckpt, old)
+    with pytest.raises(ValueError, match="no checkpoint_model and no model configuration"):
+        load_checkpoint_model(old)
