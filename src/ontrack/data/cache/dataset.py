@@ -28,7 +28,7 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
     Each process (e.g. each DataLoader worker) maps the shards it touches lazily and keeps at
     most ``max_open_shards`` mapped; nothing but the manifest is read at construction. The first
     time a process opens a shard it checks the file against the manifest's size and SHA-256
-    (:func:`~ontrack.data.cache.shards.verify_shard`: one read of the file, about 0.5 ms per
+    (:func:`~ontrack.data.cache.shards.verify_shard`: one read of the file, about 0.8 ms per
     MB), so a damaged shard is an error naming it, never other numbers.
 
     Args:

@@ -57,7 +57,7 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 def verify_shard(path: str | os.PathLike[str], record: dict[str, Any]) -> None:
     """Check a shard file against its manifest record (size, then SHA-256).
 
-    Costs one read of the file (about 0.5 ms per MB here; see the README's Data section):
+    Costs one read of the file (about 0.8 ms per MB here; see the README's Data section):
     :class:`~ontrack.data.cache.SampleDataset` does it once per shard and process.
 
     Args:
