@@ -468,6 +468,7 @@ def run_checkpoint(
             "samples": len(samples),
             "skipped": dict(sorted(loaded.skipped.items())),
             "listing_skipped": loaded.listing_skipped,
+            "map_undefined": dict(sorted(loaded.map_undefined.items())),
             "predictions": len(samples),
             "prediction_rows": predictions.num_rows,
             "predictions_matched": int(
