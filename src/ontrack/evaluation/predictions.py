@@ -377,7 +377,7 @@ def _group_modes(path: Path, modes: _Modes, problems: ProblemLog) -> list[_Group
     group = modes.group[kept]
     traj = modes.trajectories[kept] + 0.0  # -0.0 -> 0.0: equal values, one order
     prob = modes.probabilities[kept] + 0.0
-    order, copy = _canonical_order(group, traj.reshape(len(kept), -1), prob)
+    order, copy = _canonical_order(group, traj.reshape(len(kept), 2 * traj.shape[1]), prob)
     run_start = np.maximum.accumulate(np.where(copy, 0, np.arange(len(order))))
     for i in np.flatnonzero(copy):
         row, earlier = int(kept[order[i]]), int(kept[order[run_start[i]]])
