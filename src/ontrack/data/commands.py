@@ -268,6 +268,7 @@ def inspect_source(
         "distinct_windows": len({(s.scenario_id, s.extras.get("current_index")) for s in samples}),
         "skipped": dict(sorted(skipped.items())),
         "skipped_files": loaded.skipped_files,
+        "map_undefined": dict(sorted(loaded.map_undefined.items())),
         "future_points": total,
         "future_on_drivable_fraction": inside / total if total else None,
         "sources": sources,

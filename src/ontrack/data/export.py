@@ -167,6 +167,7 @@ def export_samples(
                 "samples": len(loaded.samples),
                 "skipped": skipped,
                 "listing_skipped": loaded.listing_skipped,
+                "map_undefined": dict(sorted(loaded.map_undefined.items())),
             },
         )
         publish(lambda f: pq.write_table(table, f))
