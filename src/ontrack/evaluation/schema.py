@@ -10,7 +10,8 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   target that is not a vehicle, see ``ontrack.data.batch.MAP_TARGET_TYPES``, or one without
   map coverage, see ``ontrack.data.batch.MAP_COVERAGE_DISTANCE``), the
   :data:`PER_MODE_COLUMNS` (list<float64> columns, one value per mode, in the order of the
-  predictions; NaN for a mode the metric does not score) and :data:`NUM_MODES_COLUMN`
+  predictions: the model's for a checkpoint, the canonical order of a prediction file (see
+  below); NaN for a mode the metric does not score) and :data:`NUM_MODES_COLUMN`
   (int64). Rows are in the order of the data source (and of :data:`ATTACK_COLUMNS` variants
   within a sample); ``sample_id`` + attack columns are unique.
 - :data:`SUMMARY_FILE`: JSON ``{"name", "metrics": {name: Interval.to_dict()}, "counts": {...},
@@ -60,9 +61,13 @@ warped ground truth). summary.json then has an :data:`ATTACK_SUMMARY_KEY` object
   history was slowed down by ``--speed-correction`` (0 without it)}``.
 
 Predictions from elsewhere (``ontrack evaluate --predictions FILE``) come as the Argoverse 2
-submission Parquet (:data:`AV2_SUBMISSION_COLUMNS`, optional ``sample_id``; rows of one key are
-contiguous, one per mode) or the nuScenes prediction-challenge JSON (a list of objects with the
-:data:`NUSCENES_FIELDS`, optional ``sample_id``), in world coordinates. A trajectory has either
+submission Parquet (:data:`AV2_SUBMISSION_COLUMNS`, optional ``sample_id``; one row per mode,
+the rows of a key anywhere in the file) or the nuScenes prediction-challenge JSON (a list of
+objects with the :data:`NUSCENES_FIELDS`, optional ``sample_id``), in world coordinates. Exact
+copies of a row (or entry) are counted as duplicates, never modes; a key has at most
+``ontrack.evaluation.predictions.MAX_MODES`` (100) modes, whose per-mode columns come in the
+canonical order (probability descending, ties by the trajectories); a coordinate farther than
+``ontrack._validation.COORDINATE_RANGE`` (100 km) from its sample's origin is malformed. A trajectory has either
 as many points as the samples' future (10 Hz) or a divisor of it: ``T`` points over the same
 horizon are compared with ground-truth steps ``(k + 1) * future_steps / T - 1`` (nuScenes'
 12 points at 2 Hz: steps 5, 10, ..., 60 of the 10 Hz ground truth, i.e. its keyframes), and
