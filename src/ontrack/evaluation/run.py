@@ -101,17 +101,17 @@ def evaluate_predictions(
     start = time.perf_counter()
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
-    config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
-    # The file needs only the future length: it is checked (schema, types, keys, values)
-    # before the source is read, so that a bad file fails in seconds.
-    horizon = (
-        SampleConfig(**read_manifest(data)["sample_config"])
-        if config is None and is_cache_dir(data)
-        else config or SampleConfig()
-    ).future_steps
-    problems = ProblemLog(strict=strict)
-    pfile = read_predictions(predictions, horizon, problems)
     with claim_output_dir(out) as out_dir:
+        config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
+        # The file needs only the future length: it is checked (schema, types, keys, values)
+        # before the source is read, so that a bad file fails in seconds.
+        horizon = (
+            SampleConfig(**read_manifest(data)["sample_config"])
+            if config is None and is_cache_dir(data)
+            else config or SampleConfig()
+        ).future_steps
+        problems = ProblemLog(strict=strict)
+        pfile = read_predictions(predictions, horizon, problems)
         loaded = load_samples(data, config, format=format, options=options, limit=limit)
         samples = loaded.samples
         matched = match_predictions(
