@@ -151,6 +151,59 @@ def test_backends_agree_on_real_maps(
     assert bool((results["numba"][0] > 0).any()) and bool((results["numba"][0] < 0).any())
 
 
+def _searched_then_recomputed(
+    pred: torch.Tensor, lanes: Centerlines, start: torch.Tensor
+) -> torch.Tensor:
+    """The direction loss as it was computed before the fused kernel: the compiled search for
+    the winner, then its cost recomputed with autograd (written out here, independently)."""
+    B, M, T, _ = pred.shape
+    start_b = start.view(B, 1, 1, 2).expand(B, M, 1, 2)
+    steps = pred - torch.cat([start_b, pred[:, :, :-1]], 2)
+    defined = (steps * steps).sum(-1) >= 0.05**2
+    heading = torch.where(
+        defined,
+        torch.atan2(
+            torch.where(defined, steps[..., 1], 0.0), torch.where(defined, steps[..., 0], 1.0)
+        ),
+        0.0,
+    )
+    flat = pred.reshape(B, M * T, 2)
+    mask = torch.ones(B, M * T, dtype=torch.bool)
+    term = HeadingTerm(
+        heading.detach().reshape(B, -1), defined.reshape(B, -1), lanes.yaw, math.pi / 3
+    )
+    index, found = nearest_elements(
+        flat, mask, lanes.points, lanes.points, lanes.mask, dead_zone=2.0, heading=term,
+        backend="numba",
+    )  # fmt: skip
+    nearest = lanes.points.gather(1, index.unsqueeze(-1).expand(B, M * T, 2))
+    distance = (flat - nearest).norm(dim=-1)
+    yaw = lanes.yaw.gather(1, index)
+    gap = torch.remainder(yaw - heading.reshape(B, -1) + math.pi, 2 * math.pi) - math.pi
+    cost = torch.relu(distance - 2.0) + torch.relu(gap.abs() - math.pi / 3) * defined.reshape(B, -1)
+    return torch.where(found, cost, 0.0).reshape(B, M, T).sum(-1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_direction_kernel_equals_search_then_recompute(
+    real_batch: tuple[DrivableArea, Centerlines, torch.Tensor], dtype: torch.dtype
+) -> None:
+    _, lanes, pred = real_batch
+    lanes, pred = lanes.to(dtype=dtype), pred.to(dtype)
+    start = pred[:, 0, 0] - 0.5
+    fused_in = pred.clone().requires_grad_(True)
+    fused = direction_consistency_loss(fused_in, lanes, start, reduction="none")
+    fused.sum().backward()
+    reference_in = pred.clone().requires_grad_(True)
+    reference = _searched_then_recomputed(reference_in, lanes, start)
+    reference.sum().backward()
+    atol = 1e-9 if dtype == torch.float64 else 1e-3
+    torch.testing.assert_close(fused, reference, atol=atol, rtol=1e-6)
+    torch.testing.assert_close(fused_in.grad, reference_in.grad, atol=atol, rtol=1e-6)
+    assert float(reference.detach().min()) >= 0 and bool((reference > 0).any())
+    assert bool((reference_in.grad != 0).any())
+
+
 def test_numba_gradient_passes_gradcheck() -> None:
     square = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]
     hole = [[4.0, 4.0], [6.0, 4.0], [5.0, 6.0]]

@@ -322,6 +322,35 @@ def _build_index(
     return table, edge, boxes, level_sizes, level_offsets
 
 
+#: Index positions on each side of the previous winner that :func:`_zero_near` tries.
+_ZERO_REACH = 2
+
+
+@numba.njit(cache=True, inline="always")
+def _zero_near(
+    table: np.ndarray,
+    warm: int,
+    x: float,
+    y: float,
+    heading: float,
+    has_heading: bool,
+    dead_zone: float,
+    margin: float,
+) -> int:  # pragma: no cover - numba
+    """A piece within ``_ZERO_REACH`` index positions of ``warm`` at zero heading-model cost,
+    or -1. Pieces next to each other in the Z-order index are near each other in the plane."""
+    n = table.shape[0]
+    for offset in range(2 * _ZERO_REACH + 1):
+        # warm, warm + 1, warm - 1, warm + 2, ...
+        q = warm + (offset + 1) // 2 * (1 if offset % 2 else -1)
+        if (
+            0 <= q < n
+            and _cost(table, q, x, y, heading, has_heading, True, dead_zone, margin) <= 0.0
+        ):
+            return q
+    return -1
+
+
 @numba.njit(cache=True)
 def _query_scene(
     points: np.ndarray,
@@ -365,13 +394,28 @@ def _query_scene(
     for first_point in range(0, P, block):
         k = 0
         for i in range(first_point, min(first_point + block, P)):
-            if point_valid[i]:
-                xs[k] = np.float64(points[i, 0])
-                ys[k] = np.float64(points[i, 1])
-                hs[k] = _wrap(np.float64(point_heading[i])) if heading_model else 0.0
-                hd[k] = heading_model and point_defined[i]
-                ids[k] = i
-                k += 1
+            if not point_valid[i]:
+                continue
+            x = np.float64(points[i, 0])
+            y = np.float64(points[i, 1])
+            h = _wrap(np.float64(point_heading[i])) if heading_model else 0.0
+            defined = heading_model and point_defined[i]
+            if heading_model and warm >= 0:
+                # A zero cost is a minimum: try the previous winner and its neighbours along
+                # the index first (a point moving along a lane usually stays within the dead
+                # zone of one of them); only points without such a zero are searched.
+                q = _zero_near(table, warm, x, y, h, defined, zone, margin)
+                if q >= 0:
+                    out_index[i] = edge[q]
+                    out_found[i] = True
+                    warm = q
+                    continue
+            xs[k] = x
+            ys[k] = y
+            hs[k] = h
+            hd[k] = defined
+            ids[k] = i
+            k += 1
         if k == 0:
             continue
         x0 = xs[0]
@@ -502,32 +546,138 @@ def _query_scene(
         for j in range(k):
             x = xs[j]
             y = ys[j]
-            for c in range(chosen):
-                wx = x - ax[c]
-                wy = y - ay[c]
-                t = min(max((wx * dx[c] + wy * dy[c]) * inverse[c], 0.0), 1.0)
-                ex = wx - t * dx[c]
-                ey = wy - t * dy[c]
-                costs[c] = ex * ex + ey * ey
-            if heading_model:
-                for c in range(chosen):
-                    cost = max(math.sqrt(costs[c]) - zone, 0.0)
-                    if hd[j]:
-                        cost += max(abs(_wrap_near(yaw[c] - hs[j])) - margin, 0.0)
-                    costs[c] = cost
             # Start from the previous point's winner: a valid upper bound, often optimal.
             best_q = warm
             best = np.inf
             if warm >= 0:
                 best = _cost(table, warm, x, y, hs[j], hd[j], heading_model, zone, margin)
-            for c in range(chosen):
-                if costs[c] < best:
-                    best = costs[c]
-                    best_q = candidates[c]
+            if heading_model:
+                # Costs are >= 0: the first zero is the winner the full scan would keep (it takes
+                # strictly smaller costs only), so the scan stops there; most points on a lane
+                # have a zero cost.
+                c = 0
+                while best > 0.0 and c < chosen:
+                    wx = x - ax[c]
+                    wy = y - ay[c]
+                    t = min(max((wx * dx[c] + wy * dy[c]) * inverse[c], 0.0), 1.0)
+                    ex = wx - t * dx[c]
+                    ey = wy - t * dy[c]
+                    cost = max(math.sqrt(ex * ex + ey * ey) - zone, 0.0)
+                    if hd[j]:
+                        cost += max(abs(_wrap_near(yaw[c] - hs[j])) - margin, 0.0)
+                    if cost < best:
+                        best = cost
+                        best_q = candidates[c]
+                    c += 1
+            else:
+                for c in range(chosen):
+                    wx = x - ax[c]
+                    wy = y - ay[c]
+                    t = min(max((wx * dx[c] + wy * dy[c]) * inverse[c], 0.0), 1.0)
+                    ex = wx - t * dx[c]
+                    ey = wy - t * dy[c]
+                    costs[c] = ex * ex + ey * ey
+                for c in range(chosen):
+                    if costs[c] < best:
+                        best = costs[c]
+                        best_q = candidates[c]
             if best_q >= 0:
                 out_index[ids[j]] = edge[best_q]
                 out_found[ids[j]] = True
                 warm = best_q
+
+
+@numba.njit(cache=True)
+def _reachable(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    seg_valid: np.ndarray,
+    heading_model: bool,
+    dead_zone: float,
+    margin: float,
+) -> np.ndarray:  # pragma: no cover - numba
+    """The valid segments that can be some point's minimiser (``seg_valid`` when all can).
+
+    Exact: with ``s*`` the segment nearest to the centre of the points' bounding box and ``r``
+    the largest distance from a point to ``s*``, every point's minimum is at most ``U = r``
+    (distance model) or ``max(r - dead_zone, 0) + max(pi - margin, 0)`` (heading model: the
+    heading term never exceeds that). A segment whose box is farther than ``U`` (plus the dead
+    zone) from the points' box costs more than ``U`` for every point, so it never wins.
+    """
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(point_valid.shape[0]):
+        if point_valid[i]:
+            x = np.float64(points[i, 0])
+            y = np.float64(points[i, 1])
+            x0 = min(x0, x)
+            y0 = min(y0, y)
+            x1 = max(x1, x)
+            y1 = max(y1, y)
+    if not x0 <= x1:
+        return seg_valid
+    cx = 0.5 * (x0 + x1)
+    cy = 0.5 * (y0 + y1)
+    nearest = -1
+    nearest_sq = np.inf
+    for e in range(seg_valid.shape[0]):
+        if seg_valid[e]:
+            d = _point_segment_sq(cx, cy, start, end, e)
+            if d < nearest_sq:
+                nearest_sq = d
+                nearest = e
+    if nearest < 0:
+        return seg_valid
+    reach_sq = 0.0
+    for i in range(point_valid.shape[0]):
+        if point_valid[i]:
+            x = np.float64(points[i, 0])
+            y = np.float64(points[i, 1])
+            reach_sq = max(reach_sq, _point_segment_sq(x, y, start, end, nearest))
+    reach = math.sqrt(reach_sq)
+    if heading_model:
+        limit = max(reach - dead_zone, 0.0) + max(math.pi - margin, 0.0) + dead_zone
+    else:
+        limit = reach
+    limit += 1e-9 * (1.0 + abs(cx) + abs(cy) + reach)
+    limit_sq = limit * limit
+    keep = seg_valid.copy()
+    dropped = 0
+    for e in range(seg_valid.shape[0]):
+        if not seg_valid[e]:
+            continue
+        ax = np.float64(start[e, 0])
+        ay = np.float64(start[e, 1])
+        bx = np.float64(end[e, 0])
+        by = np.float64(end[e, 1])
+        gap_x = max(min(ax, bx) - x1, 0.0, x0 - max(ax, bx))
+        gap_y = max(min(ay, by) - y1, 0.0, y0 - max(ay, by))
+        if gap_x * gap_x + gap_y * gap_y > limit_sq:
+            keep[e] = False
+            dropped += 1
+    return keep if dropped else seg_valid
+
+
+@numba.njit(cache=True, inline="always")
+def _point_segment_sq(
+    x: float, y: float, start: np.ndarray, end: np.ndarray, e: int
+) -> float:  # pragma: no cover - numba
+    """Squared distance from ``(x, y)`` to segment ``e`` of ``start`` / ``end`` (float64)."""
+    ax = np.float64(start[e, 0])
+    ay = np.float64(start[e, 1])
+    dx = np.float64(end[e, 0]) - ax
+    dy = np.float64(end[e, 1]) - ay
+    length_sq = dx * dx + dy * dy
+    t = 0.0
+    if length_sq > 0.0:
+        t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
+    wx = x - (ax + t * dx)
+    wy = y - (ay + t * dy)
+    return wx * wx + wy * wy
 
 
 @numba.njit(cache=True)
@@ -546,9 +696,16 @@ def _nearest_in_scene(
     out_index: np.ndarray,
     out_found: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Index one scene's segments and find every point's minimiser (``out_found`` preset)."""
+    """Index one scene's segments and find every point's minimiser (``out_found`` preset).
+
+    Only the segments that can win for some point are indexed (:func:`_reachable`): the index
+    is the largest cost of a call, and a map often reaches far beyond the points queried.
+    """
+    reachable = _reachable(
+        points, point_valid, start, end, seg_valid, heading_model, dead_zone, margin
+    )
     table, edge, boxes, level_sizes, level_offsets = _build_index(
-        start, end, seg_valid, seg_heading, heading_model
+        start, end, reachable, seg_heading, heading_model
     )
     if table.shape[0] == 0:
         return
@@ -995,3 +1152,135 @@ def numba_hinge_sums(
             gradient.numpy(),
         )
     return sums.to(points.dtype), gradient, valid
+
+
+@numba.njit(cache=True, nogil=True)
+def _direction_scenes(
+    first: int,
+    last: int,
+    step: int,
+    points: np.ndarray,
+    point_heading: np.ndarray,
+    point_valid: np.ndarray,
+    point_defined: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+    seg_valid: np.ndarray,
+    seg_heading: np.ndarray,
+    dead_zone: float,
+    margin: float,
+    out_cost: np.ndarray,
+    out_gradient: np.ndarray,
+    out_found: np.ndarray,
+    out_index: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Direction-consistency minimum, and its gradient, of every point of scenes ``first, ...``.
+
+    The search is :func:`_nearest_in_scene` with the heading model; the winner's cost is then
+    recomputed in float64 with its gradient w.r.t. ``x, y`` and the point's heading (the
+    derivative of ``|wrap(theta - gamma)|`` w.r.t. ``gamma`` is ``-sign(wrap(theta - gamma))``).
+    """
+    for b in range(first, last, step):
+        _nearest_in_scene(
+            points[b],
+            point_valid[b],
+            point_heading[b],
+            point_defined[b],
+            start[b],
+            end[b],
+            seg_valid[b],
+            seg_heading[b],
+            True,
+            dead_zone,
+            margin,
+            out_index[b],
+            out_found[b],
+        )
+        for i in range(point_valid.shape[1]):
+            if not out_found[b, i]:
+                continue
+            e = out_index[b, i]
+            x = np.float64(points[b, i, 0])
+            y = np.float64(points[b, i, 1])
+            ax = np.float64(start[b, e, 0])
+            ay = np.float64(start[b, e, 1])
+            dx = np.float64(end[b, e, 0]) - ax
+            dy = np.float64(end[b, e, 1]) - ay
+            length_sq = dx * dx + dy * dy
+            t = 0.0
+            if length_sq > 0.0:
+                t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
+            wx = x - (ax + t * dx)
+            wy = y - (ay + t * dy)
+            distance = math.sqrt(wx * wx + wy * wy)
+            cost = 0.0
+            if distance > dead_zone:
+                cost = distance - dead_zone
+                out_gradient[b, i, 0] = wx / distance
+                out_gradient[b, i, 1] = wy / distance
+            if point_defined[b, i]:
+                gap = _wrap(np.float64(seg_heading[b, e]) - np.float64(point_heading[b, i]))
+                if abs(gap) > margin:
+                    cost += abs(gap) - margin
+                    out_gradient[b, i, 2] = -1.0 if gap > 0.0 else 1.0
+            out_cost[b, i] = cost
+
+
+def numba_direction_costs(
+    point_state: Tensor,
+    point_mask: Tensor,
+    point_defined: Tensor,
+    seg_start: Tensor,
+    seg_end: Tensor,
+    seg_mask: Tensor,
+    segment_heading: Tensor,
+    dead_zone: float,
+    margin: float,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Direction-consistency minimum per point with its gradient, on CPU.
+
+    Same contract as :func:`ontrack.geometry._triton_kernels.triton_direction_costs`: ``min over
+    segments of max(d - dead_zone, 0) + defined * max(|wrap(theta - gamma)| - margin, 0)``.
+
+    Args:
+        point_state: ``(B, P, 3)`` ``x, y, heading`` of each point (radians).
+        point_mask: ``(B, P)`` bool.
+        point_defined: ``(B, P)`` bool, points that have a heading.
+        seg_start: ``(B, E, 2)`` (the centreline points: ``seg_end`` is the same tensor).
+        seg_end: ``(B, E, 2)``.
+        seg_mask: ``(B, E)`` bool.
+        segment_heading: ``(B, E)`` radians.
+        dead_zone: metres of free distance.
+        margin: radians of free heading deviation.
+
+    Returns:
+        ``cost`` ``(B, P)`` (0 where not found), ``gradient`` ``(B, P, 3)`` w.r.t. ``x, y,
+        heading`` (dtype of ``point_state``), ``found`` ``(B, P)`` and ``index`` ``(B, P)``.
+    """
+    B, P = point_mask.shape
+    dtype = point_state.dtype
+    cost = torch.zeros(B, P, dtype=torch.float64)
+    gradient = torch.zeros(B, P, 3, dtype=torch.float64)
+    found = torch.zeros(B, P, dtype=torch.bool)
+    index = torch.zeros(B, P, dtype=torch.int64)
+    if B and P and seg_mask.shape[1]:
+        state = point_state.detach()
+        _over_scenes(
+            _direction_scenes,
+            B,
+            _numpy(state[..., :2]),
+            _numpy(state[..., 2]),
+            _numpy(point_mask),
+            _numpy(point_defined & point_mask),
+            _numpy(seg_start),
+            _numpy(seg_end),
+            _numpy(seg_mask),
+            _numpy(segment_heading.to(dtype)),
+            float(dead_zone),
+            float(margin),
+            cost.numpy(),
+            gradient.numpy(),
+            found.numpy(),
+            index.numpy(),
+        )
+    return cost.to(dtype), gradient.to(dtype), found, index

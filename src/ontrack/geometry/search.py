@@ -215,6 +215,58 @@ def nearest_elements(
         return search.run()
 
 
+def fused_direction_costs(
+    point_state: Tensor,
+    point_mask: Tensor,
+    heading: HeadingTerm,
+    elements: Tensor,
+    element_mask: Tensor,
+    dead_zone: float,
+    backend: Backend = "auto",
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The heading cost model's minimum per point with its gradient, from one compiled pass.
+
+    The cost of :func:`nearest_elements` with ``heading`` and ``dead_zone``, against point
+    elements (centreline points): ``min_c max(|p - c| - dead_zone, 0) + heading term``.
+
+    Args:
+        point_state: ``(B, P, 3)`` ``x, y, heading`` per point (the heading is
+            ``heading.point_heading``, repeated here so that its gradient comes back).
+        point_mask: ``(B, P)`` validity of the points.
+        heading: the heading term (``point_defined``, ``segment_heading``, ``margin``).
+        elements: ``(B, E, 2)`` the element points.
+        element_mask: ``(B, E)`` their validity.
+        dead_zone: metres of free distance.
+        backend: as for :func:`nearest_elements`.
+
+    Returns:
+        ``cost`` ``(B, P)`` (0 where not found), ``gradient`` ``(B, P, 3)`` w.r.t. ``x, y,
+        heading``, ``found`` ``(B, P)`` and ``index`` ``(B, P)``.
+
+    Raises:
+        ValueError: for the ``"torch"`` backend, which has no fused kernel (search with
+            :func:`nearest_elements` and recompute the winner's cost instead).
+    """
+    chosen = resolve_backend(backend, point_state.device)
+    if chosen == "torch":
+        raise ValueError("backend 'torch' has no fused direction kernel: use nearest_elements")
+    if chosen == "numba":
+        from ontrack.geometry._numba_kernels import numba_direction_costs as kernel
+    else:
+        from ontrack.geometry._triton_kernels import triton_direction_costs as kernel
+    return kernel(
+        point_state,
+        point_mask,
+        heading.point_defined,
+        elements,
+        elements,
+        element_mask,
+        heading.segment_heading,
+        dead_zone,
+        heading.margin,
+    )
+
+
 def gather_elements(values: Tensor, index: Tensor) -> Tensor:
     """Per-point features of the elements :func:`nearest_elements` chose.
 

@@ -13,6 +13,7 @@ from ontrack.geometry._precomputed import with_precomputed_gradient
 from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import (
     HeadingTerm,
+    fused_direction_costs,
     gather_elements,
     nearest_elements,
     resolve_backend,
@@ -128,23 +129,18 @@ def direction_terms(
         yaw_margin,
     )
     cost: Tensor | None = None
-    if resolve_backend("auto", pred.device) == "triton":
-        from ontrack.geometry._triton_kernels import triton_direction_costs
-
+    if resolve_backend("auto", pred.device) != "torch":
         # One fused kernel: the minimum and its gradient w.r.t. (x, y, heading); autograd takes
         # the heading's share back to the neighbouring points through step_headings.
         state = torch.cat([flat, headings.heading.reshape(B, M * T, 1)], -1)
         flat_cost, found, index = with_precomputed_gradient(
-            triton_direction_costs,
+            fused_direction_costs,
             state,
             flat_mask,
-            heading_term.point_defined,
-            centerlines.points,
+            heading_term,
             centerlines.points,
             centerlines.mask,
-            centerlines.yaw,
             distance_margin,
-            yaw_margin,
         )
         cost = flat_cost.reshape(B, M, T)
     else:
