@@ -337,8 +337,11 @@ def _zero_near(
     dead_zone: float,
     margin: float,
 ) -> int:  # pragma: no cover - numba
-    """A piece within ``_ZERO_REACH`` index positions of ``warm`` at zero heading-model cost,
-    or -1. Pieces next to each other in the Z-order index are near each other in the plane."""
+    """A piece near ``warm`` in the index whose heading-model cost is zero, or -1.
+
+    Tries ``warm`` and the ``_ZERO_REACH`` positions on each side: pieces next to each other in
+    the index are near each other in the plane.
+    """
     n = table.shape[0]
     for offset in range(2 * _ZERO_REACH + 1):
         # warm, warm + 1, warm - 1, warm + 2, ...
