@@ -71,7 +71,8 @@ canonical order (probability descending, ties by the trajectories); a coordinate
 trajectory has either as many points as the samples' future (10 Hz) or a divisor of it: ``T``
 points over the same horizon are compared with ground-truth steps
 ``(k + 1) * future_steps / T - 1`` (nuScenes' 12 points at 2 Hz: steps 5, 10, ..., 60 of the
-10 Hz ground truth, i.e. its keyframes), and every metric is then computed on those ``T`` points (``settings.prediction_steps`` says so).
+10 Hz ground truth, i.e. its keyframes), and every metric is then computed on those ``T``
+points (``settings.prediction_steps`` says so).
 
 ``ontrack data export`` writes :data:`EXPORT_COLUMNS` (one row per sample, world frame).
 """
