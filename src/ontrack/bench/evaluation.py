@@ -65,7 +65,8 @@ def measure(
         load_checkpoint_model,
         run_checkpoint,
     )
-    from ontrack.training.module import load_model_weights
+    from ontrack.training.checkpoint_model import DESCRIPTION_KEY
+    from ontrack.training.module import ADDED_HPARAMS, load_model_weights
     from ontrack.training.notices import ignore_known_warnings
     from ontrack.training.run import build_module
     from ontrack.training.schema import parse_settings
@@ -74,7 +75,8 @@ def measure(
     model, hparams = load_checkpoint_model(checkpoint)
     config = checkpoint_sample_config(hparams, model)
     # the module adds its own settings to the run configuration it saves
-    run_config = {k: v for k, v in hparams.items() if k not in ("aux_settings", "optim_settings")}
+    added = (*ADDED_HPARAMS, DESCRIPTION_KEY)
+    run_config = {k: v for k, v in hparams.items() if k not in added}
     module = build_module(parse_settings(run_config), run_config)
     load_model_weights(module.model, checkpoint)
     t0 = time.perf_counter()

@@ -86,6 +86,11 @@ def load_model_weights(model: TrajectoryModel, checkpoint: str | Path) -> dict[s
     return hparams
 
 
+#: Keys the module adds to the run configuration it saves as hyper-parameters (resolved
+#: settings, for the record); a run configuration read back from a checkpoint leaves them out.
+ADDED_HPARAMS = ("aux_settings", "optim_settings")
+
+
 class TrajectoryLightningModule(L.LightningModule):
     """Train any :class:`~ontrack.models.TrajectoryModel` with the auxiliary losses.
 
@@ -131,8 +136,8 @@ class TrajectoryLightningModule(L.LightningModule):
         #: Metrics of the latest validation run (set at the end of each validation epoch).
         self.last_validation: dict[str, float] = {}
         hparams: dict[str, Any] = dict(config) if config is not None else {}
-        hparams.setdefault("aux_settings", _plain(asdict(self.aux_settings)))
-        hparams.setdefault("optim_settings", _plain(asdict(self.optim_settings)))
+        hparams.setdefault(ADDED_HPARAMS[0], _plain(asdict(self.aux_settings)))
+        hparams.setdefault(ADDED_HPARAMS[1], _plain(asdict(self.optim_settings)))
         self.save_hyperparameters(hparams)
 
     # ------------------------------------------------------------------------------ forward
