@@ -221,3 +221,27 @@ def test_an_old_checkpoint_is_rebuilt_from_its_run_configuration(
     torch.save(ckpt, old)
     with pytest.raises(ValueError, match="no checkpoint_model and no model configuration"):
         load_checkpoint_model(old)
+
+
+@pytest.mark.parametrize("damage", ["text", "random bytes", "truncated", "empty"])
+def test_a_file_that_is_not_a_checkpoint_is_one_line(
+    checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str
+) -> None:
+    from ontrack.cli import main
+
+    bad = tmp_path / "model.ckpt"
+    whole = checkpoint.read_bytes()
+    bad.write_bytes(
+        {
+            "text": b"not a checkpoint\n",
+            "random bytes": bytes(range(256)) * 4,
+            "truncated": whole[: len(whole) // 2],
+            "empty": b"",
+        }[damage]
+    )
+    out = tmp_path / "eval"
+    assert main(["evaluate", str(bad), "--data", "synthetic:4:1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert f"checkpoint {bad}: not a" in err and "Traceback" not in err
+    assert not out.exists()  # the failed evaluation leaves nothing behind

@@ -71,6 +71,8 @@ def test_aux_types_select_their_terms_and_paper_presets() -> None:
         (["resume=true"], "resume"),
         (["trainer.max_epochs=0"], "trainer.max_epochs"),
         (["finetune.checkpoint=/x.ckpt"], "finetune.checkpoint"),
+        (["seed=-1"], "seed"),
+        ([f"seed={2**32}"], "seed"),
     ],
 )
 def test_invalid_overrides_fail_before_training(

@@ -92,15 +92,14 @@ def load_checkpoint_model(
         FileNotFoundError: if the file does not exist.
         ValueError: if it describes no model (or a malformed one) or its weights do not fit.
     """
+    from ontrack.training.checkpoint_model import read_checkpoint
     from ontrack.training.module import load_model_weights
 
     path = Path(checkpoint)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    hparams = dict(ckpt.get("hyper_parameters", {})) if isinstance(ckpt, dict) else {}
+    ckpt = read_checkpoint(path)
+    hparams = dict(ckpt.get("hyper_parameters", {}))
     model = _description(hparams, path).build(str(path))
-    load_model_weights(model, path)
+    load_model_weights(model, path, ckpt)
     model.eval()
     return model, hparams
 
@@ -547,9 +546,9 @@ def select_run_split(
             the side and the run's fractions.
     """
     from ontrack.data.split import SIDES, RunSplit, select_split
+    from ontrack.training.checkpoint_model import read_checkpoint
 
-    ckpt = torch.load(Path(checkpoint), map_location="cpu", weights_only=False, mmap=True)
-    run = RunSplit.from_checkpoint(ckpt if isinstance(ckpt, Mapping) else {})
+    run = RunSplit.from_checkpoint(read_checkpoint(checkpoint, mmap=True))
     keys = [str(s.extras["split_key"]) for s in samples]
     order = [float(s.timestamp) for s in samples] if by_time else None
     chosen, whole, note = select_split(keys, side, run, order=order, source=source)

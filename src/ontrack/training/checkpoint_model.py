@@ -25,19 +25,81 @@ model they were trained with; :attr:`CheckpointModel.legacy` says so.
 
 from __future__ import annotations
 
+import os
+import pickle
+import zipfile
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from ontrack.data.samples import SampleConfig
 from ontrack.models.base import TrajectoryModel
 
-__all__ = ["DESCRIPTION_KEY", "DESCRIPTION_VERSION", "CheckpointModel", "sample_differences"]
+__all__ = [
+    "DESCRIPTION_KEY",
+    "DESCRIPTION_VERSION",
+    "CheckpointError",
+    "CheckpointModel",
+    "read_checkpoint",
+    "sample_differences",
+]
 
 #: The hyper-parameter of a checkpoint that holds its :class:`CheckpointModel`.
 DESCRIPTION_KEY = "checkpoint_model"
 #: The format of :data:`DESCRIPTION_KEY` this version writes and reads.
 DESCRIPTION_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable checkpoint of ``ontrack train`` (names the file)."""
+
+
+def read_checkpoint(checkpoint: str | os.PathLike[str], *, mmap: bool = False) -> dict[str, Any]:
+    """The contents of a checkpoint written by ``ontrack train``: the one place that opens one.
+
+    The file is unpickled (``weights_only=False``, as Lightning does): load only checkpoints you
+    trust.
+
+    Args:
+        checkpoint: the ``.ckpt`` file.
+        mmap: map the tensors instead of reading them (for reading a few fields of a large file).
+
+    Returns:
+        The checkpoint's dict (``state_dict``, ``hyper_parameters``, ``global_step``, ...).
+
+    Raises:
+        FileNotFoundError: if the file does not exist.
+        CheckpointError: if it cannot be read (not a checkpoint, truncated, from another
+            program) or holds no ``state_dict``; one line naming the file.
+    """
+    import torch
+
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False, mmap=mmap)
+    except (
+        pickle.UnpicklingError,
+        zipfile.BadZipFile,
+        EOFError,
+        RuntimeError,
+        ValueError,
+        AttributeError,
+        ImportError,
+        OSError,
+    ) as exc:
+        reason = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+        raise CheckpointError(
+            f"checkpoint {path}: not a readable checkpoint of ontrack train (truncated, or "
+            f"another kind of file): {type(exc).__name__}: {reason}"
+        ) from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise CheckpointError(
+            f"checkpoint {path}: not a checkpoint of ontrack train (no state_dict in it)"
+        )
+    return ckpt
 
 
 @dataclass(frozen=True)

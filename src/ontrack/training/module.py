@@ -51,12 +51,17 @@ __all__ = ["TrajectoryLightningModule", "load_model_weights"]
 VAL_METRICS: tuple[str, ...] = tuple(METRICS)
 
 
-def load_model_weights(model: TrajectoryModel, checkpoint: str | Path) -> dict[str, Any]:
+def load_model_weights(
+    model: TrajectoryModel, checkpoint: str | Path, contents: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Load only the model weights of a Lightning checkpoint written by this module.
 
     Args:
         model: the model to initialise (same architecture as the checkpoint's).
         checkpoint: path of a ``.ckpt`` file.
+        contents: the file already read
+            (:func:`~ontrack.training.checkpoint_model.read_checkpoint`), so that it is not
+            unpickled again.
 
     Returns:
         The checkpoint's hyper-parameters (the configuration it was trained with).
@@ -66,12 +71,15 @@ def load_model_weights(model: TrajectoryModel, checkpoint: str | Path) -> dict[s
 
     Raises:
         FileNotFoundError: if the file does not exist.
+        CheckpointError: (a ``ValueError``) if it is not a readable checkpoint.
         ValueError: if the checkpoint's model weights do not fit ``model``.
     """
+    from ontrack.training.checkpoint_model import read_checkpoint
+
     path = Path(checkpoint)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if contents is None:
+        contents = read_checkpoint(path)
+    ckpt = contents
     state = ckpt.get("state_dict", {})
     weights = {k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")}
     if not weights:

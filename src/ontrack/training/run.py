@@ -47,7 +47,12 @@ from ontrack.data.split import EmptySplitError
 from ontrack.io import atomic_write_json, atomic_write_text
 from ontrack.models.base import TrajectoryModel
 from ontrack.models.registry import build_model
-from ontrack.training.checkpoint_model import DESCRIPTION_KEY, CheckpointModel
+from ontrack.training.checkpoint_model import (
+    DESCRIPTION_KEY,
+    CheckpointError,
+    CheckpointModel,
+    read_checkpoint,
+)
 from ontrack.training.compose import compose_config, config_diff, to_yaml
 from ontrack.training.data import TrainingDataModule, build_datamodule, run_sample_config
 from ontrack.training.module import TrajectoryLightningModule, load_model_weights
@@ -153,10 +158,10 @@ def _plain(value: Any) -> Any:
 
 def _checkpoint_config(path: Path) -> dict[str, Any]:
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise ConfigError("finetune.checkpoint", f"cannot read {path}: {exc}") from exc
-    hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
+        ckpt = read_checkpoint(path)
+    except (FileNotFoundError, CheckpointError) as exc:
+        raise ConfigError("finetune.checkpoint", str(exc)) from None
+    hp = ckpt.get("hyper_parameters", {})
     return dict(hp) if isinstance(hp, Mapping) else {}
 
 
@@ -360,8 +365,7 @@ def _train(
 
 def _checkpoint_step(path: Path) -> int:
     """The global step a run continues from when it resumes from ``path``."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-    return int(ckpt.get("global_step", 0)) if isinstance(ckpt, Mapping) else 0
+    return int(read_checkpoint(path, mmap=True).get("global_step", 0))
 
 
 def _check_split(datamodule: TrainingDataModule, *, print_notes: bool) -> dict[str, Any]:

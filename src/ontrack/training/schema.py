@@ -403,6 +403,10 @@ def parse_settings(cfg: Mapping[str, Any], *, finetune: bool = False) -> RunSett
         raise ConfigError("finetune.checkpoint", "set by 'ontrack finetune CKPT', not by 'train'")
     if not values["run_dir"]:
         raise ConfigError("run_dir", "an output directory is required")
+    if not 0 <= values["seed"] < 2**32:
+        raise ConfigError(
+            "seed", f"expected 0 <= seed < 2**32 (numpy's range), got {values['seed']}"
+        )
     settings = RunSettings(
         model=model,
         optim=optim,
