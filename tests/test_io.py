@@ -27,6 +27,7 @@ from ontrack.io import (
     claim_output_file,
     fresh_output_dir,
     lock_state,
+    remove_stale_temporaries,
     to_jsonable,
 )
 
@@ -217,3 +218,19 @@ def test_claimed_file_is_published_once(tmp_path: Path) -> None:
     with pytest.raises(OutputExistsError, match="already exists"), claim_output_file(target):
         pass
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig.png"]
+
+
+def test_stale_temporaries_of_dead_writers_are_removed(tmp_path: Path) -> None:
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / "checkpoints").mkdir()
+    stale = tmp_path / "checkpoints" / f".last.ckpt.tmp-{dead.pid}"
+    stale.write_bytes(b"")
+    mine = tmp_path / f".summary.json.tmp-{os.getpid()}"
+    mine.write_bytes(b"{")
+    other = tmp_path / ".notes.tmp-x"  # not one of ours
+    other.write_text("user file")
+    kept = tmp_path / "checkpoints" / "last.ckpt"
+    kept.write_bytes(b"weights")
+    assert remove_stale_temporaries(tmp_path) == 1
+    assert not stale.exists() and mine.exists() and other.exists() and kept.exists()

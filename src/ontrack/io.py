@@ -56,6 +56,7 @@ __all__ = [
     "claim_output_file",
     "fresh_output_dir",
     "lock_state",
+    "remove_stale_temporaries",
     "to_jsonable",
 ]
 
@@ -95,6 +96,45 @@ def atomic_write_bytes(path: str | os.PathLike[str], write: Callable[[IO[bytes]]
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _temporary_owner(name: str) -> int | None:
+    """The pid in the name of an :func:`atomic_write_bytes` temporary (``.<name>.tmp-<pid>``)."""
+    head, sep, pid = name.rpartition(".tmp-")
+    if not sep or not head.startswith(".") or not pid.isdigit():
+        return None
+    return int(pid)
+
+
+def remove_stale_temporaries(directory: str | os.PathLike[str], *, recursive: bool = True) -> int:
+    """Remove the temporaries of :func:`atomic_write_bytes` whose writer no longer runs.
+
+    A writer killed while it wrote (SIGKILL, power loss) leaves its ``.<name>.tmp-<pid>``; no
+    reader ever trusts one (the real name is only ever replaced whole), but they pile up. Call
+    this while holding the claim on ``directory``: a temporary of a live process on this host
+    is left alone.
+
+    Returns:
+        How many were removed.
+    """
+    removed = 0
+    root = Path(directory)
+    if not root.is_dir():
+        return 0
+    for path in root.rglob(".*.tmp-*") if recursive else root.glob(".*.tmp-*"):
+        pid = _temporary_owner(path.name)
+        if pid is None or pid == os.getpid() or not path.is_file():
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # alive: still writing
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # alive, another user's
+        path.unlink(missing_ok=True)
+        removed += 1
+    return removed
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from ontrack.io import LOCK_FILE, OutputBusyError, OutputLock
+from ontrack.io import LOCK_FILE, OutputBusyError, OutputLock, remove_stale_temporaries
 from ontrack.training.settings import ConfigError, ResumeMode, RunSettings
 
 __all__ = [
@@ -343,6 +343,7 @@ def claimed_run_dir(settings: RunSettings) -> Iterator[RunSettings]:
             if not _acceptable(candidate, settings, explicit):
                 continue
             check_same_run(candidate, settings)
+            remove_stale_temporaries(candidate)  # a checkpoint write of a killed run
             if candidate != first:
                 print(f"this run: {candidate}", file=sys.stderr)
             yield replace(settings, run_dir=candidate)
