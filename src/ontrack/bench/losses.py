@@ -26,14 +26,16 @@ The batches and the reference formulations live in :mod:`ontrack.bench.loss_case
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
 import os
 import statistics
+import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,7 +54,7 @@ from ontrack.bench.loss_cases import (
 )
 from ontrack.geometry._numba_kernels import workspace_bytes
 from ontrack.geometry.search import resolve_backend
-from ontrack.io import atomic_write_json
+from ontrack.io import claim_output_file, to_jsonable
 from ontrack.losses import (
     AuxiliaryLoss,
     LossWeights,
@@ -95,6 +97,20 @@ def _median_ms(fn: Callable[[], None], repeats: int, device: torch.device = CPU)
     return 1000 * statistics.median(times)
 
 
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """Silence file descriptor 2: the profiler's C++ layer logs two lines per use there."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def peak_memory_mib(fn: Callable[[], None], device: torch.device = CPU) -> float:
     """Peak additional memory of ``fn`` in bytes: the torch CPU allocator's, or the CUDA one's."""
     if device.type == "cuda":
@@ -106,7 +122,7 @@ def peak_memory_mib(fn: Callable[[], None], device: torch.device = CPU) -> float
         return float(torch.cuda.max_memory_allocated(device) - base)
     from torch.profiler import ProfilerActivity, profile
 
-    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+    with _quiet_stderr(), profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         fn()
     with tempfile.TemporaryDirectory() as tmp:
         trace = os.path.join(tmp, "trace.json")
@@ -232,6 +248,7 @@ def print_table(rows: list[Row]) -> None:
     from rich.table import Table
 
     reference = {(r.case, r.batch): r for r in rows if r.loss == "offroad all-pairs"}
+    offroad = {(r.case, r.batch): r for r in rows if r.loss == "offroad"}
     padded = {(r.case, r.batch): r for r in rows if r.loss == "offroad ring-padded"}
     table = Table(title="ontrack losses: (B, 6, 60, 2) predictions on real nuScenes drivable areas")
     for column in (
@@ -242,6 +259,7 @@ def print_table(rows: list[Row]) -> None:
         "fwd ms",
         "fwd+bwd ms",
         "peak MiB",
+        "x offroad",
         "x faster",
         "x less memory",
         "vs ring-padded (time / memory)",
@@ -260,6 +278,13 @@ def print_table(rows: list[Row]) -> None:
             time_ratio = ring.forward_backward_ms / r.forward_backward_ms
             memory_ratio = ring.peak_mib / max(r.peak_mib, 1e-9)
             versus = f"{time_ratio:.0f}x / {memory_ratio:.0f}x"
+        base = offroad.get((r.case, r.batch))
+        # fwd+bwd against the default offroad loss of the same case and batch (the reference)
+        relative = (
+            f"{r.forward_backward_ms / base.forward_backward_ms:.1f}"
+            if base is not None and r.forward_backward_ms == r.forward_backward_ms
+            else ""
+        )
         table.add_row(
             r.case,
             str(r.batch),
@@ -268,6 +293,7 @@ def print_table(rows: list[Row]) -> None:
             f"{r.forward_ms:.1f}",
             f"{r.forward_backward_ms:.1f}",
             f"{r.peak_mib:.1f}",
+            relative,
             faster,
             less,
             versus,
@@ -295,6 +321,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="batch of the AutoBots training step (default: 128 on cuda, skipped on cpu; 0 skips)",
     )
     args = parser.parse_args(argv)
+    if args.out is not None and args.out.exists():
+        parser.error(f"--out {args.out}: already exists; choose a new file (never overwritten)")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -330,7 +358,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if train_batch:
         print_training_step(device, train_batch, args.repeats)
     if args.out:
-        atomic_write_json(args.out, rows, sort_keys=False)
+        text = json.dumps(to_jsonable(rows), indent=1).encode() + b"\n"
+        with claim_output_file(args.out, what=f"--out {args.out}") as publish:
+            publish(lambda f: f.write(text))
     return 0
 
 
