@@ -34,7 +34,7 @@ def loaded(logs: Path) -> LoadedSamples:
     return load_samples(logs)
 
 
-def _map_geometry(log_dir: Path) -> tuple[shapely.Geometry, shapely.Geometry]:
+def map_geometry(log_dir: Path) -> tuple[shapely.Geometry, shapely.Geometry]:
     """(vehicle and bus lane polygons, drivable area) of a log's map JSON, with shapely only."""
     (path,) = (log_dir / "map").glob("log_map_archive_*.json")
     raw = json.loads(path.read_text())
@@ -54,20 +54,27 @@ def _map_geometry(log_dir: Path) -> tuple[shapely.Geometry, shapely.Geometry]:
     )
 
 
-def _uncovered_by_oracle(logs: Path, samples: list[AgentSample]) -> set[str]:
-    geometry = {d.name: _map_geometry(d) for d in logs.iterdir() if d.is_dir()}
+def uncovered_windows(logs: Path, windows: list[tuple[str, str, np.ndarray]]) -> set[str]:
+    """The ``(sample_id, log id, world position)`` windows without map coverage, by shapely."""
+    geometry = {d.name: map_geometry(d) for d in logs.iterdir() if d.is_dir()}
     out = set()
-    for s in samples:
-        lanes, area = geometry[s.scenario_id]
-        here = shapely.Point(*s.origin)  # the target's current world position
+    for sample_id, log, origin in windows:
+        if log not in geometry:
+            continue
+        lanes, area = geometry[log]
+        here = shapely.Point(*origin)  # the target's current world position
         # a centreline lies inside its lane polygon, at most a half lane width (< 3 m) from
         # the polygon's edge: on these logs the distances are < 7 m or > 70 m, far from 20 m
         if (
             lanes.distance(here) > MAP_COVERAGE_DISTANCE
             or area.distance(here) > MAP_COVERAGE_DISTANCE
         ):
-            out.add(s.sample_id)
+            out.add(sample_id)
     return out
+
+
+def _uncovered_by_oracle(logs: Path, samples: list[AgentSample]) -> set[str]:
+    return uncovered_windows(logs, [(s.sample_id, s.scenario_id, s.origin) for s in samples])
 
 
 def test_the_windows_far_from_any_lane_have_no_map_coverage(

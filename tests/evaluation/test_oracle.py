@@ -115,7 +115,24 @@ def _check(
     gt_steps: np.ndarray,
 ) -> int:
     """Compare every sample with the oracles; returns how many were compared."""
+    from tests.data.test_map_coverage import uncovered_windows
+
     rows = {sid: i for i, sid in enumerate(per_sample.column("sample_id").to_pylist())}
+    # targets without map coverage have no map metric; which they are is decided with shapely
+    # from the raw Argoverse 2 log maps (the only source with such windows)
+    uncovered = uncovered_windows(
+        root / "argoverse2" / "logs",
+        [
+            (sid, scen, np.array([ox, oy]))
+            for sid, scen, ox, oy in zip(
+                export.column("sample_id").to_pylist(),
+                export.column("scenario_id").to_pylist(),
+                export.column("origin_x").to_pylist(),
+                export.column("origin_y").to_pylist(),
+                strict=True,
+            )
+        ],
+    )
     cols = {
         name: per_sample.column(name).to_pylist()
         for name in ("min_ade", "min_fde", "brier_min_fde", "offroad", "offroad_per_mode")
@@ -138,6 +155,11 @@ def _check(
         assert cols["min_fde"][r] == pytest.approx(fde.min(), abs=1e-5), sid
         assert cols["brier_min_fde"][r] == pytest.approx(brier[best], abs=1e-5), sid
 
+        if sid in uncovered:
+            assert math.isnan(cols["offroad"][r]), sid
+            assert all(math.isnan(v) for v in cols["offroad_per_mode"][r]), sid
+            compared += 1
+            continue
         if export.column("target_type")[i].as_py() != "VEHICLE":
             # map metrics describe vehicles: a pedestrian on the pavement is not off road
             assert math.isnan(cols["offroad"][r]), sid
@@ -184,12 +206,14 @@ def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
     assert counts["normalised_probabilities"] == renormalised
     per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")
     assert _check(sample_data, export, pred, per_sample, np.arange(60)) == export.num_rows
-    # Waymo's tracks_to_predict holds a pedestrian: scored for accuracy, left out of the map
-    # metrics, and the summary's counts say so
+    # Waymo's tracks_to_predict holds a pedestrian, and 5 Argoverse 2 log windows lie far from
+    # any lane: scored for accuracy, left out of the map metrics, and the counts say so
     types = export.column("target_type").to_pylist()
     assert types.count("PEDESTRIAN") >= 1
+    uncovered = counts["map_undefined"].get("no_map_coverage", 0)
+    assert uncovered == 5
     assert summary["metrics"]["min_ade"]["count"] == export.num_rows
-    assert summary["metrics"]["offroad"]["count"] == types.count("VEHICLE")
+    assert summary["metrics"]["offroad"]["count"] == types.count("VEHICLE") - uncovered
 
 
 def test_nuscenes_json_at_2hz_matches_av2_and_shapely(
