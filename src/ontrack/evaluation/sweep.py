@@ -36,6 +36,7 @@ import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import suppress
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -208,6 +209,8 @@ def _adoption_notes(out: Path, specs: Sequence[RunSpec], shared: Sequence[str]) 
     from omegaconf import OmegaConf
 
     from ontrack.training.compose import compose_config, config_diff
+    from ontrack.training.run import config_as_used
+    from ontrack.training.settings import ConfigError
 
     record = out / STUDY_FILE
     known = set()
@@ -220,6 +223,8 @@ def _adoption_notes(out: Path, specs: Sequence[RunSpec], shared: Sequence[str]) 
             continue
         old = OmegaConf.to_container(OmegaConf.load(saved), resolve=False)
         new = compose_config(_run_overrides(out, spec, shared))
+        with suppress(ConfigError):  # a recipe that no longer parses is compared as composed
+            new = config_as_used(new, finetune=spec.finetune_from is not None)
         ignore = (*_PLACE_KEYS, "model") if spec.finetune_from is not None else _PLACE_KEYS
         previous = {str(k): v for k, v in old.items()} if isinstance(old, dict) else {}
         changes = [

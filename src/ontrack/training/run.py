@@ -140,11 +140,32 @@ def prepare_run(
     auto = None if explicit else Path(str(cfg["run_dir"]))
     settings = replace(settings, run_dir=choice.run_dir, resume=resume, auto_run_dir=auto)
     cfg["run_dir"] = str(settings.run_dir)
-    # The saved configuration (and --show) says what the run uses: the model as built (the
-    # data's horizon included), the trainer's limits and the optimiser as they apply.
+    return settings, config_as_used(cfg, settings)
+
+
+def config_as_used(
+    cfg: Mapping[str, Any], settings: RunSettings | None = None, *, finetune: bool = False
+) -> dict[str, Any]:
+    """A composed configuration as the run applies it: what ``config.yaml`` and ``--show`` hold.
+
+    The model as built (the data's horizon included), the trainer's limits and the optimiser
+    as they apply (``max_epochs: -1`` under a step budget, fine-tuning's schedule), so that a
+    saved configuration compares equal to the composition that made it.
+
+    Args:
+        cfg: the composed configuration.
+        settings: its parsed settings (parsed here when None).
+        finetune: parse it as a fine-tuning run.
+
+    Raises:
+        ConfigError: naming the first invalid key (when ``settings`` is None).
+    """
+    if settings is None:
+        settings = parse_settings(cfg, finetune=finetune)
+    used = dict(cfg)
     for group in ("model", "trainer", "optim"):
-        cfg[group] = _plain(asdict(getattr(settings, group)))
-    return settings, cfg
+        used[group] = _plain(asdict(getattr(settings, group)))
+    return used
 
 
 def _plain(value: Any) -> Any:
