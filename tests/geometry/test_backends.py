@@ -311,3 +311,29 @@ def test_fused_offroad_equals_per_point_terms_with_masks(
     assert float(values[0][0, 1]) == 0.0 and bool((values[0] > 0).any())
     torch.testing.assert_close(values[0], values[1], atol=1e-9, rtol=1e-9)
     torch.testing.assert_close(grads[0], grads[1], atol=1e-9, rtol=1e-9)
+
+
+@pytest.mark.parametrize("with_start", [True, False])
+def test_fused_direction_sums_equal_the_per_point_terms(
+    real_batch: tuple[DrivableArea, Centerlines, torch.Tensor], with_start: bool
+) -> None:
+    # The loss runs headings, search, hinges and the sum over time in one compiled pass; the
+    # metrics' per-point terms (direction_terms, headings through autograd) must agree with it,
+    # also with masked points, stopped stretches and without a start position.
+    from ontrack.losses.direction import direction_terms
+
+    _, lanes, pred = real_batch
+    pred = pred.clone()
+    pred[:, 1, 20:35] = pred[:, 1, 20:21]  # a stop: no heading there
+    valid = torch.rand(pred.shape[:3], generator=torch.Generator().manual_seed(3)) > 0.15
+    start = pred[:, 0, 0] - 0.7 if with_start else None
+    fused_in = pred.clone().requires_grad_(True)
+    fused = direction_consistency_loss(fused_in, lanes, start, valid=valid)
+    fused.sum().backward()
+    terms_in = pred.clone().requires_grad_(True)
+    terms = direction_terms(terms_in, lanes, start, valid=valid)
+    per_mode = torch.where(terms.valid.any(-1), terms.cost.sum(-1), 0.0)
+    per_mode.sum().backward()
+    torch.testing.assert_close(fused, per_mode, atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(fused_in.grad, terms_in.grad, atol=1e-9, rtol=1e-9)
+    assert bool((per_mode > 0).any()) and bool((terms_in.grad != 0).any())

@@ -1287,3 +1287,192 @@ def numba_direction_costs(
             index.numpy(),
         )
     return cost.to(dtype), gradient.to(dtype), found, index
+
+
+@numba.njit(cache=True, inline="always")
+def _step(
+    pred: np.ndarray,
+    valid: np.ndarray,
+    start: np.ndarray,
+    has_start: bool,
+    m: int,
+    t: int,
+) -> tuple[int, int, float, float, bool]:  # pragma: no cover - numba
+    """The step whose direction is point ``t``'s heading: ``(to, from, dx, dy, both valid)``.
+
+    ``from`` is -1 for the step from ``start``; see :func:`ontrack.losses.step_headings`.
+    """
+    T = valid.shape[1]
+    if has_start:
+        if t == 0:
+            return (
+                0,
+                -1,
+                np.float64(pred[m, 0, 0]) - np.float64(start[0]),
+                np.float64(pred[m, 0, 1]) - np.float64(start[1]),
+                bool(valid[m, 0]),
+            )
+        to = t
+    else:
+        if T < 2:
+            return 0, 0, 0.0, 0.0, False
+        to = max(t, 1)
+    return (
+        to,
+        to - 1,
+        np.float64(pred[m, to, 0]) - np.float64(pred[m, to - 1, 0]),
+        np.float64(pred[m, to, 1]) - np.float64(pred[m, to - 1, 1]),
+        bool(valid[m, to] and valid[m, to - 1] and valid[m, t]),
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _direction_sums_scenes(
+    first: int,
+    last: int,
+    step: int,
+    pred: np.ndarray,
+    valid: np.ndarray,
+    start: np.ndarray,
+    has_start: bool,
+    min_step: float,
+    elements: np.ndarray,
+    element_valid: np.ndarray,
+    element_heading: np.ndarray,
+    dead_zone: float,
+    margin: float,
+    out_sum: np.ndarray,
+    out_valid: np.ndarray,
+    out_gradient: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """Direction-consistency loss per mode, and its gradient per point, of scenes ``first, ...``.
+
+    Headings come from the steps (:func:`_step`), the minimum from :func:`_nearest_in_scene`,
+    and the gradient of each point's cost goes to the point (distance part) and to both ends
+    of its heading's step (``d atan2(dy, dx) = (-dy, dx) / |d|^2``).
+    """
+    M = valid.shape[1]
+    T = valid.shape[2]
+    P = M * T
+    heading = np.zeros(P, np.float64)
+    defined = np.zeros(P, np.bool_)
+    index = np.zeros(P, np.int64)
+    found = np.zeros(P, np.bool_)
+    points = np.empty((P, 2), np.float64)
+    flat_valid = np.empty(P, np.bool_)
+    limit = min_step * min_step
+    for b in range(first, last, step):
+        for m in range(M):
+            for t in range(T):
+                i = m * T + t
+                points[i, 0] = pred[b, m, t, 0]
+                points[i, 1] = pred[b, m, t, 1]
+                flat_valid[i] = valid[b, m, t]
+                _, _, dx, dy, both = _step(pred[b], valid[b], start[b], has_start, m, t)
+                defined[i] = both and dx * dx + dy * dy >= limit
+                heading[i] = math.atan2(dy, dx) if defined[i] else 0.0
+        found[:] = False
+        _nearest_in_scene(
+            points,
+            flat_valid,
+            heading,
+            defined,
+            elements[b],
+            elements[b],
+            element_valid[b],
+            element_heading[b],
+            True,
+            dead_zone,
+            margin,
+            index,
+            found,
+        )
+        for m in range(M):
+            total = 0.0
+            any_found = False
+            for t in range(T):
+                i = m * T + t
+                if not found[i]:
+                    continue
+                any_found = True
+                e = index[i]
+                wx = points[i, 0] - np.float64(elements[b, e, 0])
+                wy = points[i, 1] - np.float64(elements[b, e, 1])
+                distance = math.sqrt(wx * wx + wy * wy)
+                if distance > dead_zone:
+                    total += distance - dead_zone
+                    out_gradient[b, m, t, 0] += wx / distance
+                    out_gradient[b, m, t, 1] += wy / distance
+                if defined[i]:
+                    gap = _wrap(np.float64(element_heading[b, e]) - heading[i])
+                    if abs(gap) > margin:
+                        total += abs(gap) - margin
+                        to, frm, dx, dy, _ = _step(pred[b], valid[b], start[b], has_start, m, t)
+                        # d cost / d heading = -sign(gap); d heading / d (to - from) below
+                        scale = (-1.0 if gap > 0.0 else 1.0) / (dx * dx + dy * dy)
+                        out_gradient[b, m, to, 0] += -dy * scale
+                        out_gradient[b, m, to, 1] += dx * scale
+                        if frm >= 0:
+                            out_gradient[b, m, frm, 0] -= -dy * scale
+                            out_gradient[b, m, frm, 1] -= dx * scale
+            out_sum[b, m] = total
+            out_valid[b, m] = any_found
+
+
+def numba_direction_sums(
+    pred: Tensor,
+    valid: Tensor,
+    start: Tensor | None,
+    min_step: float,
+    elements: Tensor,
+    element_mask: Tensor,
+    element_heading: Tensor,
+    dead_zone: float,
+    margin: float,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Direction-consistency loss per mode with its gradient w.r.t. the points, on CPU.
+
+    ``sum_t min_c max(|p_t - c| - dead_zone, 0) + defined_t * max(|wrap(theta_c - gamma_t)| -
+    margin, 0)``, with the headings ``gamma_t`` of :func:`ontrack.losses.step_headings` (the
+    step into each point; from ``start`` for the first, else the second step's; no heading for
+    a step shorter than ``min_step`` or with an invalid end). ``start`` gets no gradient.
+
+    Args:
+        pred: ``(B, M, T, 2)`` CPU tensor, float32 or float64.
+        valid: ``(B, M, T)`` bool.
+        start: ``(B, 2)`` or None.
+        min_step: shortest step, metres, that defines a heading.
+        elements: ``(B, E, 2)`` centreline points.
+        element_mask: ``(B, E)`` their validity.
+        element_heading: ``(B, E)`` their headings, radians.
+        dead_zone: metres of free distance.
+        margin: radians of free heading deviation.
+
+    Returns:
+        ``sums`` ``(B, M)`` (dtype of ``pred``), ``gradient`` ``(B, M, T, 2)`` of each sum
+        w.r.t. the points, and ``valid`` ``(B, M)`` (some point of the mode found a centreline).
+    """
+    B, M, T = valid.shape
+    sums = torch.zeros(B, M, dtype=torch.float64)
+    found = torch.zeros(B, M, dtype=torch.bool)
+    gradient = torch.zeros(B, M, T, 2, dtype=torch.float64)
+    if B and M and T and elements.shape[1]:
+        origin = start if start is not None else pred.new_zeros(B, 2)
+        _over_scenes(
+            _direction_sums_scenes,
+            B,
+            _numpy(pred),
+            _numpy(valid),
+            _numpy(origin.to(pred.dtype)),
+            start is not None,
+            float(min_step),
+            _numpy(elements),
+            _numpy(element_mask),
+            _numpy(element_heading.to(pred.dtype)),
+            float(dead_zone),
+            float(margin),
+            sums.numpy(),
+            found.numpy(),
+            gradient.numpy(),
+        )
+    return sums.to(pred.dtype), gradient.to(pred.dtype), found

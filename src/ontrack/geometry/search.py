@@ -267,6 +267,39 @@ def fused_direction_costs(
     )
 
 
+def fused_direction_sums(
+    pred: Tensor,
+    valid: Tensor,
+    start: Tensor | None,
+    min_step: float,
+    elements: Tensor,
+    element_mask: Tensor,
+    element_heading: Tensor,
+    dead_zone: float,
+    margin: float,
+    backend: Backend = "auto",
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The direction-consistency loss per mode and its gradient, headings included, in one pass.
+
+    See :func:`ontrack.geometry._numba_kernels.numba_direction_sums` for the contract (the
+    headings of :func:`ontrack.losses.step_headings`; ``start`` gets no gradient).
+
+    Returns:
+        ``sums`` ``(B, M)``, ``gradient`` ``(B, M, T, 2)`` w.r.t. ``pred`` and ``valid`` ``(B, M)``.
+
+    Raises:
+        ValueError: for a backend other than ``"numba"`` (the others search with
+            :func:`fused_direction_costs` or :func:`nearest_elements` per point).
+    """
+    if resolve_backend(backend, pred.device) != "numba":
+        raise ValueError("fused_direction_sums: numba backend only (CPU tensors)")
+    from ontrack.geometry._numba_kernels import numba_direction_sums
+
+    return numba_direction_sums(
+        pred, valid, start, min_step, elements, element_mask, element_heading, dead_zone, margin
+    )
+
+
 def gather_elements(values: Tensor, index: Tensor) -> Tensor:
     """Per-point features of the elements :func:`nearest_elements` chose.
 

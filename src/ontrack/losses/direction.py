@@ -14,6 +14,7 @@ from ontrack.geometry.frames import wrap_angle
 from ontrack.geometry.search import (
     HeadingTerm,
     fused_direction_costs,
+    fused_direction_sums,
     gather_elements,
     nearest_elements,
     resolve_backend,
@@ -195,7 +196,9 @@ def direction_consistency_loss(
         pred: ``(B, M, T, 2)`` predicted positions, same frame and dtype as ``centerlines`` (or
             float16 / bfloat16, computed in the map's dtype: mixed precision).
         centerlines: :class:`~ontrack.Centerlines` of ``B`` scenes.
-        start: optional ``(B, 2)`` current position of the agent (heading of the first step).
+        start: optional ``(B, 2)`` current position of the agent (heading of the first step);
+            it is differentiated through only when it requires a gradient (then the loss takes
+            the per-point path with autograd instead of the one compiled pass).
         distance_margin: metres of free lateral offset from a centreline point.
         yaw_margin: radians of free heading deviation.
         min_step: shortest step, metres, that defines a heading.
@@ -208,6 +211,29 @@ def direction_consistency_loss(
         centrelines contribute 0 and are left out of the mean.
     """
     check_reduction(reduction)
+    if resolve_backend("auto", pred.device) == "numba" and not (
+        start is not None and start.requires_grad
+    ):
+        # One compiled pass: headings, search, hinges, sum over time and the gradient.
+        pred, mask = check_prediction(pred, valid)
+        check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
+        pred = to_map_dtype("pred", pred, centerlines.dtype, "the centrelines")
+        if start is not None:
+            check_tensor("start", start, ndim=2, last_dim=2)
+            check_same_batch("start", start, pred.shape[0], "pred")
+        sums, found = with_precomputed_gradient(
+            fused_direction_sums,
+            pred,
+            mask,
+            None if start is None else start.detach(),
+            min_step,
+            centerlines.points,
+            centerlines.mask,
+            centerlines.yaw,
+            distance_margin,
+            yaw_margin,
+        )
+        return reduce(sums, found, reduction)
     margins = replace(
         PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
     )
