@@ -144,8 +144,8 @@ class TrajectoryLightningModule(L.LightningModule):
         #: Metrics of the latest validation run (set at the end of each validation epoch).
         self.last_validation: dict[str, float] = {}
         hparams: dict[str, Any] = dict(config) if config is not None else {}
-        hparams.setdefault(ADDED_HPARAMS[0], _plain(asdict(self.aux_settings)))
-        hparams.setdefault(ADDED_HPARAMS[1], _plain(asdict(self.optim_settings)))
+        hparams.setdefault(ADDED_HPARAMS[0], plain_config(asdict(self.aux_settings)))
+        hparams.setdefault(ADDED_HPARAMS[1], plain_config(asdict(self.optim_settings)))
         self.save_hyperparameters(hparams)
 
     # ------------------------------------------------------------------------------ forward
@@ -297,10 +297,10 @@ class TrajectoryLightningModule(L.LightningModule):
         }
 
 
-def _plain(value: Any) -> Any:
-    """Tuples to lists (checkpoint hyper-parameters stay plain YAML / JSON)."""
+def plain_config(value: Any) -> Any:
+    """Tuples as lists: settings as configuration values (YAML, JSON, hyper-parameters)."""
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: plain_config(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [plain_config(v) for v in value]
     return value

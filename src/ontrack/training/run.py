@@ -55,7 +55,11 @@ from ontrack.training.checkpoint_model import (
 )
 from ontrack.training.compose import compose_config, config_diff, to_yaml
 from ontrack.training.data import TrainingDataModule, build_datamodule, run_sample_config
-from ontrack.training.module import TrajectoryLightningModule, load_model_weights
+from ontrack.training.module import (
+    TrajectoryLightningModule,
+    load_model_weights,
+    plain_config,
+)
 from ontrack.training.notices import ignore_known_warnings
 from ontrack.training.rundir import (
     check_same_run,
@@ -164,17 +168,8 @@ def config_as_used(
         settings = parse_settings(cfg, finetune=finetune)
     used = dict(cfg)
     for group in ("model", "trainer", "optim"):
-        used[group] = _plain(asdict(getattr(settings, group)))
+        used[group] = plain_config(asdict(getattr(settings, group)))
     return used
-
-
-def _plain(value: Any) -> Any:
-    """Tuples as lists: the settings as configuration values (YAML, hyper-parameters)."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
 
 
 def _checkpoint_config(path: Path) -> dict[str, Any]:
