@@ -99,7 +99,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ontrack`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = args.handler
-    return handler(args)
+    try:
+        return handler(args)
+    except KeyboardInterrupt:
+        # Every output was claimed (ontrack.io): what this command wrote is gone again, and
+        # earlier results were never touched. A training run handles SIGINT itself (resumable).
+        print(
+            f"ontrack {args.command}: interrupted (an unfinished output is removed, never kept "
+            "as a result; a training run keeps its last checkpoint to resume from)",
+            file=sys.stderr,
+        )
+        return 130
 
 
 if __name__ == "__main__":

@@ -129,3 +129,30 @@ def test_killed_evaluation_is_refused_by_report(tmp_path: Path) -> None:
     )
     assert done.returncode == 2, done
     assert "incomplete" in done.stderr and str(partial) in done.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_an_evaluation_leaves_nothing(
+    sample_data: Path, nuscenes_export: Path, tmp_path: Path
+) -> None:
+    import signal
+
+    from ontrack.io import LOCK_FILE
+
+    export = pq.read_table(nuscenes_export)
+    preds = write_nuscenes(export, constant_velocity(export), tmp_path / "preds.json")
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--predictions", str(preds), "--data", str(sample_data), "--out", str(out)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ontrack.cli", *argv], stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.time() + 120
+    while not (out / LOCK_FILE).exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert (out / LOCK_FILE).exists(), "the evaluation never claimed its output"
+    time.sleep(1.0)  # reading the source (tens of seconds for the whole sample tree)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err, err
+    assert not out.exists()
