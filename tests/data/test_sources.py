@@ -34,3 +34,15 @@ def test_limit_and_synthetic_ids() -> None:
     assert [s.sample_id for s in again.samples[:3]] == [s.sample_id for s in loaded.samples]
     with pytest.raises(ValueError, match="limit: expected a positive"):
         load_samples("synthetic:5:3", limit=0)
+
+
+def test_reading_a_raw_source_shows_its_progress_when_asked(
+    sample_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    source = sample_data / "waymo-scenarionet"
+    quiet = load_samples(source, progress=False)
+    assert capsys.readouterr().err == ""
+    shown = load_samples(source, progress=True)
+    err = capsys.readouterr().err
+    assert f"reading {source}" in err and f"samples={len(shown.samples)}" in err
+    assert [s.sample_id for s in shown.samples] == [s.sample_id for s in quiet.samples]

@@ -12,6 +12,7 @@ skipped, never "0 of 0 samples".
 from __future__ import annotations
 
 import os
+import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,6 +125,7 @@ def load_samples(
     options: ReaderOptions | None = None,
     limit: int | None = None,
     strict: bool = False,
+    progress: bool | None = None,
 ) -> LoadedSamples:
     """Read a source and cut its samples.
 
@@ -137,6 +139,8 @@ def load_samples(
         limit: stop after this many samples (the first ones in the source's order); counts
             then cover only the units read.
         strict: raise on the first file that cannot be read instead of counting it.
+        progress: a progress bar over the units of a raw source on standard error (reading a
+            whole dataset takes minutes); None shows it when standard error is a terminal.
 
     Raises:
         FileNotFoundError: if a path source does not exist.
@@ -177,14 +181,23 @@ def load_samples(
         counts.skipped_files.append([path, reason])
     if strict and skips and skips[0][1] != "unrecognised file":
         raise UnreadableFileError(file_message(skips[0][2], skips[0][1]))
-    for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
-        if strict and counts.skipped_files:
-            raise UnreadableFileError(file_message(*counts.skipped_files[0]))
-        loaded.counts.setdefault(unit.source, SourceCounts()).add(counts)
-        loaded.samples.extend(got)
-        if limit is not None and len(loaded.samples) >= limit:
-            del loaded.samples[limit:]
-            break
+    from tqdm.auto import tqdm
+
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(total=len(units), desc=f"reading {source}", unit="file", disable=not show)
+    try:
+        for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+            bar.update(1)
+            bar.set_postfix(samples=len(loaded.samples) + len(got), refresh=False)
+            if strict and counts.skipped_files:
+                raise UnreadableFileError(file_message(*counts.skipped_files[0]))
+            loaded.counts.setdefault(unit.source, SourceCounts()).add(counts)
+            loaded.samples.extend(got)
+            if limit is not None and len(loaded.samples) >= limit:
+                del loaded.samples[limit:]
+                break
+    finally:
+        bar.close()
     if not loaded.samples:
         raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded
