@@ -666,10 +666,13 @@ def _reachable(
 
 
 @numba.njit(cache=True, inline="always")
-def _point_segment_sq(
+def _segment_offset(
     x: float, y: float, start: np.ndarray, end: np.ndarray, e: int
-) -> float:  # pragma: no cover - numba
-    """Squared distance from ``(x, y)`` to segment ``e`` of ``start`` / ``end`` (float64)."""
+) -> tuple[float, float]:  # pragma: no cover - numba
+    """``(x, y)`` minus its nearest point on segment ``e`` of ``start`` / ``end`` (float64).
+
+    A zero-length segment is its start point.
+    """
     ax = np.float64(start[e, 0])
     ay = np.float64(start[e, 1])
     dx = np.float64(end[e, 0]) - ax
@@ -678,8 +681,15 @@ def _point_segment_sq(
     t = 0.0
     if length_sq > 0.0:
         t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
-    wx = x - (ax + t * dx)
-    wy = y - (ay + t * dy)
+    return x - (ax + t * dx), y - (ay + t * dy)
+
+
+@numba.njit(cache=True, inline="always")
+def _point_segment_sq(
+    x: float, y: float, start: np.ndarray, end: np.ndarray, e: int
+) -> float:  # pragma: no cover - numba
+    """Squared distance from ``(x, y)`` to segment ``e`` of ``start`` / ``end`` (float64)."""
+    wx, wy = _segment_offset(x, y, start, end, e)
     return wx * wx + wy * wy
 
 
@@ -1205,16 +1215,7 @@ def _direction_scenes(
             e = out_index[b, i]
             x = np.float64(points[b, i, 0])
             y = np.float64(points[b, i, 1])
-            ax = np.float64(start[b, e, 0])
-            ay = np.float64(start[b, e, 1])
-            dx = np.float64(end[b, e, 0]) - ax
-            dy = np.float64(end[b, e, 1]) - ay
-            length_sq = dx * dx + dy * dy
-            t = 0.0
-            if length_sq > 0.0:
-                t = min(max(((x - ax) * dx + (y - ay) * dy) / length_sq, 0.0), 1.0)
-            wx = x - (ax + t * dx)
-            wy = y - (ay + t * dy)
+            wx, wy = _segment_offset(x, y, start[b], end[b], e)
             distance = math.sqrt(wx * wx + wy * wy)
             cost = 0.0
             if distance > dead_zone:
@@ -1262,8 +1263,9 @@ def numba_direction_costs(
     """
     B, P = point_mask.shape
     dtype = point_state.dtype
-    cost = torch.zeros(B, P, dtype=torch.float64)
-    gradient = torch.zeros(B, P, 3, dtype=torch.float64)
+    # Each entry is written once, from float64: the same rounding as computing, then casting.
+    cost = torch.zeros(B, P, dtype=dtype)
+    gradient = torch.zeros(B, P, 3, dtype=dtype)
     found = torch.zeros(B, P, dtype=torch.bool)
     index = torch.zeros(B, P, dtype=torch.int64)
     if B and P and seg_mask.shape[1]:
@@ -1286,7 +1288,7 @@ def numba_direction_costs(
             found.numpy(),
             index.numpy(),
         )
-    return cost.to(dtype), gradient.to(dtype), found, index
+    return cost, gradient, found, index
 
 
 @numba.njit(cache=True, inline="always")
