@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from ontrack import Centerlines, DrivableArea, signed_distance
 from ontrack.geometry import _numba_kernels, nearest_elements
-from ontrack.geometry.search import HeadingTerm, resolve_backend
+from ontrack.geometry.search import HeadingTerm, fused_direction_costs, resolve_backend
 from ontrack.geometry.signed_distance import signed_distance_to_edges
 from ontrack.losses import direction_consistency_loss, offroad_loss
 from ontrack.losses.offroad import offroad_terms
@@ -337,3 +337,49 @@ def test_fused_direction_sums_equal_the_per_point_terms(
     torch.testing.assert_close(fused, per_mode, atol=1e-9, rtol=1e-9)
     torch.testing.assert_close(fused_in.grad, terms_in.grad, atol=1e-9, rtol=1e-9)
     assert bool((per_mode > 0).any()) and bool((terms_in.grad != 0).any())
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_points=st.integers(1, 150),
+    n_centres=st.integers(1, 400),
+    spread=st.floats(1.0, 400.0),
+    dead_zone=st.floats(0.0, 5.0),
+    margin=st.floats(0.0, 3.0),
+)
+def test_fused_direction_costs_equal_brute_force(
+    seed: int,
+    n_points: int,
+    n_centres: int,
+    spread: float,
+    dead_zone: float,
+    margin: float,
+) -> None:
+    """The point-grid search of the fused direction kernel: the brute-force minimum per point,
+    for points inside and far outside the centres' extent, sparse and dense centres."""
+    rng = np.random.default_rng(seed)
+    walk = rng.normal(0, 2.0, (2, n_points, 2)).cumsum(1)
+    points = torch.as_tensor(np.where(rng.uniform(size=(2, n_points, 1)) < 0.8, walk, 30 * walk))
+    centres = torch.as_tensor(rng.uniform(-spread, spread, (2, n_centres, 2)))
+    yaw = torch.as_tensor(rng.uniform(-10, 10, (2, n_centres)))
+    heading = torch.as_tensor(rng.uniform(-10, 10, (2, n_points)))
+    defined = torch.as_tensor(rng.uniform(size=(2, n_points)) < 0.8)
+    point_mask = torch.as_tensor(rng.uniform(size=(2, n_points)) < 0.9)
+    seg_mask = torch.as_tensor(rng.uniform(size=(2, n_centres)) < 0.9)
+    state = torch.cat([points, heading.unsqueeze(-1)], -1)
+    cost, _, found, index = fused_direction_costs(
+        state,
+        point_mask,
+        HeadingTerm(heading, defined, yaw, margin),
+        centres,
+        seg_mask,
+        dead_zone,
+        backend="numba",
+    )
+    brute = _brute_heading_cost(points, heading, defined, centres, yaw, seg_mask, dead_zone, margin)
+    assert torch.equal(found, point_mask & seg_mask.any(1, keepdim=True))
+    best = brute.min(2).values
+    torch.testing.assert_close(cost[found], best[found], atol=1e-9, rtol=0)
+    chosen = brute.gather(2, index.unsqueeze(2)).squeeze(2)
+    torch.testing.assert_close(chosen[found], best[found], atol=1e-9, rtol=0)

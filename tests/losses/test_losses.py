@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ontrack import Centerlines, DrivableArea
 from ontrack.losses import (
@@ -349,3 +351,43 @@ def test_batch_and_dtype_mismatch_raise() -> None:
         )
     with pytest.raises(ValueError, match="margin"):
         offroad_loss(torch.zeros(1, 1, 2, 2, dtype=torch.float64), square_area(), margin=-1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    modes=st.integers(1, 7),
+    steps=st.integers(1, 12),
+    cap=st.one_of(st.none(), st.floats(0.05, 5.0)),
+    weighted=st.booleans(),
+)
+def test_compiled_diversity_equals_the_tensor_form(
+    seed: int,
+    modes: int,
+    steps: int,
+    cap: float | None,
+    weighted: bool,
+) -> None:
+    """The one-pass CPU kernel and the tensor operations: same value, same two gradients."""
+    rng = np.random.default_rng(seed)
+    pred = torch.as_tensor(rng.normal(0, 2.0, (3, modes, steps, 2)))
+    pred[:, :, ::3] = pred[:, :1, ::3]  # coinciding modes at some steps: gradient 0, not NaN
+    valid = torch.as_tensor(rng.uniform(size=(3, modes, steps)) < 0.8)
+    if weighted:
+        feasible = torch.as_tensor(rng.uniform(0, 1, (3, modes)))
+    else:
+        feasible = torch.as_tensor(rng.uniform(size=(3, modes)) < 0.7)
+    results = []
+    for backend in ("numba", "torch"):
+        p = pred.clone().requires_grad_(True)
+        f = feasible.clone().requires_grad_(True) if weighted else feasible
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("ONTRACK_SEARCH_BACKEND", backend)
+            value = diversity_loss(p, f, valid=valid, max_distance=cap, reduction="none")
+        (value * torch.arange(1.0, 4.0, dtype=value.dtype)).sum().backward()
+        results.append((value.detach(), p.grad, f.grad if weighted else None))
+    for name, a, b in zip(("value", "pred gradient", "weight gradient"), *results, strict=True):
+        if a is None or b is None:
+            assert a is None and b is None, name
+            continue
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12, msg=name)

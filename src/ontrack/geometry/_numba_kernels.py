@@ -779,6 +779,274 @@ def _nearest_scenes(
         )
 
 
+#: Cell side, metres, of the grid over centreline points (:func:`_point_grid`), at least.
+_GRID_CELL = 3.0
+#: Most grid cells per indexed point (a sparse map over a wide extent gets larger cells).
+_CELLS_PER_POINT = 4
+
+
+@numba.njit(cache=True)
+def _point_grid(
+    elements: np.ndarray, keep: np.ndarray, heading: np.ndarray, cell: float
+) -> tuple[np.ndarray, np.ndarray, float, float, float, int, int]:  # pragma: no cover
+    """Uniform grid over the kept element points, for :func:`_nearest_point_in_grid`.
+
+    Returns ``table`` ``(n, 4)`` (x, y, wrapped heading, element id) sorted by cell,
+    ``cell_start`` ``(nx * ny + 1,)`` (the rows of cell ``j * nx + i``), the grid's lower
+    corner, its cell side (at least ``cell``; larger when the extent would need more than
+    :data:`_CELLS_PER_POINT` cells per point) and its size ``nx, ny``.
+    """
+    n = 0
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for e in range(keep.shape[0]):
+        if keep[e]:
+            x = np.float64(elements[e, 0])
+            y = np.float64(elements[e, 1])
+            x0 = min(x0, x)
+            y0 = min(y0, y)
+            x1 = max(x1, x)
+            y1 = max(y1, y)
+            n += 1
+    table = np.empty((n, 4), np.float64)
+    if n == 0:
+        return table, np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1
+    side = max(cell, 1e-6)
+    cap = max(_CELLS_PER_POINT * n, 16)
+    while (int((x1 - x0) / side) + 1) * (int((y1 - y0) / side) + 1) > cap:
+        side *= 1.5
+    nx = int((x1 - x0) / side) + 1
+    ny = int((y1 - y0) / side) + 1
+    cell_start = np.zeros(nx * ny + 1, np.int64)
+    slot = np.empty(n, np.int64)
+    q = 0
+    for e in range(keep.shape[0]):
+        if keep[e]:
+            i = min(int((np.float64(elements[e, 0]) - x0) / side), nx - 1)
+            j = min(int((np.float64(elements[e, 1]) - y0) / side), ny - 1)
+            slot[q] = j * nx + i
+            cell_start[slot[q] + 1] += 1
+            q += 1
+    for c in range(nx * ny):
+        cell_start[c + 1] += cell_start[c]
+    fill = cell_start[:-1].copy()
+    q = 0
+    for e in range(keep.shape[0]):
+        if keep[e]:
+            row = fill[slot[q]]
+            fill[slot[q]] += 1
+            table[row, 0] = np.float64(elements[e, 0])
+            table[row, 1] = np.float64(elements[e, 1])
+            table[row, 2] = _wrap(np.float64(heading[e]))
+            table[row, 3] = e
+            q += 1
+    return table, cell_start, x0, y0, side, nx, ny
+
+
+@numba.njit(cache=True, inline="always")
+def _point_cost_below(
+    table: np.ndarray,
+    row: int,
+    x: float,
+    y: float,
+    heading: float,
+    defined: bool,
+    dead_zone: float,
+    margin: float,
+    best: float,
+) -> float:  # pragma: no cover - numba
+    """The heading model's cost of grid row ``row`` for a point when below ``best``, else inf.
+
+    The heading part is checked first and the square root taken only for a possible winner.
+    """
+    turn = max(abs(_wrap_near(table[row, 2] - heading)) - margin, 0.0) if defined else 0.0
+    if turn >= best:
+        return np.inf
+    wx = x - table[row, 0]
+    wy = y - table[row, 1]
+    squared = wx * wx + wy * wy
+    reach = best - turn + dead_zone
+    if squared >= reach * reach:
+        return np.inf
+    return max(math.sqrt(squared) - dead_zone, 0.0) + turn
+
+
+@numba.njit(cache=True, inline="always")
+def _scan_cell(
+    table: np.ndarray,
+    cell_start: np.ndarray,
+    cell: int,
+    x: float,
+    y: float,
+    heading: float,
+    defined: bool,
+    dead_zone: float,
+    margin: float,
+    best: float,
+    best_row: int,
+) -> tuple[float, int]:  # pragma: no cover - numba
+    """``(best, best_row)`` after the rows of one cell (stops at a zero cost)."""
+    for row in range(cell_start[cell], cell_start[cell + 1]):
+        cost = _point_cost_below(table, row, x, y, heading, defined, dead_zone, margin, best)
+        if cost < best:
+            best = cost
+            best_row = row
+            if best <= 0.0:
+                break
+    return best, best_row
+
+
+@numba.njit(cache=True)
+def _nearest_point_in_grid(
+    table: np.ndarray,
+    cell_start: np.ndarray,
+    x0: float,
+    y0: float,
+    side: float,
+    nx: int,
+    ny: int,
+    x: float,
+    y: float,
+    heading: float,
+    defined: bool,
+    dead_zone: float,
+    margin: float,
+    warm: int,
+    anchor: int,
+) -> tuple[int, float]:  # pragma: no cover - numba
+    """Grid row of the minimiser of the heading model's cost for one point, and that cost (exact).
+
+    ``warm`` and ``anchor`` (rows, or -1: the previous point's winner and the last zero-cost
+    one) are tried first, then the cell of the point (clamped into the grid).
+    A better element is nearer than ``best + dead_zone``, so only the cells that meet the square
+    of that half-side around the point are scanned, each skipped when its box is farther (the
+    bound tightens as ``best`` falls). With no finite cost yet, the cells are searched in square
+    rings: ring ``k >= 1`` is at least ``sqrt(gap^2 + ((k - 1) side)^2)`` away, ``gap`` the
+    point's distance to the grid. Only strictly smaller costs replace the best, and a zero cost
+    ends the search.
+    """
+    best = np.inf
+    best_row = -1
+    for row in (warm, anchor):
+        if row >= 0:
+            cost = _point_cost_below(table, row, x, y, heading, defined, dead_zone, margin, best)
+            if cost < best:
+                best = cost
+                best_row = row
+                if best <= 0.0:
+                    return best_row, best
+    fi = (x - x0) / side
+    fj = (y - y0) / side
+    ci = min(max(math.floor(fi), 0), nx - 1) if fi == fi else 0
+    cj = min(max(math.floor(fj), 0), ny - 1) if fj == fj else 0
+    best, best_row = _scan_cell(
+        table, cell_start, cj * nx + ci, x, y, heading, defined, dead_zone, margin, best, best_row
+    )
+    if best <= 0.0:
+        return best_row, best
+    k = 1
+    rings = max(ci, nx - 1 - ci, cj, ny - 1 - cj)
+    gap_x = max(x0 - x, 0.0, x - (x0 + nx * side))
+    gap_y = max(y0 - y, 0.0, y - (y0 + ny * side))
+    gap_sq = gap_x * gap_x + gap_y * gap_y
+    while not best < np.inf and k <= rings:
+        # No cost yet (an empty neighbourhood): grow rings until one holds an element.
+        for j in range(max(cj - k, 0), min(cj + k, ny - 1) + 1):
+            step = 1 if j == cj - k or j == cj + k else 2 * k
+            for i in range(ci - k, ci + k + 1, step):
+                if 0 <= i < nx:
+                    best, best_row = _scan_cell(
+                        table, cell_start, j * nx + i, x, y, heading, defined, dead_zone,
+                        margin, best, best_row,
+                    )  # fmt: skip
+        ring = k * side
+        if best < np.inf and max(math.sqrt(gap_sq + ring * ring) - dead_zone, 0.0) >= best:
+            return best_row, best
+        k += 1
+    if best <= 0.0 or not best < np.inf:
+        return best_row, best
+    reach = best + dead_zone
+    i0 = max(math.floor((x - reach - x0) / side), 0)
+    i1 = min(math.floor((x + reach - x0) / side), nx - 1)
+    j0 = max(math.floor((y - reach - y0) / side), 0)
+    j1 = min(math.floor((y + reach - y0) / side), ny - 1)
+    for j in range(j0, j1 + 1):
+        for i in range(i0, i1 + 1):
+            if (i == ci and j == cj) or (k > 1 and abs(i - ci) < k and abs(j - cj) < k):
+                continue  # scanned above
+            gx = max(x0 + i * side - x, 0.0, x - (x0 + (i + 1) * side))
+            gy = max(y0 + j * side - y, 0.0, y - (y0 + (j + 1) * side))
+            reach = best + dead_zone
+            if gx * gx + gy * gy < reach * reach:
+                best, best_row = _scan_cell(
+                    table, cell_start, j * nx + i, x, y, heading, defined, dead_zone, margin,
+                    best, best_row,
+                )  # fmt: skip
+                if best <= 0.0:
+                    return best_row, best
+    return best_row, best
+
+
+@numba.njit(cache=True)
+def _nearest_points_in_scene(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    point_heading: np.ndarray,
+    point_defined: np.ndarray,
+    elements: np.ndarray,
+    element_valid: np.ndarray,
+    element_heading: np.ndarray,
+    dead_zone: float,
+    margin: float,
+    out_index: np.ndarray,
+    out_found: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """The heading model's minimiser among point elements (centreline points), one scene.
+
+    The same minimum as :func:`_nearest_in_scene` with ``start = end = elements``, from a
+    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable`) instead of
+    the tree: the direction term's elements are points, and most of its queries end at the
+    first zero cost next to the previous point's winner, so a grid's cheap cell test beats the
+    tree's bounds. ``out_found`` is preset to False.
+    """
+    reachable = _reachable(
+        points, point_valid, elements, elements, element_valid, True, dead_zone, margin
+    )
+    table, cell_start, x0, y0, side, nx, ny = _point_grid(
+        elements, reachable, element_heading, max(_GRID_CELL, dead_zone)
+    )
+    if table.shape[0] == 0:
+        return
+    warm = -1
+    anchor = -1
+    for i in range(point_valid.shape[0]):
+        if not point_valid[i]:
+            continue
+        warm, cost = _nearest_point_in_grid(
+            table,
+            cell_start,
+            x0,
+            y0,
+            side,
+            nx,
+            ny,
+            np.float64(points[i, 0]),
+            np.float64(points[i, 1]),
+            _wrap(np.float64(point_heading[i])),
+            bool(point_defined[i]),
+            dead_zone,
+            margin,
+            warm,
+            anchor,
+        )
+        if cost <= 0.0:
+            anchor = warm
+        out_index[i] = np.int64(table[warm, 3])
+        out_found[i] = True
+
+
 def _numpy(tensor: Tensor) -> np.ndarray:
     return tensor.detach().contiguous().numpy()
 
@@ -1176,10 +1444,9 @@ def _direction_scenes(
     point_heading: np.ndarray,
     point_valid: np.ndarray,
     point_defined: np.ndarray,
-    start: np.ndarray,
-    end: np.ndarray,
-    seg_valid: np.ndarray,
-    seg_heading: np.ndarray,
+    elements: np.ndarray,
+    element_valid: np.ndarray,
+    element_heading: np.ndarray,
     dead_zone: float,
     margin: float,
     out_cost: np.ndarray,
@@ -1189,21 +1456,19 @@ def _direction_scenes(
 ) -> None:  # pragma: no cover - numba
     """Direction-consistency minimum, and its gradient, of every point of scenes ``first, ...``.
 
-    The search is :func:`_nearest_in_scene` with the heading model; the winner's cost is then
-    recomputed in float64 with its gradient w.r.t. ``x, y`` and the point's heading (the
-    derivative of ``|wrap(theta - gamma)|`` w.r.t. ``gamma`` is ``-sign(wrap(theta - gamma))``).
+    The search is :func:`_nearest_points_in_scene`; the winner's cost is then recomputed in
+    float64 with its gradient w.r.t. ``x, y`` and the point's heading (the derivative of
+    ``|wrap(theta - gamma)|`` w.r.t. ``gamma`` is ``-sign(wrap(theta - gamma))``).
     """
     for b in range(first, last, step):
-        _nearest_in_scene(
+        _nearest_points_in_scene(
             points[b],
             point_valid[b],
             point_heading[b],
             point_defined[b],
-            start[b],
-            end[b],
-            seg_valid[b],
-            seg_heading[b],
-            True,
+            elements[b],
+            element_valid[b],
+            element_heading[b],
             dead_zone,
             margin,
             out_index[b],
@@ -1215,7 +1480,8 @@ def _direction_scenes(
             e = out_index[b, i]
             x = np.float64(points[b, i, 0])
             y = np.float64(points[b, i, 1])
-            wx, wy = _segment_offset(x, y, start[b], end[b], e)
+            wx = x - np.float64(elements[b, e, 0])
+            wy = y - np.float64(elements[b, e, 1])
             distance = math.sqrt(wx * wx + wy * wy)
             cost = 0.0
             if distance > dead_zone:
@@ -1223,7 +1489,7 @@ def _direction_scenes(
                 out_gradient[b, i, 0] = wx / distance
                 out_gradient[b, i, 1] = wy / distance
             if point_defined[b, i]:
-                gap = _wrap(np.float64(seg_heading[b, e]) - np.float64(point_heading[b, i]))
+                gap = _wrap(np.float64(element_heading[b, e]) - np.float64(point_heading[b, i]))
                 if abs(gap) > margin:
                     cost += abs(gap) - margin
                     out_gradient[b, i, 2] = -1.0 if gap > 0.0 else 1.0
@@ -1234,26 +1500,25 @@ def numba_direction_costs(
     point_state: Tensor,
     point_mask: Tensor,
     point_defined: Tensor,
-    seg_start: Tensor,
-    seg_end: Tensor,
-    seg_mask: Tensor,
-    segment_heading: Tensor,
+    elements: Tensor,
+    element_mask: Tensor,
+    element_heading: Tensor,
     dead_zone: float,
     margin: float,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Direction-consistency minimum per point with its gradient, on CPU.
 
-    Same contract as :func:`ontrack.geometry._triton_kernels.triton_direction_costs`: ``min over
-    segments of max(d - dead_zone, 0) + defined * max(|wrap(theta - gamma)| - margin, 0)``.
+    Same contract as :func:`ontrack.geometry._triton_kernels.triton_direction_costs` (whose
+    segments are these element points): ``min over elements of max(d - dead_zone, 0) + defined
+    * max(|wrap(theta - gamma)| - margin, 0)``.
 
     Args:
         point_state: ``(B, P, 3)`` ``x, y, heading`` of each point (radians).
         point_mask: ``(B, P)`` bool.
         point_defined: ``(B, P)`` bool, points that have a heading.
-        seg_start: ``(B, E, 2)`` (the centreline points: ``seg_end`` is the same tensor).
-        seg_end: ``(B, E, 2)``.
-        seg_mask: ``(B, E)`` bool.
-        segment_heading: ``(B, E)`` radians.
+        elements: ``(B, E, 2)`` the centreline points.
+        element_mask: ``(B, E)`` bool.
+        element_heading: ``(B, E)`` radians.
         dead_zone: metres of free distance.
         margin: radians of free heading deviation.
 
@@ -1268,7 +1533,7 @@ def numba_direction_costs(
     gradient = torch.zeros(B, P, 3, dtype=dtype)
     found = torch.zeros(B, P, dtype=torch.bool)
     index = torch.zeros(B, P, dtype=torch.int64)
-    if B and P and seg_mask.shape[1]:
+    if B and P and element_mask.shape[1]:
         state = point_state.detach()
         _over_scenes(
             _direction_scenes,
@@ -1277,10 +1542,9 @@ def numba_direction_costs(
             _numpy(state[..., 2]),
             _numpy(point_mask),
             _numpy(point_defined & point_mask),
-            _numpy(seg_start),
-            _numpy(seg_end),
-            _numpy(seg_mask),
-            _numpy(segment_heading.to(dtype)),
+            _numpy(elements),
+            _numpy(element_mask),
+            _numpy(element_heading.to(dtype)),
             float(dead_zone),
             float(margin),
             cost.numpy(),
@@ -1364,26 +1628,27 @@ def _direction_sums_scenes(
     flat_valid = np.empty(P, np.bool_)
     limit = min_step * min_step
     for b in range(first, last, step):
+        scene = pred[b]
+        scene_valid = valid[b]
+        origin = start[b]
         for m in range(M):
             for t in range(T):
                 i = m * T + t
                 points[i, 0] = pred[b, m, t, 0]
                 points[i, 1] = pred[b, m, t, 1]
                 flat_valid[i] = valid[b, m, t]
-                _, _, dx, dy, both = _step(pred[b], valid[b], start[b], has_start, m, t)
+                _, _, dx, dy, both = _step(scene, scene_valid, origin, has_start, m, t)
                 defined[i] = both and dx * dx + dy * dy >= limit
                 heading[i] = math.atan2(dy, dx) if defined[i] else 0.0
         found[:] = False
-        _nearest_in_scene(
+        _nearest_points_in_scene(
             points,
             flat_valid,
             heading,
             defined,
             elements[b],
-            elements[b],
             element_valid[b],
             element_heading[b],
-            True,
             dead_zone,
             margin,
             index,
@@ -1409,7 +1674,7 @@ def _direction_sums_scenes(
                     gap = _wrap(np.float64(element_heading[b, e]) - heading[i])
                     if abs(gap) > margin:
                         total += abs(gap) - margin
-                        to, frm, dx, dy, _ = _step(pred[b], valid[b], start[b], has_start, m, t)
+                        to, frm, dx, dy, _ = _step(scene, scene_valid, origin, has_start, m, t)
                         # d cost / d heading = -sign(gap); d heading / d (to - from) below
                         scale = (-1.0 if gap > 0.0 else 1.0) / (dx * dx + dy * dy)
                         out_gradient[b, m, to, 0] += -dy * scale

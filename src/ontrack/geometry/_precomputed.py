@@ -12,6 +12,10 @@ from torch import Tensor
 #: ``values`` followed by the trailing dimensions of the point(s) each value depends on.
 Kernel = Callable[..., tuple[Tensor, ...]]
 
+#: ``kernel(*inputs, *args) -> (values, gradients, *extras)``: one gradient per input, each of
+#: the shape of ``values`` followed by the trailing dimensions of that input.
+MultiKernel = Callable[..., tuple[Any, ...]]
+
 
 def with_precomputed_gradient(kernel: Kernel, points: Tensor, *args: Any) -> tuple[Tensor, ...]:
     """``(values, *extras)`` of ``kernel``, with ``values`` differentiable w.r.t. ``points``.
@@ -20,21 +24,45 @@ def with_precomputed_gradient(kernel: Kernel, points: Tensor, *args: Any) -> tup
     backward pass is one broadcast product. ``extras`` (masks, indices) are not differentiable,
     nor are ``args``.
     """
-    return _PrecomputedGradient.apply(kernel, points, *args)  # type: ignore[no-untyped-call,no-any-return]
+
+    def one_input(*call: Any) -> tuple[Any, ...]:
+        values, gradient, *extras = kernel(*call)
+        return (values, (gradient,), *extras)
+
+    return with_precomputed_gradients(one_input, (points,), *args)
+
+
+def with_precomputed_gradients(
+    kernel: MultiKernel, inputs: tuple[Tensor, ...], *args: Any
+) -> tuple[Tensor, ...]:
+    """:func:`with_precomputed_gradient` for a kernel of several differentiable inputs.
+
+    Args:
+        kernel: called as ``kernel(*inputs, *args)``; returns ``(values, gradients, *extras)``
+            with ``gradients`` a tuple of one gradient per input (shape of ``values`` followed
+            by the input's trailing dimensions).
+        inputs: the tensors ``values`` is differentiable with respect to.
+        args: passed on, not differentiated.
+
+    Returns:
+        ``(values, *extras)``.
+    """
+    return _PrecomputedGradient.apply(kernel, len(inputs), *inputs, *args)  # type: ignore[no-untyped-call,no-any-return]
 
 
 class _PrecomputedGradient(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, kernel: Kernel, points: Tensor, *args: Any) -> tuple[Tensor, ...]:
-        values, gradient, *extras = kernel(points, *args)
-        ctx.save_for_backward(gradient)
+    def forward(ctx: Any, kernel: MultiKernel, count: int, *call: Any) -> tuple[Tensor, ...]:
+        values, gradients, *extras = kernel(*call)
+        ctx.save_for_backward(*gradients)
         ctx.mark_non_differentiable(*extras)
-        ctx.arguments = len(args)
+        ctx.arguments = len(call) - count
         return (values, *extras)
 
     @staticmethod
     def backward(ctx: Any, grad_values: Tensor, *_: Tensor) -> tuple[Tensor | None, ...]:
-        (gradient,) = ctx.saved_tensors
-        trailing = (1,) * (gradient.dim() - grad_values.dim())
-        grad_points = grad_values.reshape(*grad_values.shape, *trailing) * gradient
-        return (None, grad_points, *([None] * ctx.arguments))
+        grads = []
+        for gradient in ctx.saved_tensors:
+            trailing = (1,) * (gradient.dim() - grad_values.dim())
+            grads.append(grad_values.reshape(*grad_values.shape, *trailing) * gradient)
+        return (None, None, *grads, *([None] * ctx.arguments))

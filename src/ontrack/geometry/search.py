@@ -251,10 +251,21 @@ def fused_direction_costs(
     if chosen == "torch":
         raise ValueError("backend 'torch' has no fused direction kernel: use nearest_elements")
     if chosen == "numba":
-        from ontrack.geometry._numba_kernels import numba_direction_costs as kernel
-    else:
-        from ontrack.geometry._triton_kernels import triton_direction_costs as kernel
-    return kernel(
+        from ontrack.geometry._numba_kernels import numba_direction_costs
+
+        return numba_direction_costs(
+            point_state,
+            point_mask,
+            heading.point_defined,
+            elements,
+            element_mask,
+            heading.segment_heading,
+            dead_zone,
+            heading.margin,
+        )
+    from ontrack.geometry._triton_kernels import triton_direction_costs
+
+    return triton_direction_costs(
         point_state,
         point_mask,
         heading.point_defined,

@@ -6,8 +6,11 @@ import torch
 from torch import Tensor, nn
 
 from ontrack._validation import check_mask
+from ontrack.geometry._precomputed import with_precomputed_gradients
+from ontrack.geometry.search import resolve_backend
 from ontrack.geometry.segments import safe_norm
 from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack.losses._diversity_kernel import numba_diversity
 from ontrack.losses.config import PAPER_MARGINS
 
 
@@ -61,6 +64,9 @@ def feasibility_gate(
 #: (2^22: about 32 MB per float64 intermediate). The training sizes (B = 128, M = 6, T = 60:
 #: 276k) fit in one piece; 500 modes over a batch of 64 would have needed ~15 GB per tensor.
 PAIR_CHUNK_ELEMENTS = 1 << 22
+
+#: Input dtypes of the compiled CPU pass (half precision takes the tensor operations).
+_COMPILED_DTYPES = (torch.float32, torch.float64)
 
 
 def pairwise_mode_distance(pred: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -136,17 +142,28 @@ def diversity_loss(
         weight = feasible.to(pred.dtype)
         feasible = None
     feasible = check_mask("feasible", feasible, (B, M), pred.device)
+    if max_distance is not None and not max_distance > 0:
+        raise ValueError(f"max_distance: expected a positive number, got {max_distance}")
+    scene_valid = mask.any(-1).any(-1)
+    if resolve_backend("auto", pred.device) == "numba" and pred.dtype in _COMPILED_DTYPES:
+        # One compiled pass: the pairs, the gate weights and both gradients.
+        (per_scene,) = with_precomputed_gradients(
+            numba_diversity,
+            (pred, pred.new_ones(B, M) if weight is None else weight),
+            mask,
+            feasible,
+            max_distance,
+        )
+        return reduce(per_scene, scene_valid, reduction)
     distance, pair_valid = pairwise_mode_distance(pred, mask)
     if max_distance is not None:
-        if not max_distance > 0:
-            raise ValueError(f"max_distance: expected a positive number, got {max_distance}")
         distance = distance.clamp_max(max_distance)
     upper = torch.ones(M, M, dtype=torch.bool, device=pred.device).triu(1)
     counts = pair_valid & upper & feasible.unsqueeze(2) & feasible.unsqueeze(1)
     if weight is not None:
         distance = distance * weight.unsqueeze(2) * weight.unsqueeze(1)
     per_scene = torch.where(counts, distance, 0.0).sum((1, 2))
-    return reduce(per_scene, mask.any(-1).any(-1), reduction)
+    return reduce(per_scene, scene_valid, reduction)
 
 
 class DiversityLoss(nn.Module):
