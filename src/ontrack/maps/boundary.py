@@ -222,6 +222,10 @@ class OrientedBoundary(PaddedContainer):
         det = torch.linalg.det(rotation.to(torch.float64))
         if bool((det <= 0).any()):
             raise ValueError("rotation: expected proper rotations (determinant > 0)")
+        return self._moved(rotation, translation)
+
+    def _moved(self, rotation: Tensor, translation: Tensor) -> Self:
+        """:meth:`transform` without the check that the rotations are proper."""
         rot = rotation.to(self.dtype)
         shift = translation.to(self.dtype).unsqueeze(1)
 
@@ -239,7 +243,7 @@ class OrientedBoundary(PaddedContainer):
     def to_agent_frame(self, origin: Tensor, yaw: Tensor) -> Self:
         """Express the map in agent frames (origin ``(B, 2)``, +x along ``yaw`` ``(B,)``)."""
         rotation, translation = agent_frame_transform(origin.to(self.dtype), yaw.to(self.dtype))
-        return self.transform(rotation, translation)
+        return self._moved(rotation, translation)  # proper by construction: no determinant
 
     @classmethod
     def _from_scene_edges(

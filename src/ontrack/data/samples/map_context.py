@@ -13,13 +13,14 @@ import hashlib
 import math
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
 from ontrack.data.batch import MAP_COVERAGE_DISTANCE, POLYLINE_TYPES
+from ontrack.data.samples.chunk_boxes import ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.scene import BoolArray, Float32Array, FloatArray, IntArray, Scene
 from ontrack.geometry.frames import rotate, wrap_angle
@@ -29,6 +30,10 @@ from ontrack.maps.queries import signed_distance
 
 _LANE, _CONNECTOR, _ROAD_LINE, _ROAD_EDGE, _CROSSWALK, _OTHER = range(6)
 assert POLYLINE_TYPES[_CROSSWALK] == "CROSSWALK"
+
+#: Metres added to every crop's reach when asking a :class:`ChunkBoxes` for candidate rows, so
+#: that no row the exact test accepts (up to float64 rounding, ~1e-10 m here) is left out.
+_REACH_MARGIN = 1.0
 
 
 def _resample_polylines(
@@ -212,6 +217,11 @@ class SceneContext:
         poly_dir: ``(Q, 2)`` unit direction at each point (world).
         poly_id: ``(Q,)`` polyline index of each point (unique across kinds).
         poly_type: ``(Q,)`` :data:`~ontrack.data.batch.POLYLINE_TYPES` id of each point.
+        area_edges: ``(E, 4, 2)`` the boundary's edge arrays
+            (:meth:`~ontrack.maps.boundary.OrientedBoundary.edge_arrays`, world frame), derived.
+        edge_boxes: :class:`ChunkBoxes` of ``area_edges`` (start and end), derived.
+        poly_boxes: :class:`ChunkBoxes` of ``poly_xy``, derived.
+        centerline_boxes: :class:`ChunkBoxes` of ``centerline_xy``, derived.
     """
 
     area: OrientedBoundary | None
@@ -223,6 +233,17 @@ class SceneContext:
     poly_dir: FloatArray
     poly_id: IntArray
     poly_type: IntArray
+    area_edges: FloatArray = field(init=False, repr=False)
+    edge_boxes: ChunkBoxes = field(init=False, repr=False)
+    poly_boxes: ChunkBoxes = field(init=False, repr=False)
+    centerline_boxes: ChunkBoxes = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        edges = self.area.edge_arrays(0) if self.area is not None else np.zeros((0, 4, 2))
+        object.__setattr__(self, "area_edges", edges)
+        object.__setattr__(self, "edge_boxes", ChunkBoxes.of_points(edges[:, 0], edges[:, 1]))
+        object.__setattr__(self, "poly_boxes", ChunkBoxes.of_points(self.poly_xy))
+        object.__setattr__(self, "centerline_boxes", ChunkBoxes.of_points(self.centerline_xy))
 
     @classmethod
     def build(
@@ -356,8 +377,9 @@ def crop_polylines(
         return pos, direc, ptype, valid
     half = cfg.polyline_window_half_size
     centre = origin + cfg.polyline_window_ahead * np.array([math.cos(yaw), math.sin(yaw)])
-    d = ctx.poly_xy - centre
-    near = np.flatnonzero((d[:, 0] ** 2 + d[:, 1] ** 2) <= 2.0 * half * half + 1e-9)
+    rows = ctx.poly_boxes.rows_near(centre, math.sqrt(2.0) * half + _REACH_MARGIN)
+    d = ctx.poly_xy[rows] - centre
+    near = rows[(d[:, 0] ** 2 + d[:, 1] ** 2) <= 2.0 * half * half + 1e-9]
     local = rotate(ctx.poly_xy[near] - origin, yaw)
     inside = (np.abs(local[:, 0] - cfg.polyline_window_ahead) <= half) & (
         np.abs(local[:, 1]) <= half
@@ -396,9 +418,11 @@ def crop_centerlines(
         ``(points (C, 2), yaw (C,), polyline (C,))``: polyline ids are contiguous runs from 0
         (a new run where the source line changes or points were cut away).
     """
-    d = ctx.centerline_xy - origin
-    idx = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) <= radius)
-    xy = rotate(d[idx], yaw).astype(np.float32)
+    rows = ctx.centerline_boxes.rows_near(origin, radius + _REACH_MARGIN)
+    d = ctx.centerline_xy[rows] - origin
+    inside = np.hypot(d[:, 0], d[:, 1]) <= radius
+    idx = rows[inside]
+    xy = rotate(d[inside], yaw).astype(np.float32)
     heading = wrap_angle(ctx.centerline_yaw[idx] - yaw).astype(np.float32)
     run = _runs(idx, ctx.centerline_id[idx]).astype(np.int64)
     return xy, heading, run
@@ -412,12 +436,42 @@ def crop_area_edges(
     Empty when the scene has no map boundary (see
     :meth:`~ontrack.maps.boundary.OrientedBoundary.edge_arrays` for the rows).
     """
+    if radius <= 0:
+        raise ValueError(f"radius: expected a positive number, got {radius}")
     if ctx.area is None:
         return np.zeros((0, 4, 2), dtype=np.float32)
+    # The rows OrientedBoundary.crop keeps (same arithmetic, on the candidate rows only) ...
+    rows = ctx.edge_boxes.rows_near(origin, radius + _REACH_MARGIN)
+    near = ctx.area_edges[rows]
+    kept = rows[_squared_distance_to_point(origin, near[:, 0], near[:, 1]) <= radius * radius]
+    if len(kept) == 0:
+        return np.zeros((0, 4, 2), dtype=np.float32)
+    # ... moved by to_agent_frame itself, on the same (1, E, 2) tensors as the cropped container
+    edges = ctx.area_edges[kept]
+    parts = [torch.from_numpy(np.ascontiguousarray(edges[:, k])).unsqueeze(0) for k in range(4)]
+    cropped = type(ctx.area)(*parts, mask=torch.ones(1, len(kept), dtype=torch.bool))
     o = torch.as_tensor(origin, dtype=torch.float64).reshape(1, 2)
     y = torch.as_tensor([yaw], dtype=torch.float64)
-    cropped = ctx.area.crop(o, radius).to_agent_frame(o, y)
-    return cropped.edge_arrays(0).astype(np.float32)
+    return cropped.to_agent_frame(o, y).edge_arrays(0).astype(np.float32)
+
+
+def _squared_distance_to_point(point: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Squared distance from ``point`` ``(2,)`` to segments ``a -> b`` (``(E, 2)`` each).
+
+    The operations of :func:`~ontrack.geometry.segments.squared_distance_xy`, one by one in the
+    same order, so that every value is bit for bit the same as ``OrientedBoundary.crop``'s.
+    """
+    ax, ay = a[:, 0], a[:, 1]
+    dx, dy = b[:, 0] - ax, b[:, 1] - ay
+    length_sq = dx * dx + dy * dy
+    inverse = np.where(length_sq > 0, 1.0 / np.where(length_sq > 0, length_sq, 1.0), 0.0)
+    wx = point[0] - ax
+    wy = point[1] - ay
+    t = np.clip((wx * dx + wy * dy) * inverse, 0.0, 1.0)
+    cx = wx - t * dx
+    cy = wy - t * dy
+    result: FloatArray = cx * cx + cy * cy
+    return result
 
 
 def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
@@ -429,6 +483,15 @@ def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
     length_sq = (ab * ab).sum(1)
     t = np.clip(-(a * ab).sum(1) / np.where(length_sq > 0, length_sq, 1.0), 0.0, 1.0)
     return float(np.hypot(*(a + t[:, None] * ab).T).min())
+
+
+def _box_meets_square(start: FloatArray, end: FloatArray, reach: float) -> BoolArray:
+    """``(E,)`` True where segment ``start -> end``'s box meets the square ``+-reach`` at 0."""
+    low = np.minimum(start, end)
+    high = np.maximum(start, end)
+    meets: BoolArray = (low[:, 0] <= reach) & (low[:, 1] <= reach)
+    meets &= (high[:, 0] >= -reach) & (high[:, 1] >= -reach)
+    return meets
 
 
 def has_map_coverage(
@@ -454,15 +517,22 @@ def has_map_coverage(
     points = np.asarray(centerline_points, dtype=np.float64).reshape(-1, 2)
     if len(points) == 0 or len(area_edges) == 0:
         return False
+    # Only the comparisons with `distance` matter, so features whose box lies farther than
+    # that (plus a margin over rounding) are left out of the minima.
+    reach = distance + _REACH_MARGIN
     joined = np.asarray(centerline_polyline)[1:] == np.asarray(centerline_polyline)[:-1]
+    lane_start, lane_end = points[:-1][joined], points[1:][joined]
+    near_lane = _box_meets_square(lane_start, lane_end, reach)
+    near_point = _box_meets_square(points, points, reach)
     to_lane = min(
-        float(np.hypot(points[:, 0], points[:, 1]).min()),
-        _distance_to_segments(points[:-1][joined], points[1:][joined]),
+        float(np.hypot(points[near_point, 0], points[near_point, 1]).min(initial=math.inf)),
+        _distance_to_segments(lane_start[near_lane], lane_end[near_lane]),
     )
     if to_lane > distance:
         return False
     edges = np.asarray(area_edges, dtype=np.float64)
-    if _distance_to_segments(edges[:, 0], edges[:, 1]) <= distance:
+    near_edge = _box_meets_square(edges[:, 0], edges[:, 1], reach)
+    if _distance_to_segments(edges[near_edge, 0], edges[near_edge, 1]) <= distance:
         return True
     # farther than `distance` from every edge: covered only from inside (the sign of the
     # signed distance, which follows the nearest edge's pseudo-normals)
