@@ -20,10 +20,11 @@ import numpy as np
 import torch
 
 from ontrack.data.batch import MAP_COVERAGE_DISTANCE, POLYLINE_TYPES
+from ontrack.data.samples import _crop_kernels
 from ontrack.data.samples.chunk_boxes import ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.scene import BoolArray, Float32Array, FloatArray, IntArray, Scene
-from ontrack.geometry.frames import rotate, wrap_angle
+from ontrack.geometry.frames import wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
 from ontrack.maps.queries import signed_distance
@@ -348,16 +349,6 @@ def within_distance(query: FloatArray, points: FloatArray, limit: float) -> bool
     return bool(best.max() <= limit * limit)
 
 
-def _runs(index: IntArray, ids: IntArray) -> IntArray:
-    """Run number of each kept point: a new run starts where the id changes or points are cut."""
-    if len(index) == 0:
-        return np.zeros(0, dtype=np.int64)
-    brk = np.ones(len(index), dtype=bool)
-    brk[1:] = (np.diff(index) != 1) | (ids[1:] != ids[:-1])
-    runs: IntArray = np.cumsum(brk) - 1
-    return runs
-
-
 def crop_polylines(
     ctx: SceneContext, origin: FloatArray, yaw: float, cfg: SampleConfig
 ) -> tuple[Float32Array, Float32Array, IntArray, BoolArray]:
@@ -376,36 +367,48 @@ def crop_polylines(
     if len(ctx.poly_xy) == 0:
         return pos, direc, ptype, valid
     half = cfg.polyline_window_half_size
-    centre = origin + cfg.polyline_window_ahead * np.array([math.cos(yaw), math.sin(yaw)])
+    ahead = cfg.polyline_window_ahead
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+    centre = origin + ahead * np.array([cos_yaw, sin_yaw])
     rows = ctx.poly_boxes.rows_near(centre, math.sqrt(2.0) * half + _REACH_MARGIN)
-    d = ctx.poly_xy[rows] - centre
-    near = rows[(d[:, 0] ** 2 + d[:, 1] ** 2) <= 2.0 * half * half + 1e-9]
-    local = rotate(ctx.poly_xy[near] - origin, yaw)
-    inside = (np.abs(local[:, 0] - cfg.polyline_window_ahead) <= half) & (
-        np.abs(local[:, 1]) <= half
+    # (the circle around the centre holds the square window: corners at half * sqrt(2))
+    limit_sq = 2.0 * half * half + 1e-9
+    idx, x, y = _crop_kernels.window_points(
+        rows,
+        ctx.poly_xy,
+        float(centre[0]),
+        float(centre[1]),
+        limit_sq,
+        float(origin[0]),
+        float(origin[1]),
+        cos_yaw,
+        sin_yaw,
+        ahead,
+        half,
     )
-    idx = near[inside]
     if len(idx) == 0:
         return pos, direc, ptype, valid
-    local = local[inside]
-    run = _runs(idx, ctx.poly_id[idx])
-    starts = np.flatnonzero(np.concatenate([[True], run[1:] != run[:-1]]))
-    offset = np.arange(len(idx)) - starts[run]
-    piece_key = np.concatenate([[True], (run[1:] != run[:-1]) | (offset[1:] % spts == 0)])
-    piece = np.cumsum(piece_key) - 1
-    slot = offset % spts
-    dist = np.hypot(local[:, 0], local[:, 1])
-    piece_starts = np.flatnonzero(piece_key)
-    piece_dist = np.minimum.reduceat(dist, piece_starts)
+    piece, slot, piece_starts = _crop_kernels.split_pieces(idx, ctx.poly_id, spts)
+    piece_dist = np.minimum.reduceat(np.hypot(x, y), piece_starts)
     order = np.argsort(piece_dist, kind="stable")[:lcount]
     rank = np.full(len(piece_starts), -1, dtype=np.int64)
     rank[order] = np.arange(len(order))
-    r = rank[piece]
-    sel = r >= 0
-    pos[r[sel], slot[sel]] = local[sel]
-    direc[r[sel], slot[sel]] = rotate(ctx.poly_dir[idx[sel]], yaw)
-    valid[r[sel], slot[sel]] = True
-    ptype[r[sel]] = ctx.poly_type[idx[sel]]
+    _crop_kernels.fill_pieces(
+        rank,
+        piece,
+        slot,
+        idx,
+        x,
+        y,
+        ctx.poly_dir,
+        ctx.poly_type,
+        cos_yaw,
+        sin_yaw,
+        pos,
+        direc,
+        ptype,
+        valid,
+    )
     return pos, direc, ptype, valid
 
 
@@ -419,12 +422,12 @@ def crop_centerlines(
         (a new run where the source line changes or points were cut away).
     """
     rows = ctx.centerline_boxes.rows_near(origin, radius + _REACH_MARGIN)
-    d = ctx.centerline_xy[rows] - origin
-    inside = np.hypot(d[:, 0], d[:, 1]) <= radius
-    idx = rows[inside]
-    xy = rotate(d[inside], yaw).astype(np.float32)
+    dx, dy = _crop_kernels.offsets_from(rows, ctx.centerline_xy, float(origin[0]), float(origin[1]))
+    inside = np.hypot(dx, dy) <= radius
+    idx, xy, run = _crop_kernels.kept_points(
+        rows, inside, dx, dy, ctx.centerline_id, math.cos(yaw), math.sin(yaw)
+    )
     heading = wrap_angle(ctx.centerline_yaw[idx] - yaw).astype(np.float32)
-    run = _runs(idx, ctx.centerline_id[idx]).astype(np.int64)
     return xy, heading, run
 
 
@@ -442,36 +445,27 @@ def crop_area_edges(
         return np.zeros((0, 4, 2), dtype=np.float32)
     # The rows OrientedBoundary.crop keeps (same arithmetic, on the candidate rows only) ...
     rows = ctx.edge_boxes.rows_near(origin, radius + _REACH_MARGIN)
-    near = ctx.area_edges[rows]
-    kept = rows[_squared_distance_to_point(origin, near[:, 0], near[:, 1]) <= radius * radius]
+    kept = _crop_kernels.segments_within(
+        rows,
+        ctx.area_edges[:, 0],
+        ctx.area_edges[:, 1],
+        float(origin[0]),
+        float(origin[1]),
+        radius * radius,
+    )
     if len(kept) == 0:
         return np.zeros((0, 4, 2), dtype=np.float32)
     # ... moved by to_agent_frame itself, on the same (1, E, 2) tensors as the cropped container
     edges = ctx.area_edges[kept]
-    parts = [torch.from_numpy(np.ascontiguousarray(edges[:, k])).unsqueeze(0) for k in range(4)]
-    cropped = type(ctx.area)(*parts, mask=torch.ones(1, len(kept), dtype=torch.bool))
+    start, end, start_normal, end_normal = (
+        torch.from_numpy(np.ascontiguousarray(edges[:, k])).unsqueeze(0) for k in range(4)
+    )
+    cropped = type(ctx.area)(
+        start, end, start_normal, end_normal, mask=torch.ones(1, len(kept), dtype=torch.bool)
+    )
     o = torch.as_tensor(origin, dtype=torch.float64).reshape(1, 2)
     y = torch.as_tensor([yaw], dtype=torch.float64)
     return cropped.to_agent_frame(o, y).edge_arrays(0).astype(np.float32)
-
-
-def _squared_distance_to_point(point: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    """Squared distance from ``point`` ``(2,)`` to segments ``a -> b`` (``(E, 2)`` each).
-
-    The operations of :func:`~ontrack.geometry.segments.squared_distance_xy`, one by one in the
-    same order, so that every value is bit for bit the same as ``OrientedBoundary.crop``'s.
-    """
-    ax, ay = a[:, 0], a[:, 1]
-    dx, dy = b[:, 0] - ax, b[:, 1] - ay
-    length_sq = dx * dx + dy * dy
-    inverse = np.where(length_sq > 0, 1.0 / np.where(length_sq > 0, length_sq, 1.0), 0.0)
-    wx = point[0] - ax
-    wy = point[1] - ay
-    t = np.clip((wx * dx + wy * dy) * inverse, 0.0, 1.0)
-    cx = wx - t * dx
-    cy = wy - t * dy
-    result: FloatArray = cx * cx + cy * cy
-    return result
 
 
 def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
@@ -483,15 +477,6 @@ def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
     length_sq = (ab * ab).sum(1)
     t = np.clip(-(a * ab).sum(1) / np.where(length_sq > 0, length_sq, 1.0), 0.0, 1.0)
     return float(np.hypot(*(a + t[:, None] * ab).T).min())
-
-
-def _box_meets_square(start: FloatArray, end: FloatArray, reach: float) -> BoolArray:
-    """``(E,)`` True where segment ``start -> end``'s box meets the square ``+-reach`` at 0."""
-    low = np.minimum(start, end)
-    high = np.maximum(start, end)
-    meets: BoolArray = (low[:, 0] <= reach) & (low[:, 1] <= reach)
-    meets &= (high[:, 0] >= -reach) & (high[:, 1] >= -reach)
-    return meets
 
 
 def has_map_coverage(
@@ -522,8 +507,8 @@ def has_map_coverage(
     reach = distance + _REACH_MARGIN
     joined = np.asarray(centerline_polyline)[1:] == np.asarray(centerline_polyline)[:-1]
     lane_start, lane_end = points[:-1][joined], points[1:][joined]
-    near_lane = _box_meets_square(lane_start, lane_end, reach)
-    near_point = _box_meets_square(points, points, reach)
+    near_lane = _crop_kernels.boxes_meet_square(lane_start, lane_end, reach)
+    near_point = _crop_kernels.boxes_meet_square(points, points, reach)
     to_lane = min(
         float(np.hypot(points[near_point, 0], points[near_point, 1]).min(initial=math.inf)),
         _distance_to_segments(lane_start[near_lane], lane_end[near_lane]),
@@ -531,7 +516,7 @@ def has_map_coverage(
     if to_lane > distance:
         return False
     edges = np.asarray(area_edges, dtype=np.float64)
-    near_edge = _box_meets_square(edges[:, 0], edges[:, 1], reach)
+    near_edge = _crop_kernels.boxes_meet_square(edges[:, 0], edges[:, 1], reach)
     if _distance_to_segments(edges[near_edge, 0], edges[near_edge, 1]) <= distance:
         return True
     # farther than `distance` from every edge: covered only from inside (the sign of the
