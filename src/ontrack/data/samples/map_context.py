@@ -38,7 +38,9 @@ _REACH_MARGIN = 1.0
 
 
 def _resample_polylines(
-    lines: Sequence[tuple[Any, bool]], spacing: float
+    lines: Sequence[tuple[Any, bool]],
+    spacing: float,
+    box: tuple[FloatArray, FloatArray] | None = None,
 ) -> list[tuple[FloatArray, FloatArray] | None]:
     """Points every ``spacing`` metres along each polyline and the unit direction at each.
 
@@ -46,11 +48,14 @@ def _resample_polylines(
         lines: ``(points, closed)`` per polyline, points ``(N, >=2)`` (extra columns ignored). A
             closed polyline gets its first point appended when its last one differs.
         spacing: distance between samples along each polyline, metres (> 0).
+        box: optional ``(lo (2,), hi (2,))``: a polyline whose vertices' bounding box misses
+            this box (so every one of its samples does) is left out (None) unresampled.
 
     Returns:
         Per polyline ``(xy (K, 2), unit (K, 2))``, samples at arc lengths ``0, spacing, ...``
-        (an open polyline also at its end), or None for an empty or non-finite polyline or one
-        with fewer than two distinct points. Consecutive duplicate points are dropped first.
+        (an open polyline also at its end), or None for an empty or non-finite polyline, one
+        with fewer than two distinct points, or one outside ``box``. Consecutive duplicate
+        points are dropped first.
 
     All polylines go through each array operation together; only the running sums and the
     searches run per polyline (a sum over the concatenation would round differently), so each
@@ -64,13 +69,21 @@ def _resample_polylines(
     raw = np.concatenate(arrays)
     raw_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     nonempty = sizes > 0
-    all_finite = bool(np.isfinite(raw).all())
-    if all_finite:
+    all_rows = bool(np.isfinite(raw).all())  # every row of every polyline is resampled
+    if all_rows:
         finite = nonempty
     else:
         finite_rows = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
         finite = np.zeros(len(lines), dtype=bool)
         finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
+    if box is not None:
+        # (a non-finite polyline's NaN box meets nothing; it is left out either way)
+        lo = np.minimum.reduceat(raw, raw_start[nonempty], axis=0)
+        hi = np.maximum.reduceat(raw, raw_start[nonempty], axis=0)
+        meets = np.zeros(len(lines), dtype=bool)
+        meets[nonempty] = np.all(lo <= box[1], axis=1) & np.all(hi >= box[0], axis=1)
+        finite = finite & meets
+        all_rows = all_rows and bool(meets[nonempty].all())
     closed = np.array([c for _, c in lines], dtype=bool)
     last = raw_start + sizes - 1
     ends_differ = np.zeros(len(lines), dtype=bool)
@@ -78,7 +91,7 @@ def _resample_polylines(
     ends_differ[multi] = np.any(raw[raw_start[multi]] != raw[last[multi]], axis=1)
     close = closed & multi & ends_differ
     line_of = np.repeat(np.arange(len(lines)), sizes)
-    if all_finite and not close.any():
+    if all_rows and not close.any():
         p = raw
     else:
         # Rows of the finite polylines, each closed one followed by its first point again.
@@ -193,6 +206,29 @@ def _boundary_and_ring_lines(
     return boundary, lines
 
 
+def _polyline_box(
+    origins: FloatArray | None, config: SampleConfig
+) -> tuple[FloatArray, FloatArray] | None:
+    """The box outside which no map point enters the polyline window of a sample at ``origins``.
+
+    ``origins`` is ``(K, 2)``; None or empty gives no box (None). A window point lies within
+    ``half * sqrt(2)`` of the window centre, which is ``ahead`` metres from the origin.
+    """
+    if origins is None or len(origins) == 0:
+        return None
+    reach = (
+        config.polyline_window_ahead
+        + math.sqrt(2.0) * config.polyline_window_half_size
+        + _REACH_MARGIN
+    )
+    return origins.min(0) - reach, origins.max(0) + reach
+
+
+def _meets(points: FloatArray, box: tuple[FloatArray, FloatArray]) -> bool:
+    """Whether the bounding box of ``points`` ``(N, 2)`` meets ``box``."""
+    return bool(np.all(points.min(0) <= box[1]) and np.all(points.max(0) >= box[0]))
+
+
 def scene_map_kind(scene: Scene) -> str:
     """The :data:`~ontrack.data.samples.MAP_KINDS` entry of a scene's samples (rings first)."""
     if scene.map.drivable_rings:
@@ -261,7 +297,9 @@ class SceneContext:
                 boundary. This is exact for every sample: such a ring neither contains a kept
                 ring nor any point of the neighbourhood (so orientations and parity there are
                 unchanged), a road edge's pseudo-normals are its own, and all their edges would
-                be cropped away anyway.
+                be cropped away anyway. Likewise map polylines whose box lies outside every
+                sample's polyline window are not resampled: the pieces of a window are cut
+                where the polyline changes, so the others' pieces are the same.
         """
         m = scene.map
         kind = scene_map_kind(scene)
@@ -304,7 +342,9 @@ class SceneContext:
             kinds.append((_OTHER, [o], closed))
         flat = [(ptype, line, closed) for ptype, lines, closed in kinds for line in lines]
         done = _resample_polylines(
-            [(line, closed) for _, line, closed in flat], config.polyline_spacing
+            [(line, closed) for _, line, closed in flat],
+            config.polyline_spacing,
+            _polyline_box(origins, config),
         )
         resampled.extend(
             (ptype, res) for (ptype, _, _), res in zip(flat, done, strict=True) if res is not None
@@ -312,7 +352,10 @@ class SceneContext:
         # a point feature (stop sign) is one point with no direction
         resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in point_features)
         if not m.road_edges and config.edges_from_drivable_area:
-            resampled.extend((_ROAD_EDGE, res) for res in ring_lines)
+            box = _polyline_box(origins, config)
+            resampled.extend(
+                (_ROAD_EDGE, res) for res in ring_lines if box is None or _meets(res[0], box)
+            )
         xs, ds, ids, types = [], [], [], []
         for pid, (ptype, res) in enumerate(resampled):
             xs.append(res[0])
