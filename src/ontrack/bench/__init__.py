@@ -35,6 +35,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "ontrack.bench.attack",
         "scene attack of a batch (all 18 variants) against one forward pass of the small AutoBots",
     ),
+    "prepare": (
+        "ontrack.bench.prepare",
+        "data prepare samples/s per worker for each real source (start, first pass, steady)",
+    ),
     "attack-fidelity": (
         "ontrack.bench.attack_fidelity",
         "does the attacked drivable area follow the bent road? (every real sample, ~10 min)",
