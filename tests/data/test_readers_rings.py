@@ -4,6 +4,7 @@ even-odd (never one lobe, as ``buffer(0)`` would keep)."""
 from __future__ import annotations
 
 import pickle
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,13 @@ import pytest
 import shapely
 import torch
 
-from ontrack.data.readers._geometry import polygons_to_rings, usable_rings
+from ontrack.data.readers._geometry import (
+    RING_PROBLEMS,
+    open_ring,
+    polygons_to_rings,
+    ring_problem,
+    usable_rings,
+)
 from ontrack.data.readers.scenarionet import read_scenarionet_pickle
 from ontrack.data.samples import SampleConfig
 from ontrack.data.samples.map_context import SceneContext
@@ -95,3 +102,33 @@ def test_usable_rings_reasons() -> None:
         "dropped test ring: non-finite vertex": 1,
         "dropped test ring: fewer than 3 distinct vertices": 1,
     }
+
+
+def test_usable_rings_all_at_once_equal_ring_by_ring(sample_data: Path) -> None:
+    """usable_rings treats all rings together; ring_problem / open_ring one by one agree."""
+    raw = pickle.loads(_prediction_pickle(sample_data).read_bytes())
+    rings = [
+        np.asarray(f["polyline"])
+        for fid, f in raw["map_features"].items()
+        if str(fid).startswith("boundary_")
+    ]
+    rings += [np.asarray(f["polygon"]) for f in raw["map_features"].values() if "polygon" in f]
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    rings += [
+        BOW_TIE,
+        np.concatenate([square, square[:1] + 5e-7]),  # closing point within 1e-6 of the first
+        np.concatenate([square, square[:1] + 2e-6]),  # ... and one just beyond
+        np.repeat(square, 2, axis=0),  # every vertex twice
+        np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),  # zero area
+        np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 0.0]]),
+        np.zeros((0, 2)),
+        square[:2],
+    ]
+    kept, dropped = usable_rings(rings, "test")
+    problems = [ring_problem(r) for r in rings]
+    expected = [open_ring(r) for r, p in zip(rings, problems, strict=True) if p is None]
+    assert len(rings) > 100 and len(kept) == len(expected)
+    for got, want in zip(kept, expected, strict=True):
+        assert want is not None and got.dtype == want.dtype and np.array_equal(got, want)
+    assert dropped == Counter(f"dropped test ring: {p}" for p in problems if p is not None)
+    assert set(problems) == {None, *RING_PROBLEMS}

@@ -155,18 +155,79 @@ def usable_rings(rings: Sequence[FloatArray], what: str) -> tuple[list[FloatArra
         ``(kept, dropped)``: the usable rings in order (open, repeated points dropped) and
         ``"dropped <what> ring: <reason>" -> count`` for the others, which readers add to the
         scene's ``attributes["repairs"]`` (and so to the source's counts).
+
+    The same rings and reasons as :func:`ring_problem` and :func:`open_ring` ring by ring,
+    computed for all rings together (a map carries hundreds).
     """
+    problems, opened = _ring_problems(rings)
     kept: list[FloatArray] = []
     dropped: Counter[str] = Counter()
-    for xy in rings:
-        problem = ring_problem(xy)
+    for problem, ring in zip(problems, opened, strict=True):
         if problem is not None:
             dropped[f"dropped {what} ring: {problem}"] += 1
-            continue
-        ring = open_ring(np.asarray(xy, dtype=np.float64)[:, :2])
-        assert ring is not None  # ring_problem has checked it
-        kept.append(ring)
+        else:
+            assert ring is not None
+            kept.append(ring)
     return kept, dropped
+
+
+def _ring_problems(
+    rings: Sequence[FloatArray],
+) -> tuple[list[str | None], list[FloatArray | None]]:
+    """:func:`ring_problem` and :func:`open_ring` of every ring, with shared array operations."""
+    arrays = [np.asarray(xy, dtype=np.float64)[:, :2] for xy in rings]
+    problems: list[str | None] = [None] * len(arrays)
+    opened: list[FloatArray | None] = [None] * len(arrays)
+    if not arrays:
+        return problems, opened
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    raw = np.concatenate(arrays) if sizes.sum() else np.zeros((0, 2))
+    ring_of = np.repeat(np.arange(len(arrays)), sizes)
+    finite = np.ones(len(arrays), dtype=bool)
+    finite[np.unique(ring_of[~np.isfinite(raw).all(1)])] = False
+    # drop_repeated_points on every ring: a ring's first point is always kept
+    keep = np.ones(len(raw), dtype=bool)
+    if len(raw) > 1:
+        keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > _DUP_EPS
+    keep[np.concatenate([[0], np.cumsum(sizes)[:-1]])[sizes > 0]] = True
+    counts = np.bincount(ring_of[keep], minlength=len(arrays))
+    parts = np.split(raw[keep], np.cumsum(counts)[:-1])
+    candidates: list[tuple[int, FloatArray]] = []
+    for k, pts in enumerate(parts):
+        if not finite[k]:
+            problems[k] = RING_PROBLEMS[0]
+            continue
+        if len(pts) >= 2 and _closes(pts[0], pts[-1]):
+            pts = pts[:-1]
+        if len(pts) < 3:
+            problems[k] = RING_PROBLEMS[1]
+            continue
+        candidates.append((k, pts))
+    if candidates:
+        polygons = shapely.polygons(
+            shapely.linearrings(
+                np.concatenate([pts for _, pts in candidates]),
+                indices=np.repeat(np.arange(len(candidates)), [len(p) for _, p in candidates]),
+            )
+        )
+        area = shapely.area(polygons)
+        for j in np.flatnonzero(~shapely.is_valid(polygons)).tolist():
+            area[j] = even_odd_fill(candidates[j][1]).area  # _ring_polygon's fallback
+        for (k, pts), a in zip(candidates, area.tolist(), strict=True):
+            if a <= 1e-12:
+                problems[k] = RING_PROBLEMS[2]
+            else:
+                opened[k] = pts
+    return problems, opened
+
+
+def _closes(first: FloatArray, last: FloatArray) -> bool:
+    """Whether a ring's last point repeats its first (within :data:`_DUP_EPS`), as open_ring."""
+    d = first - last
+    approx = math.sqrt(float(d[0] * d[0] + d[1] * d[1]))
+    if abs(approx - _DUP_EPS) > 1e-12:
+        return approx <= _DUP_EPS
+    return bool(np.linalg.norm(d) <= _DUP_EPS)  # open_ring's own expression at the threshold
 
 
 def rings_from_geometry(geom: BaseGeometry) -> tuple[FloatArray, ...]:
