@@ -13,16 +13,18 @@ import hashlib
 import math
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
 from ontrack.data.batch import MAP_COVERAGE_DISTANCE, POLYLINE_TYPES
+from ontrack.data.samples import _crop_kernels
+from ontrack.data.samples.chunk_boxes import ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.scene import BoolArray, Float32Array, FloatArray, IntArray, Scene
-from ontrack.geometry.frames import rotate, wrap_angle
+from ontrack.geometry.frames import wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
 from ontrack.maps.queries import signed_distance
@@ -30,9 +32,15 @@ from ontrack.maps.queries import signed_distance
 _LANE, _CONNECTOR, _ROAD_LINE, _ROAD_EDGE, _CROSSWALK, _OTHER = range(6)
 assert POLYLINE_TYPES[_CROSSWALK] == "CROSSWALK"
 
+#: Metres added to every crop's reach when asking a :class:`ChunkBoxes` for candidate rows, so
+#: that no row the exact test accepts (up to float64 rounding, ~1e-10 m here) is left out.
+_REACH_MARGIN = 1.0
+
 
 def _resample_polylines(
-    lines: Sequence[tuple[Any, bool]], spacing: float
+    lines: Sequence[tuple[Any, bool]],
+    spacing: float,
+    box: tuple[FloatArray, FloatArray] | None = None,
 ) -> list[tuple[FloatArray, FloatArray] | None]:
     """Points every ``spacing`` metres along each polyline and the unit direction at each.
 
@@ -40,11 +48,14 @@ def _resample_polylines(
         lines: ``(points, closed)`` per polyline, points ``(N, >=2)`` (extra columns ignored). A
             closed polyline gets its first point appended when its last one differs.
         spacing: distance between samples along each polyline, metres (> 0).
+        box: optional ``(lo (2,), hi (2,))``: a polyline whose vertices' bounding box misses
+            this box (so every one of its samples does) is left out (None) unresampled.
 
     Returns:
         Per polyline ``(xy (K, 2), unit (K, 2))``, samples at arc lengths ``0, spacing, ...``
-        (an open polyline also at its end), or None for an empty or non-finite polyline or one
-        with fewer than two distinct points. Consecutive duplicate points are dropped first.
+        (an open polyline also at its end), or None for an empty or non-finite polyline, one
+        with fewer than two distinct points, or one outside ``box``. Consecutive duplicate
+        points are dropped first.
 
     All polylines go through each array operation together; only the running sums and the
     searches run per polyline (a sum over the concatenation would round differently), so each
@@ -58,13 +69,21 @@ def _resample_polylines(
     raw = np.concatenate(arrays)
     raw_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     nonempty = sizes > 0
-    all_finite = bool(np.isfinite(raw).all())
-    if all_finite:
+    all_rows = bool(np.isfinite(raw).all())  # every row of every polyline is resampled
+    if all_rows:
         finite = nonempty
     else:
         finite_rows = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
         finite = np.zeros(len(lines), dtype=bool)
         finite[nonempty] = np.logical_and.reduceat(finite_rows, raw_start[nonempty])
+    if box is not None:
+        # (a non-finite polyline's NaN box meets nothing; it is left out either way)
+        lo = np.minimum.reduceat(raw, raw_start[nonempty], axis=0)
+        hi = np.maximum.reduceat(raw, raw_start[nonempty], axis=0)
+        meets = np.zeros(len(lines), dtype=bool)
+        meets[nonempty] = np.all(lo <= box[1], axis=1) & np.all(hi >= box[0], axis=1)
+        finite = finite & meets
+        all_rows = all_rows and bool(meets[nonempty].all())
     closed = np.array([c for _, c in lines], dtype=bool)
     last = raw_start + sizes - 1
     ends_differ = np.zeros(len(lines), dtype=bool)
@@ -72,7 +91,7 @@ def _resample_polylines(
     ends_differ[multi] = np.any(raw[raw_start[multi]] != raw[last[multi]], axis=1)
     close = closed & multi & ends_differ
     line_of = np.repeat(np.arange(len(lines)), sizes)
-    if all_finite and not close.any():
+    if all_rows and not close.any():
         p = raw
     else:
         # Rows of the finite polylines, each closed one followed by its first point again.
@@ -187,6 +206,29 @@ def _boundary_and_ring_lines(
     return boundary, lines
 
 
+def _polyline_box(
+    origins: FloatArray | None, config: SampleConfig
+) -> tuple[FloatArray, FloatArray] | None:
+    """The box outside which no map point enters the polyline window of a sample at ``origins``.
+
+    ``origins`` is ``(K, 2)``; None or empty gives no box (None). A window point lies within
+    ``half * sqrt(2)`` of the window centre, which is ``ahead`` metres from the origin.
+    """
+    if origins is None or len(origins) == 0:
+        return None
+    reach = (
+        config.polyline_window_ahead
+        + math.sqrt(2.0) * config.polyline_window_half_size
+        + _REACH_MARGIN
+    )
+    return origins.min(0) - reach, origins.max(0) + reach
+
+
+def _meets(points: FloatArray, box: tuple[FloatArray, FloatArray]) -> bool:
+    """Whether the bounding box of ``points`` ``(N, 2)`` meets ``box``."""
+    return bool(np.all(points.min(0) <= box[1]) and np.all(points.max(0) >= box[0]))
+
+
 def scene_map_kind(scene: Scene) -> str:
     """The :data:`~ontrack.data.samples.MAP_KINDS` entry of a scene's samples (rings first)."""
     if scene.map.drivable_rings:
@@ -212,6 +254,11 @@ class SceneContext:
         poly_dir: ``(Q, 2)`` unit direction at each point (world).
         poly_id: ``(Q,)`` polyline index of each point (unique across kinds).
         poly_type: ``(Q,)`` :data:`~ontrack.data.batch.POLYLINE_TYPES` id of each point.
+        area_edges: ``(E, 4, 2)`` the boundary's edge arrays
+            (:meth:`~ontrack.maps.boundary.OrientedBoundary.edge_arrays`, world frame), derived.
+        edge_boxes: :class:`ChunkBoxes` of ``area_edges`` (start and end), derived.
+        poly_boxes: :class:`ChunkBoxes` of ``poly_xy``, derived.
+        centerline_boxes: :class:`ChunkBoxes` of ``centerline_xy``, derived.
     """
 
     area: OrientedBoundary | None
@@ -223,6 +270,17 @@ class SceneContext:
     poly_dir: FloatArray
     poly_id: IntArray
     poly_type: IntArray
+    area_edges: FloatArray = field(init=False, repr=False)
+    edge_boxes: ChunkBoxes = field(init=False, repr=False)
+    poly_boxes: ChunkBoxes = field(init=False, repr=False)
+    centerline_boxes: ChunkBoxes = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        edges = self.area.edge_arrays(0) if self.area is not None else np.zeros((0, 4, 2))
+        object.__setattr__(self, "area_edges", edges)
+        object.__setattr__(self, "edge_boxes", ChunkBoxes.of_points(edges[:, 0], edges[:, 1]))
+        object.__setattr__(self, "poly_boxes", ChunkBoxes.of_points(self.poly_xy))
+        object.__setattr__(self, "centerline_boxes", ChunkBoxes.of_points(self.centerline_xy))
 
     @classmethod
     def build(
@@ -239,7 +297,9 @@ class SceneContext:
                 boundary. This is exact for every sample: such a ring neither contains a kept
                 ring nor any point of the neighbourhood (so orientations and parity there are
                 unchanged), a road edge's pseudo-normals are its own, and all their edges would
-                be cropped away anyway.
+                be cropped away anyway. Likewise map polylines whose box lies outside every
+                sample's polyline window are not resampled: the pieces of a window are cut
+                where the polyline changes, so the others' pieces are the same.
         """
         m = scene.map
         kind = scene_map_kind(scene)
@@ -282,7 +342,9 @@ class SceneContext:
             kinds.append((_OTHER, [o], closed))
         flat = [(ptype, line, closed) for ptype, lines, closed in kinds for line in lines]
         done = _resample_polylines(
-            [(line, closed) for _, line, closed in flat], config.polyline_spacing
+            [(line, closed) for _, line, closed in flat],
+            config.polyline_spacing,
+            _polyline_box(origins, config),
         )
         resampled.extend(
             (ptype, res) for (ptype, _, _), res in zip(flat, done, strict=True) if res is not None
@@ -290,7 +352,10 @@ class SceneContext:
         # a point feature (stop sign) is one point with no direction
         resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in point_features)
         if not m.road_edges and config.edges_from_drivable_area:
-            resampled.extend((_ROAD_EDGE, res) for res in ring_lines)
+            box = _polyline_box(origins, config)
+            resampled.extend(
+                (_ROAD_EDGE, res) for res in ring_lines if box is None or _meets(res[0], box)
+            )
         xs, ds, ids, types = [], [], [], []
         for pid, (ptype, res) in enumerate(resampled):
             xs.append(res[0])
@@ -327,16 +392,6 @@ def within_distance(query: FloatArray, points: FloatArray, limit: float) -> bool
     return bool(best.max() <= limit * limit)
 
 
-def _runs(index: IntArray, ids: IntArray) -> IntArray:
-    """Run number of each kept point: a new run starts where the id changes or points are cut."""
-    if len(index) == 0:
-        return np.zeros(0, dtype=np.int64)
-    brk = np.ones(len(index), dtype=bool)
-    brk[1:] = (np.diff(index) != 1) | (ids[1:] != ids[:-1])
-    runs: IntArray = np.cumsum(brk) - 1
-    return runs
-
-
 def crop_polylines(
     ctx: SceneContext, origin: FloatArray, yaw: float, cfg: SampleConfig
 ) -> tuple[Float32Array, Float32Array, IntArray, BoolArray]:
@@ -355,35 +410,48 @@ def crop_polylines(
     if len(ctx.poly_xy) == 0:
         return pos, direc, ptype, valid
     half = cfg.polyline_window_half_size
-    centre = origin + cfg.polyline_window_ahead * np.array([math.cos(yaw), math.sin(yaw)])
-    d = ctx.poly_xy - centre
-    near = np.flatnonzero((d[:, 0] ** 2 + d[:, 1] ** 2) <= 2.0 * half * half + 1e-9)
-    local = rotate(ctx.poly_xy[near] - origin, yaw)
-    inside = (np.abs(local[:, 0] - cfg.polyline_window_ahead) <= half) & (
-        np.abs(local[:, 1]) <= half
+    ahead = cfg.polyline_window_ahead
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+    centre = origin + ahead * np.array([cos_yaw, sin_yaw])
+    rows = ctx.poly_boxes.rows_near(centre, math.sqrt(2.0) * half + _REACH_MARGIN)
+    # (the circle around the centre holds the square window: corners at half * sqrt(2))
+    limit_sq = 2.0 * half * half + 1e-9
+    idx, x, y = _crop_kernels.window_points(
+        rows,
+        ctx.poly_xy,
+        float(centre[0]),
+        float(centre[1]),
+        limit_sq,
+        float(origin[0]),
+        float(origin[1]),
+        cos_yaw,
+        sin_yaw,
+        ahead,
+        half,
     )
-    idx = near[inside]
     if len(idx) == 0:
         return pos, direc, ptype, valid
-    local = local[inside]
-    run = _runs(idx, ctx.poly_id[idx])
-    starts = np.flatnonzero(np.concatenate([[True], run[1:] != run[:-1]]))
-    offset = np.arange(len(idx)) - starts[run]
-    piece_key = np.concatenate([[True], (run[1:] != run[:-1]) | (offset[1:] % spts == 0)])
-    piece = np.cumsum(piece_key) - 1
-    slot = offset % spts
-    dist = np.hypot(local[:, 0], local[:, 1])
-    piece_starts = np.flatnonzero(piece_key)
-    piece_dist = np.minimum.reduceat(dist, piece_starts)
+    piece, slot, piece_starts = _crop_kernels.split_pieces(idx, ctx.poly_id, spts)
+    piece_dist = np.minimum.reduceat(np.hypot(x, y), piece_starts)
     order = np.argsort(piece_dist, kind="stable")[:lcount]
     rank = np.full(len(piece_starts), -1, dtype=np.int64)
     rank[order] = np.arange(len(order))
-    r = rank[piece]
-    sel = r >= 0
-    pos[r[sel], slot[sel]] = local[sel]
-    direc[r[sel], slot[sel]] = rotate(ctx.poly_dir[idx[sel]], yaw)
-    valid[r[sel], slot[sel]] = True
-    ptype[r[sel]] = ctx.poly_type[idx[sel]]
+    _crop_kernels.fill_pieces(
+        rank,
+        piece,
+        slot,
+        idx,
+        x,
+        y,
+        ctx.poly_dir,
+        ctx.poly_type,
+        cos_yaw,
+        sin_yaw,
+        pos,
+        direc,
+        ptype,
+        valid,
+    )
     return pos, direc, ptype, valid
 
 
@@ -396,11 +464,13 @@ def crop_centerlines(
         ``(points (C, 2), yaw (C,), polyline (C,))``: polyline ids are contiguous runs from 0
         (a new run where the source line changes or points were cut away).
     """
-    d = ctx.centerline_xy - origin
-    idx = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) <= radius)
-    xy = rotate(d[idx], yaw).astype(np.float32)
+    rows = ctx.centerline_boxes.rows_near(origin, radius + _REACH_MARGIN)
+    dx, dy = _crop_kernels.offsets_from(rows, ctx.centerline_xy, float(origin[0]), float(origin[1]))
+    inside = np.hypot(dx, dy) <= radius
+    idx, xy, run = _crop_kernels.kept_points(
+        rows, inside, dx, dy, ctx.centerline_id, math.cos(yaw), math.sin(yaw)
+    )
     heading = wrap_angle(ctx.centerline_yaw[idx] - yaw).astype(np.float32)
-    run = _runs(idx, ctx.centerline_id[idx]).astype(np.int64)
     return xy, heading, run
 
 
@@ -412,12 +482,33 @@ def crop_area_edges(
     Empty when the scene has no map boundary (see
     :meth:`~ontrack.maps.boundary.OrientedBoundary.edge_arrays` for the rows).
     """
+    if radius <= 0:
+        raise ValueError(f"radius: expected a positive number, got {radius}")
     if ctx.area is None:
         return np.zeros((0, 4, 2), dtype=np.float32)
+    # The rows OrientedBoundary.crop keeps (same arithmetic, on the candidate rows only) ...
+    rows = ctx.edge_boxes.rows_near(origin, radius + _REACH_MARGIN)
+    kept = _crop_kernels.segments_within(
+        rows,
+        ctx.area_edges[:, 0],
+        ctx.area_edges[:, 1],
+        float(origin[0]),
+        float(origin[1]),
+        radius * radius,
+    )
+    if len(kept) == 0:
+        return np.zeros((0, 4, 2), dtype=np.float32)
+    # ... moved by to_agent_frame itself, on the same (1, E, 2) tensors as the cropped container
+    edges = ctx.area_edges[kept]
+    start, end, start_normal, end_normal = (
+        torch.from_numpy(np.ascontiguousarray(edges[:, k])).unsqueeze(0) for k in range(4)
+    )
+    cropped = type(ctx.area)(
+        start, end, start_normal, end_normal, mask=torch.ones(1, len(kept), dtype=torch.bool)
+    )
     o = torch.as_tensor(origin, dtype=torch.float64).reshape(1, 2)
     y = torch.as_tensor([yaw], dtype=torch.float64)
-    cropped = ctx.area.crop(o, radius).to_agent_frame(o, y)
-    return cropped.edge_arrays(0).astype(np.float32)
+    return cropped.to_agent_frame(o, y).edge_arrays(0).astype(np.float32)
 
 
 def _distance_to_segments(start: FloatArray, end: FloatArray) -> float:
@@ -454,15 +545,22 @@ def has_map_coverage(
     points = np.asarray(centerline_points, dtype=np.float64).reshape(-1, 2)
     if len(points) == 0 or len(area_edges) == 0:
         return False
+    # Only the comparisons with `distance` matter, so features whose box lies farther than
+    # that (plus a margin over rounding) are left out of the minima.
+    reach = distance + _REACH_MARGIN
     joined = np.asarray(centerline_polyline)[1:] == np.asarray(centerline_polyline)[:-1]
+    lane_start, lane_end = points[:-1][joined], points[1:][joined]
+    near_lane = _crop_kernels.boxes_meet_square(lane_start, lane_end, reach)
+    near_point = _crop_kernels.boxes_meet_square(points, points, reach)
     to_lane = min(
-        float(np.hypot(points[:, 0], points[:, 1]).min()),
-        _distance_to_segments(points[:-1][joined], points[1:][joined]),
+        float(np.hypot(points[near_point, 0], points[near_point, 1]).min(initial=math.inf)),
+        _distance_to_segments(lane_start[near_lane], lane_end[near_lane]),
     )
     if to_lane > distance:
         return False
     edges = np.asarray(area_edges, dtype=np.float64)
-    if _distance_to_segments(edges[:, 0], edges[:, 1]) <= distance:
+    near_edge = _crop_kernels.boxes_meet_square(edges[:, 0], edges[:, 1], reach)
+    if _distance_to_segments(edges[near_edge, 0], edges[near_edge, 1]) <= distance:
         return True
     # farther than `distance` from every edge: covered only from inside (the sign of the
     # signed distance, which follows the nearest edge's pseudo-normals)
