@@ -11,6 +11,10 @@ points that lie inside the sample's own (agent-frame, cropped) drivable area or 
 side of its road edges, measured with :func:`ontrack.contains`; overall, by target type
 (pedestrians walk off the road) and per source. It also counts the samples per map kind
 (``extras["map_kind"]``) and those with a short history (padded and masked, not skipped).
+
+``data cache-list`` / ``data cache-clear`` show and empty the automatic read cache
+(:mod:`ontrack.data.cache.read_cache`); :func:`add_read_cache_arguments` is where every command
+that reads raw sources gets ``--read-cache DIR`` / ``--no-read-cache``.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "add_data_commands",
+    "add_read_cache_arguments",
     "future_on_drivable",
     "inspect_source",
     "main_for_tests",
@@ -112,8 +117,77 @@ def _reader_options(args: argparse.Namespace) -> ReaderOptions:
     return ReaderOptions(nuscenes_map_root=str(Path(root).resolve()) if root else None)
 
 
-def _add_sample_arguments(p: argparse.ArgumentParser) -> None:
+class _ReadCacheDir(argparse.Action):
+    """``--read-cache DIR``: the read cache of this process and the processes it starts."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        import os
+
+        from ontrack.data.cache.read_cache import NO_READ_CACHE_ENV, READ_CACHE_ENV
+
+        setattr(namespace, self.dest, values)
+        # Through the environment, so that every reader below the command (and DDP ranks,
+        # DataLoader workers) sees it without a parameter in each signature.
+        os.environ[READ_CACHE_ENV] = str(Path(str(values)).expanduser().absolute())
+        os.environ.pop(NO_READ_CACHE_ENV, None)
+
+
+class _NoReadCache(argparse.Action):
+    """``--no-read-cache``: read raw sources without the read cache (this process and below)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        import os
+
+        from ontrack.data.cache.read_cache import NO_READ_CACHE_ENV
+
+        setattr(namespace, self.dest, True)
+        os.environ[NO_READ_CACHE_ENV] = "1"
+
+
+def add_read_cache_arguments(p: argparse.ArgumentParser, *, bypass: bool = True) -> None:
+    """``--read-cache DIR`` (and, with ``bypass``, ``--no-read-cache``) on a command's parser.
+
+    The one place these flags are defined, for every command that reads raw sources
+    (``data inspect|export``, ``evaluate``, ``plot``) and for ``data cache-list|cache-clear``.
+    Given, they set ``$ONTRACK_CACHE_DIR`` / ``$ONTRACK_NO_READ_CACHE`` for the command.
+    """
+    g = p.add_argument_group(
+        "read cache (a raw source read once is loaded from disk by the next command)"
+    )
+    flags = g.add_mutually_exclusive_group()
+    flags.add_argument(
+        "--read-cache",
+        metavar="DIR",
+        action=_ReadCacheDir,
+        help="the read-cache directory (default: $ONTRACK_CACHE_DIR, else "
+        "$XDG_CACHE_HOME/ontrack/read, i.e. ~/.cache/ontrack/read)",
+    )
+    if bypass:
+        flags.add_argument(
+            "--no-read-cache",
+            nargs=0,
+            action=_NoReadCache,
+            help="read raw sources without the read cache (also: ONTRACK_NO_READ_CACHE=1)",
+        )
+
+
+def _add_sample_arguments(p: argparse.ArgumentParser, *, read_cache: bool = True) -> None:
     from ontrack.data.formats import FORMAT_HELP, SOURCE_FORMATS
+
+    if read_cache:
+        add_read_cache_arguments(p)
 
     p.add_argument(
         "--format",
@@ -402,8 +476,57 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cache_entries(args: argparse.Namespace, clear: bool) -> int:
+    from ontrack.data.cache import clear_read_cache, list_read_cache, read_cache_dir
+
+    directory = read_cache_dir(True)
+    assert directory is not None  # True: never off
+    command = "cache-clear" if clear else "cache-list"
+    try:
+        entries = clear_read_cache(directory) if clear else list_read_cache(directory)
+    except OSError as exc:
+        print(f"ontrack data {command}: error: {directory}: {exc}", file=sys.stderr)
+        return 2
+    total = sum(e.size for e in entries)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "directory": str(directory),
+                    "removed" if clear else "entries": [
+                        {
+                            "path": str(e.path),
+                            "source": e.source,
+                            "samples": e.num_samples,
+                            "bytes": e.size,
+                            "created": e.created,
+                        }
+                        for e in entries
+                    ],
+                    "bytes": total,
+                },
+                sort_keys=True,
+            )
+        )
+        return 0
+    for e in entries:
+        print(f"{e.size / 1e6:9.1f} MB  {e.num_samples:7d} samples  {e.created}  {e.source}")
+        print(f"{'':12}{e.path}")
+    verb = "removed" if clear else "in"
+    print(f"{len(entries)} entries, {total / 1e6:.1f} MB {verb} the read cache {directory}")
+    return 0
+
+
+def _cache_list(args: argparse.Namespace) -> int:
+    return _cache_entries(args, clear=False)
+
+
+def _cache_clear(args: argparse.Namespace) -> int:
+    return _cache_entries(args, clear=True)
+
+
 def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``data prepare``, ``data inspect`` and ``data export`` to a parser's subcommands.
+    """Add ``data prepare|inspect|export|cache-list|cache-clear`` to a parser's subcommands.
 
     Args:
         subparsers: the object returned by ``parser.add_subparsers()``.
@@ -420,7 +543,7 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     p.add_argument("--units-per-shard", type=int, default=32, help="source units per shard")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--strict", action="store_true", help="exit 1 if any file could not be read")
-    _add_sample_arguments(p)
+    _add_sample_arguments(p, read_cache=False)
     p.set_defaults(handler=_prepare)
 
     q = sub.add_parser("inspect", help="count windows and check ground truth against the map")
@@ -440,6 +563,15 @@ def add_data_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentPa
     e.add_argument("--limit", type=int, help="export only the first N samples")
     _add_sample_arguments(e)
     e.set_defaults(handler=_export)
+
+    for name, handler, text in (
+        ("cache-list", _cache_list, "list the read cache's entries (source, samples, size)"),
+        ("cache-clear", _cache_clear, "remove the read cache's entries (nothing else)"),
+    ):
+        c = sub.add_parser(name, help=text)
+        c.add_argument("--json", action="store_true", help="print one JSON object")
+        add_read_cache_arguments(c, bypass=False)
+        c.set_defaults(handler=handler)
 
 
 def main_for_tests(argv: Sequence[str]) -> int:

@@ -6,7 +6,9 @@ count every skipped candidate the same way as ``data prepare``. It is also where
 refused as a whole, for every command alike: a cache directory without its manifest (an
 interrupted ``data prepare``) or a cache root is an error naming the directory, and a source
 that gives no sample at all is a :class:`~ontrack.data.counts.NoSamplesError` saying what was
-skipped, never "0 of 0 samples".
+skipped, never "0 of 0 samples". A whole raw source is read once: the next command that reads
+the same files with the same settings loads its samples from the read cache
+(:mod:`~ontrack.data.cache.read_cache`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import os
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,9 +25,17 @@ from ontrack.data.cache import (
     ReaderOptions,
     SampleDataset,
     SourceFormat,
+    Unit,
+    is_synthetic_spec,
     iter_unit_samples,
     list_units,
     read_manifest,
+)
+from ontrack.data.cache.read_cache import (
+    counts_in_read_order,
+    plan_read_cache,
+    read_cache_dir,
+    read_through_cache,
 )
 from ontrack.data.cache.shards import MANIFEST_FILE
 from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
@@ -126,8 +137,15 @@ def load_samples(
     limit: int | None = None,
     strict: bool = False,
     progress: bool | None = None,
+    read_cache: str | os.PathLike[str] | bool | None = None,
 ) -> LoadedSamples:
     """Read a source and cut its samples.
+
+    A whole raw path source goes through the read cache
+    (:mod:`~ontrack.data.cache.read_cache`): the first read keeps the samples on disk, later
+    reads of the same files with the same settings load them from there, with the same
+    samples, counts and ``listing_skipped`` as reading the files again. Reads with a ``limit``
+    and synthetic sources (cheap to make) never use it.
 
     Args:
         source: a raw source (a path the readers accept, or ``"synthetic:N[:SEED]"``) or a
@@ -140,7 +158,10 @@ def load_samples(
             then cover only the units read.
         strict: raise on the first file that cannot be read instead of counting it.
         progress: a progress bar over the units of a raw source on standard error (reading a
-            whole dataset takes minutes); None shows it when standard error is a terminal.
+            whole dataset takes minutes), and one line saying whether the read cache had the
+            source; None shows them when standard error is a terminal.
+        read_cache: the read-cache directory, False to read without it, None for the
+            environment's choice (see :func:`~ontrack.data.cache.read_cache_dir`).
 
     Raises:
         FileNotFoundError: if a path source does not exist.
@@ -155,38 +176,111 @@ def load_samples(
         raise ValueError(f"limit: expected a positive number of samples, got {limit}")
     check_not_partial_cache(source)
     if is_cache_dir(source):
-        manifest = read_manifest(source)
-        cached = SampleConfig(**manifest["sample_config"])
-        if config is not None and config != cached:
-            raise ValueError(
-                f"{source}: the cache was prepared with other sample settings than requested "
-                f"({cached} != {config})"
-            )
-        dataset = SampleDataset(source)
-        count = len(dataset) if limit is None else min(limit, len(dataset))
-        return LoadedSamples(
-            samples=[dataset[i] for i in range(count)],
-            counts={
-                name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()
-            },
-            listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
-            config=cached,
-        )
+        return _load_prepared(source, config, limit)
     cfg = config or SampleConfig()
     units, skips, map_root = list_units(source, format, options)
-    loaded = LoadedSamples(samples=[], listing_skipped=[list(s) for s in skips], config=cfg)
+    if strict and skips and skips[0][1] != "unrecognised file":
+        raise UnreadableFileError(file_message(skips[0][2], skips[0][1]))
+    show = sys.stderr.isatty() if progress is None else progress
+    synthetic = format == "synthetic" or (format == "auto" and is_synthetic_spec(source))
+    directory = None if limit is not None or synthetic else read_cache_dir(read_cache)
+    loaded = None
+    if directory is not None:
+        plan = plan_read_cache(directory, units, skips, map_root, cfg, options)
+        loaded = read_through_cache(
+            plan,
+            source,
+            lambda entry: _load_entry(entry, source, units, skips, cfg, show),
+            config=cfg,
+            format=format,
+            options=options,
+            progress=show,
+        )
+        # A strict read stops at the first unreadable unit: reading again finds it, as today.
+        if loaded is not None and strict and len(loaded.skipped_files) > len(skips):
+            loaded = None
+    if loaded is None:
+        loaded = _read_units(source, units, skips, map_root, cfg, options, limit, strict, show)
+    if not loaded.samples:
+        raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
+    return loaded
+
+
+def _load_prepared(
+    source: str | os.PathLike[str], config: SampleConfig | None, limit: int | None
+) -> LoadedSamples:
+    """The samples of a prepared cache directory, with its manifest's counts."""
+    manifest = read_manifest(source)
+    cached = SampleConfig(**manifest["sample_config"])
+    if config is not None and config != cached:
+        raise ValueError(
+            f"{source}: the cache was prepared with other sample settings than requested "
+            f"({cached} != {config})"
+        )
+    dataset = SampleDataset(source)
+    count = len(dataset) if limit is None else min(limit, len(dataset))
+    return LoadedSamples(
+        samples=[dataset[i] for i in range(count)],
+        counts={name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()},
+        listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
+        config=cached,
+    )
+
+
+def _load_entry(
+    entry: Path,
+    source: str | os.PathLike[str],
+    units: Sequence[Unit],
+    skips: Sequence[tuple[str, str, str]],
+    config: SampleConfig,
+    show: bool,
+) -> LoadedSamples:
+    """A read-cache entry as reading its raw source gives it (same counts, in the same order).
+
+    An entry whose manifest holds no sample gives no sample (the caller reports the skips).
+
+    Raises:
+        CacheError: for a damaged entry (the read cache then writes it again).
+    """
+    from tqdm.auto import tqdm
+
+    manifest = read_manifest(entry)
+    samples: list[AgentSample] = []
+    if int(manifest["num_samples"]) > 0:
+        dataset = SampleDataset(entry)
+        desc = f"loading {source} from the read cache"
+        for i in tqdm(range(len(dataset)), desc=desc, unit="sample", disable=not show):
+            samples.append(dataset[i])
+    return LoadedSamples(
+        samples=samples,
+        counts=counts_in_read_order(manifest, units, skips),
+        listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
+        config=config,
+    )
+
+
+def _read_units(
+    source: str | os.PathLike[str],
+    units: Sequence[Unit],
+    skips: Sequence[tuple[str, str, str]],
+    map_root: str | None,
+    config: SampleConfig,
+    options: ReaderOptions | None,
+    limit: int | None,
+    strict: bool,
+    show: bool,
+) -> LoadedSamples:
+    """Read the units of a raw source one by one (with a progress bar when ``show``)."""
+    from tqdm.auto import tqdm
+
+    loaded = LoadedSamples(samples=[], listing_skipped=[list(s) for s in skips], config=config)
     for name, reason, path in skips:
         counts = loaded.counts.setdefault(name, SourceCounts())
         counts.skipped[f"read: {reason}"] += 1
         counts.skipped_files.append([path, reason])
-    if strict and skips and skips[0][1] != "unrecognised file":
-        raise UnreadableFileError(file_message(skips[0][2], skips[0][1]))
-    from tqdm.auto import tqdm
-
-    show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=len(units), desc=f"reading {source}", unit="file", disable=not show)
     try:
-        for unit, got, counts in iter_unit_samples(units, cfg, options, map_root):
+        for unit, got, counts in iter_unit_samples(units, config, options, map_root):
             bar.update(1)
             bar.set_postfix(samples=len(loaded.samples) + len(got), refresh=False)
             if strict and counts.skipped_files:
@@ -198,6 +292,4 @@ def load_samples(
                 break
     finally:
         bar.close()
-    if not loaded.samples:
-        raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded

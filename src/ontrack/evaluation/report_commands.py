@@ -198,6 +198,8 @@ def _study(args: argparse.Namespace) -> int:
 
 def add_report_commands(subparsers: Any) -> None:
     """Register ``report``, ``plot``, ``sweep`` and ``study`` on an ``argparse`` subparsers."""
+    from ontrack.data.commands import add_read_cache_arguments
+
     fmt = argparse.RawDescriptionHelpFormatter
     rep = subparsers.add_parser(
         "report",
@@ -266,6 +268,7 @@ def add_report_commands(subparsers: Any) -> None:
         help="draw this scene-attack variant next to each original panel, with the modes the "
         "model predicted on it (evaluations made with ontrack evaluate CKPT --attack)",
     )
+    add_read_cache_arguments(plot)  # the scenes are read from the evaluated source
     plot.set_defaults(handler=_plot)
 
     sweep = subparsers.add_parser(

@@ -29,13 +29,21 @@ strings as unicode arrays, and the per-sample ``extras`` as JSON (arrays tagged 
 Modules: :mod:`~ontrack.data.cache.shards` (the key, the shard arrays, the manifest),
 :mod:`~ontrack.data.cache.units` (sources split into units, read into samples),
 :mod:`~ontrack.data.cache.prepare` (the writer) and :mod:`~ontrack.data.cache.dataset` (the
-reader).
+reader); :mod:`~ontrack.data.cache.read_cache` keeps the raw sources that commands read as
+such caches (the automatic read cache).
 """
 
 from __future__ import annotations
 
 from ontrack.data.cache.dataset import SampleDataset
 from ontrack.data.cache.prepare import PrepareResult, prepare_cache
+from ontrack.data.cache.read_cache import (
+    ReadCacheEntry,
+    clear_read_cache,
+    default_read_cache_dir,
+    list_read_cache,
+    read_cache_dir,
+)
 from ontrack.data.cache.shards import (
     FORMAT_VERSION,
     CacheError,
@@ -56,18 +64,23 @@ __all__ = [
     "FORMAT_VERSION",
     "CacheError",
     "PrepareResult",
+    "ReadCacheEntry",
     "ReaderOptions",
     "SampleDataset",
     "SourceFormat",
     "Unit",
     "cache_key",
+    "clear_read_cache",
     "decode_extras",
+    "default_read_cache_dir",
     "encode_extras",
     "is_synthetic_spec",
     "iter_unit_samples",
+    "list_read_cache",
     "list_units",
     "mmap_npz",
     "prepare_cache",
+    "read_cache_dir",
     "read_manifest",
     "read_unit",
     "sample_from_arrays",
