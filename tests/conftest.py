@@ -1,4 +1,4 @@
-"""Shared fixtures: the real sample data location (never skipped silently)."""
+"""Shared fixtures: the real sample data location (never skipped silently), a private read cache."""
 
 from __future__ import annotations
 
@@ -28,6 +28,23 @@ def sample_data_root() -> Path:
     if not (root / "nuscenes-prediction-samples").is_dir():
         pytest.fail(f"ONTRACK_SAMPLE_DATA={value} does not contain nuscenes-prediction-samples/")
     return root
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_read_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The session's read cache: a temporary directory, never the user's home.
+
+    Every test that reads a raw source goes through the read cache (and so do the processes
+    the tests start, which inherit the environment); ``ONTRACK_NO_READ_CACHE`` set by a user
+    is taken off so that the suite runs the same everywhere.
+    """
+    from ontrack.data.cache.read_cache import NO_READ_CACHE_ENV, READ_CACHE_ENV
+
+    directory = tmp_path_factory.mktemp("read-cache")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(READ_CACHE_ENV, str(directory))
+        patch.delenv(NO_READ_CACHE_ENV, raising=False)
+        yield directory
 
 
 @pytest.fixture(scope="session")
