@@ -97,6 +97,19 @@ def test_second_load_equals_a_raw_read_on_each_real_source(
     assert record["source"] == str(source) and record["num_samples"] == len(raw.samples)
 
 
+def test_writing_an_entry_leaves_torch_threads_alone(small_source: Path, tmp_path: Path) -> None:
+    """A command's own work (a model's predictions) runs as it would without the read cache."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        load_samples(small_source, read_cache=tmp_path / "read")
+        assert len(_entries(tmp_path / "read")) == 1 and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def small_source(sample_data: Path, tmp_path: Path) -> Path:
     """A copy of the Waymo samples (two scenario pickles and their index) that tests may touch."""
