@@ -65,10 +65,13 @@ def _entries(directory: Path) -> list[Path]:
     return sorted(p for p in directory.iterdir() if (p / ENTRY_FILE).is_file())
 
 
+#: One source of each reader (the first log, two of the eight whole nuScenes scenes: enough to
+#: check every reader's samples, in less time than the whole tree).
 REAL_SOURCES = {
     "nuscenes-prediction": ("nuscenes-prediction-samples", False),
-    "nuscenes-mini-with-map": ("nuscenes-mini-scenes", True),
-    "argoverse2": ("argoverse2", False),
+    "nuscenes-mini-with-map": ("nuscenes-mini-scenes/nuscenes_0", True),
+    "av2-scenario": ("argoverse2/forecasting_scenarios", False),
+    "av2-log": ("argoverse2/logs/*", False),
     "waymo": ("waymo-scenarionet", False),
 }
 
@@ -78,7 +81,7 @@ def test_second_load_equals_a_raw_read_on_each_real_source(
     name: str, sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, with_map = REAL_SOURCES[name]
-    source = sample_data / path
+    source = sorted(sample_data.glob(path))[0]
     options = ReaderOptions(
         nuscenes_map_root=str(sample_data / "nuscenes-drivable-area") if with_map else None
     )

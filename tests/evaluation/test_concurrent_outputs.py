@@ -7,6 +7,7 @@ their claim at once. Never two successes on the same path; every surviving file 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -16,6 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from ontrack.data.cache.read_cache import READ_CACHE_ENV
 from tests.evaluation._files import write_evaluation
 from tests.evaluation.conftest import constant_velocity, write_nuscenes
 
@@ -143,8 +145,12 @@ def test_ctrl_c_during_an_evaluation_leaves_nothing(
     preds = write_nuscenes(export, constant_velocity(export), tmp_path / "preds.json")
     out = tmp_path / "eval"
     argv = ["evaluate", "--predictions", str(preds), "--data", str(sample_data), "--out", str(out)]
+    # A read cache of its own: the command reads the whole tree (and writes its entry) when
+    # interrupted, whatever earlier tests left in the session's read cache.
+    read_cache = tmp_path / "read"
+    env = {**os.environ, READ_CACHE_ENV: str(read_cache)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ontrack.cli", *argv], stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "ontrack.cli", *argv], stderr=subprocess.PIPE, text=True, env=env
     )
     deadline = time.time() + 120
     while not (out / LOCK_FILE).exists() and time.time() < deadline and proc.poll() is None:
@@ -156,3 +162,5 @@ def test_ctrl_c_during_an_evaluation_leaves_nothing(
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
     assert not out.exists()
+    # nor a half-written read-cache entry, its staging directory or its lock
+    assert not read_cache.exists() or list(read_cache.iterdir()) == [], err
