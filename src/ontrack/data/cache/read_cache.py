@@ -13,6 +13,7 @@ Layout of the read-cache directory (:func:`read_cache_dir`)::
         manifest.json, shard-*.npz, ...
     .<key>.lock             held while one process writes (or repairs) that entry
     .staging-<key>-<pid>/   where that process prepares it (removed when it is done)
+    .trash-<name>-<pid>/    a damaged entry or stale staging directory being removed
 
 The key digests the prepared cache's key (sample settings, reader options, every unit's files
 with their sizes and modification times, the nuScenes map files, the shard format version) and
