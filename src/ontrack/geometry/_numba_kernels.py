@@ -780,7 +780,7 @@ def _nearest_scenes(
 
 
 #: Cell side, metres, of the grid over centreline points (:func:`_point_grid`), at least.
-_GRID_CELL = 3.0
+_GRID_CELL = 4.0
 #: Most grid cells per indexed point (a sparse map over a wide extent gets larger cells).
 _CELLS_PER_POINT = 4
 
@@ -791,7 +791,8 @@ def _point_grid(
 ) -> tuple[np.ndarray, np.ndarray, float, float, float, int, int]:  # pragma: no cover
     """Uniform grid over the kept element points, for :func:`_nearest_point_in_grid`.
 
-    Returns ``table`` ``(n, 4)`` (x, y, wrapped heading, element id) sorted by cell,
+    Returns ``table`` ``(4, n)`` (rows x, y, wrapped heading, element id; columns sorted by
+    cell, one contiguous row per quantity so that a cell's scan vectorises),
     ``cell_start`` ``(nx * ny + 1,)`` (the rows of cell ``j * nx + i``), the grid's lower
     corner, its cell side (at least ``cell``; larger when the extent would need more than
     :data:`_CELLS_PER_POINT` cells per point) and its size ``nx, ny``.
@@ -810,7 +811,7 @@ def _point_grid(
             x1 = max(x1, x)
             y1 = max(y1, y)
             n += 1
-    table = np.empty((n, 4), np.float64)
+    table = np.empty((4, n), np.float64)
     if n == 0:
         return table, np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1
     side = max(cell, 1e-6)
@@ -837,10 +838,10 @@ def _point_grid(
         if keep[e]:
             row = fill[slot[q]]
             fill[slot[q]] += 1
-            table[row, 0] = np.float64(elements[e, 0])
-            table[row, 1] = np.float64(elements[e, 1])
-            table[row, 2] = _wrap(np.float64(heading[e]))
-            table[row, 3] = e
+            table[0, row] = np.float64(elements[e, 0])
+            table[1, row] = np.float64(elements[e, 1])
+            table[2, row] = _wrap(np.float64(heading[e]))
+            table[3, row] = e
             q += 1
     return table, cell_start, x0, y0, side, nx, ny
 
@@ -861,11 +862,11 @@ def _point_cost_below(
 
     The heading part is checked first and the square root taken only for a possible winner.
     """
-    turn = max(abs(_wrap_near(table[row, 2] - heading)) - margin, 0.0) if defined else 0.0
+    turn = max(abs(_wrap_near(table[2, row] - heading)) - margin, 0.0) if defined else 0.0
     if turn >= best:
         return np.inf
-    wx = x - table[row, 0]
-    wy = y - table[row, 1]
+    wx = x - table[0, row]
+    wy = y - table[1, row]
     squared = wx * wx + wy * wy
     reach = best - turn + dead_zone
     if squared >= reach * reach:
@@ -873,7 +874,7 @@ def _point_cost_below(
     return max(math.sqrt(squared) - dead_zone, 0.0) + turn
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", fastmath={"contract", "reassoc", "nsz", "arcp"})
 def _scan_cell(
     table: np.ndarray,
     cell_start: np.ndarray,
@@ -887,14 +888,28 @@ def _scan_cell(
     best: float,
     best_row: int,
 ) -> tuple[float, int]:  # pragma: no cover - numba
-    """``(best, best_row)`` after the rows of one cell (stops at a zero cost)."""
+    """``(best, best_row)`` after the rows of one cell.
+
+    Every row's cost is computed without early exits (branch-free arithmetic, so the loop
+    vectorises); only strictly smaller costs replace the best.
+    """
+    xs = table[0]
+    ys = table[1]
+    headings = table[2]
+    turning = 1.0 if defined else 0.0
     for row in range(cell_start[cell], cell_start[cell + 1]):
-        cost = _point_cost_below(table, row, x, y, heading, defined, dead_zone, margin, best)
+        gap = headings[row] - heading
+        gap = gap - 2.0 * math.pi if gap > math.pi else gap
+        gap = gap + 2.0 * math.pi if gap < -math.pi else gap
+        wx = x - xs[row]
+        wy = y - ys[row]
+        cost = (
+            max(math.sqrt(wx * wx + wy * wy) - dead_zone, 0.0)
+            + max(abs(gap) - margin, 0.0) * turning
+        )
         if cost < best:
             best = cost
             best_row = row
-            if best <= 0.0:
-                break
     return best, best_row
 
 
@@ -990,6 +1005,61 @@ def _nearest_point_in_grid(
 
 
 @numba.njit(cache=True)
+def _reachable_points(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    elements: np.ndarray,
+    element_valid: np.ndarray,
+    dead_zone: float,
+    margin: float,
+) -> np.ndarray:  # pragma: no cover - numba
+    """:func:`_reachable` for point elements and the heading model, without segment algebra."""
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(point_valid.shape[0]):
+        if point_valid[i]:
+            x0 = min(x0, np.float64(points[i, 0]))
+            y0 = min(y0, np.float64(points[i, 1]))
+            x1 = max(x1, np.float64(points[i, 0]))
+            y1 = max(y1, np.float64(points[i, 1]))
+    if not x0 <= x1:
+        return element_valid
+    cx = 0.5 * (x0 + x1)
+    cy = 0.5 * (y0 + y1)
+    nearest = -1
+    nearest_sq = np.inf
+    for e in range(element_valid.shape[0]):
+        if element_valid[e]:
+            wx = cx - np.float64(elements[e, 0])
+            wy = cy - np.float64(elements[e, 1])
+            if wx * wx + wy * wy < nearest_sq:
+                nearest_sq = wx * wx + wy * wy
+                nearest = e
+    if nearest < 0:
+        return element_valid
+    ex = np.float64(elements[nearest, 0])
+    ey = np.float64(elements[nearest, 1])
+    reach_sq = 0.0
+    for i in range(point_valid.shape[0]):
+        if point_valid[i]:
+            wx = np.float64(points[i, 0]) - ex
+            wy = np.float64(points[i, 1]) - ey
+            reach_sq = max(reach_sq, wx * wx + wy * wy)
+    reach = math.sqrt(reach_sq)
+    limit = max(reach - dead_zone, 0.0) + max(math.pi - margin, 0.0) + dead_zone
+    limit += 1e-9 * (1.0 + abs(cx) + abs(cy) + reach)
+    limit_sq = limit * limit
+    keep = np.empty_like(element_valid)
+    for e in range(element_valid.shape[0]):
+        gap_x = max(np.float64(elements[e, 0]) - x1, 0.0, x0 - np.float64(elements[e, 0]))
+        gap_y = max(np.float64(elements[e, 1]) - y1, 0.0, y0 - np.float64(elements[e, 1]))
+        keep[e] = element_valid[e] and gap_x * gap_x + gap_y * gap_y <= limit_sq
+    return keep
+
+
+@numba.njit(cache=True)
 def _nearest_points_in_scene(
     points: np.ndarray,
     point_valid: np.ndarray,
@@ -1002,22 +1072,22 @@ def _nearest_points_in_scene(
     margin: float,
     out_index: np.ndarray,
     out_found: np.ndarray,
+    out_cost: np.ndarray,
 ) -> None:  # pragma: no cover - numba
     """The heading model's minimiser among point elements (centreline points), one scene.
 
     The same minimum as :func:`_nearest_in_scene` with ``start = end = elements``, from a
-    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable`) instead of
-    the tree: the direction term's elements are points, and most of its queries end at the
-    first zero cost next to the previous point's winner, so a grid's cheap cell test beats the
-    tree's bounds. ``out_found`` is preset to False.
+    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable_points`)
+    instead of the tree: the direction term's elements are points, and most of its queries end
+    at the first zero cost next to the previous point's winner, so a grid's cheap cell test
+    beats the tree's bounds. ``out_found`` is preset to False; ``out_cost`` receives the cost
+    of each found point's minimiser as the search computed it (0 exactly for a zero cost).
     """
-    reachable = _reachable(
-        points, point_valid, elements, elements, element_valid, True, dead_zone, margin
-    )
+    reachable = _reachable_points(points, point_valid, elements, element_valid, dead_zone, margin)
     table, cell_start, x0, y0, side, nx, ny = _point_grid(
         elements, reachable, element_heading, max(_GRID_CELL, dead_zone)
     )
-    if table.shape[0] == 0:
+    if table.shape[1] == 0:
         return
     warm = -1
     anchor = -1
@@ -1043,8 +1113,9 @@ def _nearest_points_in_scene(
         )
         if cost <= 0.0:
             anchor = warm
-        out_index[i] = np.int64(table[warm, 3])
+        out_index[i] = np.int64(table[3, warm])
         out_found[i] = True
+        out_cost[i] = cost
 
 
 def _numpy(tensor: Tensor) -> np.ndarray:
@@ -1460,6 +1531,7 @@ def _direction_scenes(
     float64 with its gradient w.r.t. ``x, y`` and the point's heading (the derivative of
     ``|wrap(theta - gamma)|`` w.r.t. ``gamma`` is ``-sign(wrap(theta - gamma))``).
     """
+    searched = np.zeros(point_valid.shape[1], np.float64)
     for b in range(first, last, step):
         _nearest_points_in_scene(
             points[b],
@@ -1473,10 +1545,11 @@ def _direction_scenes(
             margin,
             out_index[b],
             out_found[b],
+            searched,
         )
         for i in range(point_valid.shape[1]):
-            if not out_found[b, i]:
-                continue
+            if not out_found[b, i] or searched[i] <= 0.0:
+                continue  # a zero cost has a zero gradient
             e = out_index[b, i]
             x = np.float64(points[b, i, 0])
             y = np.float64(points[b, i, 1])
@@ -1613,7 +1686,8 @@ def _direction_sums_scenes(
 ) -> None:  # pragma: no cover - numba
     """Direction-consistency loss per mode, and its gradient per point, of scenes ``first, ...``.
 
-    Headings come from the steps (:func:`_step`), the minimum from :func:`_nearest_in_scene`,
+    Headings come from the steps (:func:`_step`), the minimum from
+    :func:`_nearest_points_in_scene`,
     and the gradient of each point's cost goes to the point (distance part) and to both ends
     of its heading's step (``d atan2(dy, dx) = (-dy, dx) / |d|^2``).
     """
@@ -1624,6 +1698,7 @@ def _direction_sums_scenes(
     defined = np.zeros(P, np.bool_)
     index = np.zeros(P, np.int64)
     found = np.zeros(P, np.bool_)
+    searched = np.zeros(P, np.float64)
     points = np.empty((P, 2), np.float64)
     flat_valid = np.empty(P, np.bool_)
     limit = min_step * min_step
@@ -1653,6 +1728,7 @@ def _direction_sums_scenes(
             margin,
             index,
             found,
+            searched,
         )
         for m in range(M):
             total = 0.0
@@ -1662,6 +1738,8 @@ def _direction_sums_scenes(
                 if not found[i]:
                     continue
                 any_found = True
+                if searched[i] <= 0.0:
+                    continue  # a zero cost has a zero gradient
                 e = index[i]
                 wx = points[i, 0] - np.float64(elements[b, e, 0])
                 wy = points[i, 1] - np.float64(elements[b, e, 1])
