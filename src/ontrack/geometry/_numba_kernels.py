@@ -590,6 +590,28 @@ def _query_scene(
                 warm = best_q
 
 
+@numba.njit(cache=True, inline="always")
+def _masked_bounds(
+    points: np.ndarray, valid: np.ndarray
+) -> tuple[float, float, float, float, int]:  # pragma: no cover - numba
+    """``(x0, y0, x1, y1, count)``: the box of the valid rows of ``points`` (inf if none)."""
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    count = 0
+    for i in range(valid.shape[0]):
+        if valid[i]:
+            x = np.float64(points[i, 0])
+            y = np.float64(points[i, 1])
+            x0 = min(x0, x)
+            y0 = min(y0, y)
+            x1 = max(x1, x)
+            y1 = max(y1, y)
+            count += 1
+    return x0, y0, x1, y1, count
+
+
 @numba.njit(cache=True)
 def _reachable(
     points: np.ndarray,
@@ -609,18 +631,7 @@ def _reachable(
     heading term never exceeds that). A segment whose box is farther than ``U`` (plus the dead
     zone) from the points' box costs more than ``U`` for every point, so it never wins.
     """
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for i in range(point_valid.shape[0]):
-        if point_valid[i]:
-            x = np.float64(points[i, 0])
-            y = np.float64(points[i, 1])
-            x0 = min(x0, x)
-            y0 = min(y0, y)
-            x1 = max(x1, x)
-            y1 = max(y1, y)
+    x0, y0, x1, y1, _ = _masked_bounds(points, point_valid)
     if not x0 <= x1:
         return seg_valid
     cx = 0.5 * (x0 + x1)
@@ -797,20 +808,7 @@ def _point_grid(
     corner, its cell side (at least ``cell``; larger when the extent would need more than
     :data:`_CELLS_PER_POINT` cells per point) and its size ``nx, ny``.
     """
-    n = 0
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for e in range(keep.shape[0]):
-        if keep[e]:
-            x = np.float64(elements[e, 0])
-            y = np.float64(elements[e, 1])
-            x0 = min(x0, x)
-            y0 = min(y0, y)
-            x1 = max(x1, x)
-            y1 = max(y1, y)
-            n += 1
+    x0, y0, x1, y1, n = _masked_bounds(elements, keep)
     table = np.empty((4, n), np.float64)
     if n == 0:
         return table, np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1
@@ -1005,61 +1003,6 @@ def _nearest_point_in_grid(
 
 
 @numba.njit(cache=True)
-def _reachable_points(
-    points: np.ndarray,
-    point_valid: np.ndarray,
-    elements: np.ndarray,
-    element_valid: np.ndarray,
-    dead_zone: float,
-    margin: float,
-) -> np.ndarray:  # pragma: no cover - numba
-    """:func:`_reachable` for point elements and the heading model, without segment algebra."""
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for i in range(point_valid.shape[0]):
-        if point_valid[i]:
-            x0 = min(x0, np.float64(points[i, 0]))
-            y0 = min(y0, np.float64(points[i, 1]))
-            x1 = max(x1, np.float64(points[i, 0]))
-            y1 = max(y1, np.float64(points[i, 1]))
-    if not x0 <= x1:
-        return element_valid
-    cx = 0.5 * (x0 + x1)
-    cy = 0.5 * (y0 + y1)
-    nearest = -1
-    nearest_sq = np.inf
-    for e in range(element_valid.shape[0]):
-        if element_valid[e]:
-            wx = cx - np.float64(elements[e, 0])
-            wy = cy - np.float64(elements[e, 1])
-            if wx * wx + wy * wy < nearest_sq:
-                nearest_sq = wx * wx + wy * wy
-                nearest = e
-    if nearest < 0:
-        return element_valid
-    ex = np.float64(elements[nearest, 0])
-    ey = np.float64(elements[nearest, 1])
-    reach_sq = 0.0
-    for i in range(point_valid.shape[0]):
-        if point_valid[i]:
-            wx = np.float64(points[i, 0]) - ex
-            wy = np.float64(points[i, 1]) - ey
-            reach_sq = max(reach_sq, wx * wx + wy * wy)
-    reach = math.sqrt(reach_sq)
-    limit = max(reach - dead_zone, 0.0) + max(math.pi - margin, 0.0) + dead_zone
-    limit += 1e-9 * (1.0 + abs(cx) + abs(cy) + reach)
-    limit_sq = limit * limit
-    keep = np.empty_like(element_valid)
-    for e in range(element_valid.shape[0]):
-        gap_x = max(np.float64(elements[e, 0]) - x1, 0.0, x0 - np.float64(elements[e, 0]))
-        gap_y = max(np.float64(elements[e, 1]) - y1, 0.0, y0 - np.float64(elements[e, 1]))
-        keep[e] = element_valid[e] and gap_x * gap_x + gap_y * gap_y <= limit_sq
-    return keep
-
-
-@numba.njit(cache=True)
 def _nearest_points_in_scene(
     points: np.ndarray,
     point_valid: np.ndarray,
@@ -1077,13 +1020,15 @@ def _nearest_points_in_scene(
     """The heading model's minimiser among point elements (centreline points), one scene.
 
     The same minimum as :func:`_nearest_in_scene` with ``start = end = elements``, from a
-    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable_points`)
+    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable`)
     instead of the tree: the direction term's elements are points, and most of its queries end
     at the first zero cost next to the previous point's winner, so a grid's cheap cell test
     beats the tree's bounds. ``out_found`` is preset to False; ``out_cost`` receives the cost
     of each found point's minimiser as the search computed it (0 exactly for a zero cost).
     """
-    reachable = _reachable_points(points, point_valid, elements, element_valid, dead_zone, margin)
+    reachable = _reachable(
+        points, point_valid, elements, elements, element_valid, True, dead_zone, margin
+    )
     table, cell_start, x0, y0, side, nx, ny = _point_grid(
         elements, reachable, element_heading, max(_GRID_CELL, dead_zone)
     )
