@@ -48,8 +48,20 @@ def _shard_name(k: int) -> str:
 
 
 def _run_shard(job: _ShardJob) -> dict[str, Any]:
-    """Worker: read the shard's units, extract samples, write the shard, return its record."""
+    """Read the shard's units, extract samples, write the shard, return its record.
+
+    Runs on one torch thread (the workers run side by side); in the calling process the
+    caller's thread count is restored afterwards, so that its own work does not change.
+    """
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    try:
+        return _write_shard(job)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _write_shard(job: _ShardJob) -> dict[str, Any]:
     t0 = time.perf_counter()
     directory = Path(job.directory)
     per_source: dict[str, SourceCounts] = {}

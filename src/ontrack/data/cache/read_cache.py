@@ -39,8 +39,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-import torch
-
 from ontrack.data.cache.prepare import prepare_cache
 from ontrack.data.cache.shards import CacheError, cache_key, read_manifest
 from ontrack.data.counts import NoSamplesError, SourceCounts
@@ -312,9 +310,6 @@ def _write_and_load(
     prepared = staging / plan.prepared_key
     try:
         with claim_output_dir(staging, what=f"read cache {entry}"):
-            # prepare_cache sets torch to one thread (meant for its workers) even in this
-            # process: the command's own work (a model's predictions) must not change with it.
-            threads = torch.get_num_threads()
             try:
                 result = prepare_cache(
                     source,
@@ -329,8 +324,6 @@ def _write_and_load(
                 # Its manifest is written: the caller reports the skips as a raw read does.
                 # Nothing to keep (an entry without samples would fail every later load).
                 return load(prepared) if (prepared / "manifest.json").is_file() else None
-            finally:
-                torch.set_num_threads(threads)
             manifest = result.manifest
             if (
                 manifest is None
