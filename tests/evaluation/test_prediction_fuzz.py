@@ -360,11 +360,18 @@ def test_strict_makes_a_counted_problem_an_error_naming_the_field(case: Case) ->
     assert "row 7" in err and err.rstrip().endswith("(--strict)")
 
 
+#: The child reports its own peak, VmHWM: ``ru_maxrss`` also counts the peak of the process
+#: it was started from (the test runner) when the start was a vfork and exec.
 _PEAK = """
 import resource, sys
 from ontrack.cli import main
 code = main(sys.argv[1:])
-print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+try:
+    with open("/proc/self/status") as status:
+        peak = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
+except OSError:
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(code, peak)
 """
 
 
