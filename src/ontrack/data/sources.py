@@ -186,15 +186,9 @@ def load_samples(
     directory = None if limit is not None or synthetic else read_cache_dir(read_cache)
     loaded = None
     if directory is not None:
-        plan = plan_read_cache(directory, units, skips, map_root, cfg, options)
+        plan = plan_read_cache(directory, source, format, units, skips, map_root, cfg, options)
         loaded = read_through_cache(
-            plan,
-            source,
-            lambda entry: _load_entry(entry, source, units, skips, cfg, show),
-            config=cfg,
-            format=format,
-            options=options,
-            progress=show,
+            plan, lambda entry: _load_entry(entry, source, units, skips, cfg, show), progress=show
         )
         # A strict read stops at the first unreadable unit: reading again finds it, as today.
         if loaded is not None and strict and len(loaded.skipped_files) > len(skips):

@@ -132,6 +132,10 @@ class ReadCachePlan:
         prepared_key: the key :func:`~ontrack.data.cache.prepare_cache` gives the same source.
         units_per_shard: the shard size the entry is prepared with.
         listing_skipped: ``(source, reason, path)`` of the files the listing skipped.
+        source: the raw source, as given to :func:`~ontrack.data.cache.prepare_cache`.
+        config: the sample settings.
+        format: the source format.
+        options: the reader options.
     """
 
     directory: Path
@@ -139,6 +143,10 @@ class ReadCachePlan:
     prepared_key: str
     units_per_shard: int
     listing_skipped: tuple[tuple[str, str, str], ...]
+    source: str | os.PathLike[str]
+    config: SampleConfig
+    format: SourceFormat
+    options: ReaderOptions | None
 
     @property
     def entry(self) -> Path:
@@ -148,6 +156,8 @@ class ReadCachePlan:
 
 def plan_read_cache(
     directory: Path,
+    source: str | os.PathLike[str],
+    format: SourceFormat,
     units: Sequence[Unit],
     listing_skips: Sequence[tuple[str, str, str]],
     map_root: str | None,
@@ -170,7 +180,9 @@ def plan_read_cache(
     )
     key = hashlib.sha256(text.encode()).hexdigest()[:20]
     skipped = tuple((str(a), str(b), str(c)) for a, b, c in listing_skips)
-    return ReadCachePlan(directory, key, prepared_key, units_per_shard, skipped)
+    return ReadCachePlan(
+        directory, key, prepared_key, units_per_shard, skipped, source, config, format, options
+    )
 
 
 def counts_in_read_order(
@@ -229,26 +241,15 @@ def _check_entry(plan: ReadCachePlan) -> None:
 
 
 def read_through_cache(
-    plan: ReadCachePlan,
-    source: str | os.PathLike[str],
-    load: Callable[[Path], T],
-    *,
-    config: SampleConfig,
-    format: SourceFormat,
-    options: ReaderOptions | None,
-    progress: bool,
+    plan: ReadCachePlan, load: Callable[[Path], T], *, progress: bool
 ) -> T | None:
     """Load a raw source from its read-cache entry, writing the entry first when it is missing.
 
     Args:
         plan: the source's entry (:func:`plan_read_cache`).
-        source: the raw source, as given to :func:`~ontrack.data.cache.prepare_cache`.
         load: makes the result from a complete prepared cache directory; raises
             :class:`CacheError` when the directory turns out damaged. It is also given a cache
             whose manifest holds no sample (so the caller can report the skips).
-        config: the sample settings (those of ``plan``).
-        format: the source format.
-        options: reader options.
         progress: show the reading's progress bar and say on standard error whether the
             entry was found ("read cache: hit DIR") or is being written.
 
@@ -272,30 +273,23 @@ def read_through_cache(
         lock = OutputLock.acquire(plan.directory / f".{plan.key}.lock", f"read cache {entry}")
     except OutputBusyError:
         if progress or damaged is not None:
-            _say(f"read cache: {entry} is being written by another process; reading {source}")
+            _say(f"read cache: {entry} is being written by another process; reading {plan.source}")
         return None
     except OSError as exc:
-        _say(f"read cache: cannot write in {plan.directory} ({exc}); reading {source}")
+        _say(f"read cache: cannot write in {plan.directory} ({exc}); reading {plan.source}")
         return None
     try:
         if damaged is not None:
             _say(f"read cache: {entry} cannot be used ({damaged}); writing it again")
-        return _write_and_load(plan, source, load, config, format, options, progress)
+        return _write_and_load(plan, load, progress)
     finally:
         lock.release(remove=True)
 
 
-def _write_and_load(
-    plan: ReadCachePlan,
-    source: str | os.PathLike[str],
-    load: Callable[[Path], T],
-    config: SampleConfig,
-    format: SourceFormat,
-    options: ReaderOptions | None,
-    progress: bool,
-) -> T | None:
+def _write_and_load(plan: ReadCachePlan, load: Callable[[Path], T], progress: bool) -> T | None:
     """With the entry's lock held: prepare the entry in a staging directory, publish, load."""
     entry = plan.entry
+    source = plan.source
     if entry.is_dir():
         try:  # written by another process between our look and our lock
             _check_entry(plan)
@@ -314,9 +308,9 @@ def _write_and_load(
                 result = prepare_cache(
                     source,
                     staging,
-                    config,
-                    format=format,
-                    options=options,
+                    plan.config,
+                    format=plan.format,
+                    options=plan.options,
                     units_per_shard=plan.units_per_shard,
                     progress=progress,
                 )
@@ -349,7 +343,7 @@ def _write_and_load(
                 _say(f"read cache: cannot publish {entry} ({exc}); not kept")
                 return load(prepared)
     except OSError as exc:
-        _say(f"read cache: cannot write {entry} ({exc}); reading {source}")
+        _say(f"read cache: cannot write {entry} ({exc}); reading {plan.source}")
         return None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
