@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from ontrack.data.commands import main_for_tests
+from ontrack.cli.data import main_for_tests
 
 
 def test_inspect_json_and_plot(

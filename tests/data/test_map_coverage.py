@@ -117,7 +117,7 @@ def _ground_truth_predictions(samples: list[AgentSample], path: Path) -> Path:
 def test_evaluation_leaves_map_metrics_undefined_and_counts_them(
     logs: Path, loaded: LoadedSamples, tmp_path: Path
 ) -> None:
-    from ontrack.evaluation.run import evaluate_predictions
+    from ontrack.evaluate.run import evaluate_predictions
 
     expected = _uncovered_by_oracle(logs, loaded.samples)
     predictions = _ground_truth_predictions(loaded.samples, tmp_path / "gt.parquet")

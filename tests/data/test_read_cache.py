@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ontrack.cli.data import main_for_tests
 from ontrack.data.cache import (
     ReaderOptions,
     clear_read_cache,
@@ -25,7 +26,6 @@ from ontrack.data.cache import (
     read_cache_dir,
 )
 from ontrack.data.cache.read_cache import ENTRY_FILE, NO_READ_CACHE_ENV, READ_CACHE_ENV
-from ontrack.data.commands import main_for_tests
 from ontrack.data.sources import LoadedSamples, UnreadableFileError, load_samples
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from ontrack.cli.data import add_data_commands
 from ontrack.data.cache import list_units, read_unit
-from ontrack.data.commands import add_data_commands
 from ontrack.data.formats import FORMAT_HELP, SOURCE_FORMATS
 from ontrack.data.readers import READERS, ReadReport, detect_sources, read_scenes
 from ontrack.data.readers.registry import Source, forced_sources, reader_for

@@ -20,9 +20,9 @@ import shapely
 import torch
 
 from ontrack import RoadEdges, signed_distance
+from ontrack.cli.data import inspect_source
 from ontrack.data.batch import POLYLINE_TYPES
 from ontrack.data.cache import sample_from_arrays, samples_to_arrays
-from ontrack.data.commands import inspect_source
 from ontrack.data.readers._geometry import join_polyline_chains, orient_road_edges
 from ontrack.data.readers.scenarionet import read_scenarionet_pickle
 from ontrack.data.samples import (

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ontrack.evaluation.schema import NO_ATTACK, PER_SAMPLE_FILE, SUMMARY_FILE
+from ontrack.formats.evaluation.files import NO_ATTACK, PER_SAMPLE_FILE, SUMMARY_FILE
 
 
 def write_evaluation(

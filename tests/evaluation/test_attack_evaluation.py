@@ -13,17 +13,17 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.cli import main
-from ontrack.evaluation import evaluate_checkpoint
-from ontrack.evaluation.report import build_report, render
-from ontrack.evaluation.results import load_evaluation
-from ontrack.evaluation.schema import (
+from ontrack.evaluate import evaluate_checkpoint
+from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACKED_PREDICTIONS_FILE,
     AV2_SUBMISSION_COLUMNS,
     NO_ATTACK,
     SAMPLE_ID_COLUMN,
 )
+from ontrack.formats.evaluation.reading import load_evaluation
 from ontrack.metrics import METRICS
+from ontrack.reporting import build_report, render
 
 LIMIT = 3
 VARIANTS = "smooth_turn:3,ripple_road:-2,ripple_road:2"
@@ -171,7 +171,7 @@ def test_attack_with_predictions_is_an_error(
 def test_plot_attacked_scene_next_to_original(
     evaluations: tuple[str, Path, Path, dict], tmp_path: Path
 ) -> None:
-    from ontrack.evaluation.plots import plot_scenes
+    from ontrack.viz.plots import plot_scenes
 
     _, _, attacked, _ = evaluations
     e = load_evaluation(attacked)

@@ -12,8 +12,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack.evaluation import evaluate_predictions
-from ontrack.evaluation.predictions import (
+from ontrack.evaluate import evaluate_predictions
+from ontrack.formats.predictions.reading import (
     PredictionEntry,
     PredictionFile,
     PredictionFileError,

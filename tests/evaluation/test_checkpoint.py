@@ -10,8 +10,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.data.samples import SampleConfig
-from ontrack.evaluation import evaluate_checkpoint, evaluate_predictions
-from ontrack.evaluation.schema import (
+from ontrack.evaluate import evaluate_checkpoint, evaluate_predictions
+from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
     COUNT_KEYS,
@@ -202,7 +202,7 @@ def test_an_old_checkpoint_is_rebuilt_from_its_run_configuration(
     """A checkpoint written before the description: the horizon from its data settings."""
     import torch
 
-    from ontrack.evaluation.checkpoint import checkpoint_sample_config, load_checkpoint_model
+    from ontrack.evaluate.checkpoint import checkpoint_sample_config, load_checkpoint_model
     from ontrack.training.checkpoint_model import DESCRIPTION_KEY
 
     ckpt = torch.load(waymo_checkpoint, map_location="cpu", weights_only=False)

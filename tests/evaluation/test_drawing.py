@@ -8,9 +8,9 @@ import numpy as np
 import shapely
 from matplotlib.figure import Figure
 
-from ontrack.data.drawing import draw_modes, draw_scene, outside_drivable_area, scene_extent
 from ontrack.data.samples import to_world
 from ontrack.data.sources import load_samples
+from ontrack.viz.drawing import draw_modes, draw_scene, outside_drivable_area, scene_extent
 from tests.real_maps import nuscenes_sample_area, nuscenes_sample_files
 
 

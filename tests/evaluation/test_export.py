@@ -9,10 +9,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack.data.commands import main_for_tests
+from ontrack.cli.data import main_for_tests
 from ontrack.data.samples import to_agent
 from ontrack.data.sources import load_samples
-from ontrack.evaluation.schema import EXPORT_COLUMNS
+from ontrack.formats.evaluation.files import EXPORT_COLUMNS
 
 
 def test_export_round_trips_to_the_samples(sample_data: Path, nuscenes_export: Path) -> None:

@@ -26,7 +26,7 @@ from av2.datasets.motion_forecasting.eval import metrics as av2_metrics
 from shapely.geometry import Polygon, box, shape
 from shapely.geometry.base import BaseGeometry
 
-from ontrack.evaluation import evaluate_predictions
+from ontrack.evaluate import evaluate_predictions
 from tests.evaluation.conftest import constant_velocity, probabilities, write_av2, write_nuscenes
 from tests.real_maps import nuscenes_sample_area, oracle_signed_distance, waymo_road_edges
 

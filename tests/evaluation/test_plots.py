@@ -11,13 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 from matplotlib.image import imread
 
-from ontrack.data.drawing import outside_drivable_area
+from ontrack.cli.report import main_for_tests
 from ontrack.data.samples import AgentSample, SampleConfig, to_world
 from ontrack.data.sources import load_samples
-from ontrack.evaluation.plots import plot_curve, plot_scenes
-from ontrack.evaluation.report_commands import main_for_tests
-from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
-from ontrack.evaluation.schema import PREDICTIONS_FILE
+from ontrack.formats.evaluation.files import PREDICTIONS_FILE
+from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
+from ontrack.viz.drawing import outside_drivable_area
+from ontrack.viz.plots import plot_curve, plot_scenes
 from tests.evaluation._files import write_evaluation
 
 SOURCE = "synthetic:3:0"

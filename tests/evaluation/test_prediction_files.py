@@ -21,7 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ontrack.evaluation.schema import PER_SAMPLE_FILE
+from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
 from tests.evaluation._prediction_cases import evaluate, float_bits, source_read_once, write
 from tests.evaluation.conftest import MODES, constant_velocity, write_av2, write_nuscenes
 

@@ -26,8 +26,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack._validation import COORDINATE_RANGE
-from ontrack.evaluation.predictions import MAX_MODES
-from ontrack.evaluation.schema import PER_SAMPLE_FILE
+from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
+from ontrack.formats.predictions.reading import MAX_MODES
 from ontrack.metrics import METRICS
 from tests.evaluation._prediction_cases import evaluate, source_read_once, write
 from tests.evaluation.conftest import constant_velocity, write_av2, write_nuscenes

@@ -11,9 +11,9 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from ontrack.evaluation.report import build_report, render
-from ontrack.evaluation.report_commands import main_for_tests
-from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+from ontrack.cli.report import main_for_tests
+from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
+from ontrack.reporting import build_report, render
 from tests.evaluation._files import write_evaluation
 
 N = 40
@@ -182,7 +182,7 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
 def test_attack_detail_resamples_whole_samples(tmp_path: Path) -> None:
     # A sample's variants of one kind move together (same scene, same inputs): the interval of
     # a kind must come from the 10 samples, not from its 20 (sample, power) rows.
-    from ontrack.evaluation.stats import bootstrap_mean
+    from ontrack.scoring.stats import bootstrap_mean
 
     rng = np.random.default_rng(11)
     per_sample = rng.gamma(2.0, 2.0, 10)

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 import ontrack
-from ontrack.evaluation.scoring import step_index
 from ontrack.metrics import compute_metrics
+from ontrack.scoring.scores import step_index
 
 
 def test_per_mode_values_average_to_the_per_sample_metric() -> None:

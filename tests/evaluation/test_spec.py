@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ontrack.evaluation.report import Check, SeedGroup, build_seed_report, render
-from ontrack.evaluation.results import Evaluation, load_evaluation
-from ontrack.evaluation.spec import SpecError, expand_runs, load_spec, run_slug, run_spec
+from ontrack.formats.evaluation.reading import Evaluation, load_evaluation
+from ontrack.reporting import Check, SeedGroup, build_seed_report, render
+from ontrack.studies.spec import SpecError, expand_runs, load_spec, run_slug, run_spec
 from tests.evaluation._files import write_evaluation
 
 SPEC = Path(__file__).parent / "specs" / "tiny_study.yaml"
@@ -290,7 +290,7 @@ def test_seed_report_table_ii_across_seeds(tmp_path: Path) -> None:
 
 
 def test_seed_curve_points_are_means_across_seeds_with_t_intervals(tmp_path: Path) -> None:
-    from ontrack.evaluation.plots import plot_seed_curve
+    from ontrack.viz.plots import plot_seed_curve
 
     rng = np.random.default_rng(3)
     groups, expected = [], []

@@ -10,7 +10,7 @@ import pytest
 
 from ontrack.cli import main
 from ontrack.data.datamodule import SampleDataModule
-from ontrack.evaluation import evaluate_checkpoint
+from ontrack.evaluate import evaluate_checkpoint
 
 SCENES = 12
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ontrack.evaluation.stats import bootstrap_mean, paired_change, seed_interval
+from ontrack.scoring.stats import bootstrap_mean, paired_change, seed_interval
 
 
 def test_bootstrap_mean_coverage_on_known_distribution() -> None:

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ontrack.evaluation.report_commands import main_for_tests
-from ontrack.evaluation.results import load_evaluation
-from ontrack.evaluation.spec import load_spec, run_spec
+from ontrack.cli.report import main_for_tests
+from ontrack.formats.evaluation.reading import load_evaluation
+from ontrack.studies.spec import load_spec, run_spec
 
 SPEC = Path(__file__).parent / "specs" / "tiny_study.yaml"
 DOCS = Path(__file__).parents[2] / "docs" / "experiments"
@@ -119,7 +119,7 @@ def test_study_refuses_a_directory_with_other_files(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", sorted(p.name for p in DOCS.glob("*.yaml")))
 def test_shipped_specs_compose(name: str, tmp_path: Path) -> None:
-    from ontrack.evaluation.spec import expand_runs
+    from ontrack.studies.spec import expand_runs
     from ontrack.training.run import prepare_run
 
     spec = load_spec(DOCS / name, out=tmp_path)

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from ontrack.evaluation.report import build_report
-from ontrack.evaluation.report_commands import main_for_tests
-from ontrack.evaluation.results import load_evaluation
-from ontrack.evaluation.sweep import SweepError, run_sweep
+from ontrack.cli.report import main_for_tests
+from ontrack.formats.evaluation.reading import load_evaluation
+from ontrack.reporting import build_report
+from ontrack.studies.sweep import SweepError, run_sweep
 
 TINY = [
     "model=autobots_tiny",

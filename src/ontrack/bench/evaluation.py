@@ -6,7 +6,7 @@ those same sample objects, with the same batch size, DataLoader settings (collat
 main process, as the training configs of synthetic and sample data have it) and torch threads,
 times
 
-- ``evaluate``: the predict loop of :func:`ontrack.evaluation.evaluate_checkpoint` (model,
+- ``evaluate``: the predict loop of :func:`ontrack.evaluate.evaluate_checkpoint` (model,
   every metric in float64 per sample, per-mode values, world-frame predictions, the rows as
   Arrow tables), and
 - ``validate``: ``Trainer.validate`` of the training module (model, model loss, auxiliary
@@ -59,8 +59,8 @@ def measure(
     from ontrack.data.datamodule import SampleListDataset
     from ontrack.data.samples import collate_samples
     from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.evaluation import evaluate_checkpoint
-    from ontrack.evaluation.checkpoint import (
+    from ontrack.evaluate import evaluate_checkpoint
+    from ontrack.evaluate.checkpoint import (
         checkpoint_sample_config,
         load_checkpoint_model,
         run_checkpoint,
@@ -156,7 +156,7 @@ def _interleaved(
     import torch
 
     from ontrack.data.samples import collate_samples
-    from ontrack.evaluation.checkpoint import EvaluationModule, _Indexed, predict_collate
+    from ontrack.evaluate.checkpoint import EvaluationModule, _Indexed, predict_collate
 
     indexed = _Indexed(samples)
     chunks = [

@@ -1,6 +1,7 @@
 """``ontrack data export``: the samples of a source as one Parquet table in world coordinates.
 
-One row per sample (the columns of :data:`ontrack.evaluation.schema.EXPORT_COLUMNS`): its key,
+One row per sample (the columns of
+:data:`ontrack.formats.evaluation.files.EXPORT_COLUMNS`): its key,
 the target's type (``VEHICLE``, ``PEDESTRIAN``, ...: the map metrics score vehicles only, see
 :data:`ontrack.data.batch.MAP_TARGET_TYPES`), the world pose of its agent frame and the
 target's history and ground-truth future in world coordinates. This is what another model
@@ -72,7 +73,7 @@ def samples_table(
     import pyarrow as pa
 
     from ontrack.data.batch import AGENT_TYPES
-    from ontrack.evaluation.schema import EXPORT_COLUMNS
+    from ontrack.formats.evaluation.files import EXPORT_COLUMNS
     from ontrack.io import to_jsonable
 
     cols: dict[str, list[Any]] = {name: [] for name in EXPORT_COLUMNS}

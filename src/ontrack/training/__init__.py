@@ -1,7 +1,7 @@
 """Training: a LightningModule adding the auxiliary losses to any model, configs, commands.
 
 Lightning and Hydra are the ``train`` extra (``pip install "ontrack[train]"``). The names below
-are loaded on first use, so that :mod:`ontrack.training.commands` (the ``train`` / ``finetune``
+are loaded on first use, so that :mod:`ontrack.cli.train` (the ``train`` / ``finetune``
 parsers) imports on the base install.
 """
 

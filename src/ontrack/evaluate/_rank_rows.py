@@ -20,8 +20,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ontrack.evaluation.schema import ATTACK_COLUMNS
-from ontrack.evaluation.scoring import per_sample_schema, predictions_schema, rows_table
+from ontrack.formats.evaluation.files import ATTACK_COLUMNS
+from ontrack.scoring.scores import per_sample_schema, predictions_schema, rows_table
 
 __all__ = ["ORDER_COLUMN", "RANKS_DIR", "RankPart", "merge_parts"]
 

@@ -1,8 +1,8 @@
 """What a report holds: the rows of the paper's Table I and II, acceptance checks, column labels.
 
-Numbers only: :func:`~ontrack.evaluation.report.build_report` and
-:func:`~ontrack.evaluation.report.build_seed_report` fill them,
-:func:`~ontrack.evaluation.report.render` formats them.
+Numbers only: :func:`~ontrack.reporting.build_report` and
+:func:`~ontrack.reporting.build_seed_report` fill them,
+:func:`~ontrack.reporting.render` formats them.
 """
 
 from __future__ import annotations
@@ -10,14 +10,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from ontrack.evaluation.paper import PaperDataset
-from ontrack.evaluation.stats import Interval
+from ontrack.reporting.paper import PaperDataset
+from ontrack.scoring.stats import Interval
 
 ReportFormat = Literal["md", "csv", "tex"]
 AttackDetail = Literal["none", "kind", "power"]
 
 #: Metric -> column label, in the order of the paper's Table I and then our readable rates.
-#: The paper's six (:data:`~ontrack.evaluation.paper.TABLE1_METRICS`) are always shown; the
+#: The paper's six (:data:`~ontrack.reporting.paper.TABLE1_METRICS`) are always shown; the
 #: others where some evaluation defines them.
 COLUMNS: dict[str, str] = {
     "min_ade": "minADE",
@@ -158,7 +158,7 @@ class Report:
         paper: the paper's dataset shown side by side, if any.
         confidence: the intervals' level.
         across_seeds: rows are means across training seeds
-            (:func:`~ontrack.evaluation.report.build_seed_report`).
+            (:func:`~ontrack.reporting.build_seed_report`).
         checks: acceptance checks and their outcomes (reports across seeds).
         title: heading of the report.
     """

@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import DegenerateDataWarning
 
-from ontrack.evaluation.paper import TABLE1_METRICS
-from ontrack.evaluation.report.tables import COLUMNS
-from ontrack.evaluation.results import Evaluation
+from ontrack.formats.evaluation.reading import Evaluation
+from ontrack.reporting.paper import TABLE1_METRICS
+from ontrack.reporting.tables import COLUMNS
 
 
 class Bootstrap(TypedDict):

@@ -3,9 +3,9 @@
 ``ontrack study SPEC.yaml --out DIR`` runs one (:func:`run_spec`). A spec names the runs of a
 table (each a list of training overrides, as ``ontrack train`` takes them), the overrides they
 share (equal budgets), the held-out source every final checkpoint is scored on and the training
-seeds; the study is :func:`~ontrack.evaluation.sweep.run_study` of every (run, seed) pair, and
-the report is :func:`~ontrack.evaluation.report.build_report`'s Table I (and II) across seeds
-(:func:`~ontrack.evaluation.report.build_seed_report`)::
+seeds; the study is :func:`~ontrack.studies.sweep.run_study` of every (run, seed) pair, and
+the report is :func:`~ontrack.reporting.build_report`'s Table I (and II) across seeds
+(:func:`~ontrack.reporting.build_seed_report`)::
 
     name: table1_synthetic
     title: Table I on synthetic scenes
@@ -45,11 +45,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ontrack.evaluation.sweep import RunSpec, StudyResult, SweepError
+from ontrack.studies.sweep import RunSpec, StudyResult, SweepError
 
 if TYPE_CHECKING:
-    from ontrack.evaluation.report import Report
-    from ontrack.evaluation.results import Evaluation
+    from ontrack.formats.evaluation.reading import Evaluation
+    from ontrack.reporting import Report
 
 __all__ = [
     "CheckSpec",
@@ -106,7 +106,7 @@ class CurveSpec:
 
 @dataclass
 class CheckSpec:
-    """An acceptance target (:class:`~ontrack.evaluation.report.Check`)."""
+    """An acceptance target (:class:`~ontrack.reporting.Check`)."""
 
     row: str = _MISSING
     metric: str = _MISSING
@@ -285,7 +285,7 @@ def expand_runs(spec: ExperimentSpec) -> list[RunSpec]:
 
 
 def _seed_report(spec: ExperimentSpec, evaluations: Mapping[str, Evaluation]) -> Report:
-    from ontrack.evaluation.report import Check, SeedGroup, build_seed_report
+    from ontrack.reporting import Check, SeedGroup, build_seed_report
 
     groups = [
         SeedGroup(
@@ -327,13 +327,13 @@ def run_spec(
         limit: evaluate only the first samples of the test source.
 
     Returns:
-        What :func:`~ontrack.evaluation.sweep.run_study` did (``files`` includes the curve).
+        What :func:`~ontrack.studies.sweep.run_study` did (``files`` includes the curve).
 
     Raises:
-        SweepError: as :func:`~ontrack.evaluation.sweep.run_study`; :class:`SpecError` for a
+        SweepError: as :func:`~ontrack.studies.sweep.run_study`; :class:`SpecError` for a
             spec read for another directory, or a curve over rows of another auxiliary loss.
     """
-    from ontrack.evaluation.sweep import _next_free, run_study
+    from ontrack.studies.sweep import _next_free, run_study
 
     if not spec.out or Path(spec.out).resolve() != Path(out).resolve():
         raise SpecError(
@@ -364,9 +364,9 @@ def run_spec(
 
 
 def _write_curve(spec: ExperimentSpec, curve: CurveSpec, result: StudyResult, path: Path) -> None:
-    from ontrack.evaluation.plots import plot_seed_curve
-    from ontrack.evaluation.report import COLUMNS
-    from ontrack.evaluation.results import load_evaluation
+    from ontrack.formats.evaluation.reading import load_evaluation
+    from ontrack.reporting import COLUMNS
+    from ontrack.viz.plots import plot_seed_curve
 
     groups = []
     for r in spec.runs:

@@ -2,8 +2,9 @@
 
 ``ontrack evaluate CKPT --data SOURCE --out DIR`` runs a checkpoint over a source;
 ``ontrack evaluate --predictions FILE --data SOURCE --out DIR`` scores predictions made
-elsewhere. Both write an evaluation directory (see :mod:`ontrack.evaluation.schema`) and print
-a table of the metrics with their 95% bootstrap intervals and the counts of everything that was
+elsewhere. Both write an evaluation directory (see
+:mod:`ontrack.formats.evaluation.files`) and print a table of the metrics with their 95% bootstrap
+intervals and the counts of everything that was
 not scored. Building the parser imports nothing heavy; the handler imports what it needs.
 """
 
@@ -99,7 +100,7 @@ def print_summary(summary: Mapping[str, Any], out: str) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ontrack.data.commands import _config_from_args, _reader_options
+    from ontrack.cli.data import _config_from_args, _reader_options
 
     def fail(message: str) -> int:
         print(f"ontrack evaluate: error: {message}", file=sys.stderr)
@@ -133,12 +134,12 @@ def _run(args: argparse.Namespace) -> int:
             "(CKPT) with --attack instead"
         )
     from ontrack.data.cache import CacheError
-    from ontrack.evaluation.predictions import PredictionFileError
+    from ontrack.formats.predictions.reading import PredictionFileError
     from ontrack.io import OutputExistsError
 
     try:
         if args.predictions is not None:
-            from ontrack.evaluation.run import evaluate_predictions
+            from ontrack.evaluate.run import evaluate_predictions
 
             summary = evaluate_predictions(
                 args.predictions,
@@ -160,7 +161,7 @@ def _run(args: argparse.Namespace) -> int:
                 return fail(
                     'evaluating a checkpoint needs the train extra: pip install "ontrack[train]"'
                 )
-            from ontrack.evaluation.run import evaluate_checkpoint
+            from ontrack.evaluate.run import evaluate_checkpoint
 
             summary = evaluate_checkpoint(
                 args.checkpoint,
@@ -259,7 +260,7 @@ def print_attack_summary(summary: Mapping[str, Any]) -> None:
 
 def add_evaluation_commands(subparsers: Any) -> None:
     """Register ``evaluate`` on an ``argparse`` subparsers object (no heavy imports)."""
-    from ontrack.data.commands import _add_sample_arguments
+    from ontrack.cli.data import _add_sample_arguments
 
     p = subparsers.add_parser(
         "evaluate",

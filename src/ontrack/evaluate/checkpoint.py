@@ -2,19 +2,19 @@
 
 Each process runs the model over its share of the samples (a disjoint, unpadded
 :class:`~lightning.pytorch.overrides.distributed.UnrepeatedDistributedSampler` shard under DDP),
-scores every batch with :func:`~ontrack.evaluation.scoring.score_batch` (the same scorer as
+scores every batch with :func:`~ontrack.scoring.scores.score_batch` (the same scorer as
 prediction files) and, under DDP, writes its rows to ``OUT/.ranks/rank-<r>.*.parquet``; the
 process of global rank 0 merges them in the source's order into the evaluation directory and
 removes the rank files. A single process hands its rows to the same merge in memory (no rank
 files: they would only be written and read back). So one process and ``N`` processes write the
-same ``per_sample.parquet`` (the rows and their merge: :mod:`ontrack.evaluation._rank_rows`).
+same ``per_sample.parquet`` (the rows and their merge: :mod:`ontrack.evaluate._rank_rows`).
 
 The scene attack: :class:`EvaluationModule` takes a ``variants`` function that turns a
-batch into the list of :class:`~ontrack.evaluation.scoring.Variant` to predict and score (by
+batch into the list of :class:`~ontrack.scoring.scores.Variant` to predict and score (by
 default only the original batch); :class:`AttackVariants` is the one ``--attack`` uses (the
 original batch, then :func:`ontrack.attack.attack_batch`'s copies, so the data is read once and
 the model predicts on every attacked batch). Predictions on attacked variants go to
-:data:`~ontrack.evaluation.schema.ATTACKED_PREDICTIONS_FILE`, predictions.parquet keeps the
+:data:`~ontrack.formats.evaluation.files.ATTACKED_PREDICTIONS_FILE`, predictions.parquet keeps the
 original scenes only.
 """
 
@@ -41,16 +41,17 @@ from torch.utils.data import DataLoader, Dataset
 
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
-from ontrack.evaluation._rank_rows import ORDER_COLUMN, RANKS_DIR, RankPart, merge_parts
-from ontrack.evaluation.predictions import PredictionFileError
-from ontrack.evaluation.schema import (
+from ontrack.evaluate._rank_rows import ORDER_COLUMN, RANKS_DIR, RankPart, merge_parts
+from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACKED_PREDICTIONS_FILE,
     NO_ATTACK,
     PROBABILITY_TOLERANCE,
     SAMPLE_ID_COLUMN,
 )
-from ontrack.evaluation.scoring import (
+from ontrack.formats.predictions.reading import PredictionFileError
+from ontrack.models.base import TrajectoryModel
+from ontrack.scoring.scores import (
     SCORE_DTYPE,
     MetricOptions,
     Variant,
@@ -59,7 +60,6 @@ from ontrack.evaluation.scoring import (
     score_batch,
     write_evaluation,
 )
-from ontrack.models.base import TrajectoryModel
 
 if TYPE_CHECKING:
     from ontrack.data.sources import LoadedSamples
@@ -376,7 +376,7 @@ def run_checkpoint(
     loaded: LoadedSamples | None = None,
     sample_settings: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """See :func:`ontrack.evaluation.evaluate_checkpoint` (``variants``: see the module docs).
+    """See :func:`ontrack.evaluate.evaluate_checkpoint` (``variants``: see the module docs).
 
     ``sample_settings``: sample settings the caller gave (``--future-steps`` ...); each must
     be the checkpoint's (:func:`check_sample_settings`).

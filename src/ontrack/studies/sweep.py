@@ -2,12 +2,12 @@
 
 :func:`run_study` is the one way this project trains a set of models for a comparison (the
 loss-weight sweep of ``ontrack sweep``, the experiment specs of ``ontrack study``,
-:mod:`ontrack.evaluation.spec`): every run is a list of training overrides (the training
+:mod:`ontrack.studies.spec`): every run is a list of training overrides (the training
 API of :mod:`ontrack.training.run`; equal budgets come from giving every run the same shared
 overrides), runs are trained by a plain process pool (``jobs`` at once; fine-tuning runs after
 the runs they start from), each final checkpoint is scored with
-:func:`~ontrack.evaluation.run.evaluate_checkpoint` on the same source, and the report
-(:mod:`ontrack.evaluation.report`) is written next to them.
+:func:`~ontrack.evaluate.run.evaluate_checkpoint` on the same source, and the report
+(:mod:`ontrack.reporting`) is written next to them.
 
 A study directory::
 
@@ -42,8 +42,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ontrack.evaluation.report import Report
-    from ontrack.evaluation.results import Evaluation
+    from ontrack.formats.evaluation.reading import Evaluation
+    from ontrack.reporting import Report
 
 #: Builds a study's report from its evaluations (slug -> evaluation, in the specs' order).
 ReportBuilder = Callable[["Mapping[str, Evaluation]"], "Report"]
@@ -285,7 +285,7 @@ def run_study(
         limit: evaluate only the first samples of ``test_source``.
         settings: more settings to record in ``study.json`` (and check on reruns).
         attack: evaluate every checkpoint with these scene-attack variants too (``"all"``:
-            the paper's Table II; see :func:`~ontrack.evaluation.run.evaluate_checkpoint`),
+            the paper's Table II; see :func:`~ontrack.evaluate.run.evaluate_checkpoint`),
             so that the report shows Table II.
         report_builder: builds the report from the evaluations (slug -> evaluation); None:
             Table I of every evaluation against the first.
@@ -297,10 +297,10 @@ def run_study(
         SweepError: for a configuration error in any run (before anything trains), or an
             ``out`` that holds another study or other files.
     """
-    from ontrack.evaluation.report import build_report, print_report, render
-    from ontrack.evaluation.results import load_evaluation
-    from ontrack.evaluation.run import evaluate_checkpoint
+    from ontrack.evaluate.run import evaluate_checkpoint
+    from ontrack.formats.evaluation.reading import load_evaluation
     from ontrack.io import atomic_write_text
+    from ontrack.reporting import build_report, print_report, render
 
     if jobs < 1:
         raise SweepError(f"--jobs: expected at least 1, got {jobs}")
@@ -452,8 +452,8 @@ def run_sweep(
     (``curve.png``: Offroad and minADE against alpha with their intervals) is written with the
     report.
     """
-    from ontrack.evaluation.plots import plot_curve
-    from ontrack.evaluation.results import load_evaluation
+    from ontrack.formats.evaluation.reading import load_evaluation
+    from ontrack.viz.plots import plot_curve
 
     specs = sweep_runs(sorted(alphas), aux)
     result = run_study(

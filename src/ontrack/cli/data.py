@@ -356,15 +356,15 @@ def plot_sample(sample: AgentSample, out: str | Path) -> None:
     """Draw one sample (agent frame) to a new image file (format from its extension).
 
     Shows the drivable area, centrelines with direction arrows, the other agents' histories,
-    the target's history and its ground-truth future (:mod:`ontrack.data.drawing`).
+    the target's history and its ground-truth future (:mod:`ontrack.viz.drawing`).
 
     Raises:
         FileExistsError: ``out`` exists or another process is writing it (never overwritten).
     """
     from matplotlib.figure import Figure
 
-    from ontrack.data.drawing import draw_scene, scene_extent
     from ontrack.io import claim_output_file
+    from ontrack.viz.drawing import draw_scene, scene_extent
 
     fig = Figure(figsize=(7, 7), dpi=110)
     ax = fig.add_subplot()

@@ -1,7 +1,7 @@
 """Figures of evaluations: modes in their scenes (Figure 3) and the loss-weight curve (Figure 4).
 
 :func:`plot_scenes` draws chosen samples, one row each, with one panel per evaluation: the scene
-(:mod:`ontrack.data.drawing`) and every mode the evaluation predicted, coloured by probability,
+(:mod:`ontrack.viz.drawing`) and every mode the evaluation predicted, coloured by probability,
 off-road points marked. The scenes come from the source an evaluation was scored on
 (``settings["data"]`` and ``settings["sample_config"]`` of its summary, read with
 :func:`~ontrack.data.sources.load_samples`); the modes from its ``predictions.parquet`` (world
@@ -32,14 +32,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack.evaluation.results import (
+from ontrack.formats.evaluation.files import NO_ATTACK
+from ontrack.formats.evaluation.reading import (
     Evaluation,
     EvaluationFormatError,
     load_predictions,
     row_keys,
 )
-from ontrack.evaluation.schema import NO_ATTACK
-from ontrack.evaluation.stats import bootstrap_mean, seed_interval
+from ontrack.scoring.stats import bootstrap_mean, seed_interval
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -204,8 +204,8 @@ def plot_scenes(
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
-    from ontrack.data.drawing import draw_modes, draw_scene, scene_extent
     from ontrack.data.samples import to_agent
+    from ontrack.viz.drawing import draw_modes, draw_scene, scene_extent
 
     path = _check_out(out)
     if (sample_ids is None) == (worst is None):
@@ -377,7 +377,7 @@ def plot_seed_curve(
 
     Returns:
         The figure: per alpha the mean over seeds of each seed's mean (original scenes), with
-        the Student-t 95% interval across seeds (:func:`~ontrack.evaluation.stats.seed_interval`).
+        the Student-t 95% interval across seeds (:func:`~ontrack.scoring.stats.seed_interval`).
 
     Raises:
         EvaluationFormatError: if an evaluation does not say its alpha, or the seeds of one

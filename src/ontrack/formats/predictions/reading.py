@@ -1,6 +1,6 @@
 """Prediction files: read the Argoverse 2 submission Parquet and the nuScenes JSON, match keys.
 
-Formats (world frame, metres; see :mod:`ontrack.evaluation.schema`):
+Formats (world frame, metres; see :mod:`ontrack.formats.evaluation.files`):
 
 - Argoverse 2 submission Parquet: one row per mode with ``scenario_id``, ``track_id``,
   ``probability``, ``predicted_trajectory_x`` and ``predicted_trajectory_y`` (lists of ``T``
@@ -28,7 +28,7 @@ where a number belongs is an error naming the column; in JSON a ``true`` or a ``
 probabilities summing to 0 leave the key out. When matched, a trajectory farther than
 :data:`~ontrack._validation.COORDINATE_RANGE` from its sample's origin in ``x`` or ``y`` is
 ``coordinate out of range`` (left out: no geometry is exact there). Probabilities whose sum
-differs from 1 by more than :data:`~ontrack.evaluation.schema.PROBABILITY_TOLERANCE` are
+differs from 1 by more than :data:`~ontrack.formats.evaluation.files.PROBABILITY_TOLERANCE` are
 normalised (divided by their largest value first, so that 1e308 does not overflow) and counted
 (an error with ``strict``).
 
@@ -55,7 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ontrack._validation import COORDINATE_RANGE
-from ontrack.evaluation.schema import (
+from ontrack.formats.evaluation.files import (
     AV2_SUBMISSION_COLUMNS,
     NUSCENES_FIELDS,
     PROBABILITY_TOLERANCE,

@@ -2,7 +2,7 @@
 
 Reports and plots read the per-sample tables that scoring writes; they never recompute metrics.
 :func:`evaluate_checkpoint` and :func:`evaluate_predictions` write an evaluation directory (see
-:mod:`ontrack.evaluation.schema`); they are imported on first use, so importing this package
+:mod:`ontrack.formats.evaluation.files`); they are imported on first use, so importing this package
 stays light.
 """
 
@@ -11,14 +11,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ontrack.evaluation.run import evaluate_checkpoint, evaluate_predictions
+    from ontrack.evaluate.run import evaluate_checkpoint, evaluate_predictions
 
 __all__ = ["evaluate_checkpoint", "evaluate_predictions"]
 
 
 def __getattr__(name: str) -> Any:
     if name in __all__:
-        from ontrack.evaluation import run
+        from ontrack.evaluate import run
 
         return getattr(run, name)
-    raise AttributeError(f"module 'ontrack.evaluation' has no attribute {name!r}")
+    raise AttributeError(f"module 'ontrack.evaluate' has no attribute {name!r}")

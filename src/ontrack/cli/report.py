@@ -58,9 +58,9 @@ def _format_of(args: argparse.Namespace) -> str:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from ontrack.evaluation.report import build_report, print_report, render
-    from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+    from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
     from ontrack.io import claim_output_file
+    from ontrack.reporting import build_report, print_report, render
 
     try:
         with ExitStack() as claim:
@@ -89,8 +89,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from ontrack.evaluation.plots import plot_curve, plot_scenes
-    from ontrack.evaluation.results import EvaluationFormatError, load_evaluation
+    from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
+    from ontrack.viz.plots import plot_curve, plot_scenes
 
     try:
         out = Path(args.out)
@@ -132,7 +132,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from ontrack.evaluation.sweep import SweepError, run_sweep
+    from ontrack.studies.sweep import SweepError, run_sweep
 
     try:
         run_sweep(
@@ -178,8 +178,8 @@ def _study(args: argparse.Namespace) -> int:
 
     if importlib.util.find_spec("omegaconf") is None:  # it comes with Hydra, the train extra
         return _error("study", ImportError('needs the train extra: pip install "ontrack[train]"'))
-    from ontrack.evaluation.spec import load_spec, run_spec
-    from ontrack.evaluation.sweep import SweepError
+    from ontrack.studies.spec import load_spec, run_spec
+    from ontrack.studies.sweep import SweepError
 
     try:
         spec = load_spec(args.spec, out=args.out.resolve(), seeds=args.seeds)
@@ -198,7 +198,7 @@ def _study(args: argparse.Namespace) -> int:
 
 def add_report_commands(subparsers: Any) -> None:
     """Register ``report``, ``plot``, ``sweep`` and ``study`` on an ``argparse`` subparsers."""
-    from ontrack.data.commands import add_read_cache_arguments
+    from ontrack.cli.data import add_read_cache_arguments
 
     fmt = argparse.RawDescriptionHelpFormatter
     rep = subparsers.add_parser(

@@ -17,7 +17,7 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
 - :data:`SUMMARY_FILE`: JSON ``{"name", "metrics": {name: Interval.to_dict()}, "counts": {...},
   "settings": {...}, "timing": {...}, "problems": [...]}``. ``metrics`` are bootstrap means
   over the rows with ``attack_kind == NO_ATTACK`` (see
-  :func:`ontrack.evaluation.stats.bootstrap_mean`; NaN values, i.e. samples a metric is not
+  :func:`ontrack.scoring.stats.bootstrap_mean`; NaN values, i.e. samples a metric is not
   defined for, are left out and ``count`` says how many entered). ``counts`` has the
   :data:`COUNT_KEYS`. ``settings`` holds what produced the results (:data:`SETTINGS_KEYS`: data
   source, checkpoint or predictions file, sample settings, ...), so that a report or a plot can
@@ -65,7 +65,7 @@ submission Parquet (:data:`AV2_SUBMISSION_COLUMNS`, optional ``sample_id``; one 
 the rows of a key anywhere in the file) or the nuScenes prediction-challenge JSON (a list of
 objects with the :data:`NUSCENES_FIELDS`, optional ``sample_id``), in world coordinates. Exact
 copies of a row (or entry) are counted as duplicates, never modes; a key has at most
-``ontrack.evaluation.predictions.MAX_MODES`` (100) modes, whose per-mode columns come in the
+``ontrack.formats.predictions.reading.MAX_MODES`` (100) modes, whose per-mode columns come in the
 canonical order (probability descending, ties by the trajectories); a coordinate farther than
 ``ontrack._validation.COORDINATE_RANGE`` (100 km) from its sample's origin is malformed. A
 trajectory has either as many points as the samples' future (10 Hz) or a divisor of it: ``T``

@@ -3,7 +3,7 @@
 One row per recipe (:class:`SeedGroup`: one evaluation per training seed). Every number is the
 mean over seeds with a Student-t interval across seeds; each change against the row's baseline
 also comes as one paired bootstrap over the (seed, sample) pairs both rows evaluated. Acceptance
-checks (:class:`~ontrack.evaluation.report.tables.Check`) are decided on the changes across
+checks (:class:`~ontrack.reporting.tables.Check`) are decided on the changes across
 seeds.
 """
 
@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack.evaluation.report._pairing import (
+from ontrack.formats.evaluation.reading import Evaluation
+from ontrack.reporting._pairing import (
     Bootstrap,
     attacked_pairs,
     attacked_samples,
@@ -26,7 +27,7 @@ from ontrack.evaluation.report._pairing import (
     present_metrics,
     quiet_statistics,
 )
-from ontrack.evaluation.report.tables import (
+from ontrack.reporting.tables import (
     COLUMNS,
     AttackRow,
     Check,
@@ -34,8 +35,7 @@ from ontrack.evaluation.report.tables import (
     Report,
     ReportRow,
 )
-from ontrack.evaluation.results import Evaluation
-from ontrack.evaluation.stats import paired_change, seed_interval
+from ontrack.scoring.stats import paired_change, seed_interval
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Scoring batches into per-sample rows, and the files of an evaluation directory.
 
 One function scores every input: :func:`score_batch` takes a collated batch and predictions in
-its agent frame and returns the rows of :data:`~ontrack.evaluation.schema.PER_SAMPLE_FILE`
+its agent frame and returns the rows of :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE`
 (every metric of :data:`ontrack.metrics.METRICS` by its registry name, the per-mode offroad and
 direction values, the keys and the attack variant). Checkpoint evaluations and prediction files
 both go through it, so the same predictions give the same numbers whichever way they came.
@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from ontrack.data.batch import AgentBatch
-from ontrack.evaluation.schema import (
+from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACK_SUMMARY_KEY,
     AV2_SUBMISSION_COLUMNS,
@@ -47,9 +47,9 @@ from ontrack.evaluation.schema import (
     SAMPLE_ID_COLUMN,
     SUMMARY_FILE,
 )
-from ontrack.evaluation.stats import bootstrap_mean
 from ontrack.io import atomic_write_bytes, atomic_write_json
 from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
+from ontrack.scoring.stats import bootstrap_mean
 
 __all__ = [
     "METRIC_NAMES",
@@ -341,7 +341,7 @@ def _per_sample_reduce(
 
 
 def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
-    """The scene-attack object of summary.json (see :mod:`ontrack.evaluation.schema`).
+    """The scene-attack object of summary.json (see :mod:`ontrack.formats.evaluation.files`).
 
     Returns:
         None when ``per_sample`` holds no attacked row.
@@ -435,7 +435,7 @@ def build_summary(
     started: float,
     problems: list[str] | None = None,
 ) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.evaluation.schema`).
+    """The summary.json object of an evaluation (see :mod:`ontrack.formats.evaluation.files`).
 
     ``started`` is :func:`time.perf_counter` when the evaluation began: ``timing`` covers
     everything up to the finished summary (loading, prediction, scoring, the intervals), not

@@ -74,10 +74,10 @@ def add_demo_commands(subparsers: Any) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ontrack`` command (imports no torch / Lightning / Hydra)."""
     from ontrack.bench import add_bench_commands
-    from ontrack.data.commands import add_data_commands
-    from ontrack.evaluation.commands import add_evaluation_commands
-    from ontrack.evaluation.report_commands import add_report_commands
-    from ontrack.training.commands import add_training_commands
+    from ontrack.cli.data import add_data_commands
+    from ontrack.cli.evaluate import add_evaluation_commands
+    from ontrack.cli.report import add_report_commands
+    from ontrack.cli.train import add_training_commands
 
     parser = argparse.ArgumentParser(
         prog="ontrack",

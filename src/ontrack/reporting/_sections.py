@@ -10,9 +10,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from ontrack.evaluation.paper import TABLE1, TABLE1_METRICS, TABLE2, PaperDataset, baseline_of
-from ontrack.evaluation.report.tables import COLUMNS, CheckResult, Report
-from ontrack.evaluation.stats import Interval
+from ontrack.reporting.paper import TABLE1, TABLE1_METRICS, TABLE2, PaperDataset, baseline_of
+from ontrack.reporting.tables import COLUMNS, CheckResult, Report
+from ontrack.scoring.stats import Interval
 
 
 def _fmt(value: float) -> str:

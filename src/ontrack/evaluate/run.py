@@ -1,12 +1,12 @@
 """Evaluate a prediction file or a checkpoint on a data source into an evaluation directory.
 
 :func:`evaluate_predictions` scores predictions made elsewhere (world frame; see
-:mod:`ontrack.evaluation.predictions`) and needs only the base install;
+:mod:`ontrack.formats.predictions.reading`) and needs only the base install;
 :func:`evaluate_checkpoint` runs a checkpoint of ``ontrack train`` through Lightning's predict
 loop (``ontrack[train]``), so ``devices`` / ``num_nodes`` / ``strategy`` spread it over
-processes like training. Both write :data:`~ontrack.evaluation.schema.PER_SAMPLE_FILE` and
-:data:`~ontrack.evaluation.schema.SUMMARY_FILE` (the checkpoint also
-:data:`~ontrack.evaluation.schema.PREDICTIONS_FILE`) into a new directory, and return the
+processes like training. Both write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE` and
+:data:`~ontrack.formats.evaluation.files.SUMMARY_FILE` (the checkpoint also
+:data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE`) into a new directory, and return the
 summary.
 """
 
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from ontrack.data.cache import ReaderOptions, SourceFormat
     from ontrack.data.samples import SampleConfig
     from ontrack.data.sources import LoadedSamples
-    from ontrack.evaluation.scoring import Variant
+    from ontrack.scoring.scores import Variant
 
 __all__ = ["evaluate_checkpoint", "evaluate_predictions"]
 
@@ -86,8 +86,9 @@ def evaluate_predictions(
     from ontrack.data.cache import read_manifest
     from ontrack.data.samples import SampleConfig, collate_samples, to_agent
     from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.evaluation.predictions import ProblemLog, match_predictions, read_predictions
-    from ontrack.evaluation.scoring import (
+    from ontrack.formats.predictions.reading import ProblemLog, match_predictions, read_predictions
+    from ontrack.io import claim_output_dir
+    from ontrack.scoring.scores import (
         SCORE_DTYPE,
         MetricOptions,
         build_summary,
@@ -96,7 +97,6 @@ def evaluate_predictions(
         score_batch,
         write_evaluation,
     )
-    from ontrack.io import claim_output_dir
 
     start = time.perf_counter()
     if not Path(predictions).is_file():
@@ -233,7 +233,7 @@ def evaluate_checkpoint(
         format: force the source's format.
         options: reader options.
         progress: show Lightning's progress bar over batches.
-        variants: batch -> the :class:`~ontrack.evaluation.scoring.Variant` to predict and
+        variants: batch -> the :class:`~ontrack.scoring.scores.Variant` to predict and
             score (the scene attack's warped copies next to the original); the original only
             when None. Give ``attack`` instead for the scene attack.
         attack: scene-attack variants evaluated next to the original scenes in the same pass
@@ -243,7 +243,7 @@ def evaluate_checkpoint(
             ``attack_kind`` / ``attack_power``), its predictions go to
             attacked_predictions.parquet and the summary gains the ``attack`` object (per
             variant, per kind, overall, worst-case SOR / HOR; see
-            :mod:`ontrack.evaluation.schema`).
+            :mod:`ontrack.formats.evaluation.files`).
         speed_correction: slow each attacked target's history down to the feasibility limit
             of its variant (``ontrack.attack.attack_batch``); the rows concerned are counted
             in ``counts["speed_corrected"]``. Needs ``attack``.
@@ -276,7 +276,7 @@ def evaluate_checkpoint(
             "(scoring a predictions file does not)"
         ) from exc
     from ontrack.attack import parse_variants
-    from ontrack.evaluation.checkpoint import run_checkpoint
+    from ontrack.evaluate.checkpoint import run_checkpoint
 
     chosen: Sequence[tuple[str, float]] = (
         parse_variants(attack) if attack is None or isinstance(attack, str) else attack

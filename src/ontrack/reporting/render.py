@@ -6,10 +6,10 @@ import csv
 import io
 import math
 
-from ontrack.evaluation.paper import TABLE1, TABLE2
-from ontrack.evaluation.report._sections import fmt_verdict, sections
-from ontrack.evaluation.report.tables import Report, ReportFormat, ReportRow
-from ontrack.evaluation.stats import Interval
+from ontrack.reporting._sections import fmt_verdict, sections
+from ontrack.reporting.paper import TABLE1, TABLE2
+from ontrack.reporting.tables import Report, ReportFormat, ReportRow
+from ontrack.scoring.stats import Interval
 
 
 def _markdown(report: Report) -> str:

@@ -1,11 +1,12 @@
 """Reports of evaluation directories: the paper's Table I and II, with paired statistics.
 
-:func:`build_report` reads nothing but what :func:`~ontrack.evaluation.results.load_evaluation`
-returns and computes, per evaluation and metric, the mean over the original-scene rows with a
-percentile bootstrap interval (:func:`~ontrack.evaluation.stats.bootstrap_mean`), and for every
+:func:`build_report` reads nothing but what
+:func:`~ontrack.formats.evaluation.reading.load_evaluation` returns and computes, per evaluation
+and metric, the mean over the original-scene rows with a
+percentile bootstrap interval (:func:`~ontrack.scoring.stats.bootstrap_mean`), and for every
 evaluation but the baseline the relative change of each metric against the baseline, in percent,
 with a **paired** bootstrap interval over the samples both evaluated
-(:func:`~ontrack.evaluation.stats.paired_change`; rows are matched on ``sample_id`` and the
+(:func:`~ontrack.scoring.stats.paired_change`; rows are matched on ``sample_id`` and the
 attack columns). Evaluations of different sample sets are compared on their common samples
 only, and the report says so in a note with the counts.
 
@@ -21,20 +22,20 @@ baseline's attacked value of the same sample).
 :func:`render` writes a report as Markdown, CSV (one row per number, for machines) or LaTeX;
 :func:`print_report` shows it as Rich tables.
 
-The package's modules: :mod:`~ontrack.evaluation.report.tables` (what a report holds),
-:mod:`~ontrack.evaluation.report.evaluations` (:func:`build_report`),
-:mod:`~ontrack.evaluation.report.across_seeds` (:func:`build_seed_report`),
-:mod:`~ontrack.evaluation.report.render` (:func:`render`) and
-:mod:`~ontrack.evaluation.report.console` (:func:`print_report`).
+The package's modules: :mod:`~ontrack.reporting.tables` (what a report holds),
+:mod:`~ontrack.reporting.evaluations` (:func:`build_report`),
+:mod:`~ontrack.reporting.across_seeds` (:func:`build_seed_report`),
+:mod:`~ontrack.reporting.render` (:func:`render`) and
+:mod:`~ontrack.reporting.console` (:func:`print_report`).
 """
 
 from __future__ import annotations
 
-from ontrack.evaluation.report.across_seeds import SeedGroup, build_seed_report
-from ontrack.evaluation.report.console import print_report
-from ontrack.evaluation.report.evaluations import build_report
-from ontrack.evaluation.report.render import render
-from ontrack.evaluation.report.tables import (
+from ontrack.reporting.across_seeds import SeedGroup, build_seed_report
+from ontrack.reporting.console import print_report
+from ontrack.reporting.evaluations import build_report
+from ontrack.reporting.render import render
+from ontrack.reporting.tables import (
     COLUMNS,
     AttackRow,
     Check,

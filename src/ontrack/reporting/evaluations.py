@@ -1,7 +1,8 @@
 """The report of evaluation directories: Table I and II with paired bootstrap intervals.
 
-:func:`build_report` reads nothing but what :func:`~ontrack.evaluation.results.load_evaluation`
-returns: one row per evaluation, each metric's mean over the original-scene rows with a
+:func:`build_report` reads nothing but what
+:func:`~ontrack.formats.evaluation.reading.load_evaluation` returns: one row per evaluation, each
+metric's mean over the original-scene rows with a
 percentile bootstrap interval, and its change against the baseline paired over the samples both
 evaluated (the package docstring has the details).
 """
@@ -12,8 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ontrack.evaluation.paper import TABLE1_METRICS, PaperDataset
-from ontrack.evaluation.report._pairing import (
+from ontrack.formats.evaluation.reading import Evaluation
+from ontrack.reporting._pairing import (
     Bootstrap,
     attacked_means,
     attacked_samples,
@@ -21,9 +22,9 @@ from ontrack.evaluation.report._pairing import (
     present_metrics,
     quiet_statistics,
 )
-from ontrack.evaluation.report.tables import AttackDetail, AttackRow, Report, ReportRow
-from ontrack.evaluation.results import Evaluation
-from ontrack.evaluation.stats import bootstrap_mean, paired_change
+from ontrack.reporting.paper import TABLE1_METRICS, PaperDataset
+from ontrack.reporting.tables import AttackDetail, AttackRow, Report, ReportRow
+from ontrack.scoring.stats import bootstrap_mean, paired_change
 
 
 def _unique_names(evaluations: Sequence[Evaluation]) -> list[str]:

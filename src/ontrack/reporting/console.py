@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ontrack.evaluation.report._sections import Section, sections
-from ontrack.evaluation.report.tables import Report
+from ontrack.reporting._sections import Section, sections
+from ontrack.reporting.tables import Report
 
 
 def _column_chunks(s: Section, width: int) -> list[list[int]]:

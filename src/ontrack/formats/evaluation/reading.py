@@ -1,7 +1,7 @@
 """Reading an evaluation directory back: the per-sample table and the summary, validated.
 
 :func:`load_evaluation` is how reports and plots read what ``ontrack evaluate`` wrote (the
-contract is :mod:`ontrack.evaluation.schema`). Everything is checked once, here, so that a
+contract is :mod:`ontrack.formats.evaluation.files`). Everything is checked once, here, so that a
 report never works on a half-understood file: a missing file, a missing or mistyped column, a
 duplicate key or a malformed summary raises :class:`EvaluationFormatError` naming the file and
 the column (or JSON field) and saying what was expected.
@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from ontrack.evaluation.schema import (
+from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACKED_PREDICTIONS_FILE,
     AV2_SUBMISSION_COLUMNS,
@@ -47,7 +47,7 @@ _NON_METRIC_COLUMNS = frozenset((*KEY_COLUMNS, *ATTACK_COLUMNS, *PER_MODE_COLUMN
 
 
 class EvaluationFormatError(ValueError):
-    """An evaluation directory's file does not follow :mod:`ontrack.evaluation.schema`."""
+    """An evaluation directory's file does not follow :mod:`ontrack.formats.evaluation.files`."""
 
 
 @dataclass

@@ -1,0 +1,1 @@
+"""The evaluation directory: names, columns (:mod:`.files`), reader (:mod:`.reading`)."""

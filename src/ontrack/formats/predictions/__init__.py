@@ -1,0 +1,1 @@
+"""Prediction files of any model: reading, validating and matching them to samples."""

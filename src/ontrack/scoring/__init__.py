@@ -1,0 +1,1 @@
+"""Scores of predictions on samples (:mod:`.scores`) and their statistics (:mod:`.stats`)."""

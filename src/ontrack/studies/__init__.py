@@ -1,0 +1,1 @@
+"""Studies that train, evaluate and report: the spec, the runner and the directory layout."""

@@ -1,0 +1,1 @@
+"""Scenes with predictions (:mod:`.drawing`), plots (:mod:`.plots`); matplotlib lives here."""
