@@ -14,7 +14,7 @@ from scipy import stats
 from ontrack.formats.evaluation.reading import Evaluation, load_evaluation
 from ontrack.reporting import Check, SeedGroup, build_seed_report, render
 from ontrack.studies.spec import SpecError, expand_runs, load_spec, run_slug, run_spec
-from tests.evaluation._files import write_evaluation
+from tests.evaluation_files import write_evaluation
 
 SPEC = Path(__file__).parent / "specs" / "tiny_study.yaml"
 

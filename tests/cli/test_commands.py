@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.cli import main
-from tests.evaluation.conftest import constant_velocity, write_av2
+from tests.prediction_writers import constant_velocity, write_av2
 
 
 def test_evaluate_predictions_prints_table_and_json(

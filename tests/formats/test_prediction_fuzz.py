@@ -29,8 +29,8 @@ from ontrack._validation import COORDINATE_RANGE
 from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
 from ontrack.formats.predictions.reading import MAX_MODES
 from ontrack.metrics import METRICS
-from tests.evaluation._prediction_cases import evaluate, source_read_once, write
-from tests.evaluation.conftest import constant_velocity, write_av2, write_nuscenes
+from tests.prediction_cases import evaluate, source_read_once, write
+from tests.prediction_writers import constant_velocity, write_av2, write_nuscenes
 
 LIMIT = 4  # samples scored (the first ones of the source), 6 rows each
 BAD = 1  # the sample most mutations touch: rows 6-11

@@ -18,8 +18,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.data.cache.read_cache import READ_CACHE_ENV
-from tests.evaluation._files import write_evaluation
-from tests.evaluation.conftest import constant_velocity, write_nuscenes
+from tests.evaluation_files import write_evaluation
+from tests.prediction_writers import constant_velocity, write_nuscenes
 
 _AT = """
 import sys, time

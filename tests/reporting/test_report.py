@@ -14,7 +14,7 @@ import pytest
 from ontrack.cli.report import main_for_tests
 from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
 from ontrack.reporting import build_report, render
-from tests.evaluation._files import write_evaluation
+from tests.evaluation_files import write_evaluation
 
 N = 40
 

@@ -27,7 +27,7 @@ from shapely.geometry import Polygon, box, shape
 from shapely.geometry.base import BaseGeometry
 
 from ontrack.evaluate import evaluate_predictions
-from tests.evaluation.conftest import constant_velocity, probabilities, write_av2, write_nuscenes
+from tests.prediction_writers import constant_velocity, probabilities, write_av2, write_nuscenes
 from tests.real_maps import nuscenes_sample_area, oracle_signed_distance, waymo_road_edges
 
 MAP_RADIUS = 200.0  # SampleConfig.map_radius: the samples' crop

@@ -21,7 +21,7 @@ from ontrack.formats.predictions.reading import (
     match_predictions,
 )
 from ontrack.io import OutputExistsError
-from tests.evaluation.conftest import constant_velocity, write_av2, write_nuscenes
+from tests.prediction_writers import constant_velocity, write_av2, write_nuscenes
 
 LIMIT = 4  # samples scored per case (the first ones of the source)
 

@@ -18,7 +18,7 @@ from ontrack.formats.evaluation.files import PREDICTIONS_FILE
 from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
 from ontrack.viz.drawing import outside_drivable_area
 from ontrack.viz.plots import plot_curve, plot_scenes
-from tests.evaluation._files import write_evaluation
+from tests.evaluation_files import write_evaluation
 
 SOURCE = "synthetic:3:0"
 

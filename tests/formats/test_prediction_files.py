@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
-from tests.evaluation._prediction_cases import evaluate, float_bits, source_read_once, write
-from tests.evaluation.conftest import MODES, constant_velocity, write_av2, write_nuscenes
+from tests.prediction_cases import evaluate, float_bits, source_read_once, write
+from tests.prediction_writers import MODES, constant_velocity, write_av2, write_nuscenes
 
 LIMIT = 8  # samples (the first ones of the source)
 M = len(MODES)

@@ -1,4 +1,4 @@
-"""Fixtures of the evaluation tests: exported real samples and constant-velocity predictions.
+"""Prediction files an outside user would write: constant-velocity modes from the export.
 
 The predictions are written the way an outside user would: from the exported Parquet (world
 coordinates) only, with pyarrow / json, never from ontrack's sample objects.
@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 
 #: (speed factor, heading offset in radians, probability) of the six constant-velocity modes.
 MODES = (
@@ -94,44 +93,3 @@ def write_nuscenes(export: pa.Table, pred: np.ndarray, path: Path) -> Path:
         )
     path.write_text(json.dumps(entries))
     return path
-
-
-@pytest.fixture(scope="session")
-def real_export(sample_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``ontrack data export`` of the whole sample-data tree (every real source)."""
-    from ontrack.data.export import export_samples
-
-    path = tmp_path_factory.mktemp("export") / "samples.parquet"
-    export_samples(sample_data, path)
-    return path
-
-
-@pytest.fixture(scope="session")
-def nuscenes_export(sample_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The export of the nuScenes prediction samples (43 samples with instance/sample tokens)."""
-    from ontrack.data.export import export_samples
-
-    path = tmp_path_factory.mktemp("export-nu") / "samples.parquet"
-    export_samples(sample_data / "nuscenes-prediction-samples", path)
-    return path
-
-
-@pytest.fixture(scope="session")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny AutoBots trained for 2 steps (for evaluation plumbing, not for accuracy)."""
-    from ontrack.training.run import prepare_run, train
-
-    run_dir = tmp_path_factory.mktemp("run")
-    settings, cfg = prepare_run(
-        [
-            "model=autobots_tiny",
-            "data.synthetic_scenes=8",
-            "data.batch_size=4",
-            "trainer.max_steps=2",
-            "trainer.enable_progress_bar=false",
-            "trainer.num_threads=1",
-            f"run_dir={run_dir}",
-        ]
-    )
-    train(settings, cfg, print_summary=False)
-    return settings.last_checkpoint
