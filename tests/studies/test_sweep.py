@@ -1,4 +1,4 @@
-"""`ontrack sweep` end to end on a tiny budget: train, evaluate, report, curve, resume."""
+"""`ontrack sweep`: the loss-weight study as a one-seed spec: train, evaluate, report, resume."""
 
 from __future__ import annotations
 
@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from ontrack.cli.report import main_for_tests
+from ontrack.cli import main
 from ontrack.formats.evaluation.reading import load_evaluation
 from ontrack.reporting import build_report
-from ontrack.studies.sweep import SweepError, run_sweep
+from ontrack.studies.runner import StudyError
+from ontrack.studies.spec import SpecError, load_spec, spec_yaml, sweep_spec
 
 TINY = [
     "model=autobots_tiny",
@@ -29,13 +30,15 @@ TEST = "synthetic:6:4242"
 pytestmark = pytest.mark.usefixtures("single_thread")
 
 
+def _sweep(out: Path, *alphas: str) -> int:
+    return main(["sweep", "--alphas", *alphas, "--test", TEST, "--out", str(out), *TINY])
+
+
 def test_sweep_trains_evaluates_reports_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
-    first = run_sweep(out, alphas=[0.5, 0.0], test_source=TEST, overrides=TINY)
-    assert first.trained == ["alpha-0", "alpha-0.5"]
-    assert first.evaluated == ["alpha-0", "alpha-0.5"]
-    assert {p.name for p in first.files} == {"report.md", "report.csv", "curve.png"}
-    for slug, alpha in (("alpha-0", 0.0), ("alpha-0.5", 0.5)):
+    assert _sweep(out, "0.5", "0") == 0
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["alpha-0-s0", "alpha-0.5-s0"]
+    for slug, alpha in (("alpha-0-s0", 0.0), ("alpha-0.5-s0", 0.5)):
         run = json.loads((out / "runs" / slug / "metrics.json").read_text())
         assert run["global_step"] == 2  # equal budgets
         e = load_evaluation(out / "evaluations" / slug)
@@ -46,16 +49,16 @@ def test_sweep_trains_evaluates_reports_and_resumes(tmp_path: Path) -> None:
             alpha,
         )
     rows = list(csv.DictReader(io.StringIO((out / "report.csv").read_text())))
-    offroad = {r["model"]: r for r in rows if r["metric"] == "offroad"}
+    offroad = {r["model"]: r for r in rows if r["table"] == "table1" and r["metric"] == "offroad"}
     assert set(offroad) == {"alpha=0 (no aux)", "alpha=0.5"}
-    assert offroad["alpha=0 (no aux)"]["change_pct"] == ""  # the baseline
-    base = load_evaluation(out / "evaluations" / "alpha-0").metrics["offroad"].mean()
-    cand = load_evaluation(out / "evaluations" / "alpha-0.5").metrics["offroad"].mean()
+    assert offroad["alpha=0.5"]["against"] == "alpha=0 (no aux)"  # the smallest alpha
+    base = load_evaluation(out / "evaluations" / "alpha-0-s0").metrics["offroad"].mean()
+    cand = load_evaluation(out / "evaluations" / "alpha-0.5-s0").metrics["offroad"].mean()
     change = float(offroad["alpha=0.5"]["change_pct"])
     assert change == pytest.approx(100 * (cand - base) / base)
     assert (out / "curve.png").stat().st_size > 10_000
     # A scored model against itself: 0% change on every metric, an interval containing 0.
-    scored = load_evaluation(out / "evaluations" / "alpha-0.5")
+    scored = load_evaluation(out / "evaluations" / "alpha-0.5-s0")
     self_report = build_report([scored, scored])
     assert self_report.rows[1].paired == 6 and not self_report.notes
     for metric, iv in self_report.rows[1].change.items():
@@ -64,16 +67,38 @@ def test_sweep_trains_evaluates_reports_and_resumes(tmp_path: Path) -> None:
     report = (out / "report.md").read_text()
 
     # Rerun: nothing retrained, re-evaluated or rewritten.
-    again = run_sweep(out, alphas=[0.0, 0.5], test_source=TEST, overrides=TINY)
-    assert (again.trained, again.evaluated, again.files) == ([], [], [])
-    assert (out / "report.md").read_text() == report
+    record = (out / "study.json").read_text()  # rewritten with the same content
+    files = [p for p in out.rglob("*") if p.is_file() and p.name != "study.json"]
+    mtimes = {p: p.stat().st_mtime_ns for p in files}
+    assert _sweep(out, "0", "0.5") == 0
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    assert (out / "study.json").read_text() == record
+    assert not (out / "report-2.md").exists()
 
     # Another alpha: only it is trained; the new report goes next to the old one.
-    more = run_sweep(out, alphas=[0.0, 0.5, 2.0], test_source=TEST, overrides=TINY)
-    assert more.trained == ["alpha-2"] and more.evaluated == ["alpha-2"]
-    assert {p.name for p in more.files} == {"report-2.md", "report-2.csv", "curve-2.png"}
+    assert _sweep(out, "0", "0.5", "2") == 0
+    assert (out / "runs" / "alpha-2-s0").is_dir()
+    assert {p.name for p in out.glob("*-2.*")} == {"report-2.md", "report-2.csv", "curve-2.png"}
     assert (out / "report.md").read_text() == report
     assert "alpha=2" in (out / "report-2.md").read_text()
+
+
+def test_the_printed_spec_is_the_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "s"
+    args = ["--test", TEST, "--out", str(out), "--aux", "direction", "--seeds", "0,1", *TINY]
+    assert main(["sweep", "--alphas", "0.1", "0", *args, "--print-spec"]) == 0
+    printed = tmp_path / "sweep.yaml"
+    printed.write_text(capsys.readouterr().out)
+    assert not out.exists()  # printing runs nothing
+    expected = sweep_spec(
+        [0.1, 0.0], test_source=TEST, out=out.resolve(), aux="direction", shared=TINY, seeds=[0, 1]
+    )
+    assert load_spec(printed, out=out.resolve()) == expected
+    assert [r.overrides for r in expected.runs] == [
+        ["aux=none"],
+        ["aux=direction", "aux.weights.alpha=0.1"],
+    ]
+    assert spec_yaml(expected) == printed.read_text()
 
 
 def test_sweep_refuses_what_it_must_not_touch(
@@ -82,23 +107,26 @@ def test_sweep_refuses_what_it_must_not_touch(
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep")
-    with pytest.raises(SweepError, match=r"holds no study\.json; choose a new --out"):
-        run_sweep(foreign, alphas=[0.0], test_source=TEST, overrides=TINY)
+    assert _sweep(foreign, "0") == 2
+    assert "holds no study.json; choose a new --out" in capsys.readouterr().err
     assert (foreign / "notes.txt").read_text() == "keep"
-    with pytest.raises(SweepError, match=r"configuration error: .*trainer\.max_stepz"):
-        run_sweep(
-            tmp_path / "bad", alphas=[0.0], test_source=TEST, overrides=["trainer.max_stepz=3"]
-        )
-    assert not (tmp_path / "bad").exists()  # validated before anything is written
-    with pytest.raises(SweepError, match="repeated values"):
-        run_sweep(tmp_path / "rep", alphas=[0.1, 0.1], test_source=TEST)
-    assert main_for_tests(["sweep", "--alphas", "-1", "--test", TEST, "--out", "x"]) == 2
+    bad = tmp_path / "bad"
+    assert (
+        main(["sweep", "--alphas", "0", "--test", TEST, "--out", str(bad), "trainer.max_stepz=3"])
+        == 2
+    )
+    assert "configuration error" in capsys.readouterr().err
+    assert not bad.exists()  # validated before anything is written
+    with pytest.raises(SpecError, match="repeated values"):
+        sweep_spec([0.1, 0.1], test_source=TEST, out=tmp_path / "rep")
+    assert main(["sweep", "--alphas", "-1", "--test", TEST, "--out", "x"]) == 2
     assert "--alphas: expected non-negative weights, got -1.0" in capsys.readouterr().err
+    assert issubclass(SpecError, StudyError)
     # A study directory keeps its settings: another test source is refused.
     done = tmp_path / "done"
     done.mkdir()
     (done / "study.json").write_text(
-        json.dumps({"kind": "sweep", "aux": "offroad", "test_source": "synthetic:9:1"})
+        json.dumps({"kind": "study", "spec": "sweep-offroad", "test_source": "synthetic:9:1"})
     )
-    with pytest.raises(SweepError, match="holds a study with other settings \\(test_source"):
-        run_sweep(done, alphas=[0.0], test_source=TEST, overrides=TINY)
+    assert _sweep(done, "0") == 2
+    assert "holds a study with other settings (test_source" in capsys.readouterr().err

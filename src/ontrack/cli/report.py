@@ -132,21 +132,33 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from ontrack.studies.sweep import SweepError, run_sweep
+    import importlib.util
+
+    if importlib.util.find_spec("omegaconf") is None:  # it comes with Hydra, the train extra
+        return _error("sweep", ImportError('needs the train extra: pip install "ontrack[train]"'))
+    from ontrack.studies.spec import run_spec, spec_yaml, sweep_spec
 
     try:
-        run_sweep(
-            args.out,
-            alphas=args.alphas,
+        spec = sweep_spec(
+            args.alphas,
             test_source=args.test,
-            overrides=args.overrides,
+            out=args.out.resolve(),
             aux=args.aux,
+            shared=args.overrides,
+            seeds=args.seeds,
+        )
+        if args.print_spec:
+            print(spec_yaml(spec), end="")
+            return 0
+        run_spec(
+            spec,
+            args.out,
             jobs=args.jobs,
             batch_size=args.batch_size,
             device=args.device,
             limit=args.limit,
         )
-    except (SweepError, ValueError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         return _error("sweep", exc)
     return 0
 
@@ -179,7 +191,6 @@ def _study(args: argparse.Namespace) -> int:
     if importlib.util.find_spec("omegaconf") is None:  # it comes with Hydra, the train extra
         return _error("study", ImportError('needs the train extra: pip install "ontrack[train]"'))
     from ontrack.studies.spec import load_spec, run_spec
-    from ontrack.studies.sweep import SweepError
 
     try:
         spec = load_spec(args.spec, out=args.out.resolve(), seeds=args.seeds)
@@ -191,7 +202,7 @@ def _study(args: argparse.Namespace) -> int:
             device=args.device,
             limit=args.limit,
         )
-    except (SweepError, ValueError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:  # StudyError included
         return _error("study", exc)
     return 0
 
@@ -275,10 +286,12 @@ def add_report_commands(subparsers: Any) -> None:
         "sweep",
         help="the loss-weight study: train one run per alpha, evaluate, report, curve",
         description=(
-            "Train one run per offroad weight alpha with the same budget and settings "
-            "(alpha 0: no auxiliary loss), evaluate each final checkpoint on the same held-out "
-            "source, and write OUT/report.md and OUT/curve.png. Rerunning resumes: finished "
-            "runs are not retrained, finished evaluations are kept."
+            "Train one run per weight alpha of the --aux loss with the same budget and "
+            "settings (alpha 0: no auxiliary loss), evaluate each final checkpoint on the same "
+            "held-out source, and write OUT/report.md and OUT/curve.png. It is the experiment "
+            "spec that --print-spec prints, run as 'ontrack study' runs it (runs "
+            "OUT/runs/alpha-A-sK/). Rerunning resumes: finished runs are not retrained, "
+            "finished evaluations are kept."
         ),
         epilog=_SWEEP_EPILOG,
         formatter_class=fmt,
@@ -302,6 +315,18 @@ def add_report_commands(subparsers: Any) -> None:
     sweep.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
     sweep.add_argument("--device", default="cpu", help="evaluation device")
     sweep.add_argument("--limit", type=int, help="evaluate only the first samples of --test")
+    sweep.add_argument(
+        "--seeds",
+        type=_seeds,
+        default=[0],
+        metavar="K,K,...",
+        help="training seeds of every alpha (default 0; several give intervals across seeds)",
+    )
+    sweep.add_argument(
+        "--print-spec",
+        action="store_true",
+        help="print the sweep as an experiment spec (YAML for 'ontrack study') and exit",
+    )
     sweep.add_argument(
         "overrides", nargs="*", help="training overrides key=value shared by every run"
     )

@@ -3,7 +3,7 @@
 ``ontrack study SPEC.yaml --out DIR`` runs one (:func:`run_spec`). A spec names the runs of a
 table (each a list of training overrides, as ``ontrack train`` takes them), the overrides they
 share (equal budgets), the held-out source every final checkpoint is scored on and the training
-seeds; the study is :func:`~ontrack.studies.sweep.run_study` of every (run, seed) pair, and
+seeds; the study is :func:`~ontrack.studies.runner.run_study` of every (run, seed) pair, and
 the report is :func:`~ontrack.reporting.build_report`'s Table I (and II) across seeds
 (:func:`~ontrack.reporting.build_seed_report`)::
 
@@ -38,14 +38,15 @@ key or a value of the wrong type is an error naming the file and the key).
 
 from __future__ import annotations
 
+import math
 import os
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ontrack.studies.sweep import RunSpec, StudyResult, SweepError
+from ontrack.studies.layout import next_free
+from ontrack.studies.runner import RunSpec, StudyError, StudyResult, log
 
 if TYPE_CHECKING:
     from ontrack.formats.evaluation.reading import Evaluation
@@ -61,12 +62,14 @@ __all__ = [
     "load_spec",
     "run_slug",
     "run_spec",
+    "spec_yaml",
+    "sweep_spec",
 ]
 
 _MISSING = "???"  # OmegaConf's mandatory value
 
 
-class SpecError(SweepError):
+class SpecError(StudyError):
     """An experiment spec is malformed (the message names the file and the key)."""
 
 
@@ -327,13 +330,13 @@ def run_spec(
         limit: evaluate only the first samples of the test source.
 
     Returns:
-        What :func:`~ontrack.studies.sweep.run_study` did (``files`` includes the curve).
+        What :func:`~ontrack.studies.runner.run_study` did (``files`` includes the curve).
 
     Raises:
-        SweepError: as :func:`~ontrack.studies.sweep.run_study`; :class:`SpecError` for a
+        StudyError: as :func:`~ontrack.studies.runner.run_study`; :class:`SpecError` for a
             spec read for another directory, or a curve over rows of another auxiliary loss.
     """
-    from ontrack.studies.sweep import _next_free, run_study
+    from ontrack.studies.runner import run_study
 
     if not spec.out or Path(spec.out).resolve() != Path(out).resolve():
         raise SpecError(
@@ -355,11 +358,11 @@ def run_spec(
         report_builder=lambda evaluations: _seed_report(spec, evaluations),
     )
     if spec.curve is not None and (result.files or not (result.out / "curve.png").exists()):
-        path = _next_free(result.out / "curve.png")
+        path = next_free(result.out / "curve.png")
         _write_curve(spec, spec.curve, result, path)
         result.files.append(path)
     for path in result.files:
-        print(f"[{time.strftime('%H:%M:%S')}] wrote {path}", flush=True)
+        log(f"wrote {path}")
     return result
 
 
@@ -383,3 +386,60 @@ def _write_curve(spec: ExperimentSpec, curve: CurveSpec, result: StudyResult, pa
     metrics = [(m, COLUMNS.get(m, m)) for m in curve.metrics]
     title = f"{spec.title or spec.name}: {curve.aux} weight, {len(spec.seeds)} seeds"
     plot_seed_curve(groups, path, metrics=metrics, title=title)
+
+
+def sweep_spec(
+    alphas: Sequence[float],
+    *,
+    test_source: str,
+    out: str | os.PathLike[str],
+    aux: str = "offroad",
+    shared: Sequence[str] = (),
+    seeds: Sequence[int] = (0,),
+) -> ExperimentSpec:
+    """The loss-weight study as a spec: one row per ``alpha`` (0: no auxiliary loss), the curve.
+
+    ``ontrack sweep`` is this spec run by :func:`run_spec` (``--print-spec`` writes it as YAML
+    for ``ontrack study``). Rows are ordered by alpha, so the smallest (normally 0) is the
+    baseline.
+
+    Raises:
+        SpecError: for a negative, non-finite or repeated alpha, or no alpha.
+    """
+    if not alphas:
+        raise SpecError("--alphas: expected at least one weight")
+    runs = []
+    for alpha in sorted(alphas):
+        if not math.isfinite(alpha) or alpha < 0:
+            raise SpecError(f"--alphas: expected non-negative weights, got {alpha}")
+        if alpha == 0:
+            runs.append(RunEntry(name="alpha=0 (no aux)", slug="alpha-0", overrides=["aux=none"]))
+        else:
+            overrides = [f"aux={aux}", f"aux.weights.alpha={alpha}"]
+            runs.append(
+                RunEntry(name=f"alpha={alpha:g}", slug=f"alpha-{alpha:g}", overrides=overrides)
+            )
+    if len({r.slug for r in runs}) != len(runs):
+        raise SpecError(f"--alphas: repeated values ({', '.join(f'{a:g}' for a in alphas)})")
+    spec = ExperimentSpec(
+        name=f"sweep-{aux}",
+        title=f"Loss-weight study: {aux} loss, {test_source}",
+        test_source=test_source,
+        seeds=list(seeds),
+        shared=list(shared),
+        runs=runs,
+        curve=CurveSpec(aux=aux),
+        out=str(out),
+    )
+    _check(Path(out) / "(sweep)", spec)
+    return spec
+
+
+def spec_yaml(spec: ExperimentSpec) -> str:
+    """``spec`` as the YAML file :func:`load_spec` reads back (without its study directory)."""
+    from omegaconf import OmegaConf
+
+    tree = OmegaConf.to_container(OmegaConf.structured(spec))
+    assert isinstance(tree, dict)
+    tree.pop("out", None)
+    return OmegaConf.to_yaml(tree)

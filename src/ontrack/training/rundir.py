@@ -37,7 +37,9 @@ from ontrack.io import LOCK_FILE, OutputBusyError, OutputLock, remove_stale_temp
 from ontrack.training.settings import ConfigError, ResumeMode, RunSettings
 
 __all__ = [
+    "CONFIG_FILE",
     "FINISHED_FILE",
+    "LAST_CHECKPOINT",
     "RunDirChoice",
     "RunDirError",
     "RunState",
@@ -53,6 +55,10 @@ __all__ = [
 
 #: Written last by a finished run (final metrics); its presence marks the run as finished.
 FINISHED_FILE = "metrics.json"
+#: The configuration a run trained with (written when it starts).
+CONFIG_FILE = "config.yaml"
+#: The resumable checkpoint, relative to the run directory (the final weights once finished).
+LAST_CHECKPOINT = Path("checkpoints") / "last.ckpt"
 
 RunState = Literal["new", "unfinished", "finished", "occupied"]
 
@@ -69,7 +75,7 @@ def run_state(run_dir: Path) -> RunState:
         return "occupied"
     if (run_dir / FINISHED_FILE).is_file():
         return "finished"
-    if (run_dir / "config.yaml").is_file():
+    if (run_dir / CONFIG_FILE).is_file():
         return "unfinished"
     # The lock file of a claim (a run that has not written yet, or was killed before) is no run.
     return "new" if all(p.name == LOCK_FILE for p in run_dir.iterdir()) else "occupied"
@@ -160,7 +166,7 @@ def choose_run_dir(requested: Path, *, explicit: bool, resume: ResumeMode) -> Ru
 
 
 def _has_checkpoint(run_dir: Path) -> bool:
-    return (run_dir / "checkpoints" / "last.ckpt").is_file()
+    return (run_dir / LAST_CHECKPOINT).is_file()
 
 
 def _check_resumable(
@@ -176,9 +182,7 @@ def _check_resumable(
             "run (leave resume unset to start a new run)",
         )
     if not _has_checkpoint(run_dir):
-        raise RunDirError(
-            "resume", f"resume=true but {run_dir / 'checkpoints' / 'last.ckpt'} does not exist"
-        )
+        raise RunDirError("resume", f"resume=true but {run_dir / LAST_CHECKPOINT} does not exist")
 
 
 def run_name(cfg: Mapping[str, Any]) -> str:
@@ -241,7 +245,7 @@ def check_same_run(run_dir: Path, settings: RunSettings) -> None:
 
     from ontrack.training.schema import model_and_data_settings
 
-    saved = run_dir / "config.yaml"
+    saved = run_dir / CONFIG_FILE
     if not saved.is_file():
         return
     try:
