@@ -6,9 +6,9 @@ drivable area (densified so it follows the bent road), centrelines and their yaw
 and their directions, every agent's history with consistent headings and velocities, and the
 ground-truth future. A layer above :mod:`ontrack.maps` and :mod:`ontrack.data`, below evaluation.
 
-- :mod:`ontrack.attack.warps`: :data:`KINDS`, :func:`lateral_offset` and its exact derivatives,
-  :func:`warp_points` / :func:`unwarp_points`, the speed limit, :data:`TABLE_II_VARIANTS`,
-  :func:`parse_variants`.
+- :mod:`ontrack.attack.warps`: :class:`AttackKind` (:data:`KINDS`), :func:`lateral_offset` and
+  its exact derivatives, :func:`warp_points` / :func:`unwarp_points`, the speed limit,
+  :data:`TABLE_II_VARIANTS`, :func:`parse_variants`.
 - :mod:`ontrack.attack.scene`: :func:`attack_sample` and the batched :func:`attack_batch`, built
   on the private ``_plans`` (what every power of a warp kind shares), ``_fields`` (one variant's
   warp of every field), ``_speed`` (the speed correction) and ``_kernels`` (the numba path).
@@ -20,6 +20,7 @@ from ontrack.attack.warps import (
     KINDS,
     POWERS,
     TABLE_II_VARIANTS,
+    AttackKind,
     AttackVariant,
     lateral_offset,
     min_turn_radius,
@@ -36,6 +37,7 @@ __all__ = [
     "KINDS",
     "POWERS",
     "TABLE_II_VARIANTS",
+    "AttackKind",
     "AttackVariant",
     "AttackedBatch",
     "attack_batch",

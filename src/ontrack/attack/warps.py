@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from enum import StrEnum
 from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
@@ -43,6 +44,7 @@ __all__ = [
     "KINDS",
     "POWERS",
     "TABLE_II_VARIANTS",
+    "AttackKind",
     "AttackVariant",
     "lateral_offset",
     "min_turn_radius",
@@ -54,8 +56,16 @@ __all__ = [
     "warp_points",
 ]
 
-#: The three attack types, in the order of the paper's Table II.
-KINDS = ("smooth_turn", "double_turn", "ripple_road")
+class AttackKind(StrEnum):
+    """The three attack types, in the order of the paper's Table II (files keep the values)."""
+
+    SMOOTH_TURN = "smooth_turn"
+    DOUBLE_TURN = "double_turn"
+    RIPPLE_ROAD = "ripple_road"
+
+
+#: The attack types' names, in the order of the paper's Table II.
+KINDS: tuple[str, ...] = tuple(AttackKind)
 #: Powers (metres) of the paper's Table II, one deterministic variant per (type, power).
 POWERS = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
 #: Default border: the warp leaves ``x < BORDER`` metres untouched.
@@ -77,7 +87,7 @@ _A = TypeVar("_A", Tensor, NDArray[np.floating[Any]])
 class AttackVariant(NamedTuple):
     """One attacked scene variant: a warp type from :data:`KINDS` and a power in metres."""
 
-    kind: str
+    kind: AttackKind | str
     power: float
 
     def __str__(self) -> str:
@@ -86,7 +96,7 @@ class AttackVariant(NamedTuple):
 
 #: The 18 variants of the paper's Table II, type-major: every type with every power.
 TABLE_II_VARIANTS: tuple[AttackVariant, ...] = tuple(
-    AttackVariant(kind, power) for kind in KINDS for power in POWERS
+    AttackVariant(kind, power) for kind in AttackKind for power in POWERS
 )
 
 
@@ -134,6 +144,7 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[AttackVariant, ...
                 f"attack variant {item!r}: expected 'all', a kind ({', '.join(KINDS)}) or "
                 "KIND:POWER such as smooth_turn:2"
             )
+        kind = AttackKind(kind)
         if not sep:
             out.extend(AttackVariant(kind, p) for p in POWERS)
             continue
