@@ -71,208 +71,229 @@ def _metric_groups(metrics: Sequence[str]) -> list[tuple[str, list[str], list[st
     return [(title, group, [COLUMNS[m] for m in group]) for title, group in groups if group]
 
 
+def _seed_metric_sections(
+    report: Report, title: str, metrics: list[str], labels: list[str]
+) -> list[Section]:
+    """One metric group across seeds: the means, and the changes per seed and pooled."""
+    level = _level(report)
+    out = [
+        Section(
+            f"{title}: mean across seeds [{level} Student-t interval across seeds]",
+            ["model", "seeds", "samples", *labels],
+            [
+                [
+                    r.name,
+                    str(r.seeds),
+                    str(r.samples),
+                    *(_fmt_interval(r.values[m]) for m in metrics),
+                ]
+                for r in report.rows
+            ],
+        )
+    ]
+    compared = [r for r in report.rows if r.against is not None]
+    if not compared:
+        return out
+    out.append(
+        Section(
+            f"{title}: change against its baseline, %: mean of the per-seed paired "
+            f"changes [{level} Student-t interval across seeds]",
+            ["model", "seeds", "against", *labels],
+            [
+                [
+                    r.name,
+                    str(next(iter(r.change.values())).count if r.change else 0),
+                    r.against or "",
+                    *(_fmt_change(r.change[m]) for m in metrics),
+                ]
+                for r in compared
+            ],
+        )
+    )
+    out.append(
+        Section(
+            f"{title}: change against its baseline, % [paired {level} bootstrap over the "
+            "(seed, sample) pairs both evaluated, pooled over seeds]",
+            ["model", "pairs", "against", *labels],
+            [
+                [
+                    r.name,
+                    str(r.paired),
+                    r.against or "",
+                    *(_fmt_change(r.pooled[m]) for m in metrics),
+                ]
+                for r in compared
+            ],
+        )
+    )
+    return out
+
+
+def _seed_attack_section(report: Report) -> Section:
+    """Table II across seeds."""
+    level = _level(report)
+    return Section(
+        f"Table II: Offroad on original and attacked scenes, mean across seeds [{level} "
+        "Student-t interval across seeds; pooled: paired bootstrap over (seed, sample)]",
+        [
+            "model",
+            "against",
+            "original",
+            "attacked",
+            "attacked vs original",
+            "attacked vs its baseline",
+            "(pooled)",
+        ],
+        [
+            [
+                a.name,
+                r.against or "-",
+                _fmt_interval(a.original),
+                _fmt_interval(a.attacked),
+                _fmt_change(a.increase),
+                _fmt_change(a.change),
+                _fmt_change(a.pooled),
+            ]
+            for a, r in zip(report.attack_rows, report.rows, strict=True)
+        ],
+    )
+
+
+def _checks_section(report: Report) -> Section:
+    """The acceptance checks with their verdicts."""
+    return Section(
+        "Acceptance checks (change against its baseline, %: mean of per-seed changes "
+        f"[{_level(report)} interval across seeds])",
+        ["model", "against", "metric", "change", "target", "result"],
+        [
+            [
+                c.name,
+                c.against or "-",
+                COLUMNS.get(c.check.metric, "Offroad (attacked)"),
+                _fmt_change(c.change),
+                c.check.target(),
+                fmt_verdict(c),
+            ]
+            for c in report.checks
+        ],
+    )
+
+
 def _seed_sections(report: Report) -> list[Section]:
     """The sections of a report across seeds (:func:`build_seed_report`)."""
-    level = _level(report)
     out = []
-    compared = [r for r in report.rows if r.against is not None]
     for title, metrics, labels in _metric_groups(report.metrics):
-        out.append(
-            Section(
-                f"{title}: mean across seeds [{level} Student-t interval across seeds]",
-                ["model", "seeds", "samples", *labels],
-                [
-                    [
-                        r.name,
-                        str(r.seeds),
-                        str(r.samples),
-                        *(_fmt_interval(r.values[m]) for m in metrics),
-                    ]
-                    for r in report.rows
-                ],
-            )
-        )
-        if compared:
-            out.append(
-                Section(
-                    f"{title}: change against its baseline, %: mean of the per-seed paired "
-                    f"changes [{level} Student-t interval across seeds]",
-                    ["model", "seeds", "against", *labels],
-                    [
-                        [
-                            r.name,
-                            str(next(iter(r.change.values())).count if r.change else 0),
-                            r.against or "",
-                            *(_fmt_change(r.change[m]) for m in metrics),
-                        ]
-                        for r in compared
-                    ],
-                )
-            )
-            out.append(
-                Section(
-                    f"{title}: change against its baseline, % [paired {level} bootstrap over the "
-                    "(seed, sample) pairs both evaluated, pooled over seeds]",
-                    ["model", "pairs", "against", *labels],
-                    [
-                        [
-                            r.name,
-                            str(r.paired),
-                            r.against or "",
-                            *(_fmt_change(r.pooled[m]) for m in metrics),
-                        ]
-                        for r in compared
-                    ],
-                )
-            )
+        out += _seed_metric_sections(report, title, metrics, labels)
     if report.attack_rows:
-        out.append(
-            Section(
-                f"Table II: Offroad on original and attacked scenes, mean across seeds [{level} "
-                "Student-t interval across seeds; pooled: paired bootstrap over (seed, sample)]",
-                [
-                    "model",
-                    "against",
-                    "original",
-                    "attacked",
-                    "attacked vs original",
-                    "attacked vs its baseline",
-                    "(pooled)",
-                ],
-                [
-                    [
-                        a.name,
-                        r.against or "-",
-                        _fmt_interval(a.original),
-                        _fmt_interval(a.attacked),
-                        _fmt_change(a.increase),
-                        _fmt_change(a.change),
-                        _fmt_change(a.pooled),
-                    ]
-                    for a, r in zip(report.attack_rows, report.rows, strict=True)
-                ],
-            )
-        )
+        out.append(_seed_attack_section(report))
     if report.checks:
+        out.append(_checks_section(report))
+    return out
+
+
+def _metric_sections(
+    report: Report, title: str, metrics: list[str], labels: list[str]
+) -> list[Section]:
+    """One metric group of a report of evaluations: the means and the paired changes."""
+    level = _level(report)
+    out = [
+        Section(
+            f"{title}: mean [{level} bootstrap interval]",
+            ["model", "samples", *labels],
+            [
+                [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in metrics)]
+                for r in report.rows
+            ],
+        )
+    ]
+    if len(report.rows) > 1:
         out.append(
             Section(
-                "Acceptance checks (change against its baseline, %: mean of per-seed changes "
-                f"[{level} interval across seeds])",
-                ["model", "against", "metric", "change", "target", "result"],
+                f"{title}: change against {report.baseline}, % [paired {level} interval over "
+                "the samples both evaluated]",
+                ["model", "pairs", *labels],
                 [
-                    [
-                        c.name,
-                        c.against or "-",
-                        COLUMNS.get(c.check.metric, "Offroad (attacked)"),
-                        _fmt_change(c.change),
-                        c.check.target(),
-                        fmt_verdict(c),
-                    ]
-                    for c in report.checks
+                    [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in metrics)]
+                    for r in report.rows[1:]
                 ],
             )
         )
     return out
 
 
+def _paper_table1_section(report: Report, paper: PaperDataset) -> Section:
+    """The paper's Table I for the dataset, each row's change against its own baseline."""
+    table = TABLE1[paper]
+    metrics = [m for m in report.metrics if m in next(iter(table.values()))]
+    rows = []
+    for name, values in table.items():
+        ref = table[baseline_of(name)]
+        cells = []
+        for m in metrics:
+            cell = _fmt(values[m])
+            if name != baseline_of(name):
+                cell += f" ({_paper_change(values[m], ref[m])})"
+            cells.append(cell)
+        rows.append([name, *cells])
+    return Section(
+        f"The paper's Table I ({paper}; change against its own baseline)",
+        ["model", *(COLUMNS[m] for m in metrics)],
+        rows,
+    )
+
+
+def _attack_section(report: Report) -> Section:
+    """Table II of a report of evaluations, with the per-kind or per-variant details."""
+    details = sorted({label for r in report.attack_rows for label in r.detail})
+    return Section(
+        f"Table II: Offroad on original and attacked scenes ({_level(report)} intervals)",
+        [
+            "model",
+            "original",
+            "attacked",
+            "attacked vs original",
+            f"attacked vs {report.baseline}",
+            *details,
+        ],
+        [
+            [
+                r.name,
+                _fmt_interval(r.original),
+                _fmt_interval(r.attacked),
+                _fmt_change(r.increase),
+                _fmt_change(r.change),
+                *(_fmt_interval(r.detail[d]) if d in r.detail else "n/a" for d in details),
+            ]
+            for r in report.attack_rows
+        ],
+    )
+
+
+def _paper_table2_section(paper: PaperDataset) -> Section:
+    """The paper's Table II (Offroad) for the dataset."""
+    return Section(
+        f"The paper's Table II ({paper}, Offroad)",
+        ["model", "original", "attacked", "attacked vs original", "attacked vs its baseline"],
+        [
+            [n, _fmt(o), _fmt(a), _paper_change(a, o), _paper_attacked_change(paper, n)]
+            for n, (o, a) in TABLE2[paper].items()
+        ],
+    )
+
+
 def sections(report: Report) -> list[Section]:
     """The tables of a report, in the order they are shown."""
     if report.across_seeds:
         return _seed_sections(report)
-    level = _level(report)
     out = []
     for title, metrics, labels in _metric_groups(report.metrics):
-        out.append(
-            Section(
-                f"{title}: mean [{level} bootstrap interval]",
-                ["model", "samples", *labels],
-                [
-                    [r.name, str(r.samples), *(_fmt_interval(r.values[m]) for m in metrics)]
-                    for r in report.rows
-                ],
-            )
-        )
-        if len(report.rows) > 1:
-            out.append(
-                Section(
-                    f"{title}: change against {report.baseline}, % [paired {level} interval over "
-                    "the samples both evaluated]",
-                    ["model", "pairs", *labels],
-                    [
-                        [r.name, str(r.paired), *(_fmt_change(r.change[m]) for m in metrics)]
-                        for r in report.rows[1:]
-                    ],
-                )
-            )
+        out += _metric_sections(report, title, metrics, labels)
     if report.paper is not None:
-        table = TABLE1[report.paper]
-        metrics = [m for m in report.metrics if m in next(iter(table.values()))]
-        rows = []
-        for name, values in table.items():
-            ref = table[baseline_of(name)]
-            cells = []
-            for m in metrics:
-                cell = _fmt(values[m])
-                if name != baseline_of(name):
-                    cell += f" ({_paper_change(values[m], ref[m])})"
-                cells.append(cell)
-            rows.append([name, *cells])
-        out.append(
-            Section(
-                f"The paper's Table I ({report.paper}; change against its own baseline)",
-                ["model", *(COLUMNS[m] for m in metrics)],
-                rows,
-            )
-        )
+        out.append(_paper_table1_section(report, report.paper))
     if report.attack_rows:
-        details = sorted({label for r in report.attack_rows for label in r.detail})
-        out.append(
-            Section(
-                f"Table II: Offroad on original and attacked scenes ({level} intervals)",
-                [
-                    "model",
-                    "original",
-                    "attacked",
-                    "attacked vs original",
-                    f"attacked vs {report.baseline}",
-                    *details,
-                ],
-                [
-                    [
-                        r.name,
-                        _fmt_interval(r.original),
-                        _fmt_interval(r.attacked),
-                        _fmt_change(r.increase),
-                        _fmt_change(r.change),
-                        *(_fmt_interval(r.detail[d]) if d in r.detail else "n/a" for d in details),
-                    ]
-                    for r in report.attack_rows
-                ],
-            )
-        )
+        out.append(_attack_section(report))
         if report.paper is not None:
-            out.append(
-                Section(
-                    f"The paper's Table II ({report.paper}, Offroad)",
-                    [
-                        "model",
-                        "original",
-                        "attacked",
-                        "attacked vs original",
-                        "attacked vs its baseline",
-                    ],
-                    [
-                        [
-                            n,
-                            _fmt(o),
-                            _fmt(a),
-                            _paper_change(a, o),
-                            _paper_attacked_change(report.paper, n),
-                        ]
-                        for n, (o, a) in TABLE2[report.paper].items()
-                    ],
-                )
-            )
+            out.append(_paper_table2_section(report.paper))
     return out
 
 
