@@ -35,6 +35,12 @@ What is warped, and how (agent frame throughout; every field with ``x < border``
   car keeps driving slower). The factor is recorded per sample in ``extras["attack_speed_scale"]``
   (1.0 when no correction was needed).
 
+All of the above is the ``faithful`` protocol (the default). The ``paper`` protocol
+(:class:`~ontrack.attack.warps.AttackProtocol`) reproduces the released code's attacked inputs:
+agent history positions, map polyline points and the area's vertices (never densified) move,
+everything else (headings, velocities, polyline directions, ground truth, centrelines,
+manoeuvre endpoints) is kept bit for bit, and there is no speed correction.
+
 Each attacked sample's ``extras`` also get ``attack_kind`` and ``attack_power``. ``origin`` and
 ``yaw`` are kept: world coordinates of an attacked sample are those of the bent scene.
 """
@@ -60,7 +66,7 @@ from ontrack.attack._plans import (
     WarpProfiles,
 )
 from ontrack.attack._speed import speed_correct
-from ontrack.attack.warps import BORDER, KINDS, AttackVariant, speed_limit
+from ontrack.attack.warps import BORDER, KINDS, AttackProtocol, AttackVariant, speed_limit
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples import AgentSample, collate_samples
 
@@ -120,6 +126,17 @@ def _check_settings(border: float, max_edge_length: float, dt: float) -> None:
         raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
 
 
+def _check_protocol(protocol: AttackProtocol | str, speed_correction: bool) -> AttackProtocol:
+    try:
+        how = AttackProtocol(protocol)
+    except ValueError:
+        names = ", ".join(p.value for p in AttackProtocol)
+        raise ValueError(f"protocol: expected one of {names}, got {protocol!r}") from None
+    if how is AttackProtocol.PAPER and speed_correction:
+        raise ValueError("speed_correction: the paper protocol never corrects the speed")
+    return how
+
+
 def attack_batch(
     batch: AgentBatch,
     variants: Iterable[AttackVariant | tuple[str, float]],
@@ -129,6 +146,7 @@ def attack_batch(
     speed_correction: bool = False,
     dt: float = DEFAULT_DT,
     backend: Literal["auto", "numba", "torch"] = "auto",
+    protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
 ) -> Iterator[AttackedBatch]:
     """Attacked copies of a batch, one per variant, vectorised over the batch.
 
@@ -155,16 +173,22 @@ def attack_batch(
         dt: seconds between history steps, for step speeds.
         backend: ``"numba"`` (compiled kernels, CPU tensors only), ``"torch"`` (any device) or
             ``"auto"`` (numba for CPU batches); both give the same values up to rounding.
+        protocol: what is warped (:class:`~ontrack.attack.warps.AttackProtocol`); ``"paper"``
+            warps vertices only whatever ``max_edge_length`` says.
 
     Yields:
         :class:`AttackedBatch` ``(kind, power, batch)``.
 
     Raises:
         ValueError: for an unknown kind, a non-finite power or border, a non-positive
-            ``max_edge_length`` or ``dt`` (raised before anything is computed).
+            ``max_edge_length`` or ``dt``, an unknown protocol, or the speed correction asked
+            of the paper protocol (raised before anything is computed).
     """
     chosen = _check_variants(variants)
     _check_settings(border, max_edge_length, dt)
+    how = _check_protocol(protocol, speed_correction)
+    if how is AttackProtocol.PAPER:
+        max_edge_length = math.inf
     on_cpu = batch.agent_position.device.type == "cpu"
     if backend not in ("auto", "numba", "torch"):
         raise ValueError(f"backend: expected 'auto', 'numba' or 'torch', got {backend!r}")
@@ -172,7 +196,7 @@ def attack_batch(
         raise ValueError("backend: 'numba' needs CPU tensors; use 'torch' (or 'auto') on GPU")
     use_numba = backend == "numba" or (backend == "auto" and on_cpu)
     return _attack_iter(
-        batch, chosen, border, max_edge_length, speed_correction, float(dt), use_numba
+        batch, chosen, border, max_edge_length, speed_correction, float(dt), use_numba, how
     )
 
 
@@ -184,6 +208,7 @@ def _attack_iter(
     speed_correction: bool,
     dt: float,
     use_numba: bool,
+    protocol: AttackProtocol,
 ) -> Iterator[AttackedBatch]:
     topo = EdgeTopology.build(batch.area)
     segments = CenterlineSegments.build(batch.centerlines)
@@ -204,6 +229,8 @@ def _attack_iter(
             batch, topo, area_plan, line_plan, inputs, profiles, kind, power, border,
             speed_correction, dt,
         )  # fmt: skip
+        if protocol is AttackProtocol.PAPER:
+            attacked = _positions_only(batch, attacked)
         yield AttackedBatch(kind, power, attacked)
 
 
@@ -263,6 +290,31 @@ def _attack_one(
     )
 
 
+def _positions_only(original: AgentBatch, attacked: AgentBatch) -> AgentBatch:
+    """The paper protocol: the attacked positions, everything else as recorded.
+
+    Agent history positions, map polyline points and the drivable area (its vertices, which
+    ``max_edge_length=inf`` moved without adding any) come from ``attacked``; headings,
+    velocities, polyline directions, the future, the centrelines and the manoeuvre endpoints
+    from ``original``, bit for bit.
+    """
+    extras = []
+    for old, new in zip(original.extras or (), attacked.extras or (), strict=True):
+        kept = dict(new)
+        if "maneuver_endpoints" in old:
+            kept["maneuver_endpoints"] = old["maneuver_endpoints"]
+        extras.append(kept)
+    return replace(
+        attacked,
+        agent_heading=original.agent_heading,
+        agent_velocity=original.agent_velocity,
+        polyline_direction=original.polyline_direction,
+        future=original.future,
+        centerlines=original.centerlines,
+        extras=tuple(extras) if original.extras else attacked.extras,
+    )
+
+
 def _sample_from_batch(batch: AgentBatch, template: AgentSample) -> AgentSample:
     """The single sample of a one-sample batch, with the dtypes of ``template``."""
 
@@ -299,6 +351,7 @@ def attack_sample(
     max_edge_length: float = 0.5,
     speed_correction: bool = False,
     dt: float = DEFAULT_DT,
+    protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
 ) -> AgentSample:
     """An attacked copy of one sample (the per-sample form of :func:`attack_batch`).
 
@@ -314,6 +367,7 @@ def attack_sample(
             (``math.inf``: vertices only).
         speed_correction: slow the target down to the feasibility limit.
         dt: seconds between history steps.
+        protocol: what is warped (:class:`~ontrack.attack.warps.AttackProtocol`).
 
     Returns:
         A new :class:`~ontrack.data.samples.AgentSample`; ``extras`` gains ``attack_kind``,
@@ -327,5 +381,6 @@ def attack_sample(
         max_edge_length=max_edge_length,
         speed_correction=speed_correction,
         dt=dt,
+        protocol=protocol,
     )
     return _sample_from_batch(result.batch, sample)

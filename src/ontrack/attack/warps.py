@@ -56,12 +56,29 @@ __all__ = [
     "warp_points",
 ]
 
+
 class AttackKind(StrEnum):
     """The three attack types, in the order of the paper's Table II (files keep the values)."""
 
     SMOOTH_TURN = "smooth_turn"
     DOUBLE_TURN = "double_turn"
     RIPPLE_ROAD = "ripple_road"
+
+
+class AttackProtocol(StrEnum):
+    """What an attack warps: a Table II value means something only with its protocol.
+
+    - ``faithful`` (ontrack's): the whole scene as a car would see the bent road: area edges
+      and centrelines densified (0.5 m) before warping, headings, velocities and centreline
+      yaws through the warp's Jacobian, the ground-truth future warped.
+    - ``paper`` (the paper's released code): positions only: every agent's history, the map
+      polyline points and the drivable-area *vertices* (no densifying) move by ``f(x)``;
+      headings, velocities, polyline directions, the ground-truth future and the centrelines
+      the direction metric reads stay as recorded; never a speed correction.
+    """
+
+    FAITHFUL = "faithful"
+    PAPER = "paper"
 
 
 #: The attack types' names, in the order of the paper's Table II.
