@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
+
+# Re-exported: the record lives with the file formats (summary.json stores it), below scoring.
+from ontrack.formats.intervals import DEFAULT_CONFIDENCE, Interval
 
 __all__ = [
     "DEFAULT_CONFIDENCE",
@@ -32,37 +34,8 @@ __all__ = [
     "seed_interval",
 ]
 
-#: Two-sided confidence level of every interval unless told otherwise.
-DEFAULT_CONFIDENCE = 0.95
 #: Bootstrap resamples unless told otherwise.
 DEFAULT_RESAMPLES = 2000
-
-
-@dataclass(frozen=True)
-class Interval:
-    """A point estimate with its two-sided confidence interval.
-
-    Attributes:
-        estimate: the statistic on the data itself.
-        low: lower end of the interval.
-        high: upper end of the interval.
-        count: number of values (or pairs) that entered.
-        confidence: the interval's confidence level.
-    """
-
-    estimate: float
-    low: float
-    high: float
-    count: int
-    confidence: float = DEFAULT_CONFIDENCE
-
-    def contains(self, value: float) -> bool:
-        """True if ``low <= value <= high``."""
-        return self.low <= value <= self.high
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (``estimate``, ``low``, ``high``, ``count``, ``confidence``)."""
-        return asdict(self)
 
 
 def _finite(values: ArrayLike, name: str) -> NDArray[np.float64]:
