@@ -12,15 +12,16 @@ import pytest
 from ontrack.cli.data import main_for_tests
 from ontrack.data.samples import to_agent
 from ontrack.data.sources import load_samples
-from ontrack.formats.evaluation.files import EXPORT_COLUMNS
+from ontrack.formats.export import EXPORT_COLUMNS, METADATA_KEY, export_schema
 
 
 def test_export_round_trips_to_the_samples(sample_data: Path, nuscenes_export: Path) -> None:
     loaded = load_samples(sample_data / "nuscenes-prediction-samples")
     table = pq.read_table(nuscenes_export)
     assert table.column_names == list(EXPORT_COLUMNS)
+    assert table.schema.remove_metadata() == export_schema()
     assert table.column("sample_id").to_pylist() == [s.sample_id for s in loaded.samples]
-    meta = json.loads(table.schema.metadata[b"ontrack"])
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
     assert meta["samples"] == len(loaded.samples) and meta["skipped"] == dict(loaded.skipped)
     rows = table.to_pylist()
     for s, row in zip(loaded.samples, rows, strict=True):

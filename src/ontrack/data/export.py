@@ -1,7 +1,8 @@
 """``ontrack data export``: the samples of a source as one Parquet table in world coordinates.
 
 One row per sample (the columns of
-:data:`ontrack.formats.evaluation.files.EXPORT_COLUMNS`): its key,
+:data:`ontrack.formats.export.EXPORT_COLUMNS`, typed by
+:func:`~ontrack.formats.export.export_schema`): its key,
 the target's type (``VEHICLE``, ``PEDESTRIAN``, ...: the map metrics score vehicles only, see
 :data:`ontrack.data.batch.MAP_TARGET_TYPES`), the world pose of its agent frame and the
 target's history and ground-truth future in world coordinates. This is what another model
@@ -12,8 +13,8 @@ selected and their skips counted by :func:`ontrack.data.sources.load_samples`, a
 World coordinates are ``to_world`` of the sample's stored agent-frame values (float32 in the
 agent frame, mapped back in float64), i.e. exactly the ground truth the evaluation compares
 with. Steps that are not valid hold NaN and ``*_valid`` is False there. The table's schema
-metadata (key ``b"ontrack"``) holds JSON with the source, the sample settings and the skip
-counts.
+metadata (key :data:`~ontrack.formats.export.METADATA_KEY`) holds JSON with the source, the
+sample settings and the skip counts.
 """
 
 from __future__ import annotations
@@ -68,12 +69,13 @@ def samples_table(
 
     Args:
         samples: the samples.
-        metadata: JSON-able metadata stored under the schema key ``b"ontrack"``.
+        metadata: JSON-able metadata stored under the schema key
+            :data:`~ontrack.formats.export.METADATA_KEY`.
     """
     import pyarrow as pa
 
     from ontrack.data.batch import AGENT_TYPES
-    from ontrack.formats.evaluation.files import EXPORT_COLUMNS
+    from ontrack.formats.export import EXPORT_COLUMNS, METADATA_KEY, export_schema
     from ontrack.io import to_jsonable
 
     cols: dict[str, list[Any]] = {name: [] for name in EXPORT_COLUMNS}
@@ -96,30 +98,11 @@ def samples_table(
         cols["future_x"].append(fut[:, 0])
         cols["future_y"].append(fut[:, 1])
         cols["future_valid"].append(np.asarray(s.future_valid, dtype=bool))
-    floats = pa.list_(pa.float64())
-    bools = pa.list_(pa.bool_())
-    types: dict[str, pa.DataType] = {
-        "sample_id": pa.string(),
-        "scenario_id": pa.string(),
-        "track_id": pa.string(),
-        "timestamp": pa.float64(),
-        "dataset": pa.string(),
-        "map_name": pa.string(),
-        "target_type": pa.string(),
-        "origin_x": pa.float64(),
-        "origin_y": pa.float64(),
-        "yaw": pa.float64(),
-        "history_x": floats,
-        "history_y": floats,
-        "history_valid": bools,
-        "future_x": floats,
-        "future_y": floats,
-        "future_valid": bools,
-    }
-    table = pa.table({k: pa.array(v, type=types[k]) for k, v in cols.items()})
+    schema = export_schema()
+    table = pa.table({f.name: pa.array(cols[f.name], type=f.type) for f in schema})
     if metadata is not None:
         table = table.replace_schema_metadata(
-            {b"ontrack": json.dumps(to_jsonable(metadata), sort_keys=True).encode()}
+            {METADATA_KEY: json.dumps(to_jsonable(metadata), sort_keys=True).encode()}
         )
     return table
 

@@ -74,10 +74,15 @@ points over the same horizon are compared with ground-truth steps
 10 Hz ground truth, i.e. its keyframes), and every metric is then computed on those ``T``
 points (``settings.prediction_steps`` says so).
 
-``ontrack data export`` writes :data:`EXPORT_COLUMNS` (one row per sample, world frame).
+``ontrack data export`` writes :data:`EXPORT_COLUMNS` (one row per sample, world frame; see
+:mod:`ontrack.formats.export`).
 """
 
 from __future__ import annotations
+
+# Re-exported for the importers of this module: the sample key and the export's columns are the
+# contract of the export file (formats/export.py); per_sample.parquet keys its rows likewise.
+from ontrack.formats.export import EXPORT_COLUMNS, KEY_COLUMNS
 
 __all__ = [
     "ATTACKED_PREDICTIONS_FILE",
@@ -106,9 +111,6 @@ ATTACKED_PREDICTIONS_FILE = "attacked_predictions.parquet"
 
 #: Key of the scene-attack object of summary.json (module docstring).
 ATTACK_SUMMARY_KEY = "attack"
-
-#: Columns that identify a sample (``sample_id`` is unique within a source).
-KEY_COLUMNS = ("sample_id", "scenario_id", "track_id", "timestamp", "dataset")
 
 #: Columns that identify a scene-attack variant of a sample.
 ATTACK_COLUMNS = ("attack_kind", "attack_power")
@@ -202,24 +204,4 @@ SETTINGS_KEYS = (
     "speed_correction",
     "split",
     "ontrack_version",
-)
-
-#: Columns of ``ontrack data export`` (one row per sample): the :data:`KEY_COLUMNS`, the map
-#: name, the agent frame's world pose (``origin_x``, ``origin_y`` metres, ``yaw`` radians) and
-#: the target's history (``H`` steps up to and including the current one) and ground-truth
-#: future (``T`` steps) in world coordinates as list<float64> columns with list<bool>
-#: validity (invalid steps hold NaN).
-EXPORT_COLUMNS = (
-    *KEY_COLUMNS,
-    "map_name",
-    "target_type",
-    "origin_x",
-    "origin_y",
-    "yaw",
-    "history_x",
-    "history_y",
-    "history_valid",
-    "future_x",
-    "future_y",
-    "future_valid",
 )
