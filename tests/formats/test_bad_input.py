@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.evaluate import evaluate_predictions
-from ontrack.formats.predictions.reading import (
+from ontrack.formats.predictions import (
     PredictionEntry,
     PredictionFile,
     PredictionFileError,

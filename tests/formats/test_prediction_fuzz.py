@@ -27,7 +27,7 @@ import pytest
 
 from ontrack._validation import COORDINATE_RANGE
 from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
-from ontrack.formats.predictions.reading import MAX_MODES
+from ontrack.formats.predictions import MAX_MODES
 from ontrack.metrics import METRICS
 from tests.prediction_cases import evaluate, source_read_once, write
 from tests.prediction_writers import constant_velocity, write_av2, write_nuscenes
