@@ -10,9 +10,10 @@ Scoring runs in float64 (:data:`SCORE_DTYPE`): predictions from elsewhere arrive
 coordinates and are mapped into the agent frame in float64, and a checkpoint's float32 outputs
 are widened before scoring, so both paths see the same values.
 
-Scene-attack variants: a scorer is given a list of :class:`Variant` per batch (the original
-batch as ``Variant(NO_ATTACK, 0.0, batch)``, warped copies as other kinds and powers); each
-variant's predictions are scored against its own batch and give rows with their
+Scene-attack variants: a scorer is given a list of :data:`Variant` per batch (the original
+batch as ``Variant(NO_ATTACK, 0.0, batch)``, warped copies as :func:`ontrack.attack.attack_batch`
+yields them: :data:`Variant` is :class:`ontrack.attack.AttackedBatch`); each variant's
+predictions are scored against its own batch (:func:`score_variant`) and give rows with their
 ``attack_kind`` / ``attack_power``.
 """
 
@@ -22,7 +23,7 @@ import math
 import os
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,26 +33,28 @@ import pyarrow.parquet as pq
 import torch
 from torch import Tensor
 
+from ontrack.attack import AttackedBatch
 from ontrack.data.batch import AgentBatch
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACK_SUMMARY_KEY,
-    AV2_SUBMISSION_COLUMNS,
     KEY_COLUMNS,
     NO_ATTACK,
     NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
     PER_SAMPLE_FILE,
     PREDICTIONS_FILE,
-    PROBABILITY_TOLERANCE,
     SAMPLE_ID_COLUMN,
     SUMMARY_FILE,
 )
+from ontrack.formats.predictions.av2 import Av2Submission
 from ontrack.io import atomic_write_bytes, atomic_write_json
-from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
+from ontrack.losses.config import MapLossConfig
+from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, MetricResult, compute_metrics
 from ontrack.scoring.stats import bootstrap_mean
 
 __all__ = [
+    "DEFAULT_MISS_THRESHOLD_M",
     "METRIC_NAMES",
     "SCORE_DTYPE",
     "MetricOptions",
@@ -61,6 +64,7 @@ __all__ = [
     "prediction_rows",
     "predictions_schema",
     "score_batch",
+    "score_variant",
     "step_index",
     "summarise_attack",
     "summarise_metrics",
@@ -78,35 +82,61 @@ assert all(n in PER_MODE_METRICS for n in _PER_MODE)
 SCORE_DTYPE = torch.float64
 
 
+#: Miss threshold of the miss rates, metres (the paper's and the benchmarks' 2 m). Held here
+#: until :mod:`ontrack.metrics` gives its default as a constant.
+DEFAULT_MISS_THRESHOLD_M = 2.0
+
+
 @dataclass(frozen=True)
 class MetricOptions:
-    """Margins and thresholds of the metrics (the defaults are the paper's definitions)."""
-
-    offroad_margin: float = 0.5
-    distance_margin: float = 2.0
-    yaw_margin: float = math.pi / 3
-    min_step: float = 0.05
-    miss_threshold: float = 2.0
-    feasibility_threshold: float = 2.0
-
-    def to_dict(self) -> dict[str, float]:
-        """Plain dict of the fields."""
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class Variant:
-    """One version of a batch to score: the original scenes or an attacked copy.
+    """Margins and thresholds of the metrics (the defaults are the paper's definitions).
 
     Attributes:
-        kind: ``NO_ATTACK`` or the attack's name.
-        power: the attack's power (0 for the original).
-        batch: the batch to predict on and score against (agent frame).
+        map_losses: the margins of the map metrics, the same object as the training
+            objective's (:class:`~ontrack.losses.config.MapLossConfig`, validated there).
+        miss_threshold_m: distance, metres, beyond which a final (or any) point is a miss.
+
+    Raises:
+        ValueError: for a miss threshold that is not a finite number > 0.
     """
 
-    kind: str
-    power: float
-    batch: AgentBatch
+    map_losses: MapLossConfig = field(default_factory=MapLossConfig)
+    miss_threshold_m: float = DEFAULT_MISS_THRESHOLD_M
+
+    def __post_init__(self) -> None:
+        value = self.miss_threshold_m
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and value > 0):
+            raise ValueError(f"miss_threshold_m: expected a finite number > 0, got {value!r}")
+
+    def metric_arguments(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`~ontrack.metrics.compute_metrics` for these options.
+
+        The metrics take their margins as keyword arguments (no config object yet): the map
+        margins as :meth:`MapLossConfig.metric_options` gives them, and ``miss_threshold``.
+        """
+        return {**self.map_losses.metric_options(), "miss_threshold": self.miss_threshold_m}
+
+    def to_dict(self) -> dict[str, float]:
+        """The flat dict of ``summary["settings"]["metric_options"]``.
+
+        The margins of :attr:`map_losses` by their names and ``miss_threshold`` (metres), in
+        the order summary.json has always had them (``miss_threshold`` before
+        ``feasibility_threshold``).
+        """
+        margins = self.map_losses.metric_options()
+        feasibility = margins.pop("feasibility_threshold")
+        return {
+            **margins,
+            "miss_threshold": self.miss_threshold_m,
+            "feasibility_threshold": feasibility,
+        }
+
+
+#: One version of a batch to score, ``(kind, power, batch)``: the original scenes as
+#: ``Variant(NO_ATTACK, 0.0, batch)``, an attacked copy as :func:`ontrack.attack.attack_batch`
+#: yields it (the same type, so its copies are scored as they come; see :func:`score_variant`).
+Variant = AttackedBatch
 
 
 def step_index(horizon: int, steps: int) -> Tensor | None:
@@ -126,6 +156,63 @@ def step_index(horizon: int, steps: int) -> Tensor | None:
         )
     r = horizon // steps
     return torch.arange(1, steps + 1) * r - 1
+
+
+def _ground_truth(batch: AgentBatch, steps: int) -> tuple[Tensor, Tensor]:
+    """What ``steps`` predicted points are compared with: ground truth and its validity.
+
+    Returns:
+        ``(B, steps, 2)`` ground truth in :data:`SCORE_DTYPE` and ``(B, steps)`` validity, at
+        the steps of :func:`step_index`.
+    """
+    gt, gt_valid = batch.future.to(SCORE_DTYPE), batch.future_valid
+    idx = step_index(batch.future.shape[1], steps)
+    if idx is not None:
+        idx = idx.to(gt.device)
+        gt, gt_valid = gt[:, idx], gt_valid[:, idx]
+    return gt, gt_valid
+
+
+def _key_columns(batch: AgentBatch, kind: str, power: float) -> dict[str, Any]:
+    """The key and attack columns of the batch's rows."""
+    n = batch.batch_size
+    extras = batch.extras
+    return {
+        "sample_id": list(batch.sample_id),
+        "scenario_id": list(batch.scenario_id),
+        "track_id": list(batch.track_id),
+        "timestamp": np.fromiter((float(e["timestamp"]) for e in extras), np.float64, n),
+        "dataset": [str(e.get("source", "")) for e in extras],
+        "attack_kind": [kind] * n,
+        "attack_power": np.full(n, float(power), dtype=np.float64),
+    }
+
+
+def _metric_columns(results: Mapping[str, MetricResult], modes: Tensor) -> dict[str, Any]:
+    """Every metric (NaN where not valid), the per-mode lists and the mode count.
+
+    Whole columns at once (numpy / Arrow), not Python floats per sample: row building and the
+    table at the end stay a small fraction of the scoring.
+
+    Args:
+        results: :func:`~ontrack.metrics.compute_metrics` of :data:`METRIC_NAMES` with the
+            per-mode values of :data:`_PER_MODE`.
+        modes: ``(B, M)`` modes that exist; a per-mode list holds the valid modes only.
+    """
+    columns: dict[str, Any] = {}
+    for name in METRIC_NAMES:
+        value, valid = results[name]
+        columns[name] = torch.where(valid, value, torch.nan).cpu().numpy().astype(np.float64)
+    m_valid = modes.cpu().numpy()
+    counts = m_valid.sum(1).astype(np.int64)
+    offsets = np.zeros(len(counts) + 1, dtype=np.int32)
+    np.cumsum(counts, out=offsets[1:])
+    for column, name in zip(PER_MODE_COLUMNS, _PER_MODE, strict=True):
+        value, valid = results[f"{name}_per_mode"]
+        v = torch.where(valid, value, torch.nan).cpu().numpy().astype(np.float64)
+        columns[column] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(v[m_valid]))
+    columns[NUM_MODES_COLUMN] = counts
+    return columns
 
 
 def score_batch(
@@ -160,11 +247,7 @@ def score_batch(
     opts = options or MetricOptions()
     # Only what the metrics read goes to SCORE_DTYPE (not the model inputs: agents, polylines).
     p = pred.detach().to(device=batch.future.device, dtype=SCORE_DTYPE)
-    idx = step_index(batch.future.shape[1], p.shape[2])
-    gt, gt_valid = batch.future.to(SCORE_DTYPE), batch.future_valid
-    if idx is not None:
-        idx = idx.to(gt.device)
-        gt, gt_valid = gt[:, idx], gt_valid[:, idx]
+    gt, gt_valid = _ground_truth(batch, p.shape[2])
     modes = (
         torch.ones(p.shape[:2], dtype=torch.bool, device=p.device)
         if mode_valid is None
@@ -183,34 +266,32 @@ def score_batch(
         mode_valid=None if every_mode else modes,
         map_valid=batch.map_target_mask(),
         per_mode=_PER_MODE,
-        **opts.to_dict(),
+        **opts.metric_arguments(),
     )
-    n = batch.batch_size
-    extras = batch.extras
-    rows: dict[str, Any] = {
-        "sample_id": list(batch.sample_id),
-        "scenario_id": list(batch.scenario_id),
-        "track_id": list(batch.track_id),
-        "timestamp": np.fromiter((float(e["timestamp"]) for e in extras), np.float64, n),
-        "dataset": [str(e.get("source", "")) for e in extras],
-        "attack_kind": [kind] * n,
-        "attack_power": np.full(n, float(power), dtype=np.float64),
-    }
-    # Whole columns at once (numpy / Arrow), not Python floats per sample: row building and
-    # the table at the end stay a small fraction of the scoring.
-    for name in METRIC_NAMES:
-        value, valid = results[name]
-        rows[name] = torch.where(valid, value, torch.nan).cpu().numpy().astype(np.float64)
-    m_valid = modes.cpu().numpy()
-    counts = m_valid.sum(1).astype(np.int64)
-    offsets = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(counts, out=offsets[1:])
-    for column, name in zip(PER_MODE_COLUMNS, _PER_MODE, strict=True):
-        value, valid = results[f"{name}_per_mode"]
-        v = torch.where(valid, value, torch.nan).cpu().numpy().astype(np.float64)
-        rows[column] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(v[m_valid]))
-    rows[NUM_MODES_COLUMN] = counts
-    return rows
+    return {**_key_columns(batch, kind, power), **_metric_columns(results, modes)}
+
+
+def score_variant(
+    variant: Variant,
+    pred: Tensor,
+    prob: Tensor,
+    mode_valid: Tensor | None = None,
+    *,
+    options: MetricOptions | None = None,
+) -> dict[str, list[Any]]:
+    """:func:`score_batch` of predictions on one variant, against its own batch.
+
+    The rows carry the variant's ``attack_kind`` and ``attack_power``.
+    """
+    return score_batch(
+        variant.batch,
+        pred,
+        prob,
+        mode_valid,
+        kind=variant.kind,
+        power=variant.power,
+        options=options,
+    )
 
 
 def prediction_rows(
@@ -225,34 +306,18 @@ def prediction_rows(
         mode_valid: ``(B, M)`` modes that exist; all when None.
 
     Returns:
-        Column name -> values of :data:`AV2_SUBMISSION_COLUMNS` plus ``sample_id`` (one entry
-        per valid mode, sample by sample, modes in order; trajectories as Arrow list arrays).
+        :meth:`Av2Submission.columns <ontrack.formats.predictions.av2.Av2Submission.columns>`
+        of the predictions: one entry per valid mode, sample by sample, modes in order.
     """
     world = batch.to_world(pred.detach().to(torch.float64)).cpu().numpy()
     pr = prob.detach().to(torch.float64).cpu().numpy()
     valid = np.ones(pr.shape, dtype=bool) if mode_valid is None else mode_valid.cpu().numpy()
-    sample, mode = np.nonzero(valid)  # row-major: samples in order, their modes in order
-    steps = world.shape[2]
-    offsets = pa.array(np.arange(len(sample) + 1, dtype=np.int32) * steps)
-    chosen = world[sample, mode]  # (rows, T, 2)
-
-    def pick(keys: Sequence[str]) -> list[str]:
-        return [keys[i] for i in sample.tolist()]
-
-    columns: dict[str, Any] = {
-        "scenario_id": pick(batch.scenario_id),
-        "track_id": pick(batch.track_id),
-        "probability": pr[sample, mode].astype(np.float64),
-        "predicted_trajectory_x": pa.ListArray.from_arrays(
-            offsets, pa.array(np.ascontiguousarray(chosen[..., 0]).reshape(-1))
-        ),
-        "predicted_trajectory_y": pa.ListArray.from_arrays(
-            offsets, pa.array(np.ascontiguousarray(chosen[..., 1]).reshape(-1))
-        ),
-        SAMPLE_ID_COLUMN: pick(batch.sample_id),
+    keys = {
+        "scenario_id": batch.scenario_id,
+        "track_id": batch.track_id,
+        SAMPLE_ID_COLUMN: batch.sample_id,
     }
-    assert tuple(columns) == (*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN)
-    return columns
+    return Av2Submission.columns(world, pr, valid, keys)
 
 
 def per_sample_schema() -> pa.Schema:
@@ -274,17 +339,8 @@ def per_sample_schema() -> pa.Schema:
 
 
 def predictions_schema() -> pa.Schema:
-    """The Arrow schema of predictions.parquet."""
-    return pa.schema(
-        [
-            pa.field("scenario_id", pa.string()),
-            pa.field("track_id", pa.string()),
-            pa.field("probability", pa.float64()),
-            pa.field("predicted_trajectory_x", pa.list_(pa.float64())),
-            pa.field("predicted_trajectory_y", pa.list_(pa.float64())),
-            pa.field(SAMPLE_ID_COLUMN, pa.string()),
-        ]
-    )
+    """The Arrow schema of predictions.parquet (:meth:`Av2Submission.schema`)."""
+    return Av2Submission.schema()
 
 
 def rows_table(rows: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
@@ -399,24 +455,19 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
     }
 
 
-def probabilities_off(prob: Tensor, mode_valid: Tensor | None = None) -> int:
-    """How many rows of ``(B, M)`` probabilities do not sum to 1 (within the tolerance)."""
-    p = prob.detach().to(torch.float64)
-    if mode_valid is not None:
-        p = torch.where(mode_valid, p, 0.0)
-    return int(((p.sum(1) - 1).abs() > PROBABILITY_TOLERANCE).sum())
-
-
 def write_evaluation(
     out: str | os.PathLike[str],
     per_sample: pa.Table,
     summary: Mapping[str, Any],
     predictions: pa.Table | None = None,
 ) -> None:
-    """Write an evaluation directory's files atomically (the directory must exist)."""
+    """Write an evaluation directory's files atomically (the directory must exist).
+
+    ``predictions`` (:data:`PREDICTIONS_FILE`) is written by :class:`Av2Submission`.
+    """
     d = Path(out)
     if predictions is not None:
-        atomic_write_bytes(d / PREDICTIONS_FILE, lambda f: pq.write_table(predictions, f))
+        Av2Submission(predictions).to_file(d / PREDICTIONS_FILE)
     atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
     atomic_write_json(d / SUMMARY_FILE, summary)
 
