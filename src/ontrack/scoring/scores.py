@@ -1,10 +1,12 @@
-"""Scoring batches into per-sample rows, and the files of an evaluation directory.
+"""Scoring batches into per-sample rows.
 
 One function scores every input: :func:`score_batch` takes a collated batch and predictions in
 its agent frame and returns the rows of :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE`
 (every metric of :data:`ontrack.metrics.METRICS` by its registry name, the per-mode offroad and
 direction values, the keys and the attack variant). Checkpoint evaluations and prediction files
-both go through it, so the same predictions give the same numbers whichever way they came.
+both go through it, so the same predictions give the same numbers whichever way they came. The
+rows become tables in :mod:`ontrack.scoring.tables`; the summary and the files of an evaluation
+directory are :mod:`ontrack.scoring.summary`.
 
 Scoring runs in float64 (:data:`SCORE_DTYPE`): predictions from elsewhere arrive in world
 coordinates and are mapped into the agent frame in float64, and a checkpoint's float32 outputs
@@ -20,38 +22,42 @@ predictions are scored against its own batch (:func:`score_variant`) and give ro
 from __future__ import annotations
 
 import math
-import os
-import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from torch import Tensor
 
 from ontrack.attack import AttackedBatch
 from ontrack.data.batch import AgentBatch
 from ontrack.formats.evaluation.files import (
-    ATTACK_COLUMNS,
-    ATTACK_SUMMARY_KEY,
-    KEY_COLUMNS,
     NO_ATTACK,
     NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
-    PER_SAMPLE_FILE,
-    PREDICTIONS_FILE,
     SAMPLE_ID_COLUMN,
-    SUMMARY_FILE,
 )
 from ontrack.formats.predictions.av2 import Av2Submission
-from ontrack.io import atomic_write_bytes, atomic_write_json
 from ontrack.losses.config import MapLossConfig
-from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, MetricResult, compute_metrics
-from ontrack.scoring.stats import bootstrap_mean
+from ontrack.metrics.functional import MetricResult, compute_metrics
+
+# Re-exported for the importers of this module (evaluate/): the tables and the summary have
+# their own modules.
+from ontrack.scoring.summary import (
+    build_summary,
+    summarise_attack,
+    summarise_metrics,
+    write_evaluation,
+)
+from ontrack.scoring.tables import (
+    METRIC_NAMES,
+    PER_MODE_METRICS_SCORED,
+    per_sample_schema,
+    predictions_schema,
+    rows_table,
+)
 
 __all__ = [
     "DEFAULT_MISS_THRESHOLD_M",
@@ -63,6 +69,7 @@ __all__ = [
     "per_sample_schema",
     "prediction_rows",
     "predictions_schema",
+    "rows_table",
     "score_batch",
     "score_variant",
     "step_index",
@@ -70,13 +77,6 @@ __all__ = [
     "summarise_metrics",
     "write_evaluation",
 ]
-
-#: Every metric of the registry, in registry order: the metric columns of per_sample.parquet.
-METRIC_NAMES: tuple[str, ...] = tuple(METRICS)
-
-#: Metrics with per-mode columns (``f"{name}_per_mode"``, :data:`PER_MODE_COLUMNS`).
-_PER_MODE = tuple(c.removesuffix("_per_mode") for c in PER_MODE_COLUMNS)
-assert all(n in PER_MODE_METRICS for n in _PER_MODE)
 
 #: Floating dtype of all scoring.
 SCORE_DTYPE = torch.float64
@@ -196,7 +196,7 @@ def _metric_columns(results: Mapping[str, MetricResult], modes: Tensor) -> dict[
 
     Args:
         results: :func:`~ontrack.metrics.compute_metrics` of :data:`METRIC_NAMES` with the
-            per-mode values of :data:`_PER_MODE`.
+            per-mode values of :data:`~ontrack.scoring.tables.PER_MODE_METRICS_SCORED`.
         modes: ``(B, M)`` modes that exist; a per-mode list holds the valid modes only.
     """
     columns: dict[str, Any] = {}
@@ -207,7 +207,7 @@ def _metric_columns(results: Mapping[str, MetricResult], modes: Tensor) -> dict[
     counts = m_valid.sum(1).astype(np.int64)
     offsets = np.zeros(len(counts) + 1, dtype=np.int32)
     np.cumsum(counts, out=offsets[1:])
-    for column, name in zip(PER_MODE_COLUMNS, _PER_MODE, strict=True):
+    for column, name in zip(PER_MODE_COLUMNS, PER_MODE_METRICS_SCORED, strict=True):
         value, valid = results[f"{name}_per_mode"]
         v = torch.where(valid, value, torch.nan).cpu().numpy().astype(np.float64)
         columns[column] = pa.ListArray.from_arrays(pa.array(offsets), pa.array(v[m_valid]))
@@ -265,7 +265,7 @@ def score_batch(
         gt_valid=gt_valid,
         mode_valid=None if every_mode else modes,
         map_valid=batch.map_target_mask(),
-        per_mode=_PER_MODE,
+        per_mode=PER_MODE_METRICS_SCORED,
         **opts.metric_arguments(),
     )
     return {**_key_columns(batch, kind, power), **_metric_columns(results, modes)}
@@ -318,201 +318,3 @@ def prediction_rows(
         SAMPLE_ID_COLUMN: batch.sample_id,
     }
     return Av2Submission.columns(world, pr, valid, keys)
-
-
-def per_sample_schema() -> pa.Schema:
-    """The Arrow schema of per_sample.parquet."""
-    fields: list[pa.Field] = [
-        pa.field("sample_id", pa.string()),
-        pa.field("scenario_id", pa.string()),
-        pa.field("track_id", pa.string()),
-        pa.field("timestamp", pa.float64()),
-        pa.field("dataset", pa.string()),
-        pa.field("attack_kind", pa.string()),
-        pa.field("attack_power", pa.float64()),
-    ]
-    assert [f.name for f in fields] == [*KEY_COLUMNS, *ATTACK_COLUMNS]
-    fields += [pa.field(name, pa.float64()) for name in METRIC_NAMES]
-    fields += [pa.field(c, pa.list_(pa.float64())) for c in PER_MODE_COLUMNS]
-    fields.append(pa.field(NUM_MODES_COLUMN, pa.int64()))
-    return pa.schema(fields)
-
-
-def predictions_schema() -> pa.Schema:
-    """The Arrow schema of predictions.parquet (:meth:`Av2Submission.schema`)."""
-    return Av2Submission.schema()
-
-
-def rows_table(rows: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
-    """Concatenate row dicts (as returned by :func:`score_batch`) into a table of ``schema``.
-
-    A column of a part may be a list, a numpy array or an Arrow array; each part becomes one
-    chunk of the table's columns (no copy through Python objects).
-    """
-    columns = {
-        f.name: pa.chunked_array([_as_arrow(part[f.name], f.type) for part in rows], f.type)
-        for f in schema
-    }
-    return pa.table(columns, schema=schema)
-
-
-def _as_arrow(values: Any, type: pa.DataType) -> pa.Array:
-    if isinstance(values, pa.Array):
-        return values if values.type == type else values.cast(type)
-    return pa.array(values, type=type)
-
-
-def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
-    """Bootstrap mean and 95% interval of every metric over the rows without attack."""
-    kinds = np.asarray(per_sample.column("attack_kind").to_pylist(), dtype=object)
-    keep = kinds == NO_ATTACK
-    out: dict[str, dict[str, Any]] = {}
-    for name in METRIC_NAMES:
-        values = np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
-        out[name] = bootstrap_mean(values[keep]).to_dict()
-    return out
-
-
-#: Per-(sample, variant) quantities whose worst case over powers summary.json reports (schema).
-WORST_CASE_METRICS = {"sor": "offroad_point_rate", "hor": "offroad_mode_rate"}
-
-
-def _variant_label(kind: str, power: float) -> str:
-    return f"{kind}:{power:g}"
-
-
-def _per_sample_reduce(
-    sample_ids: np.ndarray, values: np.ndarray, mask: np.ndarray, reduce: str
-) -> np.ndarray:
-    """One value per sample: the mean or max of its finite ``values`` among the ``mask`` rows.
-
-    Samples with no finite value are left out (so a bootstrap over the result counts samples).
-    """
-    groups: dict[Any, list[float]] = {}
-    for sid, v in zip(sample_ids[mask], values[mask], strict=True):
-        if math.isfinite(v):
-            groups.setdefault(sid, []).append(float(v))
-    fn = np.mean if reduce == "mean" else np.max
-    return np.array([fn(g) for g in groups.values()], dtype=np.float64)
-
-
-def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
-    """The scene-attack object of summary.json (see :mod:`ontrack.formats.evaluation.files`).
-
-    Returns:
-        None when ``per_sample`` holds no attacked row.
-    """
-    kinds = np.asarray(per_sample.column("attack_kind").to_pylist(), dtype=object)
-    powers = np.asarray(per_sample.column("attack_power").to_numpy(), dtype=np.float64)
-    attacked = kinds != NO_ATTACK
-    if not attacked.any():
-        return None
-    sample_ids = np.asarray(per_sample.column("sample_id").to_pylist(), dtype=object)
-    labels = np.array(
-        [_variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
-    )
-    variants = list(dict.fromkeys(labels[attacked]))
-    kind_order = list(dict.fromkeys(kinds[attacked]))
-    columns = {
-        name: np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
-        for name in METRIC_NAMES
-    }
-
-    def block(mask: np.ndarray, per_variant: bool) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for name, values in columns.items():
-            if per_variant:
-                v = values[mask]
-            else:
-                v = _per_sample_reduce(sample_ids, values, mask, "mean")
-            out[name] = bootstrap_mean(v).to_dict()
-        return out
-
-    worst: dict[str, Any] = {}
-    for key, name in WORST_CASE_METRICS.items():
-        values = columns[name]
-        worst[key] = {
-            "metric": name,
-            "all": bootstrap_mean(
-                _per_sample_reduce(sample_ids, values, attacked, "max")
-            ).to_dict(),
-            "per_kind": {
-                k: bootstrap_mean(
-                    _per_sample_reduce(sample_ids, values, attacked & (kinds == k), "max")
-                ).to_dict()
-                for k in kind_order
-            },
-        }
-    return {
-        "variants": variants,
-        "metrics": {
-            "overall": block(attacked, per_variant=False),
-            "per_kind": {k: block(attacked & (kinds == k), per_variant=False) for k in kind_order},
-            "per_variant": {v: block(labels == v, per_variant=True) for v in variants},
-        },
-        "worst_case": worst,
-        "counts": {"variants": len(variants), "attacked_rows": int(attacked.sum())},
-    }
-
-
-def write_evaluation(
-    out: str | os.PathLike[str],
-    per_sample: pa.Table,
-    summary: Mapping[str, Any],
-    predictions: pa.Table | None = None,
-) -> None:
-    """Write an evaluation directory's files atomically (the directory must exist).
-
-    ``predictions`` (:data:`PREDICTIONS_FILE`) is written by :class:`Av2Submission`.
-    """
-    d = Path(out)
-    if predictions is not None:
-        Av2Submission(predictions).to_file(d / PREDICTIONS_FILE)
-    atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
-    atomic_write_json(d / SUMMARY_FILE, summary)
-
-
-def _version() -> str:
-    from ontrack import __version__
-
-    return str(__version__)
-
-
-def build_summary(
-    name: str,
-    per_sample: Any,
-    counts: Mapping[str, Any],
-    settings: Mapping[str, Any],
-    started: float,
-    problems: list[str] | None = None,
-) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.formats.evaluation.files`).
-
-    ``started`` is :func:`time.perf_counter` when the evaluation began: ``timing`` covers
-    everything up to the finished summary (loading, prediction, scoring, the intervals), not
-    the writing of the files.
-    """
-    scored = int(counts.get("predictions_matched", 0))
-    metrics = summarise_metrics(per_sample)
-    attack = summarise_attack(per_sample)
-    seconds = time.perf_counter() - started
-    summary: dict[str, Any] = {
-        "name": name,
-        "metrics": metrics,
-        "counts": {"speed_corrected": 0, **counts},
-        "settings": {
-            "attack": None,
-            "speed_correction": False,
-            **settings,
-            "ontrack_version": _version(),
-        },
-        "timing": {
-            "seconds": seconds,
-            "samples_per_second": scored / seconds if seconds > 0 else None,
-        },
-        "problems": list(problems or []),
-    }
-    if attack is not None:
-        attack["counts"]["speed_corrected"] = int(summary["counts"]["speed_corrected"])
-        summary[ATTACK_SUMMARY_KEY] = attack
-    return summary
