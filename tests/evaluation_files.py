@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,61 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ontrack.formats.evaluation.files import NO_ATTACK, PER_SAMPLE_FILE, SUMMARY_FILE
+from ontrack.formats.evaluation.summary import Summary
+
+#: The settings of a hand-made evaluation (no source, checkpoint or file behind it).
+HAND_MADE_SETTINGS: dict[str, Any] = {
+    "data": "hand-made",
+    "checkpoint": None,
+    "predictions": None,
+    "predictions_format": None,
+    "prediction_steps": 60,
+    "sample_config": {},
+    "run_config": None,
+    "model": None,
+    "batch_size": 64,
+    "device": "cpu",
+    "devices": 1,
+    "limit": None,
+    "strict": False,
+    "metric_options": {},
+    "attack": None,
+    "speed_correction": False,
+    "split": {"side": "all"},
+    "ontrack_version": "0.0.0",
+}
+
+
+def hand_made_summary(name: str, rows: int, settings: Mapping[str, Any] | None = None) -> Summary:
+    """A complete summary without metrics (reports compute theirs from the rows)."""
+    nothing: dict[str, int] = {}
+    counts = {
+        "samples": rows,
+        "predictions": rows,
+        "prediction_rows": rows,
+        "predictions_matched": rows,
+        "rows": rows,
+        "samples_without_prediction": nothing,
+        "predictions_without_sample": nothing,
+        "malformed": nothing,
+        "normalised_probabilities": 0,
+        "mode_counts": nothing,
+        "skipped": nothing,
+        "listing_skipped": [],
+        "map_undefined": nothing,
+        "speed_corrected": 0,
+        "not_in_split": nothing,
+    }
+    return Summary.from_dict(
+        {
+            "name": name,
+            "metrics": {},
+            "counts": counts,
+            "settings": {**HAND_MADE_SETTINGS, **(settings or {})},
+            "timing": {"seconds": 0.0, "samples_per_second": None},
+            "problems": [],
+        }
+    )
 
 
 def write_evaluation(
@@ -50,11 +104,7 @@ def write_evaluation(
     for key in drop:
         columns.pop(key)
     pq.write_table(pa.table(columns), path / PER_SAMPLE_FILE)
-    summary = {
-        "name": name if name is not None else path.name,
-        "metrics": {},
-        "counts": {"samples": n},
-        "settings": dict(settings or {}),
-    }
-    (path / SUMMARY_FILE).write_text(json.dumps(summary))
+    hand_made_summary(name if name is not None else path.name, n, settings).write(
+        path / SUMMARY_FILE
+    )
     return path

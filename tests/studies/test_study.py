@@ -42,7 +42,7 @@ def test_study_trains_every_row_and_seed_in_the_fixed_layout(study: Path) -> Non
             assert f"checkpoint: {base.resolve()}" in ft  # the same seed's baseline
             assert f"seed: {k}\n" in ft
         e = load_evaluation(study / "evaluations" / f"tiny-s{k}")
-        assert len(e) == 6 and e.settings["data"] == "synthetic:6:4242"
+        assert len(e) == 6 and e.settings.data == "synthetic:6:4242"
     assert (study / "cache").is_dir()  # ${out}/cache of the spec's shared overrides
 
 

@@ -39,8 +39,8 @@ def test_sweep_trains_evaluates_reports_and_resumes(tmp_path: Path) -> None:
         run = json.loads((out / "runs" / slug / "metrics.json").read_text())
         assert run["global_step"] == 2  # equal budgets
         e = load_evaluation(out / "evaluations" / slug)
-        assert len(e) == 6 and e.settings["data"] == TEST
-        aux = e.settings["run_config"]["aux"]
+        assert len(e) == 6 and e.settings.data == TEST
+        aux = e.settings.run_config["aux"]
         assert (aux["type"], aux["weights"]["alpha"] if alpha else 0.0) == (
             "offroad" if alpha else "none",
             alpha,

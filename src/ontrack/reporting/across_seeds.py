@@ -82,7 +82,7 @@ def _pooled(group: SeedGroup) -> Evaluation:
     return Evaluation(
         path=parts[0].path.parent if parts else Path(group.slug),
         name=group.name,
-        summary={},
+        summary=None,
         keys=cat(
             [
                 np.array([f"s{k}|{x}" for x in e.keys], object)

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ontrack.formats.evaluation.files import variant_label
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,
@@ -156,7 +157,7 @@ def _attack_row(
     if detail != "none":
         labels = np.array(
             [
-                k if detail == "kind" else f"{k}:{p:+g}"
+                k if detail == "kind" else variant_label(k, p, signed=True)
                 for k, p in zip(e.attack_kind, e.attack_power, strict=True)
             ],
             dtype=object,

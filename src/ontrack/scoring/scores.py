@@ -46,6 +46,7 @@ from ontrack.formats.evaluation.files import (
     PROBABILITY_TOLERANCE,
     SAMPLE_ID_COLUMN,
     SUMMARY_FILE,
+    variant_label,
 )
 from ontrack.io import atomic_write_bytes, atomic_write_json
 from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
@@ -321,10 +322,6 @@ def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
 WORST_CASE_METRICS = {"sor": "offroad_point_rate", "hor": "offroad_mode_rate"}
 
 
-def _variant_label(kind: str, power: float) -> str:
-    return f"{kind}:{power:g}"
-
-
 def _per_sample_reduce(
     sample_ids: np.ndarray, values: np.ndarray, mask: np.ndarray, reduce: str
 ) -> np.ndarray:
@@ -353,7 +350,7 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
         return None
     sample_ids = np.asarray(per_sample.column("sample_id").to_pylist(), dtype=object)
     labels = np.array(
-        [_variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
+        [variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
     )
     variants = list(dict.fromkeys(labels[attacked]))
     kind_order = list(dict.fromkeys(kinds[attacked]))

@@ -372,7 +372,7 @@ def _write_curve(spec: ExperimentSpec, curve: CurveSpec, result: StudyResult, pa
     for r in spec.runs:
         group = [load_evaluation(result.evaluations[run_slug(r.slug, k)]) for k in spec.seeds]
         for e in group:
-            config = e.settings.get("run_config") or {}
+            config = e.settings.run_config or {}
             kind = (config.get("aux") or {}).get("type", "none")
             if kind not in ("none", curve.aux):
                 raise SpecError(

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack.formats.evaluation.files import NO_ATTACK
+from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
 from ontrack.formats.evaluation.reading import (
     Evaluation,
     EvaluationFormatError,
@@ -110,17 +110,16 @@ def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> li
     from ontrack.data.sources import is_cache_dir, load_samples
 
     settings = evaluation.settings
-    source = settings.get("data")
-    if not isinstance(source, str) or not source:
+    source = settings.data
+    if not source:
         raise EvaluationFormatError(
             f"{evaluation.path}/summary.json: settings.data is missing (the plot reads the "
             "scenes from the evaluated source)"
         )
-    raw = settings.get("sample_config")
     config = None
-    if isinstance(raw, dict) and not is_cache_dir(source):
+    if not is_cache_dir(source):
         try:
-            config = SampleConfig(**raw)
+            config = SampleConfig(**settings.sample_config)
         except TypeError as exc:
             raise EvaluationFormatError(
                 f"{evaluation.path}/summary.json: settings.sample_config: {exc}"
@@ -267,7 +266,7 @@ def plot_scenes(
         for c, (evaluation, variant) in enumerate(panels):
             ax = grid[r][c]
             scene = scenes[r][c]
-            label = evaluation.name if variant is None else f"{variant[0]}:{variant[1]:g}"
+            label = evaluation.name if variant is None else variant_label(*variant)
             title = f"{label}: {_metric_text(evaluation, sample.sample_id, variant)}"
             if c == 0:
                 title = f"{sample.sample_id[:52]}\n{title}"
@@ -301,8 +300,8 @@ def alpha_of(evaluation: Evaluation) -> float:
         EvaluationFormatError: if the summary has no ``settings.run_config`` with an ``aux``
             section.
     """
-    config = evaluation.settings.get("run_config")
-    aux = config.get("aux") if isinstance(config, dict) else None
+    config = evaluation.settings.run_config
+    aux = config.get("aux") if config is not None else None
     if not isinstance(aux, dict):
         raise EvaluationFormatError(
             f"{evaluation.path}/summary.json: settings.run_config.aux is missing (the curve "
@@ -319,11 +318,9 @@ def alpha_of(evaluation: Evaluation) -> float:
 
 
 def _interval(evaluation: Evaluation, metric: str) -> tuple[float, float, float]:
-    entry = evaluation.summary.get("metrics", {}).get(metric)
-    if isinstance(entry, dict) and all(
-        isinstance(entry.get(k), int | float) for k in ("estimate", "low", "high")
-    ):
-        return float(entry["estimate"]), float(entry["low"]), float(entry["high"])
+    entry = None if evaluation.summary is None else evaluation.summary.metrics.get(metric)
+    if entry is not None:
+        return float(entry.estimate), float(entry.low), float(entry.high)
     iv = bootstrap_mean(evaluation.values(metric)[evaluation.original])
     return iv.estimate, iv.low, iv.high
 

@@ -97,6 +97,7 @@ __all__ = [
     "SAMPLE_ID_COLUMN",
     "SETTINGS_KEYS",
     "SUMMARY_FILE",
+    "variant_label",
 ]
 
 PER_SAMPLE_FILE = "per_sample.parquet"
@@ -115,6 +116,23 @@ ATTACK_COLUMNS = ("attack_kind", "attack_power")
 
 #: ``attack_kind`` of rows scored on the original scenes (their ``attack_power`` is 0).
 NO_ATTACK = "none"
+
+
+def variant_label(kind: str, power: float, *, signed: bool = False) -> str:
+    """The ``"KIND:POWER"`` label of a scene-attack variant, as summary.json stores it.
+
+    Args:
+        kind: the attack kind (``attack_kind``).
+        power: its power in metres (``attack_power``), written in the shortest form (``%g``:
+            ``2.0`` -> ``"2"``, ``-0.5`` -> ``"-0.5"``).
+        signed: write the sign of a positive power too (``"smooth_turn:+2"``), as the report's
+            per-variant rows do.
+
+    Returns:
+        ``"smooth_turn:2"`` (``"smooth_turn:+2"`` with ``signed``).
+    """
+    return f"{kind}:{float(power):+g}" if signed else f"{kind}:{float(power):g}"
+
 
 #: Per-mode values of the map metrics (list columns of length M).
 PER_MODE_COLUMNS = ("offroad_per_mode", "direction_per_mode")

@@ -9,7 +9,6 @@ the column (or JSON field) and saying what was expected.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -31,7 +30,9 @@ from ontrack.formats.evaluation.files import (
     PER_SAMPLE_FILE,
     PREDICTIONS_FILE,
     SUMMARY_FILE,
+    variant_label,
 )
+from ontrack.formats.evaluation.summary import EvaluationFormatError, Settings, Summary
 
 __all__ = [
     "Evaluation",
@@ -46,10 +47,6 @@ __all__ = [
 _NON_METRIC_COLUMNS = frozenset((*KEY_COLUMNS, *ATTACK_COLUMNS, *PER_MODE_COLUMNS, "num_modes"))
 
 
-class EvaluationFormatError(ValueError):
-    """An evaluation directory's file does not follow :mod:`ontrack.formats.evaluation.files`."""
-
-
 @dataclass
 class Evaluation:
     """One evaluation directory, read and validated.
@@ -57,7 +54,8 @@ class Evaluation:
     Attributes:
         path: the directory.
         name: the evaluation's name (``summary.json``'s ``name``, else the directory name).
-        summary: the parsed ``summary.json``.
+        summary: its ``summary.json`` (None for an evaluation made in memory, such as the
+            rows of several seeds pooled by a report).
         keys: ``(R,)`` per-row key ``"{sample_id}|{attack_kind}|{attack_power}"`` (unique).
         sample_id: ``(R,)`` sample ids (object array of str).
         attack_kind: ``(R,)`` attack kinds (``"none"`` for original scenes).
@@ -67,7 +65,7 @@ class Evaluation:
 
     path: Path
     name: str
-    summary: dict[str, Any]
+    summary: Summary | None
     keys: NDArray[np.object_]
     sample_id: NDArray[np.object_]
     attack_kind: NDArray[np.object_]
@@ -75,10 +73,17 @@ class Evaluation:
     metrics: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     @property
-    def settings(self) -> dict[str, Any]:
-        """``summary["settings"]`` (what produced the results)."""
-        settings: dict[str, Any] = self.summary.get("settings") or {}
-        return settings
+    def settings(self) -> Settings:
+        """What produced the results (its summary's settings).
+
+        Raises:
+            EvaluationFormatError: for an evaluation without a summary (made in memory).
+        """
+        if self.summary is None:
+            raise EvaluationFormatError(
+                f"{self.path}: {self.name}: no summary.json (made in memory)"
+            )
+        return self.summary.settings
 
     @property
     def original(self) -> NDArray[np.bool_]:
@@ -111,24 +116,6 @@ def row_keys(
     return np.array(
         [f"{s}|{k}|{p:g}" for s, k, p in zip(sample_id, kind, power, strict=True)], dtype=object
     )
-
-
-def _read_summary(path: Path) -> dict[str, Any]:
-    file = path / SUMMARY_FILE
-    if not file.is_file():
-        raise _fail(file, "missing (expected the summary written by `ontrack evaluate`)")
-    try:
-        summary = json.loads(file.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise _fail(file, f"not valid JSON ({exc})") from exc
-    if not isinstance(summary, dict):
-        raise _fail(file, f"expected a JSON object, got {type(summary).__name__}")
-    for name, kind in (("metrics", dict), ("counts", dict), ("settings", dict)):
-        if name in summary and not isinstance(summary[name], kind):
-            raise _fail(file, f"field {name!r}: expected an object, got {summary[name]!r:.60}")
-    if "name" in summary and not isinstance(summary["name"], str | type(None)):
-        raise _fail(file, f"field 'name': expected a string, got {summary['name']!r:.60}")
-    return summary
 
 
 def _column(table: pa.Table, file: Path, name: str) -> pa.ChunkedArray:
@@ -165,7 +152,7 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
         check_complete(root)
     except IncompleteOutputError as exc:
         raise EvaluationFormatError(str(exc)) from None
-    summary = _read_summary(root)
+    summary = Summary.read(root / SUMMARY_FILE)
     file = root / PER_SAMPLE_FILE
     if not file.is_file():
         raise _fail(file, "missing (expected the per-sample table written by `ontrack evaluate`)")
@@ -205,10 +192,9 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
                 f"column {name!r}: expected a float metric column (registry name), got {col.type}",
             )
         metrics[name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
-    raw_name = summary.get("name")
     return Evaluation(
         path=root,
-        name=raw_name if isinstance(raw_name, str) and raw_name else root.name,
+        name=summary.name or root.name,
         summary=summary,
         keys=keys,
         sample_id=sample_id,
@@ -278,7 +264,7 @@ def load_predictions(
         )
         table = table.filter(chosen)
         if table.num_rows == 0:
-            raise _fail(file, f"no predictions for the attack variant {kind}:{power:g}")
+            raise _fail(file, f"no predictions for the attack variant {variant_label(kind, power)}")
     if sample_ids is not None:
         table = table.filter(pc.is_in(table.column("sample_id"), pa.array(sample_ids)))
     ids = table.column("sample_id").to_pylist()
