@@ -16,6 +16,10 @@ that the data asked for included); ``sample`` is the
 ``history_steps``, ``num_agents``, ``polyline_points`` and ``max_polylines`` are the sizes of
 the model's inputs. ``ontrack evaluate CKPT`` needs nothing else.
 
+:class:`Checkpoint` is a checkpoint read once (one unpickling): its model with the trained
+weights, the run configuration, the sample settings and the run's training split; evaluation
+and benchmarks read checkpoints through it.
+
 Checkpoints written before the description existed are read from their run configuration
 (``hyper_parameters.model`` and ``hyper_parameters.data.sample``) with the rule the training
 configuration applies (:func:`~ontrack.training.schema.model_with_data_horizon`: the model
@@ -34,13 +38,17 @@ from pathlib import Path
 from typing import Any
 
 from ontrack.data.samples import SampleConfig
+from ontrack.data.split import RunSplit
 from ontrack.models.base import TrajectoryModel
 
 __all__ = [
+    "ADDED_HPARAMS",
     "DESCRIPTION_KEY",
     "DESCRIPTION_VERSION",
+    "Checkpoint",
     "CheckpointError",
     "CheckpointModel",
+    "load_model_weights",
     "read_checkpoint",
     "sample_differences",
 ]
@@ -100,6 +108,52 @@ def read_checkpoint(checkpoint: str | os.PathLike[str], *, mmap: bool = False) -
             f"checkpoint {path}: not a checkpoint of ontrack train (no state_dict in it)"
         )
     return ckpt
+
+
+#: Keys the training module adds to the run configuration it saves as hyper-parameters (resolved
+#: settings, for the record); a run configuration read back from a checkpoint leaves them out.
+ADDED_HPARAMS = ("aux_settings", "optim_settings")
+
+
+def load_model_weights(
+    model: TrajectoryModel, checkpoint: str | Path, contents: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Load only the model weights of a Lightning checkpoint written by this module.
+
+    Args:
+        model: the model to initialise (same architecture as the checkpoint's).
+        checkpoint: path of a ``.ckpt`` file.
+        contents: the file already read
+            (:func:`read_checkpoint`), so that it is not
+            unpickled again.
+
+    Returns:
+        The checkpoint's hyper-parameters (the configuration it was trained with).
+
+    The file is unpickled (``weights_only=False``, as Lightning does): load only checkpoints you
+    trust.
+
+    Raises:
+        FileNotFoundError: if the file does not exist.
+        CheckpointError: (a ``ValueError``) if it is not a readable checkpoint.
+        ValueError: if the checkpoint's model weights do not fit ``model``.
+    """
+    path = Path(checkpoint)
+    if contents is None:
+        contents = read_checkpoint(path)
+    ckpt = contents
+    state = ckpt.get("state_dict", {})
+    weights = {k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")}
+    if not weights:
+        raise ValueError(f"checkpoint {path} holds no model weights (no 'model.*' entries)")
+    result = model.load_state_dict(weights, strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise ValueError(
+            f"checkpoint {path} does not fit the model: missing {result.missing_keys[:5]}, "
+            f"unexpected {result.unexpected_keys[:5]} (was it trained with another model config?)"
+        )
+    hparams: dict[str, Any] = dict(ckpt.get("hyper_parameters", {}))
+    return hparams
 
 
 @dataclass(frozen=True)
@@ -261,3 +315,76 @@ def sample_differences(expected: SampleConfig, other: SampleConfig) -> list[str]
     """``name: expected != other`` for every field where two sample settings differ."""
     a, b = asdict(expected), asdict(other)
     return [f"{name} {a[name]!r} != {b[name]!r}" for name in a if a[name] != b[name]]
+
+
+@dataclass(frozen=True, eq=False)
+class Checkpoint:
+    """A checkpoint of ``ontrack train`` read once: its model, settings, samples and split.
+
+    Attributes:
+        source: the checkpoint as it was named (evaluation records it so).
+        path: the file.
+        model: the model rebuilt from its :class:`CheckpointModel`, with the trained weights,
+            in eval mode.
+        description: how the model is built and the sample settings it was trained on.
+        hyper_parameters: the run configuration as the checkpoint saved it.
+        split: how the run split its recordings (None when the checkpoint holds no data
+            configuration).
+    """
+
+    source: str
+    path: Path
+    model: TrajectoryModel
+    description: CheckpointModel
+    hyper_parameters: Mapping[str, Any]
+    split: RunSplit | None
+
+    @classmethod
+    def load(cls, checkpoint: str | os.PathLike[str]) -> Checkpoint:
+        """Read a checkpoint (one :func:`read_checkpoint`) and rebuild its model.
+
+        The file is unpickled: load only checkpoints you trust.
+
+        Raises:
+            FileNotFoundError: if the file does not exist.
+            CheckpointError: (a ``ValueError``) if it is not a readable checkpoint.
+            ValueError: if it describes no model (or a malformed one), its weights do not fit,
+                or its samples' horizon is not its model's (naming the file and the field).
+        """
+        path = Path(checkpoint)
+        contents = read_checkpoint(path)
+        hparams = dict(contents.get("hyper_parameters", {}))
+        description = CheckpointModel.from_hparams(hparams, str(path))
+        model = description.build(str(path))
+        load_model_weights(model, path, contents)
+        model.eval()
+        if description.sample.future_steps != model.future_steps:
+            raise ValueError(
+                f"{path}: its samples have {description.sample.future_steps} future steps, its "
+                f"model predicts {model.future_steps}"
+            )
+        data = hparams.get("data")
+        split = RunSplit.from_checkpoint(contents) if isinstance(data, Mapping) else None
+        return cls(str(checkpoint), path, model, description, hparams, split)
+
+    @property
+    def sample(self) -> SampleConfig:
+        """The sample settings the model was trained on (its inputs' sizes, its horizon)."""
+        return self.description.sample
+
+    @property
+    def model_name(self) -> str | None:
+        """The run configuration's model name (None when it has none)."""
+        model = self.hyper_parameters.get("model")
+        name = model.get("name") if isinstance(model, Mapping) else None
+        return None if name is None else str(name)
+
+    @property
+    def run_config(self) -> dict[str, Any]:
+        """The run configuration as it was given (what the module added when saving it left out).
+
+        The module saves its resolved settings and the model's description next to the run
+        configuration; ``parse_settings`` reads the configuration without them.
+        """
+        added = (*ADDED_HPARAMS, DESCRIPTION_KEY)
+        return {k: v for k, v in self.hyper_parameters.items() if k not in added}

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -42,6 +41,7 @@ from ontrack.losses.auxiliary import AuxiliaryLoss, AuxiliaryLossOutput
 from ontrack.metrics.classes import TrajectoryMetrics
 from ontrack.metrics.functional import METRICS
 from ontrack.models.base import ModelOutput, TrajectoryModel
+from ontrack.training.checkpoint_model import ADDED_HPARAMS, load_model_weights
 from ontrack.training.coverage import DEFAULT_COVERAGE_THRESHOLD, ManeuverCoverage
 from ontrack.training.settings import AuxSettings, OptimSettings
 
@@ -49,54 +49,6 @@ __all__ = ["TrajectoryLightningModule", "load_model_weights"]
 
 #: Validation metrics (all of :data:`ontrack.metrics.METRICS`).
 VAL_METRICS: tuple[str, ...] = tuple(METRICS)
-
-
-def load_model_weights(
-    model: TrajectoryModel, checkpoint: str | Path, contents: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """Load only the model weights of a Lightning checkpoint written by this module.
-
-    Args:
-        model: the model to initialise (same architecture as the checkpoint's).
-        checkpoint: path of a ``.ckpt`` file.
-        contents: the file already read
-            (:func:`~ontrack.training.checkpoint_model.read_checkpoint`), so that it is not
-            unpickled again.
-
-    Returns:
-        The checkpoint's hyper-parameters (the configuration it was trained with).
-
-    The file is unpickled (``weights_only=False``, as Lightning does): load only checkpoints you
-    trust.
-
-    Raises:
-        FileNotFoundError: if the file does not exist.
-        CheckpointError: (a ``ValueError``) if it is not a readable checkpoint.
-        ValueError: if the checkpoint's model weights do not fit ``model``.
-    """
-    from ontrack.training.checkpoint_model import read_checkpoint
-
-    path = Path(checkpoint)
-    if contents is None:
-        contents = read_checkpoint(path)
-    ckpt = contents
-    state = ckpt.get("state_dict", {})
-    weights = {k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")}
-    if not weights:
-        raise ValueError(f"checkpoint {path} holds no model weights (no 'model.*' entries)")
-    result = model.load_state_dict(weights, strict=False)
-    if result.missing_keys or result.unexpected_keys:
-        raise ValueError(
-            f"checkpoint {path} does not fit the model: missing {result.missing_keys[:5]}, "
-            f"unexpected {result.unexpected_keys[:5]} (was it trained with another model config?)"
-        )
-    hparams: dict[str, Any] = dict(ckpt.get("hyper_parameters", {}))
-    return hparams
-
-
-#: Keys the module adds to the run configuration it saves as hyper-parameters (resolved
-#: settings, for the record); a run configuration read back from a checkpoint leaves them out.
-ADDED_HPARAMS = ("aux_settings", "optim_settings")
 
 
 class TrajectoryLightningModule(L.LightningModule):
