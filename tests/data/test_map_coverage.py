@@ -121,7 +121,7 @@ def test_evaluation_leaves_map_metrics_undefined_and_counts_them(
 
     expected = _uncovered_by_oracle(logs, loaded.samples)
     predictions = _ground_truth_predictions(loaded.samples, tmp_path / "gt.parquet")
-    summary = evaluate_predictions(predictions, str(logs), tmp_path / "eval")
+    summary = evaluate_predictions(predictions, str(logs), tmp_path / "eval").to_dict()
     assert summary["counts"]["map_undefined"] == {NO_MAP_COVERAGE: 5}
     table = pq.read_table(tmp_path / "eval" / "per_sample.parquet").to_pydict()
     for i, sid in enumerate(table["sample_id"]):

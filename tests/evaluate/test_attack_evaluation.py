@@ -6,14 +6,16 @@ A tiny checkpoint (two training steps) on real nuScenes samples; a few variants 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from ontrack.attack import parse_variants
 from ontrack.cli import main
-from ontrack.evaluate import evaluate_checkpoint
+from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACKED_PREDICTIONS_FILE,
@@ -22,6 +24,7 @@ from ontrack.formats.evaluation.files import (
     SAMPLE_ID_COLUMN,
 )
 from ontrack.formats.evaluation.reading import load_evaluation
+from ontrack.formats.evaluation.summary import Summary
 from ontrack.metrics import METRICS
 from ontrack.reporting import build_report, render
 
@@ -33,24 +36,19 @@ EXPECTED = [("smooth_turn", 3.0), ("ripple_road", -2.0), ("ripple_road", 2.0)]
 @pytest.fixture(scope="module")
 def evaluations(
     checkpoint: Path, sample_data: Path, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[str, Path, Path, dict]:
+) -> tuple[str, Path, Path, Summary]:
     data = str(sample_data / "nuscenes-prediction-samples")
     root = tmp_path_factory.mktemp("evals")
-    evaluate_checkpoint(checkpoint, data, root / "plain", batch_size=2, limit=LIMIT)
-    summary = evaluate_checkpoint(
-        checkpoint,
-        data,
-        root / "attacked",
-        batch_size=2,
-        limit=LIMIT,
-        attack=VARIANTS,
-        speed_correction=True,
-    )
+    options = EvaluationOptions(batch_size=2, limit=LIMIT)
+    evaluate_checkpoint(checkpoint, data, root / "plain", options)
+    attack = replace(options, attack=parse_variants(VARIANTS), speed_correction=True)
+    summary = evaluate_checkpoint(checkpoint, data, root / "attacked", attack)
+    assert summary is not None
     return data, root / "plain", root / "attacked", summary
 
 
 def test_rows_per_variant_and_original_rows_equal_a_plain_evaluation(
-    evaluations: tuple[str, Path, Path, dict],
+    evaluations: tuple[str, Path, Path, Summary],
 ) -> None:
     _, plain, attacked, summary = evaluations
     rows = pq.read_table(attacked / "per_sample.parquet")
@@ -68,28 +66,29 @@ def test_rows_per_variant_and_original_rows_equal_a_plain_evaluation(
     off = np.asarray(rows.column("offroad").to_numpy(), np.float64).reshape(LIMIT, -1)
     assert np.all(np.isfinite(off))
     assert not np.allclose(off[:, 1:], off[:, :1])
-    assert summary["settings"]["attack"] == ["smooth_turn:3", "ripple_road:-2", "ripple_road:2"]
-    assert summary["settings"]["speed_correction"] is True
-    assert summary["counts"]["rows"] == rows.num_rows
-    assert summary["counts"]["predictions_matched"] == LIMIT
-    a = summary["attack"]
-    assert a["counts"]["attacked_rows"] == LIMIT * len(EXPECTED)
-    assert a["counts"]["speed_corrected"] == summary["counts"]["speed_corrected"] >= 0
-    assert set(a["metrics"]["per_variant"]) == set(summary["settings"]["attack"])
-    assert set(a["metrics"]["overall"]) == set(METRICS)
+    assert summary.settings.attack == ("smooth_turn:3", "ripple_road:-2", "ripple_road:2")
+    assert summary.settings.speed_correction is True
+    assert summary.counts.rows == rows.num_rows
+    assert summary.counts.predictions_matched == LIMIT
+    a = summary.attack
+    assert a is not None
+    assert a.counts.attacked_rows == LIMIT * len(EXPECTED)
+    assert a.counts.speed_corrected == summary.counts.speed_corrected >= 0
+    assert set(a.metrics.per_variant) == set(summary.settings.attack)
+    assert set(a.metrics.overall) == set(METRICS)
     # per-variant values: the plain mean over that variant's rows
     ripple2 = off[:, 3]
-    got = a["metrics"]["per_variant"]["ripple_road:2"]["offroad"]["estimate"]
+    got = a.metrics.per_variant["ripple_road:2"]["offroad"].estimate
     assert got == pytest.approx(float(ripple2.mean()))
     # overall / per kind: per-sample means over the variants, then over samples
-    ripple = a["metrics"]["per_kind"]["ripple_road"]["offroad"]
-    assert ripple["estimate"] == pytest.approx(float(off[:, 2:].mean(1).mean()))
-    assert ripple["count"] == LIMIT
-    overall = a["metrics"]["overall"]["offroad"]["estimate"]
+    ripple = a.metrics.per_kind["ripple_road"]["offroad"]
+    assert ripple.estimate == pytest.approx(float(off[:, 2:].mean(1).mean()))
+    assert ripple.count == LIMIT
+    overall = a.metrics.overall["offroad"].estimate
     assert overall == pytest.approx(float(off[:, 1:].mean()))
 
 
-def test_attacked_predictions_file(evaluations: tuple[str, Path, Path, dict]) -> None:
+def test_attacked_predictions_file(evaluations: tuple[str, Path, Path, Summary]) -> None:
     _, plain, attacked, _ = evaluations
     original = pq.read_table(attacked / "predictions.parquet")
     assert original.equals(pq.read_table(plain / "predictions.parquet"))
@@ -99,11 +98,13 @@ def test_attacked_predictions_file(evaluations: tuple[str, Path, Path, dict]) ->
     assert NO_ATTACK not in set(bent.column("attack_kind").to_pylist())
 
 
-def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, dict]) -> None:
+def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, Summary]) -> None:
     _, _, attacked, summary = evaluations
     rows = pq.read_table(attacked / "per_sample.parquet").to_pylist()
-    worst = summary["attack"]["worst_case"]
+    assert summary.attack is not None
+    worst = {"sor": summary.attack.sor, "hor": summary.attack.hor}
     for key, column in (("sor", "offroad_point_rate"), ("hor", "offroad_mode_rate")):
+        assert worst[key].metric == column
         by_sample: dict[str, dict[str, float]] = {}
         for r in rows:
             if r["attack_kind"] == NO_ATTACK:
@@ -114,9 +115,9 @@ def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, dict]) -
             per["all"] = max(per.get("all", -math.inf), r[column])
         for scope in ("all", "smooth_turn", "ripple_road"):
             hand = sum(s[scope] for s in by_sample.values()) / len(by_sample)
-            got = worst[key]["all"] if scope == "all" else worst[key]["per_kind"][scope]
-            assert got["estimate"] == pytest.approx(hand), (key, scope)
-            assert got["count"] == LIMIT
+            got = worst[key].all if scope == "all" else worst[key].per_kind[scope]
+            assert got.estimate == pytest.approx(hand), (key, scope)
+            assert got.count == LIMIT
     # HOR of one mode is 0 or 1: the per-row rate is a multiple of 1 / modes.
     for r in rows:
         assert r["offroad_mode_rate"] * r["num_modes"] == pytest.approx(
@@ -126,7 +127,7 @@ def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, dict]) -
         assert 0.0 <= r["offroad_point_rate"] <= r["offroad_mode_rate"] + 1e-12
 
 
-def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, dict]) -> None:
+def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, Summary]) -> None:
     _, _, attacked, _ = evaluations
     e = load_evaluation(attacked)
     report = build_report([e, e], attack_detail="kind")
@@ -146,7 +147,7 @@ def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, dict]) 
 
 
 def test_attack_with_predictions_is_an_error(
-    evaluations: tuple[str, Path, Path, dict], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    evaluations: tuple[str, Path, Path, Summary], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     data, plain, _, _ = evaluations
     code = main(
@@ -169,7 +170,7 @@ def test_attack_with_predictions_is_an_error(
 
 
 def test_plot_attacked_scene_next_to_original(
-    evaluations: tuple[str, Path, Path, dict], tmp_path: Path
+    evaluations: tuple[str, Path, Path, Summary], tmp_path: Path
 ) -> None:
     from ontrack.viz.plots import plot_scenes
 
@@ -191,7 +192,11 @@ def test_plot_attacked_scene_next_to_original(
 
 def test_speed_correction_needs_attack(checkpoint: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="--speed-correction: applies to attacked scenes"):
-        evaluate_checkpoint(checkpoint, "synthetic:2:0", tmp_path / "x", speed_correction=True)
+        EvaluationOptions(speed_correction=True)
     with pytest.raises(ValueError, match="attack variant 'sharp_turn:2'"):
-        evaluate_checkpoint(checkpoint, "synthetic:2:0", tmp_path / "y", attack="sharp_turn:2")
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+        parse_variants("sharp_turn:2")
+    for flags in (["--speed-correction"], ["--attack", "sharp_turn:2"]):
+        out = tmp_path / "x"
+        argv = ["evaluate", str(checkpoint), "--data", "synthetic:2:0", "--out", str(out)]
+        assert main([*argv, *flags]) == 2
+        assert not out.exists()

@@ -9,8 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack.data.samples import SampleConfig
-from ontrack.evaluate import evaluate_checkpoint, evaluate_predictions
+from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint, evaluate_predictions
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
@@ -22,6 +21,7 @@ from ontrack.formats.evaluation.files import (
     SAMPLE_ID_COLUMN,
     SETTINGS_KEYS,
 )
+from ontrack.formats.evaluation.summary import Summary
 from ontrack.metrics import METRICS
 
 LIMIT = 9  # odd: the two DDP shards differ in size, and nothing may be padded
@@ -30,19 +30,23 @@ LIMIT = 9  # odd: the two DDP shards differ in size, and nothing may be padded
 @pytest.fixture(scope="module")
 def single(
     checkpoint: Path, sample_data: Path, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[str, Path, dict]:
+) -> tuple[str, Path, Summary]:
     data = str(sample_data / "nuscenes-prediction-samples")
     out = tmp_path_factory.mktemp("eval") / "single"
-    summary = evaluate_checkpoint(checkpoint, data, out, batch_size=4, limit=LIMIT)
+    summary = evaluate_checkpoint(
+        checkpoint, data, out, EvaluationOptions(batch_size=4, limit=LIMIT)
+    )
+    assert summary is not None
     return data, out, summary
 
 
 def test_checkpoint_predictions_file_scores_the_same(
-    single: tuple[str, Path, dict], tmp_path: Path
+    single: tuple[str, Path, Summary], tmp_path: Path
 ) -> None:
     data, out, summary = single
-    assert summary["counts"]["predictions_matched"] == LIMIT
-    assert summary["settings"]["run_config"]["model"]["name"] == "autobots"
+    assert summary.counts.predictions_matched == LIMIT
+    assert summary.settings.run_config is not None
+    assert summary.settings.run_config["model"]["name"] == "autobots"
     predictions = pq.read_table(out / "predictions.parquet")
     assert predictions.column_names == [*AV2_SUBMISSION_COLUMNS, SAMPLE_ID_COLUMN]
     assert predictions.num_rows == 6 * LIMIT
@@ -57,25 +61,25 @@ def test_checkpoint_predictions_file_scores_the_same(
     assert {str(per_sample.schema.field(n).type) for n in METRICS} == {"double"}
     assert set(per_sample.column("attack_kind").to_pylist()) == {NO_ATTACK}
     assert set(per_sample.column("attack_power").to_pylist()) == {0.0}
-    assert {"name", "metrics", "counts", "settings", "timing"} <= set(summary)
-    assert set(COUNT_KEYS) <= set(summary["counts"])
-    assert set(SETTINGS_KEYS) <= set(summary["settings"])
-    assert set(summary["metrics"]) == set(METRICS)
+    written = summary.to_dict()
+    assert {"name", "metrics", "counts", "settings", "timing"} <= set(written)
+    assert set(COUNT_KEYS) <= set(written["counts"])
+    assert set(SETTINGS_KEYS) <= set(written["settings"])
+    assert set(summary.metrics) == set(METRICS)
 
     again = evaluate_predictions(
         out / "predictions.parquet",
         data,
         tmp_path / "again",
-        limit=LIMIT,
-        sample_config=SampleConfig(**summary["settings"]["sample_config"]),
-        strict=True,
+        EvaluationOptions(limit=LIMIT, sample_settings=summary.settings.sample_config, strict=True),
     )
-    for name, interval in summary["metrics"].items():
-        other = again["metrics"][name]
-        assert other["count"] == interval["count"], name
+    for name, interval in summary.metrics.items():
+        other = again.metrics[name]
+        assert other.count == interval.count, name
         for field in ("estimate", "low", "high"):
-            a, b = interval[field], other[field]
-            assert (a is None and b is None) or math.isclose(a, b, abs_tol=1e-6), (name, a, b)
+            a, b = getattr(interval, field), getattr(other, field)
+            both_nan = math.isnan(a) and math.isnan(b)
+            assert both_nan or math.isclose(a, b, abs_tol=1e-6), (name, a, b)
     rescored = pq.read_table(tmp_path / "again" / "per_sample.parquet")
     for name in METRICS:
         np.testing.assert_allclose(
@@ -85,14 +89,12 @@ def test_checkpoint_predictions_file_scores_the_same(
 
 @pytest.mark.slow
 def test_two_gloo_processes_write_the_same_rows_as_one(
-    checkpoint: Path, single: tuple[str, Path, dict], tmp_path: Path
+    checkpoint: Path, single: tuple[str, Path, Summary], tmp_path: Path
 ) -> None:
     data, out, _ = single
-    summary = evaluate_checkpoint(
-        checkpoint, data, tmp_path / "ddp", batch_size=4, limit=LIMIT, devices=2,
-        strategy="ddp_spawn",
-    )  # fmt: skip
-    assert summary["counts"]["rows"] == LIMIT
+    options = EvaluationOptions(batch_size=4, limit=LIMIT, devices=2, strategy="ddp_spawn")
+    summary = evaluate_checkpoint(checkpoint, data, tmp_path / "ddp", options)
+    assert summary is not None and summary.counts.rows == LIMIT
     assert not (tmp_path / "ddp" / ".ranks").exists()
     one = pq.read_table(out / "per_sample.parquet").sort_by("sample_id").to_pandas()
     two = pq.read_table(tmp_path / "ddp" / "per_sample.parquet").sort_by("sample_id").to_pandas()
@@ -117,7 +119,9 @@ def test_checkpoint_evaluation_is_quiet(
     from ontrack.training.notices import KNOWN_NOTICES
 
     data = str(sample_data / "nuscenes-prediction-samples")
-    evaluate_checkpoint(checkpoint, data, tmp_path / "quiet", batch_size=4, limit=2)
+    evaluate_checkpoint(
+        checkpoint, data, tmp_path / "quiet", EvaluationOptions(batch_size=4, limit=2)
+    )
     assert not [n for n in lightning_notices if n.startswith(KNOWN_NOTICES)], lightning_notices
     assert not [w for w in recwarn if "LeafSpec" in str(w.message)]
 
@@ -202,8 +206,7 @@ def test_an_old_checkpoint_is_rebuilt_from_its_run_configuration(
     """A checkpoint written before the description: the horizon from its data settings."""
     import torch
 
-    from ontrack.evaluate.checkpoint import checkpoint_sample_config, load_checkpoint_model
-    from ontrack.training.checkpoint_model import DESCRIPTION_KEY
+    from ontrack.training.checkpoint_model import DESCRIPTION_KEY, Checkpoint
 
     ckpt = torch.load(waymo_checkpoint, map_location="cpu", weights_only=False)
     described = ckpt["hyper_parameters"][DESCRIPTION_KEY]
@@ -213,14 +216,14 @@ def test_an_old_checkpoint_is_rebuilt_from_its_run_configuration(
     del ckpt["hyper_parameters"]["model"]["kwargs"]["future_steps"]  # as old runs saved it
     old = tmp_path / "old.ckpt"
     torch.save(ckpt, old)
-    model, hparams = load_checkpoint_model(old)
-    assert model.future_steps == 80
-    assert checkpoint_sample_config(hparams, model).future_steps == 80
+    loaded = Checkpoint.load(old)
+    assert loaded.model.future_steps == 80 and loaded.description.legacy
+    assert loaded.sample.future_steps == 80
 
     del ckpt["hyper_parameters"]["model"]
     torch.save(ckpt, old)
     with pytest.raises(ValueError, match="no checkpoint_model and no model configuration"):
-        load_checkpoint_model(old)
+        Checkpoint.load(old)
 
 
 @pytest.mark.parametrize("damage", ["text", "random bytes", "truncated", "empty"])

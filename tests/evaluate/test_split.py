@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import Any
 
 import pyarrow.parquet as pq
 import pytest
 
 from ontrack.cli import main
 from ontrack.data.datamodule import SampleDataModule
-from ontrack.evaluate import evaluate_checkpoint
+from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
 
 SCENES = 12
 
@@ -48,7 +49,10 @@ def three_way(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_split_test_scores_exactly_the_held_out_recordings(three_way: Path, tmp_path: Path) -> None:
     source = f"synthetic:{SCENES}:0"
-    summary = evaluate_checkpoint(three_way, source, tmp_path / "test", split="test")
+    summary = evaluate_checkpoint(
+        three_way, source, tmp_path / "test", EvaluationOptions(split="test")
+    )
+    assert summary is not None
     per_sample = pq.read_table(tmp_path / "test" / "per_sample.parquet")
     scored = set(per_sample.column("sample_id").to_pylist())
     dm = SampleDataModule(source, val_fraction=0.25, test_fraction=0.25, split_seed=1)
@@ -60,15 +64,17 @@ def test_split_test_scores_exactly_the_held_out_recordings(three_way: Path, tmp_
     keys = {str(s.extras["split_key"]) for s in dm.test_set}  # type: ignore[attr-defined]
     everything = dm.train_keys | dm.val_keys | dm.test_keys
     assert keys == {k for k in everything if _unit_hash(k, 1) >= 0.75}
-    counts = summary["counts"]
-    assert counts["samples"] == len(scored) == counts["predictions_matched"]
-    assert counts["not_in_split"] == {"train": len(dm.split.train), "val": len(dm.split.val)}
-    split = summary["settings"]["split"]
-    assert split["side"] == "test" and split["test_fraction"] == 0.25 and split["note"] is None
+    counts = summary.counts
+    assert counts.samples == len(scored) == counts.predictions_matched
+    assert counts.not_in_split == {"train": len(dm.split.train), "val": len(dm.split.val)}
+    split = summary.settings.split
+    assert split.side == "test" and split.detail is not None
+    assert split.detail.test_fraction == 0.25 and split.detail.note is None
     everything_summary = evaluate_checkpoint(three_way, source, tmp_path / "all")
-    total = everything_summary["counts"]["samples"]
-    assert counts["samples"] + sum(counts["not_in_split"].values()) == total
-    assert everything_summary["counts"]["not_in_split"] == {}
+    assert everything_summary is not None
+    total = everything_summary.counts.samples
+    assert counts.samples + sum(counts.not_in_split.values()) == total
+    assert everything_summary.counts.not_in_split == {}
 
 
 def test_split_test_of_a_run_without_one_is_a_clear_error(
@@ -98,3 +104,23 @@ def test_split_test_of_a_run_without_one_is_a_clear_error(
         == 2
     )
     assert "a predictions file has no training split" in capsys.readouterr().err
+
+
+def test_a_split_evaluation_reads_the_checkpoint_once(
+    three_way: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Model, settings, sample settings and split come from one unpickling of the file."""
+    import torch
+
+    read: list[Path] = []
+    load = torch.load
+
+    def counting_load(f: Any, *args: Any, **kwargs: Any) -> Any:
+        read.append(Path(f))
+        return load(f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", counting_load)
+    options = EvaluationOptions(split="val")
+    summary = evaluate_checkpoint(three_way, f"synthetic:{SCENES}:0", tmp_path / "val", options)
+    assert summary is not None and summary.settings.split.side == "val"
+    assert read == [Path(three_way)]

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ontrack.evaluate import evaluate_checkpoint
+from ontrack.attack import parse_variants
+from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
 from ontrack.formats.evaluation.files import SUMMARY_FILE, variant_label
 from ontrack.formats.evaluation.reading import load_evaluation
 from ontrack.formats.evaluation.summary import EvaluationFormatError, Summary
@@ -18,9 +19,8 @@ from ontrack.formats.evaluation.summary import EvaluationFormatError, Summary
 def attacked_val(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A checkpoint evaluation with every optional part: one split side and attack variants."""
     out = tmp_path_factory.mktemp("summary") / "attacked-val"
-    evaluate_checkpoint(
-        checkpoint, "synthetic:10:0", out, batch_size=4, split="val", attack="ripple_road:-1"
-    )
+    options = EvaluationOptions(batch_size=4, split="val", attack=parse_variants("ripple_road:-1"))
+    evaluate_checkpoint(checkpoint, "synthetic:10:0", out, options)
     return out / SUMMARY_FILE
 
 

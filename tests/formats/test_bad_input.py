@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack.evaluate import evaluate_predictions
+from ontrack.evaluate import EvaluationOptions, evaluate_predictions
 from ontrack.formats.predictions.reading import (
     PredictionEntry,
     PredictionFile,
@@ -47,7 +47,8 @@ def _evaluate(table: pa.Table, data: str, tmp_path: Path, **kwargs: object) -> d
     path = tmp_path / f"p{len(list(tmp_path.iterdir()))}.parquet"
     pq.write_table(table, path)
     out = tmp_path / f"eval-{path.stem}"
-    return evaluate_predictions(path, data, out, limit=LIMIT, **kwargs)  # type: ignore[arg-type]
+    options = EvaluationOptions(limit=LIMIT, **kwargs)  # type: ignore[arg-type]
+    return evaluate_predictions(path, data, out, options).to_dict()
 
 
 ROW = 7  # mode 1 of sample 1
@@ -224,19 +225,22 @@ def test_nuscenes_json_problems_name_entry_and_field(
     with pytest.raises(
         PredictionFileError, match=r"p\.json: entry 2: missing fields \['probabilities'\]"
     ):
-        evaluate_predictions(path, data, tmp_path / "e1", limit=LIMIT)
+        evaluate_predictions(path, data, tmp_path / "e1", EvaluationOptions(limit=LIMIT))
     entries = json.loads(write_nuscenes(export, pred, path).read_text())
     entries[1]["probabilities"] = entries[1]["probabilities"][:5]
     entries.append(entries[0])
     path.write_text(json.dumps(entries))
-    summary = evaluate_predictions(path, data, tmp_path / "e2", limit=LIMIT)
+    summary = evaluate_predictions(path, data, tmp_path / "e2", EvaluationOptions(limit=LIMIT))
+    summary = summary.to_dict()
     assert summary["counts"]["malformed"] == {"duplicate entry": 1, "wrong probabilities shape": 1}
     assert any(
         "entry 1 (key (" in m and "probabilities: expected 6 values" in m
         for m in summary["problems"]
     )
     with pytest.raises(PredictionFileError, match=r"entry 1 .*probabilities: expected 6 values"):
-        evaluate_predictions(path, data, tmp_path / "e3", limit=LIMIT, strict=True)
+        evaluate_predictions(
+            path, data, tmp_path / "e3", EvaluationOptions(limit=LIMIT, strict=True)
+        )
 
 
 def test_results_are_never_overwritten(
@@ -247,5 +251,5 @@ def test_results_are_never_overwritten(
     before = (tmp_path / "eval-p0" / "summary.json").read_bytes()
     path = tmp_path / "p0.parquet"
     with pytest.raises(OutputExistsError, match="already exists and is not empty"):
-        evaluate_predictions(path, data, tmp_path / "eval-p0", limit=LIMIT)
+        evaluate_predictions(path, data, tmp_path / "eval-p0", EvaluationOptions(limit=LIMIT))
     assert (tmp_path / "eval-p0" / "summary.json").read_bytes() == before

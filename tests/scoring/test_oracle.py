@@ -196,7 +196,7 @@ def test_av2_submission_of_every_real_source_matches_av2_and_shapely(
     assert set(export.column("dataset").to_pylist()) == {"nuscenes", "av2", "waymo"}
     pred = constant_velocity(export)
     path = write_av2(export, pred, tmp_path / "submission.parquet")
-    summary = evaluate_predictions(path, str(sample_data), tmp_path / "eval")
+    summary = evaluate_predictions(path, str(sample_data), tmp_path / "eval").to_dict()
     counts = summary["counts"]
     assert counts["predictions_matched"] == counts["samples"] == export.num_rows
     assert counts["samples_without_prediction"] == counts["predictions_without_sample"] == {}
@@ -225,7 +225,7 @@ def test_nuscenes_json_at_2hz_matches_av2_and_shapely(
     path = write_nuscenes(export, pred, tmp_path / "submission.json")
     summary = evaluate_predictions(
         path, str(sample_data / "nuscenes-prediction-samples"), tmp_path / "eval"
-    )
+    ).to_dict()
     assert summary["counts"]["predictions_matched"] == export.num_rows == 43
     assert summary["settings"]["prediction_steps"] == 12
     per_sample = pq.read_table(tmp_path / "eval" / "per_sample.parquet")

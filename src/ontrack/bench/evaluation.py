@@ -36,7 +36,10 @@ import time
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ontrack.formats.evaluation.summary import Summary, Timing
 
 __all__ = ["main", "measure"]
 
@@ -59,28 +62,18 @@ def measure(
     from ontrack.data.datamodule import SampleListDataset
     from ontrack.data.samples import collate_samples
     from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.evaluate import evaluate_checkpoint
-    from ontrack.evaluate.checkpoint import (
-        checkpoint_sample_config,
-        load_checkpoint_model,
-        run_checkpoint,
-    )
-    from ontrack.training.checkpoint_model import DESCRIPTION_KEY
-    from ontrack.training.module import ADDED_HPARAMS, load_model_weights
+    from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
+    from ontrack.training.checkpoint_model import Checkpoint
     from ontrack.training.notices import ignore_known_warnings
     from ontrack.training.run import build_module
     from ontrack.training.schema import parse_settings
     from ontrack.training.trainer import bare_cpu_trainer
 
-    model, hparams = load_checkpoint_model(checkpoint)
-    config = checkpoint_sample_config(hparams, model)
-    # the module adds its own settings to the run configuration it saves
-    added = (*ADDED_HPARAMS, DESCRIPTION_KEY)
-    run_config = {k: v for k, v in hparams.items() if k not in added}
-    module = build_module(parse_settings(run_config), run_config)
-    load_model_weights(module.model, checkpoint)
+    trained = Checkpoint.load(checkpoint)
+    module = build_module(parse_settings(trained.run_config), trained.run_config)
+    module.model.load_state_dict(trained.model.state_dict())
     t0 = time.perf_counter()
-    loaded = load_samples(data, None if is_cache_dir(data) else config, limit=limit)
+    loaded = load_samples(data, None if is_cache_dir(data) else trained.sample, limit=limit)
     load_seconds = time.perf_counter() - t0
     samples = loaded.samples
     n = len(samples)
@@ -98,11 +91,10 @@ def measure(
         runs = iter(range(2 * repeats + 2))
 
         def run_evaluate(count: int) -> float:
-            summary = run_checkpoint(
-                checkpoint, data, Path(tmp) / f"e{next(runs)}", batch_size=batch_size,
-                limit=count, loaded=loaded,
-            )  # fmt: skip
-            return float(summary["timing"]["predict_seconds"])
+            options = EvaluationOptions(batch_size=batch_size, limit=count)
+            out = Path(tmp) / f"e{next(runs)}"
+            timing = _timing(evaluate_checkpoint(trained, data, out, options, loaded=loaded))
+            return float(timing.predict_seconds or 0.0)
 
         def run_validate(count: int) -> float:
             data_loader = loader(count)
@@ -122,9 +114,8 @@ def measure(
             ]
             for p in passes if k % 2 == 0 else passes[::-1]:
                 p()
-        whole = evaluate_checkpoint(
-            checkpoint, data, Path(tmp) / "whole", batch_size=batch_size, limit=limit
-        )
+        options = EvaluationOptions(batch_size=batch_size, limit=limit)
+        whole = _timing(evaluate_checkpoint(checkpoint, data, Path(tmp) / "whole", options))
     per_batch = _interleaved(module, samples, batch_size, repeats)
     ratios = [v / e for e, v in zip(evaluate, validate, strict=True)]  # rate_E / rate_V
     return {
@@ -142,11 +133,18 @@ def measure(
             "min": min(ratios),
             "max": max(ratios),
         },
-        "whole_evaluate_samples_per_second": float(whole["timing"]["samples_per_second"]),
-        "whole_evaluate_seconds": float(whole["timing"]["seconds"]),
+        "whole_evaluate_samples_per_second": whole.samples_per_second,
+        "whole_evaluate_seconds": whole.seconds,
         "evaluate_runs": evaluate,
         "validate_runs": validate,
     }
+
+
+def _timing(summary: Summary | None) -> Timing:
+    """The timing of an evaluation of this process (the benchmark runs one process)."""
+    if summary is None:
+        raise RuntimeError("ontrack bench evaluation: runs in one process, not under DDP")
+    return summary.timing
 
 
 def _interleaved(
@@ -156,13 +154,10 @@ def _interleaved(
     import torch
 
     from ontrack.data.samples import collate_samples
-    from ontrack.evaluate.checkpoint import EvaluationModule, _Indexed, predict_collate
+    from ontrack.evaluate.checkpoint import EvaluationModule, indexed_samples, predict_collate
 
-    indexed = _Indexed(samples)
-    chunks = [
-        [indexed[i] for i in range(lo, min(lo + batch_size, len(samples)))]
-        for lo in range(0, len(samples), batch_size)
-    ]
+    indexed = indexed_samples(samples)
+    chunks = [indexed[lo : lo + batch_size] for lo in range(0, len(indexed), batch_size)]
     # each loop's batches as its own DataLoader collates them (collation is not timed here)
     eval_batches = [predict_collate(attacked=False)(c) for c in chunks]
     val_batches = [collate_samples(c, dtype=torch.float32) for c in chunks]

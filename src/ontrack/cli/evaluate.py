@@ -13,7 +13,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from ontrack.evaluate.options import EvaluationOptions
+    from ontrack.formats.evaluation.summary import Summary
+    from ontrack.formats.intervals import Interval
 
 __all__ = ["add_evaluation_commands", "print_attack_summary", "print_summary"]
 
@@ -49,15 +54,15 @@ the original scenes only, so --attack with --predictions is an error.
 """
 
 
-def print_summary(summary: Mapping[str, Any], out: str) -> None:
+def print_summary(summary: Summary, out: str) -> None:
     """Print the metrics table and the counts of an evaluation with rich."""
     from rich.console import Console
     from rich.table import Table
 
     console = Console()
-    counts = summary["counts"]
+    counts = summary.counts
     table = Table(
-        title=f"{summary['name']}: {counts['predictions_matched']} of {counts['samples']} "
+        title=f"{summary.name}: {counts.predictions_matched} of {counts.samples} "
         f"samples scored ({out})"
     )
     table.add_column("metric")
@@ -68,122 +73,52 @@ def print_summary(summary: Mapping[str, Any], out: str) -> None:
     def num(value: Any) -> str:
         return "n/a" if value is None or value != value else f"{value:.4f}"
 
-    for name, m in summary["metrics"].items():
-        table.add_row(
-            name, num(m["estimate"]), f"{num(m['low'])} - {num(m['high'])}", str(m["count"])
-        )
+    for name, m in summary.metrics.items():
+        table.add_row(name, num(m.estimate), f"{num(m.low)} - {num(m.high)}", str(m.count))
     console.print(table)
-    keys = (
-        "samples_without_prediction",
-        "predictions_without_sample",
-        "malformed",
-        "skipped",
-        "map_undefined",
-    )
-    for side, n in counts.get("not_in_split", {}).items():
+    for side, n in counts.not_in_split.items():
         console.print(f"not in split: {side}: {n}")
-    split = summary.get("settings", {}).get("split") or {}
-    if split.get("note"):
-        console.print(f"note: {split['note']}")
-    for key in keys:
-        for reason, n in counts.get(key, {}).items():
+    split = summary.settings.split.detail
+    if split is not None and split.note:
+        console.print(f"note: {split.note}")
+    reasons = {
+        "samples_without_prediction": counts.samples_without_prediction,
+        "predictions_without_sample": counts.predictions_without_sample,
+        "malformed": counts.malformed,
+        "skipped": counts.skipped,
+        "map_undefined": counts.map_undefined,
+    }
+    for key, by_reason in reasons.items():
+        for reason, n in by_reason.items():
             console.print(f"{key.replace('_', ' ')}: {reason}: {n}")
-    if counts.get("normalised_probabilities"):
-        console.print(f"normalised probabilities: {counts['normalised_probabilities']}")
-    if len(counts.get("mode_counts", {})) > 1:
-        console.print(f"mode counts differ across samples: {counts['mode_counts']}")
-    for message in summary.get("problems", [])[:5]:
+    if counts.normalised_probabilities:
+        console.print(f"normalised probabilities: {counts.normalised_probabilities}")
+    if len(counts.mode_counts) > 1:
+        console.print(f"mode counts differ across samples: {dict(counts.mode_counts)}")
+    for message in summary.problems[:5]:
         console.print(f"  {message}", markup=False)
-    timing = summary.get("timing", {})
-    if timing.get("samples_per_second"):
-        console.print(f"{timing['seconds']:.1f} s, {timing['samples_per_second']:.1f} samples/s")
+    timing = summary.timing
+    if timing.samples_per_second:
+        console.print(f"{timing.seconds:.1f} s, {timing.samples_per_second:.1f} samples/s")
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ontrack.cli.data import _config_from_args, _reader_options
-
     def fail(message: str) -> int:
         print(f"ontrack evaluate: error: {message}", file=sys.stderr)
         return 2
 
     if (args.checkpoint is None) == (args.predictions is None):
         return fail("give either a checkpoint (CKPT) or --predictions FILE, not both or neither")
-    if args.batch_size < 1:
-        return fail(f"--batch-size must be at least 1, got {args.batch_size}")
-    for flag, value in (("--devices", args.devices), ("--num-nodes", args.num_nodes)):
-        if value < 1:
-            return fail(f"{flag} must be at least 1, got {value}")
-    if args.checkpoint is not None and args.device in ("cuda", "gpu"):
-        import torch
-
-        if not torch.cuda.is_available():
-            return fail(f"--device {args.device}: no CUDA device is available here (use cpu)")
-    if args.workers < 0:
-        return fail(f"--workers must be 0 or more, got {args.workers}")
-    if args.limit is not None and args.limit < 1:
-        return fail(f"--limit must be at least 1, got {args.limit}")
-    if args.predictions is not None and args.split != "all":
-        return fail(
-            f"--split {args.split}: a predictions file has no training split; give the "
-            "checkpoint (CKPT) to score one side of its split"
-        )
-    if args.predictions is not None and (args.attack or args.speed_correction):
-        return fail(
-            "--attack / --speed-correction: prediction files are scored on the original scenes "
-            "only (their predictions were made on unattacked inputs); evaluate a checkpoint "
-            "(CKPT) with --attack instead"
-        )
     from ontrack.data.cache import CacheError
     from ontrack.formats.predictions.reading import PredictionFileError
     from ontrack.io import OutputExistsError
 
     try:
-        if args.predictions is not None:
-            from ontrack.evaluate.run import evaluate_predictions
-
-            summary = evaluate_predictions(
-                args.predictions,
-                args.data,
-                args.out,
-                limit=args.limit,
-                name=args.name,
-                strict=args.strict,
-                batch_size=args.batch_size,
-                sample_config=_config_from_args(args),
-                format=args.format,
-                options=_reader_options(args),
-                progress=not args.json,
-            )
-        else:
-            try:
-                import lightning  # noqa: F401
-            except ImportError:
-                return fail(
-                    'evaluating a checkpoint needs the train extra: pip install "ontrack[train]"'
-                )
-            from ontrack.evaluate.run import evaluate_checkpoint
-
-            summary = evaluate_checkpoint(
-                args.checkpoint,
-                args.data,
-                args.out,
-                batch_size=args.batch_size,
-                device=args.device,
-                limit=args.limit,
-                name=args.name,
-                strict=args.strict,
-                devices=args.devices,
-                num_nodes=args.num_nodes,
-                strategy=args.strategy,
-                num_workers=args.workers,
-                format=args.format,
-                options=_reader_options(args),
-                progress=not args.json,
-                attack=args.attack,
-                speed_correction=args.speed_correction,
-                split=args.split,
-                sample_settings=_given_sample_settings(args),
-            )
+        options = _options(args)
+        problem = _checkpoint_unavailable(args)
+        if problem is not None:
+            return fail(problem)
+        summary = _evaluate(args, options)
     except (
         FileNotFoundError,
         OutputExistsError,
@@ -192,19 +127,75 @@ def _run(args: argparse.Namespace) -> int:
         ValueError,
     ) as exc:
         return fail(str(exc))
-    if not summary:  # a non-zero rank of a DDP launch: rank 0 reports
+    if summary is None:  # a non-zero rank of a DDP launch: rank 0 reports
         return 0
     if args.json:
         import json
 
         from ontrack.io import to_jsonable
 
-        print(json.dumps(to_jsonable(summary), sort_keys=True))
+        print(json.dumps(to_jsonable(summary.to_dict()), sort_keys=True))
     else:
         print_summary(summary, args.out)
-        if "attack" in summary:
+        if summary.attack is not None:
             print_attack_summary(summary)
     return 0
+
+
+def _options(args: argparse.Namespace) -> EvaluationOptions:
+    """The evaluation's options from the flags.
+
+    Raises:
+        ValueError: for a value out of range or a bad ``--attack`` spec (naming the flag).
+    """
+    from ontrack.attack import parse_variants
+    from ontrack.cli.data import _reader_options
+    from ontrack.evaluate.options import EvaluationOptions
+
+    return EvaluationOptions(
+        name=args.name,
+        limit=args.limit,
+        batch_size=args.batch_size,
+        strict=args.strict,
+        progress=not args.json,
+        sample_settings=_given_sample_settings(args),
+        source_format=args.format,
+        reader_options=_reader_options(args),
+        device=args.device,
+        devices=args.devices,
+        num_nodes=args.num_nodes,
+        strategy=args.strategy,
+        num_workers=args.workers,
+        split=args.split,
+        attack=parse_variants(args.attack),
+        speed_correction=args.speed_correction,
+    )
+
+
+def _checkpoint_unavailable(args: argparse.Namespace) -> str | None:
+    """Why a checkpoint cannot be evaluated here (no CUDA device, no Lightning), or None."""
+    if args.checkpoint is None:
+        return None
+    if args.device in ("cuda", "gpu"):
+        import torch
+
+        if not torch.cuda.is_available():
+            return f"--device {args.device}: no CUDA device is available here (use cpu)"
+    try:
+        import lightning  # noqa: F401
+    except ImportError:
+        return 'evaluating a checkpoint needs the train extra: pip install "ontrack[train]"'
+    return None
+
+
+def _evaluate(args: argparse.Namespace, options: EvaluationOptions) -> Summary | None:
+    if args.predictions is not None:
+        from ontrack.evaluate.run import evaluate_predictions
+
+        return evaluate_predictions(args.predictions, args.data, args.out, options)
+    from ontrack.evaluate.run import evaluate_checkpoint
+
+    return evaluate_checkpoint(args.checkpoint, args.data, args.out, options)
 
 
 def _given_sample_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -217,43 +208,42 @@ def _given_sample_settings(args: argparse.Namespace) -> dict[str, Any]:
     return {k: v for k, v in given.items() if v is not None}
 
 
-def print_attack_summary(summary: Mapping[str, Any]) -> None:
+def print_attack_summary(summary: Summary) -> None:
     """Print the scene-attack part of a summary: Offroad and SOR / HOR per variant and kind."""
     from rich.console import Console
     from rich.table import Table
 
-    attack = summary["attack"]
-    original = summary["metrics"]["offroad"]["estimate"]
+    attack = summary.attack
+    if attack is None:
+        raise ValueError(f"{summary.name}: no scene-attack results in its summary")
+    original = summary.metrics["offroad"].estimate
     table = Table(
-        title=f"scene attack: {attack['counts']['variants']} variants, "
-        f"{attack['counts']['attacked_rows']} attacked rows, "
-        f"{attack['counts']['speed_corrected']} speed-corrected "
+        title=f"scene attack: {attack.counts.variants} variants, "
+        f"{attack.counts.attacked_rows} attacked rows, "
+        f"{attack.counts.speed_corrected} speed-corrected "
         f"(Offroad on the original scenes: {original:.4f})"
     )
     for column in ("variant", "Offroad", "95% interval", "SOR", "HOR"):
         table.add_column(column, justify="left" if column == "variant" else "right")
 
-    def add(label: str, block: Mapping[str, Any], sor: str = "", hor: str = "") -> None:
+    def add(label: str, block: Mapping[str, Interval], sor: str = "", hor: str = "") -> None:
         off = block["offroad"]
-        table.add_row(
-            label, f"{off['estimate']:.4f}", f"{off['low']:.4f} - {off['high']:.4f}", sor, hor
-        )
+        table.add_row(label, f"{off.estimate:.4f}", f"{off.low:.4f} - {off.high:.4f}", sor, hor)
 
-    worst = attack["worst_case"]
-    for label, block in attack["metrics"]["per_variant"].items():
+    for label, block in attack.metrics.per_variant.items():
         add(label, block)
-    for kind, block in attack["metrics"]["per_kind"].items():
+    for kind, block in attack.metrics.per_kind.items():
         add(
             f"{kind} (all powers; SOR / HOR: worst case)",
             block,
-            f"{worst['sor']['per_kind'][kind]['estimate']:.4f}",
-            f"{worst['hor']['per_kind'][kind]['estimate']:.4f}",
+            f"{attack.sor.per_kind[kind].estimate:.4f}",
+            f"{attack.hor.per_kind[kind].estimate:.4f}",
         )
     add(
         "attacked (all variants)",
-        attack["metrics"]["overall"],
-        f"{worst['sor']['all']['estimate']:.4f}",
-        f"{worst['hor']['all']['estimate']:.4f}",
+        attack.metrics.overall,
+        f"{attack.sor.all.estimate:.4f}",
+        f"{attack.hor.all.estimate:.4f}",
     )
     Console().print(table)
 

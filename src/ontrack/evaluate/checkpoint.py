@@ -1,5 +1,9 @@
 """Checkpoint evaluation through Lightning's predict loop (needs ``ontrack[train]``).
 
+:func:`predict_rows` runs a model over samples and returns the scored rows of every process,
+merged (:class:`PredictedRows`); :func:`~ontrack.evaluate.evaluate_checkpoint` builds the
+evaluation directory around it.
+
 Each process runs the model over its share of the samples (a disjoint, unpadded
 :class:`~lightning.pytorch.overrides.distributed.UnrepeatedDistributedSampler` shard under DDP),
 scores every batch with :func:`~ontrack.scoring.scores.score_batch` (the same scorer as
@@ -25,26 +29,25 @@ import shutil
 import time
 import warnings
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
-from contextlib import ExitStack
-from dataclasses import replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import lightning as L
-import pyarrow.parquet as pq
+import pyarrow as pa
 import torch
 import torch.distributed as dist
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader
 
 from ontrack.data.batch import AgentBatch
-from ontrack.data.samples import AgentSample, SampleConfig, collate_samples
+from ontrack.data.datamodule import SampleListDataset
+from ontrack.data.samples import AgentSample, collate_samples
 from ontrack.evaluate._rank_rows import ORDER_COLUMN, RANKS_DIR, RankPart, merge_parts
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
-    ATTACKED_PREDICTIONS_FILE,
     NO_ATTACK,
     PROBABILITY_TOLERANCE,
     SAMPLE_ID_COLUMN,
@@ -55,128 +58,31 @@ from ontrack.scoring.scores import (
     SCORE_DTYPE,
     MetricOptions,
     Variant,
-    build_summary,
     prediction_rows,
     score_batch,
-    write_evaluation,
 )
 
 if TYPE_CHECKING:
-    from ontrack.data.sources import LoadedSamples
-    from ontrack.training.checkpoint_model import CheckpointModel
+    from ontrack.evaluate.options import EvaluationOptions
 
 __all__ = [
     "AttackVariants",
     "EvaluationModule",
-    "check_sample_settings",
-    "checkpoint_sample_config",
-    "load_checkpoint_model",
-    "run_checkpoint",
-    "select_run_split",
+    "PredictedRows",
+    "global_rank",
+    "indexed_samples",
+    "predict_collate",
+    "predict_rows",
 ]
 
 
-def load_checkpoint_model(
-    checkpoint: str | os.PathLike[str],
-) -> tuple[TrajectoryModel, dict[str, Any]]:
-    """The model of a checkpoint written by ``ontrack train``, with its run configuration.
+def indexed_samples(samples: Sequence[AgentSample]) -> list[AgentSample]:
+    """The samples, each carrying its position in ``samples`` (``extras[ORDER_COLUMN]``).
 
-    The model is rebuilt from the checkpoint alone: its
-    :class:`~ontrack.training.checkpoint_model.CheckpointModel` (name, preset, kwargs,
-    horizon and modes), or, for a checkpoint written before it existed, its run configuration.
-
-    Returns:
-        ``(model in eval mode, hyper-parameters)``.
-
-    Raises:
-        FileNotFoundError: if the file does not exist.
-        ValueError: if it describes no model (or a malformed one) or its weights do not fit.
+    The position is what the rows of every process are merged by (shallow copies: the
+    arrays are shared).
     """
-    from ontrack.training.checkpoint_model import read_checkpoint
-    from ontrack.training.module import load_model_weights
-
-    path = Path(checkpoint)
-    ckpt = read_checkpoint(path)
-    hparams = dict(ckpt.get("hyper_parameters", {}))
-    model = _description(hparams, path).build(str(path))
-    load_model_weights(model, path, ckpt)
-    model.eval()
-    return model, hparams
-
-
-def _description(hparams: Mapping[str, Any], source: str | os.PathLike[str]) -> CheckpointModel:
-    from ontrack.training.checkpoint_model import CheckpointModel
-
-    return CheckpointModel.from_hparams(hparams, str(source))
-
-
-def checkpoint_sample_config(hparams: Mapping[str, Any], model: TrajectoryModel) -> SampleConfig:
-    """The sample settings a checkpoint was trained with (its description's, see above).
-
-    A checkpoint without a recorded horizon takes the model's ``future_steps``.
-    """
-    sample = _description(hparams, "checkpoint").sample
-    if sample.future_steps != model.future_steps:
-        raise ValueError(
-            f"checkpoint: its samples have {sample.future_steps} future steps, its model "
-            f"predicts {model.future_steps}"
-        )
-    return sample
-
-
-def check_sample_settings(
-    checkpoint: str | os.PathLike[str],
-    config: SampleConfig,
-    data: str | os.PathLike[str],
-    given: Mapping[str, Any] | None = None,
-) -> None:
-    """Refuse sample settings other than the checkpoint's, before any sample is read.
-
-    A checkpoint's samples are cut with the settings it was trained with (``config``): a
-    setting given for its evaluation (``--future-steps`` ...) must have the same value, and a
-    prepared cache (``data``) must have been prepared with the same settings (its manifest's
-    ``sample_config``); otherwise the same model would give other numbers without a word.
-
-    Raises:
-        ValueError: naming the checkpoint, the cache or the option, and each differing field
-            with both values.
-    """
-    from ontrack.data.cache import read_manifest
-    from ontrack.data.sources import is_cache_dir
-    from ontrack.training.checkpoint_model import sample_differences
-
-    trained = config.to_dict()
-    for key, value in (given or {}).items():
-        if key not in trained:
-            raise ValueError(f"{key}: not a sample setting (known: {', '.join(trained)})")
-        if value != trained[key]:
-            raise ValueError(
-                f"--{key.replace('_', '-')} {value}: {checkpoint} was trained with {key}="
-                f"{trained[key]}, and its samples are cut with its own settings (leave it out)"
-            )
-    if is_cache_dir(data):
-        cached = SampleConfig(**read_manifest(data)["sample_config"])
-        differences = sample_differences(config, cached)
-        if differences:
-            raise ValueError(
-                f"{data}: the cache was prepared with other sample settings than {checkpoint} "
-                f"was trained with ({'; '.join(differences)}: checkpoint != cache); prepare a "
-                "cache with the checkpoint's settings or evaluate the raw source"
-            )
-
-
-class _Indexed(Dataset[AgentSample]):
-    """Samples that carry their position in the source (``extras["_order"]``) for merging."""
-
-    def __init__(self, samples: Sequence[AgentSample]) -> None:
-        self.samples = list(samples)
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def __getitem__(self, i: int) -> AgentSample:
-        s = self.samples[i]
-        return replace(s, extras={**s.extras, ORDER_COLUMN: i})
+    return [replace(s, extras={**s.extras, ORDER_COLUMN: i}) for i, s in enumerate(samples)]
 
 
 def predict_collate(attacked: bool) -> Callable[[Sequence[AgentSample]], AgentBatch]:
@@ -202,7 +108,7 @@ class _PredictData(L.LightningDataModule):
         self.attacked = attacked
 
     def predict_dataloader(self) -> DataLoader[AgentBatch]:
-        dataset = _Indexed(self.samples)
+        dataset = SampleListDataset(indexed_samples(self.samples))
         sampler: Any = None
         if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
             sampler = UnrepeatedDistributedSampler(dataset, shuffle=False)
@@ -345,237 +251,94 @@ class EvaluationModule(L.LightningModule):
         self.trainer.strategy.barrier("ontrack-evaluation-rows")
 
 
-def _global_rank() -> int:
+def global_rank() -> int:
+    """This process's global rank as the launcher set it (0 outside a distributed launch)."""
     for var in ("RANK", "SLURM_PROCID", "LOCAL_RANK"):
         if var in os.environ:
             return int(os.environ[var])
     return 0
 
 
-def run_checkpoint(
-    checkpoint: str | os.PathLike[str],
-    data: str,
-    out: str | os.PathLike[str],
-    *,
-    batch_size: int = 64,
-    device: str = "cpu",
-    limit: int | None = None,
-    name: str | None = None,
-    strict: bool = False,
-    devices: int | str = 1,
-    num_nodes: int = 1,
-    strategy: str = "auto",
-    num_workers: int = 0,
-    format: Any = "auto",
-    options: Any = None,
-    progress: bool = False,
-    variants: Callable[[AgentBatch], list[Variant]] | None = None,
-    attack: Sequence[tuple[str, float]] = (),
-    speed_correction: bool = False,
-    split: str = "all",
-    loaded: LoadedSamples | None = None,
-    sample_settings: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """See :func:`ontrack.evaluate.evaluate_checkpoint` (``variants``: see the module docs).
+@dataclass(frozen=True)
+class PredictedRows:
+    """The rows of every process of a predict loop, merged into the source's order.
 
-    ``sample_settings``: sample settings the caller gave (``--future-steps`` ...); each must
-    be the checkpoint's (:func:`check_sample_settings`).
-
-    ``loaded``: the samples of ``data`` already loaded with the checkpoint's sample settings
-    (:func:`checkpoint_sample_config`), so that a caller comparing loops over the same samples
-    (``ontrack bench evaluation``) reads them once; ``limit`` then keeps their first ``limit``.
+    Attributes:
+        per_sample: the rows of per_sample.parquet (one per sample and variant).
+        predictions: the predictions on the original scenes (predictions.parquet's rows).
+        attacked: the predictions on the attacked variants (None without attack).
+        normalised_probabilities: predictions whose probabilities were rescaled to sum 1.
+        speed_corrected: attacked rows whose target was slowed down.
+        mode_counts: modes (as a string) -> predictions.
+        seconds: the predict loop's wall time.
     """
-    if attack and variants is not None:
-        raise ValueError("attack and variants: give one of them (attack builds the variants)")
-    if speed_correction and not attack:
-        raise ValueError("--speed-correction: applies to attacked scenes; give --attack too")
-    if attack:
-        variants = AttackVariants(attack, speed_correction)
-    from ontrack.data.sources import is_cache_dir, load_samples
-    from ontrack.io import claim_output_dir
 
-    start = time.perf_counter()
-    with ExitStack() as claim:
-        if _global_rank() == 0:
-            out_dir = claim.enter_context(claim_output_dir(out))
-        else:  # a process launched by DDP: rank 0 claimed the directory
-            out_dir = Path(out)
-            out_dir.mkdir(parents=True, exist_ok=True)
-        model, hparams = load_checkpoint_model(checkpoint)
-        config = checkpoint_sample_config(hparams, model)
-        check_sample_settings(checkpoint, config, data, sample_settings)
-        if loaded is None:
-            loaded = load_samples(
-                data,
-                None if is_cache_dir(data) else config,
-                format=format,
-                options=options,
-                limit=limit,
-            )
-        elif limit is not None:
-            loaded = replace(loaded, samples=loaded.samples[:limit])
-        samples = loaded.samples
-        split_info: dict[str, Any] = {"side": "all"}
-        not_in_split: dict[str, int] = {}
-        if split != "all":
-            samples, split_info, not_in_split = select_run_split(
-                checkpoint, loaded.samples, split, str(data), by_time=not is_cache_dir(data)
-            )
-        if loaded.config.future_steps != model.future_steps:
-            raise ValueError(
-                f"{data}: samples have {loaded.config.future_steps} future steps, the checkpoint's "
-                f"model predicts {model.future_steps}"
-            )
-        accelerator = "gpu" if device == "cuda" else device
-        metric_options = MetricOptions()
-        module = EvaluationModule(model, out_dir, metric_options, variants, strict)
-        from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
-
-        quiet_known_notices()
-        trainer = L.Trainer(
-            accelerator=accelerator,
-            devices=devices,
-            num_nodes=num_nodes,
-            strategy=strategy,
-            precision="32-true",
-            logger=False,
-            enable_checkpointing=False,
-            enable_model_summary=False,
-            enable_progress_bar=progress,
-            use_distributed_sampler=False,
-        )
-        predict_start = time.perf_counter()
-        with warnings.catch_warnings():
-            ignore_known_warnings()
-            trainer.predict(
-                module,
-                datamodule=_PredictData(samples, batch_size, num_workers, variants is not None),
-                return_predictions=False,
-            )
-        predict_seconds = time.perf_counter() - predict_start
-        if not trainer.is_global_zero:
-            return {}
-        if module.part is not None:  # one process: its rows never went to disk
-            parts = [module.part]
-        else:
-            ranks = out_dir / RANKS_DIR
-            parts = RankPart.read_all(ranks)
-            shutil.rmtree(ranks)
-        per_sample, predictions, attacked, info = merge_parts(parts)
-        scored = per_sample.num_rows
-        counts = {
-            "samples": len(samples),
-            "skipped": dict(sorted(loaded.skipped.items())),
-            "listing_skipped": loaded.listing_skipped,
-            "map_undefined": dict(sorted(loaded.map_undefined.items())),
-            "predictions": len(samples),
-            "prediction_rows": predictions.num_rows,
-            "predictions_matched": int(
-                sum(k == NO_ATTACK for k in per_sample.column("attack_kind").to_pylist())
-            ),
-            "rows": scored,
-            "samples_without_prediction": {},
-            "predictions_without_sample": {},
-            "malformed": {},
-            "normalised_probabilities": info["normalised_probabilities"],
-            "mode_counts": info["mode_counts"],
-            "speed_corrected": info["speed_corrected"],
-            "not_in_split": not_in_split,
-        }
-        model_cfg = hparams.get("model") or {}
-        settings = {
-            "data": str(data),
-            "checkpoint": str(checkpoint),
-            "predictions": None,
-            "predictions_format": None,
-            "prediction_steps": model.future_steps,
-            "sample_config": loaded.config.to_dict(),
-            "run_config": _plain(hparams),
-            "model": model_cfg.get("name") if isinstance(model_cfg, Mapping) else None,
-            "batch_size": batch_size,
-            "device": device,
-            "devices": devices,
-            "num_nodes": num_nodes,
-            "strategy": strategy,
-            "limit": limit,
-            "strict": strict,
-            "metric_options": metric_options.to_dict(),
-            "attack": [f"{k}:{float(p):g}" for k, p in attack] if attack else None,
-            "speed_correction": bool(speed_correction),
-            "split": split_info,
-        }
-        summary = build_summary(name or out_dir.name, per_sample, counts, settings, start)
-        summary["timing"]["predict_seconds"] = predict_seconds
-        if attacked is not None:
-            from ontrack.io import atomic_write_bytes
-
-            atomic_write_bytes(
-                out_dir / ATTACKED_PREDICTIONS_FILE, lambda f: pq.write_table(attacked, f)
-            )
-        write_evaluation(out_dir, per_sample, summary, predictions)
-        return summary
+    per_sample: pa.Table
+    predictions: pa.Table
+    attacked: pa.Table | None
+    normalised_probabilities: int
+    speed_corrected: int
+    mode_counts: dict[str, int]
+    seconds: float
 
 
-def select_run_split(
-    checkpoint: str | os.PathLike[str],
+def predict_rows(
+    model: TrajectoryModel,
     samples: Sequence[AgentSample],
-    side: str,
-    source: str,
-    *,
-    by_time: bool = True,
-) -> tuple[list[AgentSample], dict[str, Any], dict[str, int]]:
-    """The samples on ``side`` of a checkpoint's training split, with what was left out.
-
-    The split is the training run's (:class:`~ontrack.data.split.RunSplit` from the
-    checkpoint, :func:`~ontrack.data.split.select_split`), so the user cannot give other
-    fractions or another seed by mistake.
+    out_dir: Path,
+    options: EvaluationOptions,
+) -> PredictedRows | None:
+    """Predict and score ``samples`` with Lightning's predict loop (one process or DDP).
 
     Args:
-        checkpoint: a ``.ckpt`` written by ``ontrack train``.
-        samples: the samples of the evaluated source, in its order.
-        side: ``"train"``, ``"val"`` or ``"test"``.
-        source: the source's name (for messages).
-        by_time: order a window fallback by time (in-memory extraction) rather than by sample
-            order (a prepared cache), as the data module does.
+        model: the model (eval mode).
+        samples: the samples to score, in the source's order.
+        out_dir: the evaluation directory (under DDP, each process's rows pass through
+            ``out_dir/.ranks``, removed after the merge).
+        options: batch size, workers, device, processes, strategy, metric options,
+            strictness and the attack variants.
 
     Returns:
-        ``(chosen samples, summary["settings"]["split"], summary["counts"]["not_in_split"])``.
-
-    Raises:
-        EmptySplitError: (a ``ValueError``) when no sample is on ``side``, naming the source,
-            the side and the run's fractions.
+        The merged rows on the process of global rank 0, None on the others.
     """
-    from ontrack.data.split import SIDES, RunSplit, select_split
-    from ontrack.training.checkpoint_model import read_checkpoint
+    from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
 
-    run = RunSplit.from_checkpoint(read_checkpoint(checkpoint, mmap=True))
-    keys = [str(s.extras["split_key"]) for s in samples]
-    order = [float(s.timestamp) for s in samples] if by_time else None
-    chosen, whole, note = select_split(keys, side, run, order=order, source=source)
-    info: dict[str, Any] = {
-        "side": side,
-        "val_fraction": run.val_fraction,
-        "test_fraction": run.test_fraction,
-        "split_seed": run.seed,
-        "by": whole.by,
-        "recordings": {s: len({keys[i] for i in whole.side(s)}) for s in SIDES},
-        "samples": {s: len(whole.side(s)) for s in SIDES},
-        "moved": whole.moved,
-        "note": note,
-    }
-    left_out = {s: len(whole.side(s)) for s in SIDES if s != side and whole.side(s)}
-    return [samples[i] for i in chosen], info, left_out
-
-
-def _plain(value: Any) -> Any:
-    """Hyper-parameters as JSON-able containers (anything else as its string)."""
-    from ontrack.io import to_jsonable
-
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    try:
-        return to_jsonable(value)
-    except TypeError:
-        return str(value)
+    variants = AttackVariants(options.attack, options.speed_correction) if options.attack else None
+    module = EvaluationModule(model, out_dir, options.metric_options, variants, options.strict)
+    quiet_known_notices()
+    trainer = L.Trainer(
+        accelerator="gpu" if options.device == "cuda" else options.device,
+        devices=options.devices,
+        num_nodes=options.num_nodes,
+        strategy=options.strategy,
+        precision="32-true",
+        logger=False,
+        enable_checkpointing=False,
+        enable_model_summary=False,
+        enable_progress_bar=options.progress,
+        use_distributed_sampler=False,
+    )
+    data = _PredictData(samples, options.batch_size, options.num_workers, variants is not None)
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        ignore_known_warnings()
+        trainer.predict(module, datamodule=data, return_predictions=False)
+    seconds = time.perf_counter() - start
+    if not trainer.is_global_zero:
+        return None
+    if module.part is not None:  # one process: its rows never went to disk
+        parts = [module.part]
+    else:
+        ranks = out_dir / RANKS_DIR
+        parts = RankPart.read_all(ranks)
+        shutil.rmtree(ranks)
+    per_sample, predictions, attacked, info = merge_parts(parts)
+    return PredictedRows(
+        per_sample,
+        predictions,
+        attacked,
+        normalised_probabilities=info["normalised_probabilities"],
+        speed_corrected=info["speed_corrected"],
+        mode_counts=info["mode_counts"],
+        seconds=seconds,
+    )

@@ -4,10 +4,11 @@
 :mod:`ontrack.formats.predictions.reading`) and needs only the base install;
 :func:`evaluate_checkpoint` runs a checkpoint of ``ontrack train`` through Lightning's predict
 loop (``ontrack[train]``), so ``devices`` / ``num_nodes`` / ``strategy`` spread it over
-processes like training. Both write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE` and
+processes like training. Both take an :class:`~ontrack.evaluate.options.EvaluationOptions`,
+write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE` and
 :data:`~ontrack.formats.evaluation.files.SUMMARY_FILE` (the checkpoint also
-:data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE`) into a new directory, and return the
-summary.
+:data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE`) into a new directory, and return
+the :class:`~ontrack.formats.evaluation.summary.Summary`.
 """
 
 from __future__ import annotations
@@ -15,25 +16,36 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import pyarrow as pa
+
+from ontrack.evaluate.directory import build_summary, ontrack_version, plain_config, write_directory
+from ontrack.evaluate.options import EvaluationOptions
+from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
+from ontrack.formats.evaluation.summary import Counts, Settings, Split, Summary
+
 if TYPE_CHECKING:
-    from ontrack.data.batch import AgentBatch
-    from ontrack.data.cache import ReaderOptions, SourceFormat
-    from ontrack.data.samples import SampleConfig
+    from ontrack.data.samples import AgentSample, SampleConfig
     from ontrack.data.sources import LoadedSamples
-    from ontrack.scoring.scores import Variant
+    from ontrack.evaluate.checkpoint import PredictedRows
+    from ontrack.evaluate.samples import ChosenSamples
+    from ontrack.formats.predictions.reading import PredictionEntry, PredictionFile, ProblemLog
+    from ontrack.training.checkpoint_model import Checkpoint
 
 __all__ = ["evaluate_checkpoint", "evaluate_predictions"]
 
+_DEFAULTS = EvaluationOptions()
+
 
 def _source_counts(loaded: LoadedSamples) -> dict[str, Any]:
+    """The counts of what the source did not give as samples."""
     return {
-        "samples": len(loaded.samples),
         "skipped": dict(sorted(loaded.skipped.items())),
-        "listing_skipped": loaded.listing_skipped,
+        "listing_skipped": tuple(tuple(s) for s in loaded.listing_skipped),
         "map_undefined": dict(sorted(loaded.map_undefined.items())),
     }
 
@@ -42,77 +54,53 @@ def evaluate_predictions(
     predictions: str | os.PathLike[str],
     data: str,
     out: str | os.PathLike[str],
-    *,
-    limit: int | None = None,
-    name: str | None = None,
-    strict: bool = False,
-    batch_size: int = 64,
-    sample_config: SampleConfig | None = None,
-    format: SourceFormat = "auto",
-    options: ReaderOptions | None = None,
-    progress: bool = False,
-) -> dict[str, Any]:
+    options: EvaluationOptions = _DEFAULTS,
+) -> Summary:
     """Score a prediction file (world frame) against the samples of ``data``.
+
+    The file is checked (schema, types, keys, values) before the source is read, so that a bad
+    file fails in seconds; it needs only the samples' future length.
 
     Args:
         predictions: an Argoverse 2 submission ``.parquet`` or a nuScenes ``.json``.
         data: the source the predictions are for (a path, a prepared cache directory or
             ``"synthetic:N[:SEED]"``), read by :func:`ontrack.data.sources.load_samples`.
         out: a new (or empty) evaluation directory.
-        limit: score only the first ``limit`` samples of the source.
-        name: the evaluation's name (default: the directory's name).
-        strict: any malformed or unmatched row, sample or probability sum is an error.
-        batch_size: samples scored together.
-        sample_config: sample settings of a raw source (the defaults when None; a prepared
-            cache uses its own). The metrics depend only on the future length and the map
-            crop, not on the model-input settings.
-        format: force the source's format.
-        options: reader options.
-        progress: show a progress bar over batches.
+        options: the evaluation's options; ``sample_settings`` cut the samples of a raw source
+            (a prepared cache uses its own; the metrics depend only on the future length and
+            the map crop, not on the model-input settings); the device options do not apply.
 
     Returns:
         The summary (also written to ``out/summary.json``).
 
     Raises:
+        ValueError: for ``split``, ``attack`` or ``speed_correction`` in ``options``.
         FileNotFoundError: for a missing file or source.
         PredictionFileError: for an unreadable file, missing columns or fields, and with
             ``strict`` any problem; the message names the file, row or key and field.
         OutputExistsError: if ``out`` already holds something.
     """
     import numpy as np
-    import torch
-    from tqdm import tqdm
 
-    from ontrack.data.cache import read_manifest
-    from ontrack.data.samples import SampleConfig, collate_samples, to_agent
-    from ontrack.data.sources import is_cache_dir, load_samples
+    from ontrack.data.sources import load_samples
     from ontrack.formats.predictions.reading import ProblemLog, match_predictions, read_predictions
     from ontrack.io import claim_output_dir
-    from ontrack.scoring.scores import (
-        SCORE_DTYPE,
-        MetricOptions,
-        build_summary,
-        per_sample_schema,
-        rows_table,
-        score_batch,
-        write_evaluation,
-    )
 
+    options.refuse_checkpoint_options()
     start = time.perf_counter()
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
     with claim_output_dir(out) as out_dir:
-        config = None if is_cache_dir(data) else sample_config  # a cache has its own settings
-        # The file needs only the future length: it is checked (schema, types, keys, values)
-        # before the source is read, so that a bad file fails in seconds.
-        horizon = (
-            SampleConfig(**read_manifest(data)["sample_config"])
-            if config is None and is_cache_dir(data)
-            else config or SampleConfig()
-        ).future_steps
-        problems = ProblemLog(strict=strict)
+        config, horizon = _prediction_samples_config(data, options)
+        problems = ProblemLog(strict=options.strict)
         pfile = read_predictions(predictions, horizon, problems)
-        loaded = load_samples(data, config, format=format, options=options, limit=limit)
+        loaded = load_samples(
+            data,
+            config,
+            format=options.source_format,
+            options=options.reader_options,
+            limit=options.limit,
+        )
         samples = loaded.samples
         matched = match_predictions(
             pfile,
@@ -120,154 +108,190 @@ def evaluate_predictions(
             problems,
             origins=np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
         )
-        order = sorted(matched)
-        metric_options = MetricOptions()
-        rows: list[dict[str, Any]] = []
-        chunks = range(0, len(order), batch_size)
-        for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not progress):
-            idx = order[lo : lo + batch_size]
-            batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
-            entries = [matched[i] for i in idx]
-            m = max(len(e.probabilities) for e in entries)
-            t = pfile.steps
-            world = torch.zeros((len(idx), m, t, 2), dtype=torch.float64)
-            prob = torch.zeros((len(idx), m), dtype=torch.float64)
-            modes = torch.zeros((len(idx), m), dtype=torch.bool)
-            for j, e in enumerate(entries):
-                k = len(e.probabilities)
-                world[j, :k] = torch.tensor(e.trajectories)
-                prob[j, :k] = torch.tensor(e.probabilities)
-                modes[j, :k] = True
-            pred = to_agent(world, batch.origin, batch.yaw)
-            rows.append(score_batch(batch, pred, prob, modes, options=metric_options))
-        per_sample = rows_table(rows, per_sample_schema())
-        mode_counts = Counter(len(matched[i].probabilities) for i in order)
-        counts = {
-            **_source_counts(loaded),
-            "predictions": pfile.keys,
-            "prediction_rows": pfile.rows,
-            "predictions_matched": len(order),
-            "rows": per_sample.num_rows,
-            "samples_without_prediction": problems.count("samples_without_prediction"),
-            "predictions_without_sample": problems.count("predictions_without_sample"),
-            "malformed": problems.count("malformed"),
-            "normalised_probabilities": problems.normalised,
-            "mode_counts": {str(k): v for k, v in sorted(mode_counts.items())},
-            "not_in_split": {},
-        }
-        settings = {
-            "data": str(data),
-            "checkpoint": None,
-            "predictions": str(predictions),
-            "predictions_format": pfile.format,
-            "prediction_steps": pfile.steps,
-            "sample_config": loaded.config.to_dict(),
-            "run_config": None,
-            "model": None,
-            "batch_size": batch_size,
-            "device": "cpu",
-            "devices": 1,
-            "limit": limit,
-            "strict": strict,
-            "metric_options": metric_options.to_dict(),
-            "split": {"side": "all"},
-        }
+        per_sample = _score_matched(samples, pfile, matched, options)
+        counts = _prediction_counts(loaded, pfile, matched, problems, per_sample.num_rows)
+        settings = _prediction_settings(str(predictions), data, pfile, loaded, options)
+        name = options.name or out_dir.name
         summary = build_summary(
-            name or out_dir.name,
-            per_sample,
-            counts,
-            settings,
-            start,
-            problems.examples,
+            name, per_sample, counts, settings, start, problems=problems.examples
         )
-        write_evaluation(out_dir, per_sample, summary)
+        write_directory(out_dir, per_sample, summary)
         return summary
 
 
+def _prediction_samples_config(
+    data: str, options: EvaluationOptions
+) -> tuple[SampleConfig | None, int]:
+    """The sample settings of a raw source (None for a cache: its own) and the horizon."""
+    from ontrack.data.cache import read_manifest
+    from ontrack.data.samples import SampleConfig
+    from ontrack.data.sources import is_cache_dir
+
+    if is_cache_dir(data):
+        return None, SampleConfig(**read_manifest(data)["sample_config"]).future_steps
+    config = SampleConfig(**options.sample_settings)
+    return config, config.future_steps
+
+
+def _score_matched(
+    samples: Sequence[AgentSample],
+    pfile: PredictionFile,
+    matched: Mapping[int, PredictionEntry],
+    options: EvaluationOptions,
+) -> pa.Table:
+    """per_sample.parquet's rows of the matched samples, in the source's order, by batches."""
+    import torch
+    from tqdm import tqdm
+
+    from ontrack.data.samples import collate_samples, to_agent
+    from ontrack.scoring.scores import SCORE_DTYPE, per_sample_schema, rows_table, score_batch
+
+    order = sorted(matched)
+    rows: list[dict[str, Any]] = []
+    chunks = range(0, len(order), options.batch_size)
+    for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not options.progress):
+        idx = order[lo : lo + options.batch_size]
+        batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
+        entries = [matched[i] for i in idx]
+        m = max(len(e.probabilities) for e in entries)
+        world = torch.zeros((len(idx), m, pfile.steps, 2), dtype=torch.float64)
+        prob = torch.zeros((len(idx), m), dtype=torch.float64)
+        modes = torch.zeros((len(idx), m), dtype=torch.bool)
+        for j, e in enumerate(entries):
+            k = len(e.probabilities)
+            world[j, :k] = torch.tensor(e.trajectories)
+            prob[j, :k] = torch.tensor(e.probabilities)
+            modes[j, :k] = True
+        pred = to_agent(world, batch.origin, batch.yaw)
+        rows.append(score_batch(batch, pred, prob, modes, options=options.metric_options))
+    return rows_table(rows, per_sample_schema())
+
+
+def _prediction_counts(
+    loaded: LoadedSamples,
+    pfile: PredictionFile,
+    matched: Mapping[int, PredictionEntry],
+    problems: ProblemLog,
+    rows: int,
+) -> Counts:
+    mode_counts = Counter(len(e.probabilities) for e in matched.values())
+    return Counts(
+        samples=len(loaded.samples),
+        predictions=pfile.keys,
+        prediction_rows=pfile.rows,
+        predictions_matched=len(matched),
+        rows=rows,
+        samples_without_prediction=problems.count("samples_without_prediction"),
+        predictions_without_sample=problems.count("predictions_without_sample"),
+        malformed=problems.count("malformed"),
+        normalised_probabilities=problems.normalised,
+        mode_counts={str(k): v for k, v in sorted(mode_counts.items())},
+        speed_corrected=0,
+        not_in_split={},
+        **_source_counts(loaded),
+    )
+
+
+def _prediction_settings(
+    predictions: str,
+    data: str,
+    pfile: PredictionFile,
+    loaded: LoadedSamples,
+    options: EvaluationOptions,
+) -> Settings:
+    return Settings(
+        data=str(data),
+        checkpoint=None,
+        predictions=predictions,
+        predictions_format=pfile.format,
+        prediction_steps=pfile.steps,
+        sample_config=loaded.config.to_dict(),
+        run_config=None,
+        model=None,
+        batch_size=options.batch_size,
+        device="cpu",
+        devices=1,
+        limit=options.limit,
+        strict=options.strict,
+        metric_options=options.metric_options.to_dict(),
+        attack=None,
+        speed_correction=False,
+        split=Split("all"),
+        ontrack_version=ontrack_version(),
+    )
+
+
 def evaluate_checkpoint(
-    checkpoint: str | os.PathLike[str],
+    checkpoint: str | os.PathLike[str] | Checkpoint,
     data: str,
     out: str | os.PathLike[str],
+    options: EvaluationOptions = _DEFAULTS,
     *,
-    batch_size: int = 64,
-    device: str = "cpu",
-    limit: int | None = None,
-    name: str | None = None,
-    strict: bool = False,
-    devices: int | str = 1,
-    num_nodes: int = 1,
-    strategy: str = "auto",
-    num_workers: int = 0,
-    format: SourceFormat = "auto",
-    options: ReaderOptions | None = None,
-    progress: bool = False,
-    variants: Callable[[AgentBatch], list[Variant]] | None = None,
-    attack: str | Sequence[tuple[str, float]] | None = None,
-    speed_correction: bool = False,
-    split: str = "all",
-    sample_settings: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
+    loaded: LoadedSamples | None = None,
+) -> Summary | None:
     """Run a checkpoint of ``ontrack train`` over ``data`` and score it.
 
-    The samples are cut with the checkpoint's own sample settings (its training config's
-    ``data.sample``, future length from the model); a prepared cache must have been cut with
-    the same future length. Prediction runs through Lightning's predict loop: with
-    ``devices`` > 1 (or ``num_nodes`` > 1) each process scores a disjoint, unpadded share of
-    the samples and writes its own rows; the process of global rank 0 merges them into the
-    source's order and writes the directory.
+    The samples are cut with the checkpoint's own sample settings; settings given in
+    ``options.sample_settings`` must equal them and a prepared cache must have been cut with
+    them. Prediction runs through Lightning's predict loop: with ``devices`` > 1 (or
+    ``num_nodes`` > 1) each process scores a disjoint, unpadded share of the samples and
+    writes its own rows; the process of global rank 0 merges them into the source's order and
+    writes the directory. With ``options.attack`` every variant adds one row per sample (its
+    ``attack_kind`` / ``attack_power``), its predictions go to attacked_predictions.parquet and
+    the summary gains its ``attack`` object (see :mod:`ontrack.formats.evaluation.files`).
+    With ``options.split`` other than ``"all"`` only the samples on that side of the
+    checkpoint's training split are scored (its saved fractions, seed and fallback moves: see
+    :func:`ontrack.data.split.select_split`); the others are counted in
+    ``counts.not_in_split`` by side.
 
     Args:
-        checkpoint: a ``.ckpt`` written by ``ontrack train`` / ``ontrack finetune``.
+        checkpoint: a ``.ckpt`` written by ``ontrack train`` / ``ontrack finetune``, or one
+            already loaded.
         data: a path, a prepared cache directory or ``"synthetic:N[:SEED]"``.
         out: a new (or empty) evaluation directory.
-        batch_size: samples per batch and process.
-        device: Lightning accelerator (``"cpu"``, ``"gpu"``/``"cuda"``, ``"auto"``).
-        limit: evaluate only the first ``limit`` samples.
-        name: the evaluation's name (default: the directory's name).
-        strict: probabilities that do not sum to 1 are an error (a checkpoint has no other
-            kind of unmatched or malformed row).
-        devices: processes per node (Lightning ``devices``).
-        num_nodes: nodes (Lightning ``num_nodes``).
-        strategy: Lightning strategy (``"auto"``, ``"ddp"``, ``"ddp_spawn"``, ...).
-        num_workers: DataLoader workers per process.
-        format: force the source's format.
-        options: reader options.
-        progress: show Lightning's progress bar over batches.
-        variants: batch -> the :class:`~ontrack.scoring.scores.Variant` to predict and
-            score (the scene attack's warped copies next to the original); the original only
-            when None. Give ``attack`` instead for the scene attack.
-        attack: scene-attack variants evaluated next to the original scenes in the same pass
-            over the data: ``"all"`` (the paper's 18 Table II variants), a spec such as
-            ``"smooth_turn:2,ripple_road:-1"`` (:func:`ontrack.attack.parse_variants`) or
-            ``(kind, power)`` pairs. Each variant adds one row per sample (its
-            ``attack_kind`` / ``attack_power``), its predictions go to
-            attacked_predictions.parquet and the summary gains the ``attack`` object (per
-            variant, per kind, overall, worst-case SOR / HOR; see
-            :mod:`ontrack.formats.evaluation.files`).
-        speed_correction: slow each attacked target's history down to the feasibility limit
-            of its variant (``ontrack.attack.attack_batch``); the rows concerned are counted
-            in ``counts["speed_corrected"]``. Needs ``attack``.
-        split: ``"all"`` scores every sample of ``data``; ``"train"``, ``"val"`` or
-            ``"test"`` only those on that side of the checkpoint's training split (the
-            fractions and seed of its saved configuration, the fallback's moves of its saved
-            data-module state: see :func:`ontrack.data.split.select_split`); the others
-            are counted in ``counts["not_in_split"]`` by side.
-        sample_settings: sample settings given for this evaluation (``--future-steps``
-            ...): each must equal the checkpoint's, which cut its samples; a prepared cache
-            must have been prepared with the checkpoint's settings (a ``ValueError`` names the
-            differing field otherwise).
+        options: the evaluation's options.
+        loaded: the samples of ``data`` already loaded with the checkpoint's sample settings
+            (a benchmark comparing loops over the same samples reads them once); then only
+            ``options.limit`` applies to them (their first ``limit``).
 
     Returns:
-        The summary (on the rank-0 process; other ranks of a ``ddp`` launch return ``{}``).
+        The summary on the process of global rank 0; None on the other processes of a DDP
+        launch.
 
     Raises:
         ImportError: without the ``train`` extra (lightning), with the install command.
-        ValueError: for a bad ``attack`` spec, ``attack`` together with ``variants``, or
-            ``speed_correction`` without ``attack``; for a ``split`` side that holds no
-            sample of ``data`` (naming the source and the run's fractions).
+        ValueError: for sample settings other than the checkpoint's, or a ``split`` side that
+            holds no sample of ``data`` (naming the source and the run's fractions).
         FileNotFoundError: for a missing checkpoint or source.
         OutputExistsError: if ``out`` already holds something.
     """
+    _require_lightning()
+    from ontrack.evaluate.checkpoint import predict_rows
+    from ontrack.evaluate.samples import load_checkpoint_samples, select_run_split
+    from ontrack.training.checkpoint_model import Checkpoint
+
+    start = time.perf_counter()
+    with ExitStack() as claim:
+        out_dir = _claim_as_rank(claim, out)
+        model = checkpoint if isinstance(checkpoint, Checkpoint) else Checkpoint.load(checkpoint)
+        loaded = load_checkpoint_samples(model, data, options, loaded)
+        chosen = select_run_split(
+            model, loaded.samples, options.split, str(data), by_time=not _is_cache(data)
+        )
+        rows = predict_rows(model.model, chosen.samples, out_dir, options)
+        if rows is None:  # another process of a DDP launch: rank 0 writes
+            return None
+        counts = _checkpoint_counts(loaded, chosen, rows)
+        settings = _checkpoint_settings(model, data, loaded, chosen.split, options)
+        name = options.name or out_dir.name
+        summary = build_summary(
+            name, rows.per_sample, counts, settings, start, predict_seconds=rows.seconds
+        )
+        write_directory(out_dir, rows.per_sample, summary, rows.predictions, rows.attacked)
+        return summary
+
+
+def _require_lightning() -> None:
     try:
         import lightning  # noqa: F401
     except ImportError as exc:  # pragma: no cover - the base install
@@ -275,31 +299,72 @@ def evaluate_checkpoint(
             'evaluating a checkpoint needs Lightning: pip install "ontrack[train]" '
             "(scoring a predictions file does not)"
         ) from exc
-    from ontrack.attack import parse_variants
-    from ontrack.evaluate.checkpoint import run_checkpoint
 
-    chosen: Sequence[tuple[str, float]] = (
-        parse_variants(attack) if attack is None or isinstance(attack, str) else attack
+
+def _claim_as_rank(claim: ExitStack, out: str | os.PathLike[str]) -> Path:
+    """The output directory: claimed by the process of global rank 0, only made by others."""
+    from ontrack.evaluate.checkpoint import global_rank
+    from ontrack.io import claim_output_dir
+
+    if global_rank() == 0:
+        return claim.enter_context(claim_output_dir(out))
+    out_dir = Path(out)  # a process launched by DDP: rank 0 claimed the directory
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
+
+
+def _is_cache(data: str) -> bool:
+    from ontrack.data.sources import is_cache_dir
+
+    return is_cache_dir(data)
+
+
+def _checkpoint_counts(loaded: LoadedSamples, chosen: ChosenSamples, rows: PredictedRows) -> Counts:
+    kinds = rows.per_sample.column("attack_kind").to_pylist()
+    return Counts(
+        samples=len(chosen.samples),
+        predictions=len(chosen.samples),
+        prediction_rows=rows.predictions.num_rows,
+        predictions_matched=sum(k == NO_ATTACK for k in kinds),
+        rows=rows.per_sample.num_rows,
+        samples_without_prediction={},
+        predictions_without_sample={},
+        malformed={},
+        normalised_probabilities=rows.normalised_probabilities,
+        mode_counts=rows.mode_counts,
+        speed_corrected=rows.speed_corrected,
+        not_in_split=chosen.not_in_split,
+        **_source_counts(loaded),
     )
-    return run_checkpoint(
-        checkpoint,
-        data,
-        out,
-        batch_size=batch_size,
-        device=device,
-        limit=limit,
-        name=name,
-        strict=strict,
-        devices=devices,
-        num_nodes=num_nodes,
-        strategy=strategy,
-        num_workers=num_workers,
-        format=format,
-        options=options,
-        progress=progress,
-        variants=variants,
-        attack=chosen,
-        speed_correction=speed_correction,
+
+
+def _checkpoint_settings(
+    checkpoint: Checkpoint,
+    data: str,
+    loaded: LoadedSamples,
+    split: Split,
+    options: EvaluationOptions,
+) -> Settings:
+    attack = tuple(variant_label(k, p) for k, p in options.attack)
+    return Settings(
+        data=str(data),
+        checkpoint=checkpoint.source,
+        predictions=None,
+        predictions_format=None,
+        prediction_steps=checkpoint.model.future_steps,
+        sample_config=loaded.config.to_dict(),
+        run_config=plain_config(checkpoint.hyper_parameters),
+        model=checkpoint.model_name,
+        batch_size=options.batch_size,
+        device=options.device,
+        devices=options.devices,
+        num_nodes=options.num_nodes,
+        strategy=options.strategy,
+        limit=options.limit,
+        strict=options.strict,
+        metric_options=options.metric_options.to_dict(),
+        attack=attack or None,
+        speed_correction=options.speed_correction,
         split=split,
-        sample_settings=sample_settings,
+        ontrack_version=ontrack_version(),
     )

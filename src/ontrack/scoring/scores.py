@@ -1,4 +1,4 @@
-"""Scoring batches into per-sample rows, and the files of an evaluation directory.
+"""Scoring batches into per-sample rows, and the statistics of those rows for the summary.
 
 One function scores every input: :func:`score_batch` takes a collated batch and predictions in
 its agent frame and returns the rows of :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE`
@@ -19,36 +19,27 @@ variant's predictions are scored against its own batch and give rows with their
 from __future__ import annotations
 
 import math
-import os
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from torch import Tensor
 
 from ontrack.data.batch import AgentBatch
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
-    ATTACK_SUMMARY_KEY,
     AV2_SUBMISSION_COLUMNS,
     KEY_COLUMNS,
     NO_ATTACK,
     NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
-    PER_SAMPLE_FILE,
-    PREDICTIONS_FILE,
     PROBABILITY_TOLERANCE,
     SAMPLE_ID_COLUMN,
-    SUMMARY_FILE,
     variant_label,
 )
-from ontrack.io import atomic_write_bytes, atomic_write_json
 from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
 from ontrack.scoring.stats import bootstrap_mean
 
@@ -57,7 +48,6 @@ __all__ = [
     "SCORE_DTYPE",
     "MetricOptions",
     "Variant",
-    "build_summary",
     "per_sample_schema",
     "prediction_rows",
     "predictions_schema",
@@ -65,7 +55,6 @@ __all__ = [
     "step_index",
     "summarise_attack",
     "summarise_metrics",
-    "write_evaluation",
 ]
 
 #: Every metric of the registry, in registry order: the metric columns of per_sample.parquet.
@@ -402,63 +391,3 @@ def probabilities_off(prob: Tensor, mode_valid: Tensor | None = None) -> int:
     if mode_valid is not None:
         p = torch.where(mode_valid, p, 0.0)
     return int(((p.sum(1) - 1).abs() > PROBABILITY_TOLERANCE).sum())
-
-
-def write_evaluation(
-    out: str | os.PathLike[str],
-    per_sample: pa.Table,
-    summary: Mapping[str, Any],
-    predictions: pa.Table | None = None,
-) -> None:
-    """Write an evaluation directory's files atomically (the directory must exist)."""
-    d = Path(out)
-    if predictions is not None:
-        atomic_write_bytes(d / PREDICTIONS_FILE, lambda f: pq.write_table(predictions, f))
-    atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
-    atomic_write_json(d / SUMMARY_FILE, summary)
-
-
-def _version() -> str:
-    from ontrack import __version__
-
-    return str(__version__)
-
-
-def build_summary(
-    name: str,
-    per_sample: Any,
-    counts: Mapping[str, Any],
-    settings: Mapping[str, Any],
-    started: float,
-    problems: list[str] | None = None,
-) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.formats.evaluation.files`).
-
-    ``started`` is :func:`time.perf_counter` when the evaluation began: ``timing`` covers
-    everything up to the finished summary (loading, prediction, scoring, the intervals), not
-    the writing of the files.
-    """
-    scored = int(counts.get("predictions_matched", 0))
-    metrics = summarise_metrics(per_sample)
-    attack = summarise_attack(per_sample)
-    seconds = time.perf_counter() - started
-    summary: dict[str, Any] = {
-        "name": name,
-        "metrics": metrics,
-        "counts": {"speed_corrected": 0, **counts},
-        "settings": {
-            "attack": None,
-            "speed_correction": False,
-            **settings,
-            "ontrack_version": _version(),
-        },
-        "timing": {
-            "seconds": seconds,
-            "samples_per_second": scored / seconds if seconds > 0 else None,
-        },
-        "problems": list(problems or []),
-    }
-    if attack is not None:
-        attack["counts"]["speed_corrected"] = int(summary["counts"]["speed_corrected"])
-        summary[ATTACK_SUMMARY_KEY] = attack
-    return summary

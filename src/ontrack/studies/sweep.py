@@ -297,7 +297,8 @@ def run_study(
         SweepError: for a configuration error in any run (before anything trains), or an
             ``out`` that holds another study or other files.
     """
-    from ontrack.evaluate.run import evaluate_checkpoint
+    from ontrack.attack import parse_variants
+    from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
     from ontrack.formats.evaluation.reading import load_evaluation
     from ontrack.io import atomic_write_text
     from ontrack.reporting import build_report, print_report, render
@@ -368,16 +369,11 @@ def run_study(
             raise SweepError(f"{target}: exists without a summary.json; move it away to rerun")
         partial = root / "evaluations" / f".{s.slug}.partial-{os.getpid()}"
         _log(f"evaluating {s.name} on {test_source}")
-        evaluate_checkpoint(
-            _checkpoint(root, s.slug),
-            test_source,
-            partial,
-            batch_size=batch_size,
-            device=device,
-            limit=limit,
-            name=s.name,
-            attack=attack,
-        )
+        options = EvaluationOptions(
+            name=s.name, limit=limit, batch_size=batch_size, device=device,
+            attack=parse_variants(attack),
+        )  # fmt: skip
+        evaluate_checkpoint(_checkpoint(root, s.slug), test_source, partial, options)
         os.replace(partial, target)
         result.evaluated.append(s.slug)
 
