@@ -85,8 +85,6 @@ def measure(
             collate_fn=partial(collate_samples, dtype=torch.float32),
         )
 
-    evaluate: list[float] = []
-    validate: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         runs = iter(range(2 * repeats + 2))
 
@@ -105,15 +103,7 @@ def measure(
             return time.perf_counter() - t0
 
         warm = min(n, 2 * batch_size)  # not counted: kernels, allocator, first calls
-        run_evaluate(warm)
-        run_validate(warm)
-        for k in range(repeats):
-            passes: list[Callable[[], None]] = [
-                lambda: evaluate.append(run_evaluate(n)),
-                lambda: validate.append(run_validate(n)),
-            ]
-            for p in passes if k % 2 == 0 else passes[::-1]:
-                p()
+        evaluate, validate = _alternate(run_evaluate, run_validate, n, warm, repeats)
         options = EvaluationOptions(batch_size=batch_size, limit=limit)
         whole = _timing(evaluate_checkpoint(checkpoint, data, Path(tmp) / "whole", options))
     per_batch = _interleaved(module, samples, batch_size, repeats)
@@ -138,6 +128,28 @@ def measure(
         "evaluate_runs": evaluate,
         "validate_runs": validate,
     }
+
+
+def _alternate(
+    first: Callable[[int], float],
+    second: Callable[[int], float],
+    count: int,
+    warm: int,
+    repeats: int,
+) -> tuple[list[float], list[float]]:
+    """Seconds of ``repeats`` passes of each over ``count`` samples, in alternating order.
+
+    The order swaps every repeat (``first second``, ``second first``, ...), after one uncounted
+    warm-up of each on ``warm`` samples.
+    """
+    first(warm)
+    second(warm)
+    times: tuple[list[float], list[float]] = ([], [])
+    passes = [(first, times[0]), (second, times[1])]
+    for k in range(repeats):
+        for run, seconds in passes if k % 2 == 0 else passes[::-1]:
+            seconds.append(run(count))
+    return times
 
 
 def _timing(summary: Summary | None) -> Timing:

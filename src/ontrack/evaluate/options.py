@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 from ontrack.scoring.scores import MetricOptions
@@ -102,6 +103,8 @@ class EvaluationOptions:
         if bad:
             raise ValueError(f"--attack {bad[0]}: expected a finite power in metres")
         object.__setattr__(self, "attack", attack)
+        # read-only: the defaults are one shared instance
+        object.__setattr__(self, "sample_settings", MappingProxyType(dict(self.sample_settings)))
         if self.speed_correction and not attack:
             raise ValueError("--speed-correction: applies to attacked scenes; give --attack too")
 

@@ -3,8 +3,8 @@
 :func:`evaluate_predictions` scores predictions made elsewhere (world frame; see
 :mod:`ontrack.formats.predictions.reading`) and needs only the base install;
 :func:`evaluate_checkpoint` runs a checkpoint of ``ontrack train`` through Lightning's predict
-loop (``ontrack[train]``), so ``devices`` / ``num_nodes`` / ``strategy`` spread it over
-processes like training. Both take an :class:`~ontrack.evaluate.options.EvaluationOptions`,
+loop (``ontrack[train]``), so the options' ``devices`` / ``num_nodes`` / ``strategy`` spread it
+over processes like training. Both take an :class:`~ontrack.evaluate.options.EvaluationOptions`,
 write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE` and
 :data:`~ontrack.formats.evaluation.files.SUMMARY_FILE` (the checkpoint also
 :data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE`) into a new directory, and return
@@ -273,16 +273,16 @@ def evaluate_checkpoint(
     start = time.perf_counter()
     with ExitStack() as claim:
         out_dir = _claim_as_rank(claim, out)
-        model = checkpoint if isinstance(checkpoint, Checkpoint) else Checkpoint.load(checkpoint)
-        loaded = load_checkpoint_samples(model, data, options, loaded)
+        trained = checkpoint if isinstance(checkpoint, Checkpoint) else Checkpoint.load(checkpoint)
+        loaded = load_checkpoint_samples(trained, data, options, loaded)
         chosen = select_run_split(
-            model, loaded.samples, options.split, str(data), by_time=not _is_cache(data)
+            trained, loaded.samples, options.split, str(data), by_time=not _is_cache(data)
         )
-        rows = predict_rows(model.model, chosen.samples, out_dir, options)
+        rows = predict_rows(trained.model, chosen.samples, out_dir, options)
         if rows is None:  # another process of a DDP launch: rank 0 writes
             return None
         counts = _checkpoint_counts(loaded, chosen, rows)
-        settings = _checkpoint_settings(model, data, loaded, chosen.split, options)
+        settings = _checkpoint_settings(trained, data, loaded, chosen.split, options)
         name = options.name or out_dir.name
         summary = build_summary(
             name, rows.per_sample, counts, settings, start, predict_seconds=rows.seconds

@@ -24,7 +24,8 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   find them again. ``timing``: ``seconds`` (the whole call, loading
   the samples included), ``samples_per_second`` (scored samples over it) and, for checkpoints,
   ``predict_seconds`` (the predict loop alone). ``problems``: the first messages (file, row or
-  key, field) of what was counted in ``counts``.
+  key, field) of what was counted in ``counts``. Written and read only as its typed record,
+  :class:`ontrack.formats.evaluation.summary.Summary`.
 - :data:`PREDICTIONS_FILE`: the predictions in the Argoverse 2 submission schema
   (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``; written by
   checkpoint evaluations, readable by ``ontrack evaluate --predictions`` (original scenes only).
