@@ -45,12 +45,7 @@ from ontrack.metrics.functional import MetricResult, compute_metrics
 
 # Re-exported for the importers of this module (evaluate/): the tables and the summary have
 # their own modules.
-from ontrack.scoring.summary import (
-    build_summary,
-    summarise_attack,
-    summarise_metrics,
-    write_evaluation,
-)
+from ontrack.scoring.summary import summarise_attack, summarise_metrics
 from ontrack.scoring.tables import (
     METRIC_NAMES,
     PER_MODE_METRICS_SCORED,
@@ -65,7 +60,6 @@ __all__ = [
     "SCORE_DTYPE",
     "MetricOptions",
     "Variant",
-    "build_summary",
     "per_sample_schema",
     "prediction_rows",
     "predictions_schema",
@@ -75,7 +69,6 @@ __all__ = [
     "step_index",
     "summarise_attack",
     "summarise_metrics",
-    "write_evaluation",
 ]
 
 #: Floating dtype of all scoring.

@@ -1,42 +1,27 @@
-"""The summary of an evaluation directory, and the writing of its files.
+"""The statistics of scored rows that an evaluation's summary holds.
 
-:func:`build_summary` is the ``summary.json`` object (see :mod:`ontrack.formats.evaluation.files`):
-the bootstrap mean of every metric over the original scenes (:func:`summarise_metrics`), the
-scene-attack object (:func:`summarise_attack`), the counts, settings and timing;
-:func:`write_evaluation` writes the directory's files atomically.
+The bootstrap mean of every metric over the original scenes (:func:`summarise_metrics`) and
+the scene-attack object (:func:`summarise_attack`); ``ontrack.evaluate.directory`` turns them
+into the typed summary (:mod:`ontrack.formats.evaluation.summary`) with counts, settings and
+timing.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import time
-from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from ontrack.formats.evaluation.files import (
-    ATTACK_SUMMARY_KEY,
-    NO_ATTACK,
-    PER_SAMPLE_FILE,
-    PREDICTIONS_FILE,
-    SUMMARY_FILE,
-)
-from ontrack.formats.predictions.av2 import Av2Submission
-from ontrack.io import atomic_write_bytes, atomic_write_json
+from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
 from ontrack.scoring.stats import bootstrap_mean
 from ontrack.scoring.tables import METRIC_NAMES
 
 __all__ = [
     "WORST_CASE_METRICS",
-    "build_summary",
     "summarise_attack",
     "summarise_metrics",
-    "write_evaluation",
 ]
 
 
@@ -53,10 +38,6 @@ def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
 
 #: Per-(sample, variant) quantities whose worst case over powers summary.json reports (schema).
 WORST_CASE_METRICS = {"sor": "offroad_point_rate", "hor": "offroad_mode_rate"}
-
-
-def _variant_label(kind: str, power: float) -> str:
-    return f"{kind}:{power:g}"
 
 
 def _per_sample_reduce(
@@ -87,7 +68,7 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
         return None
     sample_ids = np.asarray(per_sample.column("sample_id").to_pylist(), dtype=object)
     labels = np.array(
-        [_variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
+        [variant_label(k, p) for k, p in zip(kinds, powers, strict=True)], dtype=object
     )
     variants = list(dict.fromkeys(labels[attacked]))
     kind_order = list(dict.fromkeys(kinds[attacked]))
@@ -131,66 +112,3 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
         "worst_case": worst,
         "counts": {"variants": len(variants), "attacked_rows": int(attacked.sum())},
     }
-
-
-def write_evaluation(
-    out: str | os.PathLike[str],
-    per_sample: pa.Table,
-    summary: Mapping[str, Any],
-    predictions: pa.Table | None = None,
-) -> None:
-    """Write an evaluation directory's files atomically (the directory must exist).
-
-    ``predictions`` (:data:`PREDICTIONS_FILE`) is written by :class:`Av2Submission`.
-    """
-    d = Path(out)
-    if predictions is not None:
-        Av2Submission(predictions).to_file(d / PREDICTIONS_FILE)
-    atomic_write_bytes(d / PER_SAMPLE_FILE, lambda f: pq.write_table(per_sample, f))
-    atomic_write_json(d / SUMMARY_FILE, summary)
-
-
-def _version() -> str:
-    from ontrack import __version__
-
-    return str(__version__)
-
-
-def build_summary(
-    name: str,
-    per_sample: Any,
-    counts: Mapping[str, Any],
-    settings: Mapping[str, Any],
-    started: float,
-    problems: list[str] | None = None,
-) -> dict[str, Any]:
-    """The summary.json object of an evaluation (see :mod:`ontrack.formats.evaluation.files`).
-
-    ``started`` is :func:`time.perf_counter` when the evaluation began: ``timing`` covers
-    everything up to the finished summary (loading, prediction, scoring, the intervals), not
-    the writing of the files.
-    """
-    scored = int(counts.get("predictions_matched", 0))
-    metrics = summarise_metrics(per_sample)
-    attack = summarise_attack(per_sample)
-    seconds = time.perf_counter() - started
-    summary: dict[str, Any] = {
-        "name": name,
-        "metrics": metrics,
-        "counts": {"speed_corrected": 0, **counts},
-        "settings": {
-            "attack": None,
-            "speed_correction": False,
-            **settings,
-            "ontrack_version": _version(),
-        },
-        "timing": {
-            "seconds": seconds,
-            "samples_per_second": scored / seconds if seconds > 0 else None,
-        },
-        "problems": list(problems or []),
-    }
-    if attack is not None:
-        attack["counts"]["speed_corrected"] = int(summary["counts"]["speed_corrected"])
-        summary[ATTACK_SUMMARY_KEY] = attack
-    return summary

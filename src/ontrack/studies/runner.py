@@ -276,7 +276,8 @@ def _evaluate_missing(
     layout: StudyLayout, specs: Sequence[RunSpec], how: _Evaluation, result: StudyResult
 ) -> None:
     """Evaluate every run without a complete evaluation; each renamed into place when done."""
-    from ontrack.evaluate.run import evaluate_checkpoint
+    from ontrack.attack import parse_variants
+    from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
 
     layout.evaluations.mkdir(exist_ok=True)
     for s in specs:
@@ -288,16 +289,14 @@ def _evaluate_missing(
             raise StudyError(f"{target}: exists without a summary.json; move it away to rerun")
         partial = layout.partial_evaluation(s.slug)
         log(f"evaluating {s.name} on {how.test_source}")
-        evaluate_checkpoint(
-            layout.checkpoint(s.slug),
-            how.test_source,
-            partial,
+        options = EvaluationOptions(
+            name=s.name,
+            limit=how.limit,
             batch_size=how.batch_size,
             device=how.device,
-            limit=how.limit,
-            name=s.name,
-            attack=how.attack,
+            attack=parse_variants(how.attack),
         )
+        evaluate_checkpoint(layout.checkpoint(s.slug), how.test_source, partial, options)
         os.replace(partial, target)
         result.evaluated.append(s.slug)
 

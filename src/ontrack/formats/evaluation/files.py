@@ -24,7 +24,8 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   find them again. ``timing``: ``seconds`` (the whole call, loading
   the samples included), ``samples_per_second`` (scored samples over it) and, for checkpoints,
   ``predict_seconds`` (the predict loop alone). ``problems``: the first messages (file, row or
-  key, field) of what was counted in ``counts``.
+  key, field) of what was counted in ``counts``. Written and read only as its typed record,
+  :class:`ontrack.formats.evaluation.summary.Summary`.
 - :data:`PREDICTIONS_FILE`: the predictions in the Argoverse 2 submission schema
   (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``; written by
   checkpoint evaluations, readable by ``ontrack evaluate --predictions`` (original scenes only).
@@ -102,6 +103,7 @@ __all__ = [
     "SAMPLE_ID_COLUMN",
     "SETTINGS_KEYS",
     "SUMMARY_FILE",
+    "variant_label",
 ]
 
 PER_SAMPLE_FILE = "per_sample.parquet"
@@ -117,6 +119,23 @@ ATTACK_COLUMNS = ("attack_kind", "attack_power")
 
 #: ``attack_kind`` of rows scored on the original scenes (their ``attack_power`` is 0).
 NO_ATTACK = "none"
+
+
+def variant_label(kind: str, power: float, *, signed: bool = False) -> str:
+    """The ``"KIND:POWER"`` label of a scene-attack variant, as summary.json stores it.
+
+    Args:
+        kind: the attack kind (``attack_kind``).
+        power: its power in metres (``attack_power``), written in the shortest form (``%g``:
+            ``2.0`` -> ``"2"``, ``-0.5`` -> ``"-0.5"``).
+        signed: write the sign of a positive power too (``"smooth_turn:+2"``), as the report's
+            per-variant rows do.
+
+    Returns:
+        ``"smooth_turn:2"`` (``"smooth_turn:+2"`` with ``signed``).
+    """
+    return f"{kind}:{float(power):+g}" if signed else f"{kind}:{float(power):g}"
+
 
 #: Per-mode values of the map metrics (list columns of length M).
 PER_MODE_COLUMNS = ("offroad_per_mode", "direction_per_mode")
