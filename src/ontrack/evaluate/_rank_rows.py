@@ -20,8 +20,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ontrack.formats.evaluation.files import ATTACK_COLUMNS
-from ontrack.scoring.scores import per_sample_schema, predictions_schema, rows_table
+from ontrack.formats.predictions.av2 import Av2Submission
+from ontrack.scoring.scores import per_sample_schema, rows_table
 
 __all__ = ["ORDER_COLUMN", "RANKS_DIR", "RankPart", "merge_parts"]
 
@@ -29,12 +29,6 @@ __all__ = ["ORDER_COLUMN", "RANKS_DIR", "RankPart", "merge_parts"]
 RANKS_DIR = ".ranks"
 #: The column (and sample ``extras`` key) holding a row's position in the source.
 ORDER_COLUMN = "_order"
-
-
-def _attack_columns(schema: pa.Schema) -> pa.Schema:
-    return schema.append(pa.field(ATTACK_COLUMNS[0], pa.string())).append(
-        pa.field(ATTACK_COLUMNS[1], pa.float64())
-    )
 
 
 def _with_order(rows: list[dict[str, Any]], schema: pa.Schema, order_type: pa.DataType) -> pa.Table:
@@ -79,9 +73,9 @@ class RankPart:
         """The part of the row dicts a process collected (each with its ``ORDER_COLUMN``)."""
         return RankPart(
             per_sample=_with_pair_order(rows, per_sample_schema()),
-            predictions=_with_order(predictions, predictions_schema(), pa.int64()),
+            predictions=_with_order(predictions, Av2Submission.schema(), pa.int64()),
             attacked=(
-                _with_pair_order(attacked, _attack_columns(predictions_schema()))
+                _with_pair_order(attacked, Av2Submission.schema(attacked=True))
                 if attacked
                 else None
             ),

@@ -148,10 +148,8 @@ class AttackVariants:
         """``[Variant(NO_ATTACK, 0, batch), Variant(kind, power, attacked batch), ...]``."""
         from ontrack.attack import attack_batch
 
-        out = [Variant(NO_ATTACK, 0.0, batch)]
-        for a in attack_batch(batch, self.variants, speed_correction=self.speed_correction):
-            out.append(Variant(a.kind, a.power, a.batch))
-        return out
+        attacked = attack_batch(batch, self.variants, speed_correction=self.speed_correction)
+        return [Variant(NO_ATTACK, 0.0, batch), *attacked]
 
 
 class EvaluationModule(L.LightningModule):

@@ -9,11 +9,9 @@ the column (or JSON field) and saying what was expected.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -23,16 +21,17 @@ from numpy.typing import NDArray
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACKED_PREDICTIONS_FILE,
-    AV2_SUBMISSION_COLUMNS,
     KEY_COLUMNS,
     NO_ATTACK,
     PER_MODE_COLUMNS,
     PER_SAMPLE_FILE,
     PREDICTIONS_FILE,
     SUMMARY_FILE,
-    variant_label,
 )
 from ontrack.formats.evaluation.summary import EvaluationFormatError, Settings, Summary
+from ontrack.formats.predictions.av2 import Av2Submission
+from ontrack.formats.predictions.entries import SampleModes
+from ontrack.formats.predictions.problems import PredictionFileError
 
 __all__ = [
     "Evaluation",
@@ -204,24 +203,15 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
     )
 
 
-@dataclass(frozen=True)
-class SamplePredictions:
-    """The modes one evaluation predicted for one sample (world frame).
-
-    Attributes:
-        trajectories: ``(M, T, 2)`` float64 world coordinates, metres.
-        probabilities: ``(M,)`` float64.
-    """
-
-    trajectories: NDArray[np.float64]
-    probabilities: NDArray[np.float64]
+#: The modes one evaluation predicted for one sample (world frame), as the file holds them.
+SamplePredictions = SampleModes
 
 
 def load_predictions(
     evaluation: Evaluation,
     sample_ids: list[str] | None = None,
     attack: tuple[str, float] | None = None,
-) -> dict[str, SamplePredictions]:
+) -> dict[str, SampleModes]:
     """The predictions of an evaluation directory, grouped by sample.
 
     Args:
@@ -237,8 +227,6 @@ def load_predictions(
         EvaluationFormatError: for a missing file or column, or modes of one sample with
             different lengths.
     """
-    import pyarrow.compute as pc
-
     file = evaluation.path / (PREDICTIONS_FILE if attack is None else ATTACKED_PREDICTIONS_FILE)
     if not file.is_file():
         why = (
@@ -248,39 +236,7 @@ def load_predictions(
             "predictions on attacked scenes"
         )
         raise _fail(file, f"missing ({why})")
-    columns = [*AV2_SUBMISSION_COLUMNS, "sample_id"]
-    if attack is not None:
-        columns += list(ATTACK_COLUMNS)
-    schema = pq.read_schema(file)
-    for name in columns:
-        if name not in schema.names:
-            raise _fail(file, f"column {name!r} is missing (has: {', '.join(schema.names)})")
-    table = pq.read_table(file, columns=columns)
-    if attack is not None:
-        kind, power = attack
-        chosen = pc.and_(
-            pc.equal(table.column(ATTACK_COLUMNS[0]), kind),
-            pc.equal(table.column(ATTACK_COLUMNS[1]), float(power)),
-        )
-        table = table.filter(chosen)
-        if table.num_rows == 0:
-            raise _fail(file, f"no predictions for the attack variant {variant_label(kind, power)}")
-    if sample_ids is not None:
-        table = table.filter(pc.is_in(table.column("sample_id"), pa.array(sample_ids)))
-    ids = table.column("sample_id").to_pylist()
-    xs = table.column("predicted_trajectory_x").to_pylist()
-    ys = table.column("predicted_trajectory_y").to_pylist()
-    probs = table.column("probability").to_pylist()
-    grouped: dict[str, tuple[list[Any], list[float]]] = {}
-    for sid, x, y, p in zip(ids, xs, ys, probs, strict=True):
-        modes, ps = grouped.setdefault(str(sid), ([], []))
-        if len(x) != len(y):
-            raise _fail(file, f"sample {sid!r}: x has {len(x)} steps, y {len(y)}")
-        modes.append(np.stack([np.asarray(x, np.float64), np.asarray(y, np.float64)], -1))
-        ps.append(math.nan if p is None else float(p))
-    out: dict[str, SamplePredictions] = {}
-    for sid, (modes, ps) in grouped.items():
-        if len({m.shape for m in modes}) != 1:
-            raise _fail(file, f"sample {sid!r}: modes of different lengths")
-        out[sid] = SamplePredictions(np.stack(modes), np.asarray(ps, np.float64))
-    return out
+    try:
+        return Av2Submission.from_file(file).by_sample(sample_ids, attack)
+    except PredictionFileError as exc:
+        raise EvaluationFormatError(str(exc)) from exc

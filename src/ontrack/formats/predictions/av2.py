@@ -33,6 +33,7 @@ from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
     SAMPLE_ID_COLUMN,
+    variant_label,
 )
 from ontrack.formats.predictions._modes import (
     LENGTH,
@@ -486,7 +487,7 @@ class Av2Submission:
             table = table.filter(chosen)
             if table.num_rows == 0:
                 raise PredictionFileError(
-                    f"{path}: no predictions for the attack variant {kind}:{power:g}"
+                    f"{path}: no predictions for the attack variant {variant_label(kind, power)}"
                 )
         if sample_ids is not None:
             wanted = pa.array(list(sample_ids), type=pa.string())
