@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack.cli.data import main_for_tests
+from ontrack.cli import main
 from ontrack.data.samples import to_agent
 from ontrack.data.sources import load_samples
 from ontrack.formats.evaluation.files import EXPORT_COLUMNS
@@ -45,10 +45,10 @@ def test_export_command_counts_and_never_overwrites(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "synthetic.parquet"
-    assert main_for_tests(["data", "export", "synthetic:3:0", "--out", str(out)]) == 0
+    assert main(["data", "export", "synthetic:3:0", "--out", str(out)]) == 0
     assert "samples ->" in capsys.readouterr().out
     assert pq.read_table(out).num_rows == 3
     before = out.read_bytes()
-    assert main_for_tests(["data", "export", "synthetic:4:0", "--out", str(out)]) == 2
+    assert main(["data", "export", "synthetic:4:0", "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert out.read_bytes() == before

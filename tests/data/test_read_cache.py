@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ontrack.cli.data import main_for_tests
+from ontrack.cli import main
 from ontrack.data.cache import (
     ReaderOptions,
     clear_read_cache,
@@ -304,18 +304,18 @@ def test_command_line_flags_choose_or_bypass_the_cache(
     default, given = tmp_path / "default", tmp_path / "given"
     monkeypatch.setenv(READ_CACHE_ENV, str(default))
     monkeypatch.setenv(NO_READ_CACHE_ENV, "0")  # what the flags set is undone after the test
-    assert main_for_tests(["data", "inspect", str(small_source), "--json", "--no-read-cache"]) == 0
+    assert main(["data", "inspect", str(small_source), "--json", "--no-read-cache"]) == 0
     assert not default.exists()
     monkeypatch.setenv(NO_READ_CACHE_ENV, "0")
-    assert main_for_tests(["data", "inspect", str(small_source), "--json"]) == 0
+    assert main(["data", "inspect", str(small_source), "--json"]) == 0
     assert len(_entries(default)) == 1
     out = tmp_path / "samples.parquet"
-    code = main_for_tests(
+    code = main(
         ["data", "export", str(small_source), "--out", str(out), "--read-cache", str(given)]
     )
     assert code == 0 and out.is_file() and len(_entries(given)) == 1
     with pytest.raises(SystemExit):  # one or the other
-        main_for_tests(["data", "inspect", "x", "--read-cache", "d", "--no-read-cache"])
+        main(["data", "inspect", "x", "--read-cache", "d", "--no-read-cache"])
 
 
 def test_cache_clear_removes_only_read_cache_entries(
@@ -329,11 +329,11 @@ def test_cache_clear_removes_only_read_cache_entries(
     (stale / "x").mkdir(parents=True)
     listed = list_read_cache(cache)
     assert [e.path for e in listed] == _entries(cache) and len(listed) == 1
-    assert main_for_tests(["data", "cache-list", "--read-cache", str(cache), "--json"]) == 0
+    assert main(["data", "cache-list", "--read-cache", str(cache), "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert [e["path"] for e in shown["entries"]] == [str(listed[0].path)]
     assert shown["bytes"] == listed[0].size > 0
-    assert main_for_tests(["data", "cache-clear", "--read-cache", str(cache)]) == 0
+    assert main(["data", "cache-clear", "--read-cache", str(cache)]) == 0
     out = capsys.readouterr().out
     assert f"1 entries, {listed[0].size / 1e6:.1f} MB removed" in out
     assert _entries(cache) == [] and not stale.exists()

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from ontrack.cli.report import main_for_tests
+from ontrack.cli import main
 from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
 from ontrack.reporting import build_report, render
 from tests.evaluation_files import write_evaluation
@@ -236,14 +236,14 @@ def test_report_command_writes_once(tmp_path: Path, capsys: pytest.CaptureFixtur
     a = write_evaluation(tmp_path / "a", _ids(), _base_metrics(rng))
     b = write_evaluation(tmp_path / "b", _ids(), _base_metrics(rng))
     out = tmp_path / "r" / "report.csv"
-    assert main_for_tests(["report", str(a), str(b), "--out", str(out)]) == 0
+    assert main(["report", str(a), str(b), "--out", str(out)]) == 0
     text = out.read_text()
     assert text.startswith("table,model,metric,estimate")
     assert "Table I: change against a" in capsys.readouterr().out
-    assert main_for_tests(["report", str(a), "--out", str(out)]) == 2
+    assert main(["report", str(a), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert out.read_text() == text
-    assert main_for_tests(["report", str(a), str(b), "--baseline", "zzz"]) == 2
+    assert main(["report", str(a), str(b), "--baseline", "zzz"]) == 2
     assert "--baseline: no evaluation named 'zzz' (names: a, b" in capsys.readouterr().err
 
 

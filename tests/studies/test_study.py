@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ontrack.cli.report import main_for_tests
+from ontrack.cli import main
 from ontrack.formats.evaluation.reading import load_evaluation
 from ontrack.studies.spec import load_spec, run_spec
 
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.usefixtures("single_thread")
 def study(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny spec trained and reported by the command (2 seeds x 3 rows, 2 steps each)."""
     out = tmp_path_factory.mktemp("study") / "tiny"
-    assert main_for_tests(["study", str(SPEC), "--out", str(out), "--jobs", "1"]) == 0
+    assert main(["study", str(SPEC), "--out", str(out), "--jobs", "1"]) == 0
     return out
 
 
@@ -112,7 +112,7 @@ def test_study_resumes_and_a_new_study_adopts_copied_runs(study: Path, tmp_path:
 def test_study_refuses_a_directory_with_other_files(tmp_path: Path) -> None:
     out = tmp_path / "mine"
     (out / "runs" / "someone-else").mkdir(parents=True)
-    code = main_for_tests(["study", str(SPEC), "--out", str(out)])
+    code = main(["study", str(SPEC), "--out", str(out)])
     assert code == 2
     assert (out / "runs" / "someone-else").is_dir()
 

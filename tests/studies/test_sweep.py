@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from ontrack.cli.report import main_for_tests
+from ontrack.cli import main
 from ontrack.formats.evaluation.reading import load_evaluation
 from ontrack.reporting import build_report
 from ontrack.studies.sweep import SweepError, run_sweep
@@ -92,7 +92,7 @@ def test_sweep_refuses_what_it_must_not_touch(
     assert not (tmp_path / "bad").exists()  # validated before anything is written
     with pytest.raises(SweepError, match="repeated values"):
         run_sweep(tmp_path / "rep", alphas=[0.1, 0.1], test_source=TEST)
-    assert main_for_tests(["sweep", "--alphas", "-1", "--test", TEST, "--out", "x"]) == 2
+    assert main(["sweep", "--alphas", "-1", "--test", TEST, "--out", "x"]) == 2
     assert "--alphas: expected non-negative weights, got -1.0" in capsys.readouterr().err
     # A study directory keeps its settings: another test source is refused.
     done = tmp_path / "done"

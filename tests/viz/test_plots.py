@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from matplotlib.image import imread
 
-from ontrack.cli.report import main_for_tests
+from ontrack.cli import main
 from ontrack.data.samples import AgentSample, SampleConfig, to_world
 from ontrack.data.sources import load_samples
 from ontrack.formats.evaluation.files import PREDICTIONS_FILE
@@ -97,9 +97,7 @@ def test_sample_id_and_formats(tmp_path: Path, samples: list[AgentSample]) -> No
     d = _evaluation(tmp_path, "e", samples, 0.3)
     for suffix in ("svg", "pdf"):
         out = tmp_path / f"one.{suffix}"
-        code = main_for_tests(
-            ["plot", str(d), "--sample-id", samples[1].sample_id, "--out", str(out)]
-        )
+        code = main(["plot", str(d), "--sample-id", samples[1].sample_id, "--out", str(out)])
         assert code == 0 and out.stat().st_size > 10_000
     assert (tmp_path / "one.svg").read_text().lstrip().startswith("<?xml")
     assert (tmp_path / "one.pdf").read_bytes().startswith(b"%PDF")
@@ -117,10 +115,7 @@ def test_plot_errors(
     with pytest.raises(ValueError, match="either --sample-id"):
         plot_scenes([e], tmp_path / "x.png")
     (tmp_path / "taken.png").write_bytes(b"mine")
-    assert (
-        main_for_tests(["plot", str(d), "--worst", "offroad", "--out", str(tmp_path / "taken.png")])
-        == 2
-    )
+    assert main(["plot", str(d), "--worst", "offroad", "--out", str(tmp_path / "taken.png")]) == 2
     assert "already exists" in capsys.readouterr().err
     assert (tmp_path / "taken.png").read_bytes() == b"mine"
     with pytest.raises(EvaluationFormatError, match=r"run_config.aux is missing"):

@@ -1,16 +1,15 @@
 """Benchmarks that print their figures: ``ontrack bench NAME`` (``ontrack bench -h`` lists them).
 
 Each benchmark is a module with a ``main(argv) -> int``; :data:`BENCHMARKS` names them with a
-one-line description, so the parser is built without importing them.
+one-line description, so the ``bench`` parser (:mod:`ontrack.cli.bench`) is built without
+importing them.
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
-from typing import Any
 
-__all__ = ["BENCHMARKS", "add_bench_commands", "run_benchmark"]
+__all__ = ["BENCHMARKS", "run_benchmark"]
 
 #: name -> (module with ``main(argv)``, one-line description).
 BENCHMARKS: dict[str, tuple[str, str]] = {
@@ -51,22 +50,3 @@ def run_benchmark(name: str, argv: list[str]) -> int:
     module = importlib.import_module(BENCHMARKS[name][0])
     code: int = module.main(argv)
     return code
-
-
-def _handler(args: argparse.Namespace) -> int:
-    return run_benchmark(args.benchmark, list(args.rest))
-
-
-def add_bench_commands(subparsers: Any) -> None:
-    """Register ``bench NAME [options]`` on an ``argparse`` subparsers object."""
-    listing = "\n".join(f"  {name:16s} {text}" for name, (_, text) in BENCHMARKS.items())
-    bench = subparsers.add_parser(
-        "bench",
-        help="benchmarks that print their figures (ontrack bench -h lists them)",
-        description="Run a benchmark; 'ontrack bench NAME -h' shows its options.",
-        epilog=f"benchmarks:\n{listing}",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    bench.add_argument("benchmark", choices=sorted(BENCHMARKS), metavar="NAME", help="benchmark")
-    bench.add_argument("rest", nargs=argparse.REMAINDER, help="the benchmark's own options")
-    bench.set_defaults(handler=_handler)

@@ -1,18 +1,21 @@
-"""The ``ontrack`` command.
+"""The ``ontrack`` command: :func:`main` and :func:`build_parser`.
 
-Building the parser imports no torch, Lightning or Hydra: each package adds its commands with an
-``add_<x>_commands(subparsers)`` function whose parsers are plain ``argparse`` and whose handlers
-import what they need. So ``ontrack --help``, ``demo``, ``data`` and ``bench`` work on the base
-install; ``train`` / ``finetune`` need the ``train`` extra and say so.
+One module per command group adds its commands with an ``add_<x>_commands(subparsers)``
+function whose parsers are plain ``argparse`` and whose handlers import what they need:
+:mod:`~ontrack.cli.demo`, :mod:`~ontrack.cli.data` (one module per ``data`` subcommand),
+:mod:`~ontrack.cli.train`, :mod:`~ontrack.cli.evaluate`, :mod:`~ontrack.cli.report`,
+:mod:`~ontrack.cli.plot`, :mod:`~ontrack.cli.study` (``sweep``, ``study``) and
+:mod:`~ontrack.cli.bench`; the options of every command that reads a source are in
+:mod:`~ontrack.cli.sample_arguments`. Building the parser imports no torch, Lightning or Hydra,
+so ``ontrack --help``, ``demo``, ``data`` and ``bench`` work on the base install; ``train`` /
+``finetune`` need the ``train`` extra and say so.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
 
 _DESCRIPTION = """\
 Keep trajectory predictions on the road: map-compliance losses and metrics, data tools, training.
@@ -26,57 +29,15 @@ start here:
 """
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
-    from ontrack.demo import run_demo
-
-    for name in ("scenes", "steps"):
-        if getattr(args, name) < 1:
-            print(f"ontrack demo: error: --{name} must be at least 1", file=sys.stderr)
-            return 2
-    console = Console()
-    with console.status("generating synthetic scenes, scoring and refining predictions"):
-        results = run_demo(args.scenes, args.seed, args.steps)
-    if args.json:
-        print(json.dumps(results, indent=2))
-        return 0
-    table = Table(title=f"ontrack quick start: {args.scenes} synthetic scenes, 6 modes, 6 s")
-    table.add_column("metric")
-    table.add_column("constant-speed modes", justify="right")
-    table.add_column(f"after {args.steps} refinement steps", justify="right")
-    for name, value in results["initial"].items():
-        table.add_row(name, f"{value:.3f}", f"{results['refined'][name]:.3f}")
-    console.print(table)
-    console.print(
-        "offroad / direction: paper-compatible loss values (metre-steps per mode); "
-        "rates are fractions of modes / points."
-    )
-    return 0
-
-
-def add_demo_commands(subparsers: Any) -> None:
-    """Register ``demo`` on an ``argparse`` subparsers object."""
-    demo = subparsers.add_parser(
-        "demo",
-        help="15-second tour: score and refine predictions on synthetic scenes",
-        description="Score constant-speed predictions (6 modes, 6 s) on synthetic roads and "
-        "intersections, then refine them by gradient descent on the auxiliary losses.",
-    )
-    demo.add_argument("--scenes", type=int, default=32, help="synthetic scenes (default 32)")
-    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    demo.add_argument("--steps", type=int, default=40, help="refinement steps (default 40)")
-    demo.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    demo.set_defaults(handler=_demo)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ontrack`` command (imports no torch / Lightning / Hydra)."""
-    from ontrack.bench import add_bench_commands
+    from ontrack.cli.bench import add_bench_commands
     from ontrack.cli.data import add_data_commands
+    from ontrack.cli.demo import add_demo_commands
     from ontrack.cli.evaluate import add_evaluation_commands
+    from ontrack.cli.plot import add_plot_commands
     from ontrack.cli.report import add_report_commands
+    from ontrack.cli.study import add_study_command, add_sweep_command
     from ontrack.cli.train import add_training_commands
 
     parser = argparse.ArgumentParser(
@@ -85,12 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    # One line per package; each add_<x>_commands builds parsers only (handlers import).
+    # One line per command group; each builds parsers only (handlers import). The order is
+    # the order of 'ontrack --help'.
     add_demo_commands(commands)
     add_data_commands(commands)
     add_training_commands(commands)
     add_evaluation_commands(commands)
     add_report_commands(commands)
+    add_plot_commands(commands)
+    add_sweep_command(commands)
+    add_study_command(commands)
     add_bench_commands(commands)
     return parser
 
