@@ -11,7 +11,13 @@ import importlib.util
 import sys
 from typing import Any
 
-__all__ = ["TRAIN_EXTRA_HINT", "add_training_commands", "missing_training_extra", "run_command"]
+__all__ = [
+    "TRAIN_EXTRA_HINT",
+    "add_training_commands",
+    "config_groups",
+    "missing_training_extra",
+    "run_command",
+]
 
 #: What ``train`` / ``finetune`` print when the ``train`` extra is not installed.
 TRAIN_EXTRA_HINT = 'needs the training extra (Lightning, Hydra): pip install "ontrack[train]"'
@@ -43,10 +49,49 @@ examples:
   ontrack finetune runs/base/checkpoints/last.ckpt aux=diversity finetune.max_epochs=10
   ontrack train run_dir=runs/base resume=true      # continue a killed run
 
-groups: model={autobots,autobots_small,autobots_tiny,wayformer,wayformer_tiny}
-        data={synthetic,nuscenes_samples,av2,cache}
-        aux={none,offroad,direction,diversity,all}  trainer={cpu,gpu,ddp}
+{groups}
 """
+
+#: The package's configuration groups, in the order ``-h`` lists them (others follow, sorted).
+_GROUP_ORDER = ("model", "data", "aux", "trainer")
+
+
+def config_groups() -> dict[str, list[str]]:
+    """The configuration groups the package ships and their options (``model=...``, ...).
+
+    Read from the packaged configuration (``ontrack/training/conf/<group>/<option>.yaml``,
+    through :mod:`importlib.resources`, so it works from a wheel), without importing torch,
+    Lightning or Hydra.
+
+    Returns:
+        group -> sorted option names, groups in :data:`_GROUP_ORDER` first.
+    """
+    from importlib.resources import files
+
+    conf = files("ontrack.training.conf")
+    found = {
+        entry.name: sorted(
+            f.name[: -len(".yaml")] for f in entry.iterdir() if f.name.endswith(".yaml")
+        )
+        for entry in conf.iterdir()
+        if entry.is_dir()
+    }
+    order = [g for g in _GROUP_ORDER if g in found] + sorted(set(found) - set(_GROUP_ORDER))
+    return {group: found[group] for group in order if found[group]}
+
+
+def _groups_text() -> str:
+    lines = [f"{group}={{{','.join(options)}}}" for group, options in config_groups().items()]
+    return "groups: " + "\n        ".join(lines)
+
+
+class _EpilogWithGroups(argparse.RawDescriptionHelpFormatter):
+    """Fills the epilog's ``{groups}`` when help is printed (building the parser reads nothing)."""
+
+    def add_text(self, text: str | None) -> None:
+        if text is not None and "{groups}" in text:
+            text = text.replace("{groups}", _groups_text())
+        super().add_text(text)
 
 
 def missing_training_extra() -> list[str]:
@@ -117,7 +162,7 @@ def _resume_hint(args: argparse.Namespace, settings: Any, exc: Any) -> str:
 
 def add_training_commands(subparsers: Any) -> None:
     """Register ``train`` and ``finetune`` on an ``argparse`` subparsers object."""
-    fmt = argparse.RawDescriptionHelpFormatter
+    fmt = _EpilogWithGroups
     train = subparsers.add_parser(
         "train",
         help="train a model (key=value overrides; needs the train extra)",
