@@ -236,14 +236,14 @@ def _load_entry(
     Raises:
         CacheError: for a damaged entry (the read cache then writes it again).
     """
-    from tqdm.auto import tqdm
+    from ontrack.progress import track
 
     manifest = read_manifest(entry)
     samples: list[AgentSample] = []
     if int(manifest["num_samples"]) > 0:
         dataset = SampleDataset(entry)
         desc = f"loading {source} from the read cache"
-        for i in tqdm(range(len(dataset)), desc=desc, unit="sample", disable=not show):
+        for i in track(range(len(dataset)), desc, unit="sample", show=show):
             samples.append(dataset[i])
     return LoadedSamples(
         samples=samples,
@@ -265,18 +265,17 @@ def _read_units(
     show: bool,
 ) -> LoadedSamples:
     """Read the units of a raw source one by one (with a progress bar when ``show``)."""
-    from tqdm.auto import tqdm
+    from ontrack.progress import progress_bar
 
     loaded = LoadedSamples(samples=[], listing_skipped=[list(s) for s in skips], config=config)
     for name, reason, path in skips:
         counts = loaded.counts.setdefault(name, SourceCounts())
         counts.skipped[f"read: {reason}"] += 1
         counts.skipped_files.append([path, reason])
-    bar = tqdm(total=len(units), desc=f"reading {source}", unit="file", disable=not show)
+    bar = progress_bar(f"reading {source}", len(units), unit="file", show=show)
     try:
         for unit, got, counts in iter_unit_samples(units, config, options, map_root):
-            bar.update(1)
-            bar.set_postfix(samples=len(loaded.samples) + len(got), refresh=False)
+            bar.advance(note=f"{len(loaded.samples) + len(got)} samples")
             if strict and counts.skipped_files:
                 raise UnreadableFileError(file_message(*counts.skipped_files[0]))
             loaded.counts.setdefault(unit.source, SourceCounts()).add(counts)

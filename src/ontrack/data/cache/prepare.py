@@ -31,6 +31,7 @@ from ontrack.data.readers.registry import (
 )
 from ontrack.data.samples import AgentSample, SampleConfig
 from ontrack.io import OutputBusyError, OutputLock, atomic_write_json
+from ontrack.progress import ProgressBar, progress_bar
 
 
 @dataclass(frozen=True)
@@ -125,10 +126,8 @@ class PrepareResult:
     manifest: dict[str, Any] | None
 
 
-def _progress(total: int, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="shards", unit="shard", disable=not enabled or None)
+def _progress(total: int, enabled: bool) -> ProgressBar:
+    return progress_bar("shards", total, unit="shard", show=None if enabled else False)
 
 
 def prepare_cache(
@@ -239,14 +238,14 @@ def _prepare_job(
     written = 0
     samples = 0
     bar = _progress(len(mine), progress)
-    bar.update(reused)
+    bar.advance(reused)
     try:
         if workers <= 0 or len(jobs) <= 1:
             for job in jobs:
                 rec = _run_shard(job)
                 written += 1
                 samples += int(rec["num_samples"])
-                bar.update(1)
+                bar.advance()
         else:
             # forkserver/spawn, never fork: the parent may hold torch/OpenMP threads
             if os.name == "posix":
@@ -260,7 +259,7 @@ def _prepare_job(
                     rec = fut.result()
                     written += 1
                     samples += int(rec["num_samples"])
-                    bar.update(1)
+                    bar.advance()
     finally:
         bar.close()
     manifest = _maybe_write_manifest(directory, key, len(chunks), listing_skips, cfg)
