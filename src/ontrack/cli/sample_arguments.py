@@ -8,13 +8,15 @@ directory and the sample settings (:func:`add_sample_arguments`), the read-cache
 :class:`~ontrack.data.cache.ReaderOptions` (:func:`reader_options`). Building the parsers imports
 no torch; the translations import the data layer when called.
 
-:func:`print_skipped_files` names the files a read skipped; :func:`nuscenes_map_hint` says what
-to pass when a source gave no sample because its nuScenes scenes have no map.
+:func:`print_skipped_files` names the files a read skipped; :func:`nuscenes_map_hint` (printed
+by :func:`explain_no_samples`) says what to pass when a source gave no sample because its
+nuScenes scenes have no map.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,6 +30,7 @@ __all__ = [
     "add_read_cache_arguments",
     "add_sample_arguments",
     "config_from_args",
+    "explain_no_samples",
     "nuscenes_map_hint",
     "print_skipped_files",
     "reader_options",
@@ -211,3 +214,21 @@ def print_skipped_files(skipped_files: Sequence[Sequence[str]]) -> None:
 
     for path, message in skipped_files:
         print(f"  skipped file {file_message(path, message)}")
+
+
+def explain_no_samples(exc: BaseException, args: argparse.Namespace) -> None:
+    """After a command's error line: the :func:`nuscenes_map_hint` of a source without samples.
+
+    Prints the hint on standard error when ``exc`` is a
+    :class:`~ontrack.data.counts.NoSamplesError` of ``args.source`` and the hint applies;
+    nothing otherwise.
+    """
+    from ontrack.data.counts import NoSamplesError
+
+    if not isinstance(exc, NoSamplesError):
+        return
+    hint = nuscenes_map_hint(
+        str(args.source), format=getattr(args, "format", "auto"), options=reader_options(args)
+    )
+    if hint is not None:
+        print(hint, file=sys.stderr)

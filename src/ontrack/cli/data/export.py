@@ -9,7 +9,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ontrack.cli.sample_arguments import add_sample_arguments, config_from_args, reader_options
+from ontrack.cli.sample_arguments import (
+    add_sample_arguments,
+    config_from_args,
+    explain_no_samples,
+    reader_options,
+)
 
 __all__ = ["add_export_command"]
 
@@ -29,6 +34,7 @@ def _export(args: argparse.Namespace) -> int:
         )
     except (FileExistsError, FileNotFoundError, ValueError, CacheError) as exc:
         print(f"ontrack data export: error: {exc}", file=sys.stderr)
+        explain_no_samples(exc, args)
         return 2
     print(f"{result.samples} samples -> {result.path}")
     for reason, n in result.skipped.items():

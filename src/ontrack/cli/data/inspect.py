@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 from ontrack.cli.sample_arguments import (
     add_sample_arguments,
     config_from_args,
+    explain_no_samples,
     print_skipped_files,
     reader_options,
 )
@@ -102,7 +103,8 @@ def inspect_source(
         config: sample settings for raw sources.
         format: force a source format.
         options: reader options.
-        strict: stop at the first file a reader cannot read.
+        strict: stop at the first file a reader cannot read, and fail when any file was
+            skipped (unrecognised ones too).
 
     Returns:
         ``(report, samples)``; the report has ``windows``, ``skipped`` (reason -> count),
@@ -111,12 +113,24 @@ def inspect_source(
         source).
 
     Raises:
-        UnreadableFileError: with ``strict``, naming the first unreadable file.
+        UnreadableFileError: with ``strict``, naming the first unreadable or skipped file.
     """
-    from ontrack.data.sources import is_cache_dir, load_samples
+    from ontrack.data.sources import (
+        UnreadableFileError,
+        file_message,
+        is_cache_dir,
+        load_samples,
+    )
 
     raw_config = None if is_cache_dir(source) else config  # a cache has its own settings
     loaded = load_samples(source, raw_config, format=format, options=options, strict=strict)  # type: ignore[arg-type]
+    if strict and loaded.skipped_files:
+        # The readers stop at an unreadable file; a file no reader recognised is only listed.
+        n = len(loaded.skipped_files)
+        raise UnreadableFileError(
+            f"{file_message(*loaded.skipped_files[0])} ({n} skipped file{'s' if n != 1 else ''} "
+            "in all)"
+        )
     per, samples, cfg = loaded.counts, loaded.samples, loaded.config
     skipped: Counter[str] = Counter()
     for c in per.values():
@@ -217,7 +231,9 @@ def _inspect(args: argparse.Namespace) -> int:
     except UnreadableFileError as exc:
         return _error(str(exc), 1, strict=True)
     except (FileNotFoundError, ValueError, CacheError) as exc:
-        return _error(str(exc))
+        code = _error(str(exc))
+        explain_no_samples(exc, args)
+        return code
     if args.sample is not None and not 0 <= args.sample < len(samples):
         last = f"0..{len(samples) - 1}" if samples else "none"
         return _error(f"--sample {args.sample} is out of range: {len(samples)} samples ({last})")

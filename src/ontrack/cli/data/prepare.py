@@ -16,6 +16,7 @@ from typing import Any
 from ontrack.cli.sample_arguments import (
     add_sample_arguments,
     config_from_args,
+    explain_no_samples,
     print_skipped_files,
     reader_options,
 )
@@ -80,6 +81,7 @@ def _prepare(args: argparse.Namespace) -> int:
         )
     except (FileExistsError, FileNotFoundError, ValueError, CacheError) as exc:
         print(f"ontrack data prepare: error: {exc}", file=sys.stderr)
+        explain_no_samples(exc, args)
         return 2
     out = _result_record(result)
     if args.json:
