@@ -10,7 +10,13 @@ from matplotlib.figure import Figure
 
 from ontrack.data.samples import to_world
 from ontrack.data.sources import load_samples
-from ontrack.viz.drawing import draw_modes, draw_scene, outside_drivable_area, scene_extent
+from ontrack.viz.drawing import (
+    draw_modes,
+    draw_scene,
+    outside_drivable_area,
+    scene_extent,
+    wrap_label,
+)
 from tests.real_maps import nuscenes_sample_area, nuscenes_sample_files
 
 
@@ -36,3 +42,16 @@ def test_outside_matches_shapely_and_modes_are_drawn(sample_data: Path) -> None:
     assert len(lines) == 6
     marked = [line for line in ax.get_lines() if line.get_label() == "off-road point"]
     assert len(marked[0].get_xdata()) == int(got.sum())
+
+
+def test_wrapped_ids_keep_every_character() -> None:
+    # Argoverse 2 log windows: the same log and track, 30 and 40 steps in.
+    base = "3bffdcff-c3a7-38b6-a0f2-64196d130958/ae25a557-204f-4563-96ff-a7f78875d0c3"
+    for width in (12, 30, 48):
+        wrapped = [wrap_label(f"{base}@{step}", width) for step in (30, 40)]
+        assert wrapped[0] != wrapped[1]
+        for text, step in zip(wrapped, (30, 40), strict=True):
+            lines = text.split("\n")
+            assert "".join(lines) == f"{base}@{step}"
+            assert all(len(line) <= width for line in lines)
+    assert wrap_label("short id", 48) == "short id"

@@ -16,7 +16,7 @@ from ontrack.data.samples import AgentSample, SampleConfig, to_world
 from ontrack.data.sources import load_samples
 from ontrack.formats.evaluation.files import PREDICTIONS_FILE
 from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
-from ontrack.viz.drawing import outside_drivable_area
+from ontrack.viz.drawing import CONTENT_MARGIN, MIN_EXTENT, outside_drivable_area
 from ontrack.viz.plots import plot_curve, plot_scenes
 from tests.evaluation_files import write_evaluation
 
@@ -38,7 +38,9 @@ def _modes(sample: AgentSample, spread: float) -> tuple[np.ndarray, np.ndarray]:
     return traj, prob
 
 
-def _evaluation(tmp_path: Path, name: str, samples: list[AgentSample], spread: float) -> Path:
+def _evaluation(
+    tmp_path: Path, name: str, samples: list[AgentSample], spread: float, source: str = SOURCE
+) -> Path:
     rows: dict[str, list[object]] = {k: [] for k in ("sample_id", "scenario_id", "track_id")}
     rows |= {"probability": [], "predicted_trajectory_x": [], "predicted_trajectory_y": []}
     offroad = []
@@ -57,9 +59,13 @@ def _evaluation(tmp_path: Path, name: str, samples: list[AgentSample], spread: f
     d = write_evaluation(
         tmp_path / name,
         ids,
-        {"min_ade": np.ones(len(ids)), "offroad": np.array(offroad), "direction": np.zeros(3)},
+        {
+            "min_ade": np.ones(len(ids)),
+            "offroad": np.array(offroad),
+            "direction": np.zeros(len(ids)),
+        },
         name=name,
-        settings={"data": SOURCE, "sample_config": SampleConfig().to_dict()},
+        settings={"data": source, "sample_config": SampleConfig().to_dict()},
     )
     pq.write_table(pa.table(rows), d / PREDICTIONS_FILE)
     return d
@@ -91,6 +97,49 @@ def test_scenes_side_by_side(tmp_path: Path, samples: list[AgentSample]) -> None
     expected = int(outside_drivable_area(sample, traj).sum())
     assert expected > 0
     assert len(marked) == 1 and len(marked[0].get_xdata()) == expected
+
+
+def test_real_scenes_whole_ids_zoom_units_and_legend(sample_data: Path, tmp_path: Path) -> None:
+    """Real nuScenes samples (112-character ids that differ only in their middle and end)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    real = sorted((sample_data / "nuscenes-prediction-samples" / "nuscenes_0").glob("sd_*.pkl"))
+    for f in real[:2]:
+        (src / f.name).write_bytes(f.read_bytes())
+    samples = load_samples(str(src)).samples
+    assert len(samples) == 2 and all(len(s.sample_id) > 52 for s in samples)
+    e = load_evaluation(_evaluation(tmp_path, "e", samples, 0.3, source=str(src)))
+    ids = [s.sample_id for s in samples]
+    fig = plot_scenes([e], tmp_path / "zoom.png", sample_ids=ids)
+    axes = fig.axes[:-1]
+    for ax, sample in zip(axes, samples, strict=True):
+        title = ax.get_title().splitlines()
+        assert "".join(title[:-1]) == sample.sample_id  # never cut: wrapped, every character
+        assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [m]", "y [m]")
+        # Zoomed to the content: history, future and modes inside, a margin of metres around.
+        traj, _ = _modes(sample, 0.3)
+        content = np.concatenate(
+            [
+                sample.agent_position[0][sample.agent_valid[0]],
+                sample.future[sample.future_valid],
+                traj.reshape(-1, 2),
+            ]
+        )
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        assert (content[:, 0] > x0).all() and (content[:, 0] < x1).all()
+        assert (content[:, 1] > y0).all() and (content[:, 1] < y1).all()
+        span = float((content.max(0) - content.min(0)).max())
+        assert x1 - x0 <= max(span + 2 * CONTENT_MARGIN, MIN_EXTENT) + 1e-6
+    names = [t.get_text() for t in fig.legends[0].get_texts()]
+    for element in ("drivable area", "centrelines", "target history", "target future", "modes",
+                    "other agents"):  # fmt: skip
+        assert any(element in name for name in names), (element, names)
+
+    wide = plot_scenes([e], tmp_path / "wide.png", sample_ids=ids[:1], radius=60.0)
+    assert wide.axes[0].get_xlim() == (-60.0, 60.0) and wide.axes[0].get_ylim() == (-60.0, 60.0)
+    with pytest.raises(ValueError, match="--radius"):
+        plot_scenes([e], tmp_path / "bad.png", sample_ids=ids[:1], radius=0.0)
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_sample_id_and_formats(tmp_path: Path, samples: list[AgentSample]) -> None:

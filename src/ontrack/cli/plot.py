@@ -20,7 +20,7 @@ __all__ = ["add_plot_commands"]
 _PLOT_EPILOG = """\
 examples:
   ontrack plot evals/base evals/offroad --worst offroad --count 3 --out worst.png
-  ontrack plot evals/base --sample-id 'scene-0103_aa/bb@4' --out one.pdf
+  ontrack plot evals/base --sample-id 'scene-0103_aa/bb@4' --out one.pdf --radius 40
   ontrack plot curve sweep/evaluations/* --out curve.svg     # Offroad and minADE vs alpha
   ontrack plot evals/attacked --worst offroad --attack smooth_turn:3 --out bent.png
       # original and attacked scene side by side (needs ontrack evaluate CKPT --attack)
@@ -65,6 +65,7 @@ def _plot(args: argparse.Namespace) -> int:
                 count=args.count,
                 of=args.of,
                 attack=_attack_variant(args.attack),
+                radius=args.radius,
             )
         print(f"figure written to {out}")
     except (EvaluationFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
@@ -81,7 +82,8 @@ def add_plot_commands(subparsers: Any) -> None:
             "`ontrack plot DIR... --out FILE` draws chosen samples (one row each) with the modes "
             "of every evaluation (one panel each): drivable area, centrelines with their "
             "direction, the target's history and ground truth, modes coloured by probability, "
-            "off-road points marked. `ontrack plot curve DIR... --out FILE` draws Offroad and "
+            "off-road points marked; each row is zoomed to what it shows (or --radius). "
+            "`ontrack plot curve DIR... --out FILE` draws Offroad and "
             "minADE against the offroad weight alpha of each evaluated checkpoint. The format "
             "follows the extension (.png, .svg, .pdf)."
         ),
@@ -105,6 +107,13 @@ def add_plot_commands(subparsers: Any) -> None:
         metavar="KIND:POWER",
         help="draw this scene-attack variant next to each original panel, with the modes the "
         "model predicted on it (evaluations made with ontrack evaluate CKPT --attack)",
+    )
+    plot.add_argument(
+        "--radius",
+        type=float,
+        metavar="METRES",
+        help="show METRES around the target in every panel (default: zoom each row to the "
+        "target's history and future and the modes drawn, plus a margin)",
     )
     add_read_cache_arguments(plot)  # the scenes are read from the evaluated source
     plot.set_defaults(handler=_plot)

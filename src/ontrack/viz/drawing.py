@@ -32,8 +32,10 @@ __all__ = [
     "draw_other_agents",
     "draw_scene",
     "draw_target",
+    "legend_handles",
     "outside_drivable_area",
     "scene_extent",
+    "wrap_label",
 ]
 
 #: Colours of the scene elements (one place, so all figures look alike).
@@ -44,26 +46,51 @@ HISTORY = "tab:orange"
 GROUND_TRUTH = "black"
 OTHER_AGENTS = "0.55"
 OFFROAD = "crimson"
+#: The colour of the modes' legend entry (the middle of the probability colour map).
+MODE_SWATCH = "#21918c"
+#: Where :func:`wrap_label` prefers to break a sample id, best first.
+_BREAKS = ("/", "@:", "_-")
+#: Legend label of the off-road marks (:func:`draw_modes`).
+OFFROAD_LABEL = "off-road point"
 
 Extent = tuple[float, float, float, float]
+
+#: Metres :func:`scene_extent` leaves around the content (history, future, modes).
+CONTENT_MARGIN = 5.0
+#: Smallest side of a :func:`scene_extent` window, metres (a parked target still shows its lane).
+MIN_EXTENT = 20.0
 
 
 def scene_extent(
     sample: AgentSample,
     extra_points: Sequence[NDArray[np.floating[Any]]] = (),
     *,
-    margin: float = 12.0,
-    min_size: float = 40.0,
+    margin: float = CONTENT_MARGIN,
+    min_size: float = MIN_EXTENT,
+    radius: float | None = None,
 ) -> Extent:
-    """A square window ``(x0, x1, y0, y1)`` around the target's history, future and more points.
+    """A square window ``(x0, x1, y0, y1)`` around what a figure of the sample must show.
+
+    The window spans the target's history, its ground-truth future, its current position and
+    ``extra_points`` (e.g. the predicted modes) plus ``margin`` on every side, and is at least
+    ``min_size`` wide; the map and the other agents are drawn only where they fall inside it.
 
     Args:
         sample: the sample.
-        extra_points: arrays ``(..., 2)`` (e.g. predicted modes) that must be visible; NaN
+        extra_points: arrays ``(..., 2)`` (agent frame, metres) that must be visible; NaN
             entries are ignored.
-        margin: metres added on every side.
+        margin: metres added on every side of the content.
         min_size: smallest side, metres.
+        radius: instead, the window of half-side ``radius`` metres centred on the target's
+            current position (the agent-frame origin), whatever the content.
+
+    Raises:
+        ValueError: for a ``radius`` that is not a positive number.
     """
+    if radius is not None:
+        if not radius > 0 or not np.isfinite(radius):
+            raise ValueError(f"--radius: expected a positive number of metres, got {radius}")
+        return (-radius, radius, -radius, radius)
     parts = [
         sample.agent_position[0][sample.agent_valid[0]].reshape(-1, 2),
         sample.future[sample.future_valid].reshape(-1, 2),
@@ -168,10 +195,16 @@ def draw_other_agents(ax: Axes, sample: AgentSample) -> None:
 def draw_target(ax: Axes, sample: AgentSample) -> None:
     """The target's history, its ground-truth future and its current position (star)."""
     hist = sample.agent_position[0][sample.agent_valid[0]]
-    ax.plot(hist[:, 0], hist[:, 1], color=HISTORY, lw=2.2, label="history", zorder=6)
+    ax.plot(hist[:, 0], hist[:, 1], color=HISTORY, lw=2.2, label="target history", zorder=6)
     fut = sample.future[sample.future_valid]
     ax.plot(
-        fut[:, 0], fut[:, 1], color=GROUND_TRUTH, lw=2.2, ls="--", label="ground truth", zorder=6
+        fut[:, 0],
+        fut[:, 1],
+        color=GROUND_TRUTH,
+        lw=2.2,
+        ls="--",
+        label="target future (ground truth)",
+        zorder=6,
     )
     ax.plot(0, 0, "*", color="black", ms=9, zorder=7)
 
@@ -199,6 +232,8 @@ def draw_scene(
     ax.set_ylim(window[2], window[3])
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7)
+    ax.set_xlabel("x [m]", fontsize=7, labelpad=1)
+    ax.set_ylabel("y [m]", fontsize=7, labelpad=1)
     if title is not None:
         ax.set_title(title, fontsize=8)
     return window
@@ -249,6 +284,75 @@ def draw_modes(
             mew=0.9,
             alpha=0.9,
             zorder=3.5,  # under the mode lines: the marks flag points, the colours stay visible
-            label="off-road point",
+            label=OFFROAD_LABEL,
         )
     return lines
+
+
+def legend_handles(*, modes: bool = False, offroad: bool = False) -> list[Any]:
+    """Proxy artists naming every element a scene figure draws, in the figures' colours.
+
+    Args:
+        modes: add the predicted modes (coloured by probability).
+        offroad: add the off-road marks of the modes' points.
+
+    Returns:
+        Matplotlib artists with their labels (pass them as ``handles=`` of a legend): drivable
+        area, centrelines (direction arrows), target history, target future (ground truth),
+        other agents, then the modes and the off-road points when asked.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [
+        Patch(facecolor=AREA_FILL, edgecolor=AREA_EDGE, lw=0.8, label="drivable area"),
+        Line2D([], [], color=LANE, lw=0.8, marker=">", ms=4, label="centrelines (direction)"),
+        Line2D([], [], color=HISTORY, lw=2.2, label="target history"),
+        Line2D([], [], color=GROUND_TRUTH, lw=2.2, ls="--", label="target future (ground truth)"),
+        Line2D([], [], color=OTHER_AGENTS, lw=1.0, marker="o", ms=2.5, label="other agents"),
+    ]
+    if modes:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=MODE_SWATCH,
+                lw=1.6,
+                marker="o",
+                ms=3.5,
+                markevery=[-1],
+                label="predicted modes (colour: probability)",
+            )
+        )
+    if offroad:
+        handles.append(
+            Line2D([], [], color=OFFROAD, ls="none", marker="x", ms=3.5, label=OFFROAD_LABEL)
+        )
+    return handles
+
+
+def wrap_label(text: str, width: int = 48) -> str:
+    """``text`` in lines of at most ``width`` characters, every character kept (ids stay whole).
+
+    A line breaks after the last ``/`` in its second half, else after an ``@`` or ``:``, else
+    after a ``_`` or ``-``, else at ``width``; joining the lines gives ``text`` back, so the end
+    of a sample id (``@30`` vs ``@40``) is always shown.
+
+    Raises:
+        ValueError: for a width below 2.
+    """
+    if width < 2:
+        raise ValueError(f"width: expected at least 2 characters, got {width}")
+    lines = []
+    rest = text
+    while len(rest) > width:
+        cut = width
+        for separators in _BREAKS:
+            at = max(rest.rfind(c, width // 2, width) for c in separators)
+            if at >= 0:
+                cut = at + 1
+                break
+        lines.append(rest[:cut])
+        rest = rest[cut:]
+    lines.append(rest)
+    return "\n".join(lines)

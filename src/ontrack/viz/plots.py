@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,12 +36,14 @@ from ontrack.formats.evaluation.files import NO_ATTACK
 from ontrack.formats.evaluation.reading import (
     Evaluation,
     EvaluationFormatError,
+    SamplePredictions,
     load_predictions,
     row_keys,
 )
 from ontrack.scoring.stats import bootstrap_mean, seed_interval
 
 if TYPE_CHECKING:
+    from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
     from ontrack.data.samples import AgentSample
@@ -51,6 +53,7 @@ __all__ = [
     "WORST_METRICS",
     "alpha_of",
     "plot_curve",
+    "plot_sample",
     "plot_scenes",
     "plot_seed_curve",
 ]
@@ -174,6 +177,7 @@ def plot_scenes(
     of: str | None = None,
     panel_size: float = 4.2,
     attack: tuple[str, float] | None = None,
+    radius: float | None = None,
 ) -> Figure:
     """Draw samples with the modes of every evaluation (module docstring).
 
@@ -188,6 +192,9 @@ def plot_scenes(
         panel_size: inches per panel.
         attack: also draw this scene-attack variant ``(kind, power)`` next to each original
             panel (module docstring).
+        radius: half-side in metres of every panel's window, centred on the target; None
+            zooms each row to its content: the target's history and future and every mode
+            drawn in the row, plus a margin (:func:`~ontrack.viz.drawing.scene_extent`).
 
     Returns:
         The figure (axes ``[row][col]``: sample ``row``, evaluation ``col``; with ``attack``,
@@ -195,31 +202,17 @@ def plot_scenes(
 
     Raises:
         ValueError: for neither or both of ``sample_ids`` and ``worst``, an unknown sample or
-            metric, or a bad ``out`` extension.
+            metric, a bad ``out`` extension, or a ``radius`` that is not positive.
         FileExistsError: if ``out`` exists.
         EvaluationFormatError: for a summary without the settings that locate the scenes, or
             a malformed predictions file.
     """
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
-    from matplotlib.figure import Figure
-
-    from ontrack.data.samples import to_agent
-    from ontrack.viz.drawing import draw_modes, draw_scene, scene_extent
-
     path = _check_out(out)
-    if (sample_ids is None) == (worst is None):
-        raise ValueError("plot: give either --sample-id (repeatable) or --worst METRIC")
+    if radius is not None and not radius > 0:
+        raise ValueError(f"--radius: expected a positive number of metres, got {radius}")
     if not evaluations:
         raise ValueError("plot: expected at least one evaluation directory")
-    if worst is not None:
-        if worst not in WORST_METRICS:
-            raise ValueError(f"--worst: expected one of {', '.join(WORST_METRICS)}, got {worst!r}")
-        ids = worst_samples(_pick(evaluations, of), worst, count)
-        if not ids:
-            raise ValueError(f"--worst {worst}: no sample has a finite value")
-    else:
-        ids = list(dict.fromkeys(sample_ids or ()))
+    ids = _chosen_samples(evaluations, sample_ids, worst, count, of)
     samples = _load_scene_samples(evaluations[0], ids)
     # Panels: (evaluation, attack variant or None), one column each.
     panels: list[tuple[Evaluation, tuple[str, float] | None]] = []
@@ -228,69 +221,165 @@ def plot_scenes(
         if attack is not None:
             panels.append((e, (attack[0], float(attack[1]))))
     predictions = [load_predictions(e, ids, a) for e, a in panels]
-    scenes: list[list[AgentSample]] = []
-    if attack is not None:
-        from ontrack.attack import attack_sample, parse_variants
+    scenes = _panel_scenes(samples, len(evaluations), attack)
+    modes = [_agent_modes(sample, predictions) for sample in samples]
+    norm = _probability_scale(modes)
+    fig = _draw_grid(samples, panels, scenes, modes, norm, panel_size, radius)
+    _save(fig, path)
+    return fig
 
-        parse_variants(f"{attack[0]}:{attack[1]}")  # a clear error for an unknown kind
-        bent = [attack_sample(s, attack[0], float(attack[1])) for s in samples]
-        scenes = [[s, b] * len(evaluations) for s, b in zip(samples, bent, strict=True)]
-    else:
-        scenes = [[s] * len(evaluations) for s in samples]
-    agent_modes: list[list[tuple[np.ndarray, np.ndarray] | None]] = []
-    for sample in samples:
-        row: list[tuple[np.ndarray, np.ndarray] | None] = []
-        for preds in predictions:
-            p = preds.get(sample.sample_id)
-            if p is None:
-                row.append(None)
-                continue
-            traj = to_agent(
-                p.trajectories,
-                np.asarray(sample.origin, np.float64),
-                np.asarray(sample.yaw, np.float64),
-            )
-            row.append((traj, p.probabilities))
-        agent_modes.append(row)
-    probs = [p for r in agent_modes for m in r if m is not None for p in m[1]]
-    finite = [float(p) for p in probs if np.isfinite(p)]
-    # The colour scale spans the probabilities shown, so that close probabilities still differ.
+
+def _chosen_samples(
+    evaluations: Sequence[Evaluation],
+    sample_ids: Sequence[str] | None,
+    worst: str | None,
+    count: int,
+    of: str | None,
+) -> list[str]:
+    """The sample ids a scene figure draws: those given, or the ``worst`` of ``of``."""
+    if (sample_ids is None) == (worst is None):
+        raise ValueError("plot: give either --sample-id (repeatable) or --worst METRIC")
+    if worst is None:
+        return list(dict.fromkeys(sample_ids or ()))
+    if worst not in WORST_METRICS:
+        raise ValueError(f"--worst: expected one of {', '.join(WORST_METRICS)}, got {worst!r}")
+    ids = worst_samples(_pick(evaluations, of), worst, count)
+    if not ids:
+        raise ValueError(f"--worst {worst}: no sample has a finite value")
+    return ids
+
+
+def _panel_scenes(
+    samples: Sequence[AgentSample], evaluations: int, attack: tuple[str, float] | None
+) -> list[list[AgentSample]]:
+    """Per sample, the scene of each panel: the original, alternating with the attacked one."""
+    if attack is None:
+        return [[s] * evaluations for s in samples]
+    from ontrack.attack import attack_sample, parse_variants
+
+    parse_variants(f"{attack[0]}:{attack[1]}")  # a clear error for an unknown kind
+    bent = [attack_sample(s, attack[0], float(attack[1])) for s in samples]
+    return [[s, b] * evaluations for s, b in zip(samples, bent, strict=True)]
+
+
+#: One panel's modes in the agent frame: ``(trajectories (M, T, 2), probabilities (M,))``.
+Modes = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def _agent_modes(
+    sample: AgentSample, predictions: Sequence[Mapping[str, SamplePredictions]]
+) -> list[Modes | None]:
+    """The sample's modes in each panel's predictions, in its agent frame (None: no prediction)."""
+    from ontrack.data.samples import to_agent
+
+    row: list[Modes | None] = []
+    for preds in predictions:
+        p = preds.get(sample.sample_id)
+        if p is None:
+            row.append(None)
+            continue
+        traj = to_agent(
+            p.trajectories,
+            np.asarray(sample.origin, np.float64),
+            np.asarray(sample.yaw, np.float64),
+        )
+        row.append((np.asarray(traj, np.float64), np.asarray(p.probabilities, np.float64)))
+    return row
+
+
+def _probability_scale(modes: Sequence[Sequence[Modes | None]]) -> Normalize:
+    """The colour scale of the probabilities shown, so that close probabilities still differ."""
+    from matplotlib.colors import Normalize
+
+    finite = [
+        float(p) for row in modes for m in row if m is not None for p in m[1] if np.isfinite(p)
+    ]
     low, high = (min(finite), max(finite)) if finite else (0.0, 1.0)
-    norm = Normalize(low, high if high > low else low + 1e-6)
+    return Normalize(low, high if high > low else low + 1e-6)
+
+
+def _draw_grid(
+    samples: Sequence[AgentSample],
+    panels: Sequence[tuple[Evaluation, tuple[str, float] | None]],
+    scenes: Sequence[Sequence[AgentSample]],
+    modes: Sequence[Sequence[Modes | None]],
+    norm: Normalize,
+    panel_size: float,
+    radius: float | None,
+) -> Figure:
+    """One row per sample, one panel per (evaluation, variant); legend and colour bar."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.figure import Figure
+
+    from ontrack.viz.drawing import (
+        OFFROAD_LABEL,
+        draw_modes,
+        draw_scene,
+        legend_handles,
+        scene_extent,
+        wrap_label,
+    )
+
     rows, cols = len(samples), len(panels)
     fig = Figure(
-        figsize=(panel_size * cols + 1.2, panel_size * rows + 0.3), dpi=100, layout="constrained"
+        figsize=(panel_size * cols + 1.2, panel_size * rows + 0.9), dpi=100, layout="constrained"
     )
     grid = fig.subplots(rows, cols, squeeze=False)
     for r, sample in enumerate(samples):
-        extent = scene_extent(sample, [m[0] for m in agent_modes[r] if m is not None])
+        drawn = [m[0] for m in modes[r] if m is not None]
+        extent = scene_extent(sample, drawn, radius=radius)
         for c, (evaluation, variant) in enumerate(panels):
             ax = grid[r][c]
-            scene = scenes[r][c]
             label = evaluation.name if variant is None else f"{variant[0]}:{variant[1]:g}"
             title = f"{label}: {_metric_text(evaluation, sample.sample_id, variant)}"
             if c == 0:
-                title = f"{sample.sample_id[:52]}\n{title}"
-            draw_scene(ax, scene, extent, title=title)
-            modes = agent_modes[r][c]
-            if modes is None:
+                title = f"{wrap_label(sample.sample_id)}\n{title}"
+            draw_scene(ax, scenes[r][c], extent, title=title)
+            panel_modes = modes[r][c]
+            if panel_modes is None:
                 ax.text(0.5, 0.5, "no prediction", transform=ax.transAxes, ha="center")
             else:
-                draw_modes(ax, scene, modes[0], modes[1], norm=norm)
-    handles, labels = grid[0][0].get_legend_handles_labels()
-    seen = dict(zip(labels, handles, strict=True))
-    for row_axes in grid:
-        for ax in row_axes:
-            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-                seen.setdefault(lab, h)
-    grid[0][0].legend(seen.values(), seen.keys(), loc="upper left", fontsize=7)
+                draw_modes(ax, scenes[r][c], panel_modes[0], panel_modes[1], norm=norm)
+    offroad = any(
+        line.get_label() == OFFROAD_LABEL for ax in grid.ravel() for line in ax.get_lines()
+    )
+    handles = legend_handles(modes=True, offroad=offroad)
+    # Two entries per panel column in a row of the legend, so that it fits under the panels.
+    ncols = min(len(handles), 2 * cols, 4)
+    fig.legend(handles=handles, loc="outside lower center", ncols=ncols, fontsize=8)
     fig.colorbar(
         ScalarMappable(norm=norm, cmap="viridis"),
         ax=grid.ravel().tolist(),
         shrink=min(0.8, 0.35 + 0.15 * rows),
         label="mode probability",
     )
-    _save(fig, path)
+    return fig
+
+
+def plot_sample(sample: AgentSample, out: str | os.PathLike[str]) -> Figure:
+    """Draw one sample (agent frame) to a new image file (format from its extension).
+
+    Shows the drivable area, centrelines with direction arrows, the other agents' histories,
+    the target's history and its ground-truth future (:mod:`ontrack.viz.drawing`), zoomed to
+    the target's history and future, with a legend naming each of them.
+
+    Raises:
+        FileExistsError: ``out`` exists or another process is writing it (never overwritten).
+    """
+    from matplotlib.figure import Figure
+
+    from ontrack.io import claim_output_file
+    from ontrack.viz.drawing import draw_scene, legend_handles, wrap_label
+
+    fig = Figure(figsize=(7, 7.6), dpi=110, layout="constrained")
+    ax = fig.add_subplot()
+    draw_scene(ax, sample)
+    fig.suptitle(f"{wrap_label(sample.sample_id, 64)} (agent frame)", fontsize=9)
+    handles = legend_handles()
+    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=8)
+    path = Path(out)
+    with claim_output_file(path, what=f"--plot {path}") as publish:
+        publish(lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".") or "png"))
     return fig
 
 

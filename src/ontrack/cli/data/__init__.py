@@ -18,12 +18,7 @@ import argparse
 
 from ontrack.cli.data.cache import add_cache_commands
 from ontrack.cli.data.export import add_export_command
-from ontrack.cli.data.inspect import (
-    add_inspect_command,
-    future_on_drivable,
-    inspect_source,
-    plot_sample,
-)
+from ontrack.cli.data.inspect import add_inspect_command, future_on_drivable, inspect_source
 from ontrack.cli.data.prepare import add_prepare_command
 from ontrack.cli.sample_arguments import (
     add_read_cache_arguments,
@@ -37,7 +32,6 @@ __all__ = [
     "add_read_cache_arguments",
     "future_on_drivable",
     "inspect_source",
-    "plot_sample",
 ]
 
 # The names these helpers had before they moved to ontrack.cli.sample_arguments, for the

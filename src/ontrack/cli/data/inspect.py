@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from ontrack.data.cache import ReaderOptions
     from ontrack.data.samples import AgentSample, SampleConfig
 
-__all__ = ["add_inspect_command", "future_on_drivable", "inspect_source", "plot_sample"]
+__all__ = ["add_inspect_command", "future_on_drivable", "inspect_source"]
 
 
 def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple[int, int]:
@@ -162,31 +162,6 @@ def inspect_source(
     return report, samples
 
 
-def plot_sample(sample: AgentSample, out: str | Path) -> None:
-    """Draw one sample (agent frame) to a new image file (format from its extension).
-
-    Shows the drivable area, centrelines with direction arrows, the other agents' histories,
-    the target's history and its ground-truth future (:mod:`ontrack.viz.drawing`).
-
-    Raises:
-        FileExistsError: ``out`` exists or another process is writing it (never overwritten).
-    """
-    from matplotlib.figure import Figure
-
-    from ontrack.io import claim_output_file
-    from ontrack.viz.drawing import draw_scene, scene_extent
-
-    fig = Figure(figsize=(7, 7), dpi=110)
-    ax = fig.add_subplot()
-    window = scene_extent(sample, min_size=100.0)
-    draw_scene(ax, sample, window, title=f"{sample.sample_id[:64]} (agent frame, m)")
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    path = Path(out)
-    with claim_output_file(path, what=f"--plot {path}") as publish:
-        publish(lambda f: fig.savefig(f, format=path.suffix.lower().lstrip(".") or "png"))
-
-
 def _error(message: str, code: int = 2, *, strict: bool = False) -> int:
     """Print ``ontrack data inspect: error[ (--strict)]: MESSAGE``; return ``code``."""
     label = "error (--strict)" if strict else "error"
@@ -238,6 +213,8 @@ def _inspect(args: argparse.Namespace) -> int:
         last = f"0..{len(samples) - 1}" if samples else "none"
         return _error(f"--sample {args.sample} is out of range: {len(samples)} samples ({last})")
     if args.plot and samples:
+        from ontrack.viz.plots import plot_sample
+
         index = args.sample or 0
         try:
             plot_sample(samples[index], args.plot)
