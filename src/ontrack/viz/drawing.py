@@ -4,6 +4,9 @@ All functions draw in the agent frame of an :class:`~ontrack.data.samples.AgentS
 (metres, origin at the target's current position, +x along its heading) onto a matplotlib
 ``Axes`` the caller owns; they import matplotlib lazily and never choose a backend (figures are
 saved with ``Figure.savefig``). ``data inspect --plot`` and ``ontrack plot`` both draw with them.
+The map-level primitives (:func:`fill_area`, :func:`draw_lanes`, :func:`draw_mode_lines`,
+:func:`outside_area`) take map tensors of one scene instead of a sample, for figures of batches
+made without samples (the quick start's, :mod:`ontrack.viz.quickstart`).
 
 Off-road is tested with the exact signed distance of :mod:`ontrack.maps.queries` on the sample's
 own cropped drivable area: a point is drawn as off-road when it lies outside the area (signed
@@ -20,19 +23,25 @@ import torch
 from numpy.typing import NDArray
 
 from ontrack.data.samples import AgentSample, collate_samples
+from ontrack.maps import OrientedBoundary
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.colors import Colormap, Normalize
 
 __all__ = [
+    "content_extent",
     "draw_centerlines",
     "draw_drivable_area",
+    "draw_lanes",
+    "draw_mode_lines",
     "draw_modes",
     "draw_other_agents",
     "draw_scene",
     "draw_target",
+    "fill_area",
     "legend_handles",
+    "outside_area",
     "outside_drivable_area",
     "scene_extent",
     "wrap_label",
@@ -92,17 +101,58 @@ def scene_extent(
             raise ValueError(f"--radius: expected a positive number of metres, got {radius}")
         return (-radius, radius, -radius, radius)
     parts = [
-        sample.agent_position[0][sample.agent_valid[0]].reshape(-1, 2),
-        sample.future[sample.future_valid].reshape(-1, 2),
-        np.zeros((1, 2)),
-        *(np.asarray(p, np.float64).reshape(-1, 2) for p in extra_points),
+        sample.agent_position[0][sample.agent_valid[0]],
+        sample.future[sample.future_valid],
+        *extra_points,
     ]
-    pts = np.concatenate([np.asarray(p, np.float64) for p in parts])
+    return content_extent(parts, margin=margin, min_size=min_size)
+
+
+def content_extent(
+    points: Sequence[NDArray[np.floating[Any]]],
+    *,
+    margin: float = CONTENT_MARGIN,
+    min_size: float = MIN_EXTENT,
+) -> Extent:
+    """The square window ``(x0, x1, y0, y1)`` around the origin and ``points``, plus ``margin``.
+
+    Args:
+        points: arrays ``(..., 2)``, metres; NaN entries are ignored.
+        margin: metres added on every side.
+        min_size: smallest side, metres.
+    """
+    parts = [np.zeros((1, 2)), *(np.asarray(p, np.float64).reshape(-1, 2) for p in points)]
+    pts = np.concatenate(parts)
     pts = pts[np.isfinite(pts).all(1)]
     lo, hi = pts.min(0) - margin, pts.max(0) + margin
     centre = (lo + hi) / 2
     half = max(float((hi - lo).max()), min_size) / 2
     return (centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half)
+
+
+def outside_area(area: OrientedBoundary, points: NDArray[np.floating[Any]]) -> NDArray[np.bool_]:
+    """Which points ``(..., 2)`` lie outside a boundary of one scene (same frame, metres).
+
+    Args:
+        area: a drivable area or road edges of batch size 1.
+        points: the points.
+
+    Returns:
+        ``(...)`` bool; all False when the scene has no edge (nothing to test).
+    """
+    pts = np.asarray(points, np.float64)
+    if pts.size == 0 or not bool(area.has_edges.any()):
+        return np.zeros(pts.shape[:-1], dtype=bool)
+    from ontrack.maps.queries import signed_distance
+
+    flat = torch.from_numpy(pts.reshape(1, -1, 2))
+    finite = torch.isfinite(flat).all(-1)
+    with torch.no_grad():
+        d, valid = signed_distance(
+            torch.nan_to_num(flat), area.to(dtype=torch.float64), mask=finite, return_valid=True
+        )
+    out = (valid & (d > 0)).numpy().reshape(pts.shape[:-1])
+    return np.asarray(out, dtype=bool)
 
 
 def outside_drivable_area(
@@ -113,50 +163,61 @@ def outside_drivable_area(
     Returns:
         ``(...)`` bool; all False when the sample has no drivable area (nothing to test).
     """
-    pts = np.asarray(points, np.float64)
-    if len(sample.area_edges) == 0 or pts.size == 0:
-        return np.zeros(pts.shape[:-1], dtype=bool)
-    from ontrack.maps.queries import signed_distance
-
-    area = collate_samples([sample], dtype=torch.float64).area
-    flat = torch.from_numpy(pts.reshape(1, -1, 2))
-    finite = torch.isfinite(flat).all(-1)
-    with torch.no_grad():
-        d, valid = signed_distance(torch.nan_to_num(flat), area, mask=finite, return_valid=True)
-    out = (valid & (d > 0)).numpy().reshape(pts.shape[:-1])
-    return np.asarray(out, dtype=bool)
+    if len(sample.area_edges) == 0:
+        return np.zeros(np.shape(points)[:-1], dtype=bool)
+    return outside_area(collate_samples([sample], dtype=torch.float64).area, points)
 
 
-def draw_drivable_area(ax: Axes, sample: AgentSample, extent: Extent, *, cells: int = 320) -> None:
-    """Fill the drivable area inside ``extent`` and draw its edges.
+def fill_area(ax: Axes, area: OrientedBoundary, extent: Extent, *, cells: int = 320) -> None:
+    """Fill a boundary of one scene inside ``extent`` and draw its edges.
 
     The fill is the zero level set of the exact signed distance sampled on a ``cells`` x
     ``cells`` grid (holes and overlapping crops come out right without rebuilding rings).
     """
-    edges = sample.area_edges
-    if len(edges) == 0:
+    if not bool(area.has_edges.any()):
         return
     from matplotlib.collections import LineCollection
 
     x0, x1, y0, y1 = extent
     gx, gy = np.meshgrid(np.linspace(x0, x1, cells), np.linspace(y0, y1, cells))
-    grid = np.stack([gx, gy], -1)
-    outside = outside_drivable_area(sample, grid)
+    outside = outside_area(area, np.stack([gx, gy], -1))
     ax.contourf(gx, gy, (~outside).astype(float), levels=[0.5, 1.5], colors=[AREA_FILL], zorder=0)
-    ax.add_collection(
-        LineCollection(list(edges[:, :2]), colors=AREA_EDGE, linewidths=0.8, zorder=1)
-    )
+    starts, ends = area.scene_edges(0)
+    segments = list(np.stack([starts, ends], 1))
+    ax.add_collection(LineCollection(segments, colors=AREA_EDGE, linewidths=0.8, zorder=1))
 
 
-def draw_centerlines(
-    ax: Axes, sample: AgentSample, extent: Extent | None = None, *, arrows: int = 60
+def draw_drivable_area(ax: Axes, sample: AgentSample, extent: Extent, *, cells: int = 320) -> None:
+    """Fill the sample's drivable area inside ``extent`` and draw its edges (:func:`fill_area`)."""
+    if len(sample.area_edges) == 0:
+        return
+    fill_area(ax, collate_samples([sample], dtype=torch.float64).area, extent, cells=cells)
+
+
+def draw_lanes(
+    ax: Axes,
+    points: NDArray[np.floating[Any]],
+    yaw: NDArray[np.floating[Any]],
+    polyline: NDArray[np.integer[Any]],
+    extent: Extent | None = None,
+    *,
+    arrows: int = 60,
 ) -> None:
-    """Centrelines with arrows in their traffic direction (about ``arrows`` in view)."""
-    pts, yaw, pid = sample.centerline_points, sample.centerline_yaw, sample.centerline_polyline
+    """Centrelines with arrows in their traffic direction (about ``arrows`` in view).
+
+    Args:
+        ax: the axes.
+        points: ``(C, 2)`` centreline points, metres.
+        yaw: ``(C,)`` traffic direction at each point, radians.
+        polyline: ``(C,)`` polyline index of each point (points of one line are contiguous).
+        extent: the window the arrows are spread over (all points when None).
+        arrows: about how many arrows to draw.
+    """
+    pts = np.asarray(points, np.float64)
     if len(pts) == 0:
         return
-    for k in np.unique(pid):
-        sel = pid == k
+    for k in np.unique(polyline):
+        sel = polyline == k
         ax.plot(pts[sel, 0], pts[sel, 1], color=LANE, lw=0.6, alpha=0.5, zorder=2)
     view = np.ones(len(pts), dtype=bool)
     if extent is not None:
@@ -179,6 +240,20 @@ def draw_centerlines(
         width=0.004,
         headwidth=4,
         zorder=2,
+    )
+
+
+def draw_centerlines(
+    ax: Axes, sample: AgentSample, extent: Extent | None = None, *, arrows: int = 60
+) -> None:
+    """The sample's centrelines with arrows in their traffic direction (:func:`draw_lanes`)."""
+    draw_lanes(
+        ax,
+        sample.centerline_points,
+        sample.centerline_yaw,
+        sample.centerline_polyline,
+        extent,
+        arrows=arrows,
     )
 
 
@@ -267,17 +342,38 @@ def draw_modes(
     prob = np.asarray(probabilities, np.float64)
     colormap = mpl.colormaps[cmap] if isinstance(cmap, str) else cmap
     scale = norm if norm is not None else mpl.colors.Normalize(0.0, float(np.nanmax(prob)) or 1.0)
-    off = outside_drivable_area(sample, traj)
+    order = np.argsort(prob)  # least probable first, so the likely modes stay visible
+    colours = [colormap(scale(prob[m])) for m in order]
+    return draw_mode_lines(ax, traj[order], colours, outside_drivable_area(sample, traj[order]))
+
+
+def draw_mode_lines(
+    ax: Axes,
+    trajectories: NDArray[np.floating[Any]],
+    colours: Sequence[Any],
+    offroad: NDArray[np.bool_],
+) -> list[Any]:
+    """Modes as lines ending in a dot, in the order given, with their off-road points marked.
+
+    Args:
+        ax: the axes.
+        trajectories: ``(M, T, 2)`` modes, metres (the last one is drawn on top).
+        colours: ``M`` matplotlib colours.
+        offroad: ``(M, T)`` True where a point lies outside the drivable area (a red cross).
+
+    Returns:
+        The ``M`` mode lines.
+    """
+    traj = np.asarray(trajectories, np.float64)
     lines = []
-    for m in np.argsort(prob):  # least probable first, so the likely modes stay visible
-        colour = colormap(scale(prob[m]))
+    for m, colour in enumerate(colours):
         (line,) = ax.plot(traj[m, :, 0], traj[m, :, 1], color=colour, lw=1.6, zorder=4)
         ax.plot(*traj[m, -1], "o", color=colour, ms=3.5, zorder=4)
         lines.append(line)
-    if off.any():
+    if offroad.any():
         ax.plot(
-            traj[off][:, 0],
-            traj[off][:, 1],
+            traj[offroad][:, 0],
+            traj[offroad][:, 1],
             "x",
             color=OFFROAD,
             ms=3.5,
@@ -289,12 +385,21 @@ def draw_modes(
     return lines
 
 
-def legend_handles(*, modes: bool = False, offroad: bool = False) -> list[Any]:
+def legend_handles(
+    *,
+    modes: bool = False,
+    offroad: bool = False,
+    agents: bool = True,
+    mode_label: str = "predicted modes (colour: probability)",
+) -> list[Any]:
     """Proxy artists naming every element a scene figure draws, in the figures' colours.
 
     Args:
-        modes: add the predicted modes (coloured by probability).
+        modes: add the predicted modes (``mode_label``).
         offroad: add the off-road marks of the modes' points.
+        agents: include the target's history and the other agents (figures without them,
+            like the quick start's, leave them out).
+        mode_label: the modes' entry.
 
     Returns:
         Matplotlib artists with their labels (pass them as ``handles=`` of a legend): drivable
@@ -311,6 +416,8 @@ def legend_handles(*, modes: bool = False, offroad: bool = False) -> list[Any]:
         Line2D([], [], color=GROUND_TRUTH, lw=2.2, ls="--", label="target future (ground truth)"),
         Line2D([], [], color=OTHER_AGENTS, lw=1.0, marker="o", ms=2.5, label="other agents"),
     ]
+    if not agents:
+        del handles[4], handles[2]
     if modes:
         handles.append(
             Line2D(
@@ -321,7 +428,7 @@ def legend_handles(*, modes: bool = False, offroad: bool = False) -> list[Any]:
                 marker="o",
                 ms=3.5,
                 markevery=[-1],
-                label="predicted modes (colour: probability)",
+                label=mode_label,
             )
         )
     if offroad:
