@@ -149,7 +149,7 @@ def _options(args: argparse.Namespace) -> EvaluationOptions:
         ValueError: for a value out of range or a bad ``--attack`` spec (naming the flag).
     """
     from ontrack.attack import parse_variants
-    from ontrack.cli.data import _reader_options
+    from ontrack.cli.sample_arguments import reader_options
     from ontrack.evaluate.options import EvaluationOptions
 
     return EvaluationOptions(
@@ -160,7 +160,7 @@ def _options(args: argparse.Namespace) -> EvaluationOptions:
         progress=not args.json,
         sample_settings=_given_sample_settings(args),
         source_format=args.format,
-        reader_options=_reader_options(args),
+        reader_options=reader_options(args),
         device=args.device,
         devices=args.devices,
         num_nodes=args.num_nodes,
@@ -250,7 +250,7 @@ def print_attack_summary(summary: Summary) -> None:
 
 def add_evaluation_commands(subparsers: Any) -> None:
     """Register ``evaluate`` on an ``argparse`` subparsers object (no heavy imports)."""
-    from ontrack.cli.data import _add_sample_arguments
+    from ontrack.cli.sample_arguments import add_sample_arguments
 
     p = subparsers.add_parser(
         "evaluate",
@@ -309,5 +309,5 @@ def add_evaluation_commands(subparsers: Any) -> None:
         "counted as not_in_split. Default all: every sample of --data",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    _add_sample_arguments(p)
+    add_sample_arguments(p)
     p.set_defaults(handler=_run)
