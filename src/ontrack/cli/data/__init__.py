@@ -20,12 +20,7 @@ from ontrack.cli.data.cache import add_cache_commands
 from ontrack.cli.data.export import add_export_command
 from ontrack.cli.data.inspect import add_inspect_command, future_on_drivable, inspect_source
 from ontrack.cli.data.prepare import add_prepare_command
-from ontrack.cli.sample_arguments import (
-    add_read_cache_arguments,
-    add_sample_arguments,
-    config_from_args,
-    reader_options,
-)
+from ontrack.cli.sample_arguments import add_read_cache_arguments
 
 __all__ = [
     "add_data_commands",
