@@ -141,15 +141,16 @@ def _score_matched(
 ) -> pa.Table:
     """per_sample.parquet's rows of the matched samples, in the source's order, by batches."""
     import torch
-    from tqdm import tqdm
 
     from ontrack.data.samples import collate_samples, to_agent
+    from ontrack.progress import track
     from ontrack.scoring.scores import SCORE_DTYPE, per_sample_schema, rows_table, score_batch
 
     order = sorted(matched)
     rows: list[dict[str, Any]] = []
     chunks = range(0, len(order), options.batch_size)
-    for lo in tqdm(chunks, desc="scoring", unit="batch", disable=not options.progress):
+    show = None if options.progress else False
+    for lo in track(chunks, "scoring", unit="batch", show=show):
         idx = order[lo : lo + options.batch_size]
         batch = collate_samples([samples[i] for i in idx], dtype=SCORE_DTYPE)
         entries = [matched[i] for i in idx]
