@@ -1,7 +1,8 @@
 """Small numpy/shapely helpers shared by the readers.
 
-Conventions (see ``DESIGN.md``): metres, yaw = ``atan2(dy, dx)`` wrapped to (-pi, pi]; rings are
-stored *open* (no repeated closing point) and their even-odd fill is the drivable area.
+Conventions (the README's "Conventions"; :class:`~ontrack.data.scene.MapData`): metres, yaw =
+``atan2(dy, dx)`` wrapped to (-pi, pi]; rings are stored *open* (no repeated closing point) and
+their even-odd fill is the drivable area.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import shapely
@@ -564,8 +564,3 @@ def join_polyline_chains(
             firsts.append(i)
     out = [out[i] for i in sorted(firsts)]
     return tuple(out), merged
-
-
-def as_float_array(value: Any) -> FloatArray:
-    """``np.asarray(value, dtype=float64)`` (lists of lists and arrays alike)."""
-    return np.asarray(value, dtype=np.float64)
