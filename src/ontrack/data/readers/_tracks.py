@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ontrack.data.readers._geometry import wrap_angle
 from ontrack.data.scene import BoolArray, FloatArray, Tracks
+from ontrack.geometry.frames import wrap_angle
 
 __all__ = ["TrackArrays"]
 

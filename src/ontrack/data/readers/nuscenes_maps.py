@@ -34,7 +34,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import load_json
-from ontrack.data.readers._geometry import rings_from_geometry
+from ontrack.data.readers._rings import rings_from_geometry
 from ontrack.data.readers.report import ReadReport
 from ontrack.data.readers.scenarionet import (
     ScenarioNetOptions,

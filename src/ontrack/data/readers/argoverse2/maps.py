@@ -3,7 +3,7 @@
 The drivable areas (several, overlapping polygons) are unioned with shapely before turning them
 into rings, so that their even-odd fill is the union. Centrelines come from the JSON
 ``centerline`` field where present, else from the two lane boundaries by
-:func:`~ontrack.data.readers._geometry.midpoint_centerline` (average of the boundaries resampled
+:func:`~ontrack.data.readers._polylines.midpoint_centerline` (average of the boundaries resampled
 to equal normalised arc length, about 1 m spacing); lane segments with ``is_intersection`` are
 connectors. Only lanes whose ``lane_type`` is in ``lane_types`` (default vehicle and bus lanes)
 become centrelines; others (bike lanes) are counted in ``attributes["ignored_map_features"]``.
@@ -26,13 +26,12 @@ import numpy as np
 
 from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import decoding, load_json
-from ontrack.data.readers._geometry import (
+from ontrack.data.readers._polylines import (
     centerline_with_yaw,
     drop_repeated_points,
     midpoint_centerline,
-    polygons_to_rings,
-    usable_rings,
 )
+from ontrack.data.readers._rings import polygons_to_rings, usable_rings
 from ontrack.data.scene import FloatArray, MapData
 
 __all__ = ["Av2Backend", "Av2MapOptions", "read_av2_map", "uses_av2"]
@@ -185,7 +184,7 @@ def read_av2_map(
         ``centerlines_derived`` (number derived from boundaries), ``num_drivable_polygons`` and
         ``repairs`` (drivable-area polygons and crossings that cannot bound an area,
         ``"dropped drivable area ring: <reason>"`` -> count, see
-        :func:`~ontrack.data.readers._geometry.usable_rings`; the scene readers add them to
+        :func:`~ontrack.data.readers._rings.usable_rings`; the scene readers add them to
         the scene's repairs).
 
     Raises:

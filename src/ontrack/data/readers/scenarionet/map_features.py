@@ -14,7 +14,7 @@ How the map is built:
   :data:`~ontrack.data.readers.scenarionet.options.SOURCE_ORIENTED_DATASETS` (Waymo,
   whose road edges are stored with the road on their left, the convention of Waymo's own
   offroad metric) keep the stored orientation; any other source is oriented by
-  :func:`~ontrack.data.readers._geometry.orient_road_edges` (the nearest lane-centreline point
+  :func:`~ontrack.data.readers._road_edges.orient_road_edges` (the nearest lane-centreline point
   to each edge segment must lie on the segment's left; a length-weighted majority vote decides,
   per polyline, whether to reverse it). On the Waymo sample scenarios the stored orientation
   puts every valid future point of every vehicle target on the road side and the reverse puts
@@ -22,7 +22,7 @@ How the map is built:
   142) the middle piece of a chain of three that meet head to tail, so there the vote and not
   the source is wrong (on the joined chains it reverses 1 of 88, by a 0.52 majority, with no
   vehicle within 10 m to tell). Before either, polylines that continue each other head to
-  tail are joined into one (:func:`~ontrack.data.readers._geometry.join_polyline_chains`;
+  tail are joined into one (:func:`~ontrack.data.readers._road_edges.join_polyline_chains`;
   count in ``scene.attributes["road_edges_joined"]``), so that a joint is an ordinary vertex
   of the signed distance and not two free ends. ``ROAD_EDGE_*`` features that only have a
   ``polygon`` (nuScenes sidewalks) are not edges; they are kept in
@@ -52,14 +52,12 @@ from typing import Any
 import numpy as np
 
 from ontrack.data.errors import DataFormatError
-from ontrack.data.readers._geometry import (
+from ontrack.data.readers._polylines import centerline_with_yaw, drop_repeated_points
+from ontrack.data.readers._rings import open_ring, usable_rings
+from ontrack.data.readers._road_edges import (
     EdgeOrientation,
-    centerline_with_yaw,
-    drop_repeated_points,
     join_polyline_chains,
-    open_ring,
     orient_road_edges,
-    usable_rings,
 )
 from ontrack.data.readers.scenarionet.loading import field_of, float_array
 from ontrack.data.readers.scenarionet.options import (
@@ -154,7 +152,7 @@ def convert_map(
     Returns:
         ``(map_data, attributes)``, the scene attributes ``repairs`` (rings that could not be
             used, ``"dropped boundary ring: <reason>"`` / ``"dropped crosswalk ring: ..."`` ->
-            count, see :func:`~ontrack.data.readers._geometry.usable_rings`),
+            count, see :func:`~ontrack.data.readers._rings.usable_rings`),
             ``drivable_area_source``,
         ``road_edges_joined``, ``road_edge_orientation_rule``, ``road_edge_orientation``,
         ``road_edges_undecided``, ``sidewalk_polygons``, ``map_feature_counts``,

@@ -109,7 +109,7 @@ def road_edge_orientation_rule(dataset: str, option: bool | None = None) -> str:
     Returns:
         ``"source"`` (keep the stored orientation: ``option`` is False, or ``option`` is None
         and ``dataset`` is in :data:`SOURCE_ORIENTED_DATASETS`) or ``"nearest lane"``
-        (:func:`~ontrack.data.readers._geometry.orient_road_edges`).
+        (:func:`~ontrack.data.readers._road_edges.orient_road_edges`).
     """
     if option is None:
         return "source" if dataset.lower() in SOURCE_ORIENTED_DATASETS else "nearest lane"

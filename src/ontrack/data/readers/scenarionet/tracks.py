@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from ontrack.data.errors import DataFormatError
-from ontrack.data.readers._geometry import wrap_angle
 from ontrack.data.readers._tracks import TrackArrays
 from ontrack.data.readers.scenarionet.loading import field_of, float_array, per_step_array
 from ontrack.data.readers.scenarionet.options import ScenarioNetOptions
 from ontrack.data.scene import OBJECT_TYPES, Tracks
+from ontrack.geometry.frames import wrap_angle
 
 __all__ = ["convert_tracks"]
 
