@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString
 
-from ontrack.data.samples.map_context import _resample_polylines
+from ontrack.data.samples.polyline_resampling import resample_polylines
 from ontrack.data.synthetic import SyntheticConfig
 from ontrack.data.synthetic.roads import (
     Layout,
@@ -130,9 +130,9 @@ def test_resampled_polylines_do_not_depend_on_their_batch() -> None:
         if k % 11 == 0 and len(p) > 0:
             p[0, 1] = np.nan
         lines.append((p, bool(k % 2)))
-    together = _resample_polylines(lines, 1.0)
+    together = resample_polylines(lines, 1.0)
     for line, got in zip(lines, together, strict=True):
-        (alone,) = _resample_polylines([line], 1.0)
+        (alone,) = resample_polylines([line], 1.0)
         assert (got is None) == (alone is None)
         if got is not None and alone is not None:
             assert _bits(got[0], alone[0]) and _bits(got[1], alone[1])
@@ -144,7 +144,7 @@ def test_resampled_points_lie_on_the_polyline_every_spacing() -> None:
     for closed in (False, True):
         for _ in range(10):
             p = np.cumsum(rng.normal(size=(int(rng.integers(2, 15)), 2)) * 4, axis=0)
-            (res,) = _resample_polylines([(p, closed)], spacing)
+            (res,) = resample_polylines([(p, closed)], spacing)
             assert res is not None
             xy, unit = res
             ring = np.concatenate([p, p[:1]]) if closed else p

@@ -56,9 +56,11 @@ and the ``max_polylines`` pieces nearest to the target are kept, nearest first.
 
 Modules: :mod:`~ontrack.data.samples.config` (settings, map kinds, skip reasons),
 :mod:`~ontrack.data.samples.sample` (:class:`AgentSample` and its keys),
-:mod:`~ontrack.data.samples.resample` (time grids), :mod:`~ontrack.data.samples.map_context`
-(the map, per scene and per sample), :mod:`~ontrack.data.samples.extract` (windows, targets,
-building samples) and :mod:`~ontrack.data.samples.collate` (batching).
+:mod:`~ontrack.data.samples.resample` (time grids), the map per scene
+(:mod:`~ontrack.data.samples.map_context`, :mod:`~ontrack.data.samples.polyline_resampling`,
+:mod:`~ontrack.data.samples.chunk_boxes`) and per sample (:mod:`~ontrack.data.samples.map_crop`,
+:mod:`~ontrack.data.samples.map_coverage`), :mod:`~ontrack.data.samples.extract` (windows,
+targets, building samples) and :mod:`~ontrack.data.samples.collate` (batching).
 """
 
 from __future__ import annotations

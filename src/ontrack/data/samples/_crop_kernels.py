@@ -1,4 +1,4 @@
-"""Compiled per-point loops of :func:`~ontrack.data.samples.map_context.crop_polylines` (numba).
+"""Compiled per-point loops of the map crops (:mod:`~ontrack.data.samples.map_crop`; numba).
 
 A sample's polyline window keeps a few thousand of a scene's resampled map points; as numpy
 array operations that is some twenty passes over them, here one loop each. Every value is

@@ -24,6 +24,11 @@ from ontrack.data.scene import FloatArray, IntArray
 #: against the crop windows (100-400 m), and few enough boxes to test per sample.
 CHUNK_ROWS = 32
 
+#: Metres added to every crop's reach when asking a :class:`ChunkBoxes` (or a box test) for
+#: candidate rows, so that no row the exact test accepts (up to float64 rounding, ~1e-10 m
+#: here) is left out.
+REACH_MARGIN = 1.0
+
 
 @dataclass(frozen=True)
 class ChunkBoxes:

@@ -10,18 +10,17 @@ import numpy as np
 
 from ontrack.data.batch import AGENT_TYPES
 from ontrack.data.samples.config import SampleConfig
-from ontrack.data.samples.map_context import (
-    SceneContext,
+from ontrack.data.samples.map_context import SceneContext, scene_map_kind
+from ontrack.data.samples.map_coverage import has_map_coverage
+from ontrack.data.samples.map_crop import (
     crop_area_edges,
     crop_centerlines,
     crop_polylines,
-    has_map_coverage,
-    scene_map_kind,
     within_distance,
 )
 from ontrack.data.samples.resample import resample_scene
 from ontrack.data.samples.sample import AgentSample, make_sample_id, split_key
-from ontrack.data.scene import Float32Array, FloatArray, Scene
+from ontrack.data.scene import BoolArray, Float32Array, FloatArray, Scene
 from ontrack.geometry.frames import rotate, to_agent, wrap_angle
 
 
@@ -58,46 +57,22 @@ def _make_sample(
     area_edges: Float32Array,
     cfg: SampleConfig,
 ) -> AgentSample:
+    """The sample of ``target`` at step ``current`` (see the package docs for its fields).
+
+    Args:
+        scene: the scene (on the sample time grid).
+        ctx: the scene's map context.
+        target: track index of the target; valid at ``current``.
+        current: the window's current step; ``cfg.future_steps`` steps follow it in the scene.
+        area_edges: the sample's cropped map boundary (:func:`crop_area_edges`).
+        cfg: sample settings.
+    """
     tr = scene.tracks
-    h, f, n = cfg.history_steps, cfg.future_steps, cfg.num_agents
     origin = tr.position[target, current].astype(np.float64).copy()
     yaw = float(tr.heading[target, current])
-
-    valid_now = tr.valid[:, current].copy()
-    valid_now[target] = False
-    others = np.flatnonzero(valid_now)
-    dist = np.hypot(*(tr.position[others, current] - origin).T) if len(others) else np.zeros(0)
-    chosen = [target, *others[np.argsort(dist, kind="stable")][: n - 1].tolist()]
-
-    steps = np.arange(current - h + 1, current + 1)
-    in_range = steps >= 0
-    st = np.clip(steps, 0, None)
-    rows = np.asarray(chosen)
-    valid = tr.valid[rows][:, st] & in_range[None, :]
-    pos = np.where(valid[..., None], rotate(tr.position[rows][:, st] - origin, yaw), 0.0)
-    head = np.where(valid, wrap_angle(tr.heading[rows][:, st] - yaw), 0.0)
-    vel = np.where(valid[..., None], rotate(tr.velocity[rows][:, st], yaw), 0.0)
-
-    agent_position = np.zeros((n, h, 2), dtype=np.float32)
-    agent_heading = np.zeros((n, h), dtype=np.float32)
-    agent_velocity = np.zeros((n, h, 2), dtype=np.float32)
-    agent_size = np.zeros((n, 2), dtype=np.float32)
-    agent_type = np.full(n, _type_id("OTHER"), dtype=np.int64)
-    agent_valid = np.zeros((n, h), dtype=bool)
-    k = len(chosen)
-    agent_position[:k] = pos
-    agent_heading[:k] = head
-    agent_velocity[:k] = vel
-    agent_valid[:k] = valid
-    agent_size[:k] = tr.size[rows, current]
-    agent_type[:k] = [_type_id(tr.object_type[i]) for i in chosen]
-
-    fsteps = np.arange(current + 1, current + f + 1)
-    fvalid = tr.valid[target, fsteps]
-    future = np.where(
-        fvalid[:, None], rotate(tr.position[target, fsteps] - origin, yaw), 0.0
-    ).astype(np.float32)
-
+    chosen, available = _nearest_agents(scene, target, current, origin, cfg.num_agents)
+    agents = _agent_histories(scene, chosen, current, origin, yaw, cfg)
+    future, future_valid = _target_future(scene, target, current, origin, yaw, cfg.future_steps)
     ppos, pdir, ptype, pvalid = crop_polylines(ctx, origin, yaw, cfg)
     cl_xy, cl_yaw, cl_id = crop_centerlines(ctx, origin, yaw, cfg.map_radius)
     extras: dict[str, Any] = {
@@ -108,26 +83,21 @@ def _make_sample(
         "split_key": split_key(scene),
         "current_index": int(current),
         "target_index": int(target),
-        "num_agents_available": int(len(others) + 1),
+        "num_agents_available": available,
         "map_kind": ctx.map_kind if len(area_edges) else "none",
-        "history_steps_available": int(min(h, current + 1)),
+        "history_steps_available": int(min(cfg.history_steps, current + 1)),
         "map_coverage": has_map_coverage(area_edges, cl_xy, cl_id),
     }
     if scene.source == "synthetic":
         extras.update(_synthetic_extras(scene, target, origin, yaw))
     return AgentSample(
-        agent_position=agent_position,
-        agent_heading=agent_heading,
-        agent_velocity=agent_velocity,
-        agent_size=agent_size,
-        agent_type=agent_type,
-        agent_valid=agent_valid,
+        **agents,
         polyline_position=ppos,
         polyline_direction=pdir,
         polyline_type=ptype,
         polyline_valid=pvalid,
         future=future,
-        future_valid=fvalid.astype(bool),
+        future_valid=future_valid,
         area_edges=area_edges,
         centerline_points=cl_xy,
         centerline_yaw=cl_yaw,
@@ -136,8 +106,93 @@ def _make_sample(
         yaw=yaw,
         scenario_id=scene.scenario_id,
         track_id=str(tr.ids[target]),
-        extras={k2: _plain_scalar(v) for k2, v in extras.items()},
+        extras={k: _plain_scalar(v) for k, v in extras.items()},
     )
+
+
+def _nearest_agents(
+    scene: Scene, target: int, current: int, origin: FloatArray, num_agents: int
+) -> tuple[list[int], int]:
+    """The target and its ``num_agents - 1`` nearest tracks valid at ``current``.
+
+    Returns:
+        ``(chosen, available)``: track indices, the target first and the others by distance
+        from ``origin`` (ties in track order); and how many tracks (the target included) were
+        valid at ``current``.
+    """
+    tr = scene.tracks
+    valid_now = tr.valid[:, current].copy()
+    valid_now[target] = False
+    others = np.flatnonzero(valid_now)
+    dist = np.hypot(*(tr.position[others, current] - origin).T) if len(others) else np.zeros(0)
+    chosen = [target, *others[np.argsort(dist, kind="stable")][: num_agents - 1].tolist()]
+    return chosen, int(len(others) + 1)
+
+
+def _agent_histories(
+    scene: Scene,
+    chosen: list[int],
+    current: int,
+    origin: FloatArray,
+    yaw: float,
+    cfg: SampleConfig,
+) -> dict[str, Any]:
+    """The ``agent_*`` fields of a sample: the chosen tracks' histories in the agent frame.
+
+    Rows beyond ``len(chosen)`` (of ``cfg.num_agents``) are padding: zero, invalid and of type
+    ``OTHER``. History steps before the scene's start are invalid; invalid steps hold zeros.
+
+    Returns:
+        ``agent_position (N, H, 2)``, ``agent_heading (N, H)``, ``agent_velocity (N, H, 2)``
+        float32, ``agent_size (N, 2)`` float32 (at ``current``), ``agent_type (N,)`` int64 and
+        ``agent_valid (N, H)`` bool, by field name.
+    """
+    tr = scene.tracks
+    h, n = cfg.history_steps, cfg.num_agents
+    steps = np.arange(current - h + 1, current + 1)
+    in_range = steps >= 0
+    st = np.clip(steps, 0, None)
+    rows = np.asarray(chosen)
+    valid = tr.valid[rows][:, st] & in_range[None, :]
+    agent_position = np.zeros((n, h, 2), dtype=np.float32)
+    agent_heading = np.zeros((n, h), dtype=np.float32)
+    agent_velocity = np.zeros((n, h, 2), dtype=np.float32)
+    agent_size = np.zeros((n, 2), dtype=np.float32)
+    agent_type = np.full(n, _type_id("OTHER"), dtype=np.int64)
+    agent_valid = np.zeros((n, h), dtype=bool)
+    k = len(chosen)
+    position = rotate(tr.position[rows][:, st] - origin, yaw)
+    agent_position[:k] = np.where(valid[..., None], position, 0.0)
+    agent_heading[:k] = np.where(valid, wrap_angle(tr.heading[rows][:, st] - yaw), 0.0)
+    agent_velocity[:k] = np.where(valid[..., None], rotate(tr.velocity[rows][:, st], yaw), 0.0)
+    agent_valid[:k] = valid
+    agent_size[:k] = tr.size[rows, current]
+    agent_type[:k] = [_type_id(tr.object_type[i]) for i in chosen]
+    return {
+        "agent_position": agent_position,
+        "agent_heading": agent_heading,
+        "agent_velocity": agent_velocity,
+        "agent_size": agent_size,
+        "agent_type": agent_type,
+        "agent_valid": agent_valid,
+    }
+
+
+def _target_future(
+    scene: Scene, target: int, current: int, origin: FloatArray, yaw: float, future_steps: int
+) -> tuple[Float32Array, BoolArray]:
+    """The target's ground truth: ``(future (T, 2) float32, future_valid (T,) bool)``.
+
+    Agent-frame positions of the ``future_steps`` steps after ``current`` (which the scene must
+    have); invalid steps hold zeros.
+    """
+    tr = scene.tracks
+    fsteps = np.arange(current + 1, current + future_steps + 1)
+    fvalid = tr.valid[target, fsteps]
+    future = np.where(
+        fvalid[:, None], rotate(tr.position[target, fsteps] - origin, yaw), 0.0
+    ).astype(np.float32)
+    return future, fvalid.astype(bool)
 
 
 def _candidates(scene: Scene, cfg: SampleConfig, skipped: Counter[str]) -> list[tuple[int, int]]:
