@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -11,8 +13,9 @@ from shapely.geometry.polygon import orient
 
 from ontrack.data.scene import FloatArray, MapData, Scene, Tracks
 from ontrack.data.synthetic.config import LAYOUTS, SyntheticConfig
-from ontrack.data.synthetic.roads import build_curved, build_intersection, build_straight
+from ontrack.data.synthetic.roads import Layout, build_curved, build_intersection, build_straight
 from ontrack.data.synthetic.vehicles import (
+    Vehicle,
     layout_route,
     maneuvers_of,
     overlaps_any,
@@ -21,10 +24,6 @@ from ontrack.data.synthetic.vehicles import (
     vehicle_on,
 )
 from ontrack.geometry.frames import wrap_angle
-
-
-def _rotate(xy: FloatArray, rot: FloatArray, shift: FloatArray) -> FloatArray:
-    return np.asarray(xy @ rot.T + shift, dtype=np.float64)
 
 
 def generate_scene(seed: int | None = None, config: SyntheticConfig | None = None) -> Scene:
@@ -47,18 +46,64 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
     seed = cfg.seed if seed is None else int(seed)
     rng = np.random.default_rng(seed)
     t = np.arange(cfg.num_steps, dtype=np.float64) * cfg.dt
+    # (the order of the draws below is part of what a seed means)
+    layout = _draw_layout(rng, cfg)
+    target = place_target(rng, layout, cfg, t)
+    vehicles = _place_other_vehicles(rng, layout, cfg, t, target)
+    maneuvers, chosen = maneuvers_of(layout, target, cfg)
+    world = _WorldPose.draw(rng, cfg)
+    for man in maneuvers:
+        man["path"] = world.points(man["path"])
+        man["endpoint"] = world.points(man["endpoint"][None, :])[0]
+    center = None if layout.center is None else world.points(layout.center[None, :])[0]
+    return Scene(
+        scenario_id=f"synthetic_{seed}",
+        source="synthetic",
+        map_name=f"synthetic_{layout.name}",
+        timestamps=t,
+        tracks=_world_tracks(vehicles, world, cfg.num_steps),
+        map=_world_map(layout, world),
+        target_indices=np.array([0], dtype=np.int64),
+        current_index=cfg.current_index,
+        sdc_index=None,
+        attributes={
+            "layout": layout.name,
+            "maneuvers": {0: maneuvers},
+            "chosen_maneuver": chosen,
+            "routes": tuple(list(veh.route.lanes) for veh in vehicles),
+            "intersection_center": center,
+            "lanes_per_direction": dict(layout.lanes_per_direction),
+            "seed": seed,
+        },
+    )
 
+
+def _draw_layout(rng: np.random.Generator, cfg: SyntheticConfig) -> Layout:
+    """A layout of a kind drawn with ``cfg.layout_weights`` (kinds of weight 0 never drawn)."""
     names = [name for name in LAYOUTS if cfg.layout_weights.get(name, 0.0) > 0]
     weights = np.array([cfg.layout_weights[name] for name in names], dtype=np.float64)
     layout_name = names[int(rng.choice(len(names), p=weights / weights.sum()))]
     if layout_name == "straight":
-        layout = build_straight(rng, cfg)
-    elif layout_name == "curved":
-        layout = build_curved(rng, cfg)
-    else:
-        layout = build_intersection(rng, cfg, four_way=layout_name == "four_way")
+        return build_straight(rng, cfg)
+    if layout_name == "curved":
+        return build_curved(rng, cfg)
+    return build_intersection(rng, cfg, four_way=layout_name == "four_way")
 
-    target = place_target(rng, layout, cfg, t)
+
+def _place_other_vehicles(
+    rng: np.random.Generator,
+    layout: Layout,
+    cfg: SyntheticConfig,
+    t: FloatArray,
+    target: Vehicle,
+) -> list[Vehicle]:
+    """The target and up to ``cfg.num_vehicles`` (drawn) vehicles in all, the target first.
+
+    Each try puts a vehicle on a lane drawn by length, at a random arc length and with random
+    initial and desired speeds, on a random route long enough for the scene; it is kept when
+    valid at the current step and clear of the vehicles kept so far. At most
+    ``cfg.placement_attempts`` tries per wanted vehicle: a crowded layout gives fewer.
+    """
     vehicles = [target]
     n_wanted = int(rng.integers(cfg.num_vehicles[0], cfg.num_vehicles[1] + 1))
     lengths = np.array([ln.length for ln in layout.lanes])
@@ -85,61 +130,80 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
         if overlaps_any(veh, vehicles, cfg):
             continue
         vehicles.append(veh)
+    return vehicles
 
-    maneuvers, chosen = maneuvers_of(layout, target, cfg)
 
-    # Random rigid transform of the whole scene into world coordinates.
-    angle = float(rng.uniform(-np.pi, np.pi)) if cfg.random_rotation else 0.0
-    shift = rng.uniform(-cfg.world_offset, cfg.world_offset, size=2)
-    c, s_ = math.cos(angle), math.sin(angle)
-    rot = np.array([[c, -s_], [s_, c]])
+@dataclass(frozen=True)
+class _WorldPose:
+    """The rigid transform of a scene from its layout's frame into world coordinates.
 
-    num_a, num_t = len(vehicles), cfg.num_steps
-    position = np.zeros((num_a, num_t, 2))
-    heading = np.zeros((num_a, num_t))
-    velocity = np.zeros((num_a, num_t, 2))
-    size = np.zeros((num_a, num_t, 2))
-    valid = np.zeros((num_a, num_t), dtype=bool)
+    Attributes:
+        angle: rotation, radians.
+        rot: ``(2, 2)`` its rotation matrix.
+        shift: ``(2,)`` translation, metres (applied after the rotation).
+    """
+
+    angle: float
+    rot: FloatArray
+    shift: FloatArray
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, cfg: SyntheticConfig) -> _WorldPose:
+        """A random rotation (none unless ``cfg.random_rotation``) and shift (``world_offset``)."""
+        angle = float(rng.uniform(-np.pi, np.pi)) if cfg.random_rotation else 0.0
+        shift = rng.uniform(-cfg.world_offset, cfg.world_offset, size=2)
+        c, s_ = math.cos(angle), math.sin(angle)
+        return cls(angle, np.array([[c, -s_], [s_, c]]), shift)
+
+    def points(self, xy: FloatArray) -> FloatArray:
+        """``(N, 2)`` layout points in the world frame."""
+        return np.asarray(xy @ self.rot.T + self.shift, dtype=np.float64)
+
+    def poses(self, points: FloatArray) -> FloatArray:
+        """``(N, 3)`` layout (x, y, yaw) rows in the world frame, yaw wrapped."""
+        xy = self.points(points[:, :2])
+        return np.concatenate([xy, wrap_angle(points[:, 2] + self.angle)[:, None]], axis=1)
+
+    def rings(self, area: Any) -> list[FloatArray]:
+        """The rings of a layout's drivable (Multi)Polygon in the world frame.
+
+        Per polygon its exterior (counter-clockwise) then its holes (clockwise), closed.
+        """
+        rot, shift = self.rot, self.shift
+        drivable = orient(
+            shapely.affinity.affine_transform(
+                area, [rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1], shift[0], shift[1]]
+            ),
+            1.0,
+        )
+        polygons = list(drivable.geoms) if hasattr(drivable, "geoms") else [drivable]
+        rings: list[FloatArray] = []
+        for poly in polygons:
+            rings.append(np.asarray(poly.exterior.coords, dtype=np.float64))
+            rings += [np.asarray(hole.coords, dtype=np.float64) for hole in poly.interiors]
+        return rings
+
+
+def _world_tracks(vehicles: list[Vehicle], world: _WorldPose, num_steps: int) -> Tracks:
+    """The vehicles' states in the world frame (ids ``veh_<i>``, all ``VEHICLE``).
+
+    Steps where a vehicle is not valid hold zeros.
+    """
+    num_a = len(vehicles)
+    position = np.zeros((num_a, num_steps, 2))
+    heading = np.zeros((num_a, num_steps))
+    velocity = np.zeros((num_a, num_steps, 2))
+    size = np.zeros((num_a, num_steps, 2))
+    valid = np.zeros((num_a, num_steps), dtype=bool)
     for i, veh in enumerate(vehicles):
         pos, yaw, vel = veh.states()
         m = veh.valid
-        position[i, m] = _rotate(pos[m], rot, shift)
-        heading[i, m] = wrap_angle(yaw[m] + angle)
-        velocity[i, m] = vel[m] @ rot.T
+        position[i, m] = world.points(pos[m])
+        heading[i, m] = wrap_angle(yaw[m] + world.angle)
+        velocity[i, m] = vel[m] @ world.rot.T
         size[i, m] = (veh.length, veh.width)
         valid[i] = m
-
-    def lane_world(points: FloatArray) -> FloatArray:
-        xy = _rotate(points[:, :2], rot, shift)
-        return np.concatenate([xy, wrap_angle(points[:, 2] + angle)[:, None]], axis=1)
-
-    drivable = orient(
-        shapely.affinity.affine_transform(
-            layout.drivable, [rot[0, 0], rot[0, 1], rot[1, 0], rot[1, 1], shift[0], shift[1]]
-        ),
-        1.0,
-    )
-    polygons = list(drivable.geoms) if hasattr(drivable, "geoms") else [drivable]
-    rings: list[FloatArray] = []
-    for poly in polygons:
-        rings.append(np.asarray(poly.exterior.coords, dtype=np.float64))
-        rings += [np.asarray(hole.coords, dtype=np.float64) for hole in poly.interiors]
-
-    scene_map = MapData(
-        drivable_rings=tuple(rings),
-        centerlines=tuple(lane_world(ln.points) for ln in layout.lanes),
-        centerline_is_connector=np.array([ln.is_connector for ln in layout.lanes], dtype=bool),
-        road_edges=tuple(r.copy() for r in rings),
-        road_lines=tuple(_rotate(line, rot, shift) for line in layout.road_lines),
-        road_line_types=tuple(layout.road_line_types),
-        crosswalks=(),
-    )
-    for man in maneuvers:
-        man["path"] = _rotate(man["path"], rot, shift)
-        man["endpoint"] = _rotate(man["endpoint"][None, :], rot, shift)[0]
-    center = None if layout.center is None else _rotate(layout.center[None, :], rot, shift)[0]
-
-    tracks = Tracks(
+    return Tracks(
         ids=tuple(f"veh_{i}" for i in range(num_a)),
         object_type=("VEHICLE",) * num_a,
         position=position,
@@ -148,25 +212,19 @@ def generate_scene(seed: int | None = None, config: SyntheticConfig | None = Non
         size=size,
         valid=valid,
     )
-    return Scene(
-        scenario_id=f"synthetic_{seed}",
-        source="synthetic",
-        map_name=f"synthetic_{layout.name}",
-        timestamps=t,
-        tracks=tracks,
-        map=scene_map,
-        target_indices=np.array([0], dtype=np.int64),
-        current_index=cfg.current_index,
-        sdc_index=None,
-        attributes={
-            "layout": layout.name,
-            "maneuvers": {0: maneuvers},
-            "chosen_maneuver": chosen,
-            "routes": tuple(list(veh.route.lanes) for veh in vehicles),
-            "intersection_center": center,
-            "lanes_per_direction": dict(layout.lanes_per_direction),
-            "seed": seed,
-        },
+
+
+def _world_map(layout: Layout, world: _WorldPose) -> MapData:
+    """The layout's map in the world frame; its road edges are the drivable rings themselves."""
+    rings = world.rings(layout.drivable)
+    return MapData(
+        drivable_rings=tuple(rings),
+        centerlines=tuple(world.poses(ln.points) for ln in layout.lanes),
+        centerline_is_connector=np.array([ln.is_connector for ln in layout.lanes], dtype=bool),
+        road_edges=tuple(r.copy() for r in rings),
+        road_lines=tuple(world.points(line) for line in layout.road_lines),
+        road_line_types=tuple(layout.road_line_types),
+        crosswalks=(),
     )
 
 

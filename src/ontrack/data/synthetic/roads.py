@@ -213,14 +213,19 @@ def _classify_turn(d_in: FloatArray, d_out: FloatArray) -> str | None:
 
 
 def build_intersection(rng: np.random.Generator, cfg: SyntheticConfig, four_way: bool) -> Layout:
-    """A T-intersection or a 4-way intersection with kerb fillets and connectors."""
+    """A T-intersection or a 4-way intersection with kerb fillets and connectors.
+
+    The east-west road has ``n_main`` lanes per direction and the north-south one (the stem of
+    a T) ``n_cross``, both drawn, and a kerb radius drawn from ``cfg.corner_radius_range``.
+    The box where the roads cross is centred on the origin; each arm runs ``cfg.arm_length``
+    metres out from the end of its corner.
+    """
     w = cfg.lane_width
     n_main = _draw_lanes(rng, cfg)  # east-west road
     n_cross = _draw_lanes(rng, cfg)  # north-south road (the stem of the T)
     corner = float(rng.uniform(*cfg.corner_radius_range))
     hx, hy = n_cross * w, n_main * w
-    length = cfg.arm_length
-    arms: list[tuple[FloatArray, int, float]] = [
+    arms: list[_Arm] = [
         (np.array([-1.0, 0.0]), n_main, hx + corner),
         (np.array([1.0, 0.0]), n_main, hx + corner),
         (np.array([0.0, -1.0]), n_cross, hy + corner),
@@ -235,29 +240,82 @@ def build_intersection(rng: np.random.Generator, cfg: SyntheticConfig, four_way:
     types: list[str] = []
     shapes: list[Any] = [box(-hx, -hy, hx, hy)]
     for u, n, e in arms:
-        d_in = -u
-        inc, out = [], []
-        for k in range(n):
-            off = _right(d_in) * (k + 0.5) * w
-            lanes.append(Lane(_sample_segment(u * (e + length) + off, u * e + off)))
-            inc.append(len(lanes) - 1)
-        for k in range(n):
-            off = _right(u) * (k + 0.5) * w
-            lanes.append(Lane(_sample_segment(u * e + off, u * (e + length) + off)))
-            out.append(len(lanes) - 1)
+        inc, out, shape = _add_arm_lanes(lanes, u, n, e, hx if u[1] == 0 else hy, w, cfg.arm_length)
         incoming.append(inc)
         outgoing.append(out)
-        ref = _sample_segment(u * e, u * (e + length))
-        arm_lines, arm_types = _road_lines_for(ref, n, w)
+        axis = _sample_segment(u * e, u * (e + cfg.arm_length))
+        arm_lines, arm_types = _road_lines_for(axis, n, w)
         lines += arm_lines
         types += arm_types
-        inner = hx if u[1] == 0 else hy
-        half = n * w
-        far = u * (e + length)
-        near = u * inner
-        side = np.array([-u[1], u[0]]) * half
-        shapes.append(Polygon([near - side, far - side, far + side, near + side]))
+        shapes.append(shape)
+    _add_connectors(lanes, arms, incoming, outgoing)
+    # Lanes with at least two manoeuvres, grouped by arm (an arm is drawn first, then a lane).
+    # (The stem of a T with several lanes has none: its lanes are left-only or right-only.)
+    groups = [[i for i in inc if len(lanes[i].successors) >= 2] for inc in incoming]
+    target_lanes = [g for g in groups if g]
+    return Layout(
+        "four_way" if four_way else "t_intersection",
+        lanes,
+        _filleted_area(shapes, hx, hy, corner),
+        lines,
+        types,
+        target_lanes,
+        {"east_west": n_main, "north_south": n_cross},
+        np.zeros(2),
+    )
 
+
+#: An intersection arm: unit direction out of the centre, lanes per direction, and the distance
+#: from the centre where its lanes start.
+_Arm = tuple[FloatArray, int, float]
+
+
+def _add_arm_lanes(
+    lanes: list[Lane], u: FloatArray, n: int, e: float, inner: float, w: float, length: float
+) -> tuple[list[int], list[int], Any]:
+    """Append an arm's lanes to ``lanes``: ``n`` incoming (towards the centre), ``n`` outgoing.
+
+    Args:
+        lanes: the layout's lanes so far (appended to).
+        u: ``(2,)`` unit direction of the arm, out of the centre.
+        n: lanes per direction.
+        e: distance from the centre where the lanes start.
+        inner: distance from the centre to the crossing box's side the arm leaves from.
+        w: lane width.
+        length: arm length from ``e``.
+
+    Returns:
+        ``(incoming, outgoing, strip)``: the new lanes' indices, kerb lane last (lane ``k`` is
+        ``k + 0.5`` widths right of the arm's axis), and the arm's road strip polygon from the
+        box's side to its far end.
+    """
+    d_in = -u
+    inc, out = [], []
+    for k in range(n):
+        off = _right(d_in) * (k + 0.5) * w
+        lanes.append(Lane(_sample_segment(u * (e + length) + off, u * e + off)))
+        inc.append(len(lanes) - 1)
+    for k in range(n):
+        off = _right(u) * (k + 0.5) * w
+        lanes.append(Lane(_sample_segment(u * e + off, u * (e + length) + off)))
+        out.append(len(lanes) - 1)
+    far = u * (e + length)
+    near = u * inner
+    side = np.array([-u[1], u[0]]) * (n * w)
+    return inc, out, Polygon([near - side, far - side, far + side, near + side])
+
+
+def _add_connectors(
+    lanes: list[Lane],
+    arms: list[_Arm],
+    incoming: list[list[int]],
+    outgoing: list[list[int]],
+) -> None:
+    """Append the connectors of every turn between two arms (no U-turns) to ``lanes``.
+
+    A left turn joins the innermost lanes, a right turn the kerb lanes, straight on joins lane
+    ``k`` to lane ``k``; each connector becomes the successor of its incoming lane.
+    """
     for i, (u_i, n_i, _) in enumerate(arms):
         for j, (u_j, n_j, _) in enumerate(arms):
             if i == j:
@@ -277,6 +335,12 @@ def build_intersection(rng: np.random.Generator, cfg: SyntheticConfig, four_way:
                 lanes.append(Lane(pts, is_connector=True, maneuver=name, successors=[b]))
                 lanes[a].successors.append(len(lanes) - 1)
 
+
+def _filleted_area(shapes: list[Any], hx: float, hy: float, corner: float) -> Any:
+    """The union of the crossing box and the arm strips, its corners rounded with ``corner``.
+
+    The rounding (a closing: buffer out, then in) only adds area within ``corner`` of the box.
+    """
     cross_shape = shapely.unary_union(shapes)
     closed = cross_shape.buffer(corner, quad_segs=_FILLET_QUAD_SEGS).buffer(
         -corner, quad_segs=_FILLET_QUAD_SEGS
@@ -284,18 +348,4 @@ def build_intersection(rng: np.random.Generator, cfg: SyntheticConfig, four_way:
     clip = shapely.unary_union(
         [cross_shape, box(-hx - corner, -hy - corner, hx + corner, hy + corner)]
     )
-    drivable = shapely.unary_union([closed.intersection(clip), cross_shape])
-    # Lanes with at least two manoeuvres, grouped by arm (an arm is drawn first, then a lane).
-    # (The stem of a T with several lanes has none: its lanes are left-only or right-only.)
-    groups = [[i for i in inc if len(lanes[i].successors) >= 2] for inc in incoming]
-    target_lanes = [g for g in groups if g]
-    return Layout(
-        "four_way" if four_way else "t_intersection",
-        lanes,
-        drivable,
-        lines,
-        types,
-        target_lanes,
-        {"east_west": n_main, "north_south": n_cross},
-        np.zeros(2),
-    )
+    return shapely.unary_union([closed.intersection(clip), cross_shape])
