@@ -298,66 +298,30 @@ def read_av2_log(
     ann_path, pose_path, map_path = find_log_files(path)
     ann = _read_feather(ann_path, ANNOTATION_COLUMNS)
     poses = _read_feather(pose_path, POSE_COLUMNS)
-
     sweep_ns, grid, step_ns = _sweep_grid(ann_path, ann["timestamp_ns"])
     num_t = len(step_ns)
     r_pose, t_pose, inexact = _ego_poses(pose_path, poses, sweep_ns)
-
-    sweep_of = {int(s): k for k, s in enumerate(sweep_ns)}
-    row_sweep = np.asarray([sweep_of[int(s)] for s in ann["timestamp_ns"]], dtype=np.int64)
-    row_step = grid[row_sweep]
+    row_sweep, row_step = _annotation_steps(ann["timestamp_ns"], sweep_ns, grid)
     uuids = ann["track_uuid"].astype(str)
     cats = ann["category"].astype(str)
-    # track order: by first appearance, then id
-    first: dict[str, tuple[int, str]] = {}
-    for u, s in zip(uuids.tolist(), row_step.tolist(), strict=True):
-        if u not in first or s < first[u][0]:
-            first[u] = (s, u)
-    ids = sorted(first, key=lambda u: first[u])
-    ego_ids = sorted({u for u, c in zip(uuids, cats, strict=True) if c == "EGO_VEHICLE"})
-    if len(ego_ids) > 1:
-        raise DataFormatError(
-            ann_path, "category", "at most one EGO_VEHICLE track", f"{len(ego_ids)}"
-        )
-    add_ego = not ego_ids
+    ids, ego_id = _track_ids(ann_path, uuids, cats, row_step)
+    add_ego = ego_id is None
     if add_ego:
         ids = ["ego", *ids]
     index_of = {u: i for i, u in enumerate(ids)}
-    a = len(ids)
-    arr = TrackArrays.zeros(a, num_t)
-
-    ti = np.asarray([index_of[u] for u in uuids], dtype=np.int64)
-    if len(np.unique(ti * num_t + row_step)) != len(ti):
-        raise DataFormatError(
-            ann_path, "track_uuid", "one cuboid per track and sweep", "duplicates"
-        )
-    r_box = quat_to_rotation(ann["qw"], ann["qx"], ann["qy"], ann["qz"])
-    t_box = np.stack([ann["tx_m"], ann["ty_m"], ann["tz_m"]], axis=-1).astype(np.float64)
-    rp = r_pose[row_sweep]
-    city_t = np.einsum("nij,nj->ni", rp, t_box) + t_pose[row_sweep]
-    city_r = np.einsum("nij,njk->nik", rp, r_box)
-    arr.position[ti, row_step] = city_t[:, :2]
-    arr.heading[ti, row_step] = np.arctan2(city_r[:, 1, 0], city_r[:, 0, 0])
-    arr.size[ti, row_step, 0] = ann["length_m"].astype(np.float64)
-    arr.size[ti, row_step, 1] = ann["width_m"].astype(np.float64)
-    arr.valid[ti, row_step] = True
+    arr = TrackArrays.zeros(len(ids), num_t)
+    row_track = np.asarray([index_of[u] for u in uuids], dtype=np.int64)
+    _place_boxes(arr, ann_path, ann, row_track, row_step, r_pose[row_sweep], t_pose[row_sweep])
     if add_ego:
-        arr.position[0, grid] = t_pose[:, :2]
-        arr.heading[0, grid] = np.arctan2(r_pose[:, 1, 0], r_pose[:, 0, 0])
-        arr.size[0, grid] = EGO_SIZE
-        arr.valid[0, grid] = True
+        _place_ego_from_poses(arr, grid, r_pose, t_pose)
     nan_steps = arr.invalidate_non_finite(check_velocity=False)
-
     t_sec = np.where(step_ns >= 0, (step_ns - sweep_ns[0]) / 1e9, np.arange(num_t) * 0.1)
     arr.velocity = _finite_difference_velocity(arr.position, arr.valid, t_sec)
 
-    raw_type = ["EGO_VEHICLE"] * a
+    raw_type = ["EGO_VEHICLE"] * len(ids)
     for u, c in zip(uuids.tolist(), cats.tolist(), strict=True):
         raw_type[index_of[u]] = c
     map_data, map_info = read_av2_map(map_path, map_options, backend=backend)
-    log_id = Path(path).name
-    city = map_path.stem.split("____")[-1].split("_city_")[0] if "____" in map_path.stem else ""
-    sdc = 0 if add_ego else index_of[ego_ids[0]]
     repairs: dict[str, int] = {}
     if nan_steps:
         repairs["nan_state"] = nan_steps
@@ -365,15 +329,15 @@ def read_av2_log(
         repairs["pose_nearest_timestamp"] = inexact
     repairs.update(map_info.pop("repairs"))
     return Scene(
-        scenario_id=log_id,
+        scenario_id=Path(path).name,
         source="av2",
-        map_name=city,
+        map_name=_city_of(map_path),
         timestamps=np.arange(num_t, dtype=np.float64) * 0.1,
         tracks=arr.to_tracks(ids, (LOG_CATEGORY_MAP.get(c, "OTHER") for c in raw_type)),
         map=map_data,
         target_indices=np.zeros(0, dtype=np.int64),
         current_index=None,
-        sdc_index=sdc,
+        sdc_index=0 if ego_id is None else index_of[ego_id],
         attributes={
             "format": AV2_LOG_SOURCE,
             "path": str(Path(path)),
@@ -385,3 +349,100 @@ def read_av2_log(
             **map_info,
         },
     )
+
+
+def _annotation_steps(
+    timestamps_ns: Any, sweep_ns: NDArray[np.int64], grid: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(sweep (N,), step (N,))``: the sweep index and grid step of every annotation row."""
+    sweep_of = {int(s): k for k, s in enumerate(sweep_ns)}
+    row_sweep = np.asarray([sweep_of[int(s)] for s in timestamps_ns], dtype=np.int64)
+    return row_sweep, grid[row_sweep]
+
+
+def _track_ids(
+    ann_path: Path, uuids: NDArray[np.str_], cats: NDArray[np.str_], row_step: NDArray[np.int64]
+) -> tuple[list[str], str | None]:
+    """The log's annotated track ids in order, and the id of its ``EGO_VEHICLE`` track.
+
+    Tracks are ordered by the step they first appear at, then by id.
+
+    Returns:
+        ``(ids, ego)``: ``ego`` is None when no track is of category ``EGO_VEHICLE``.
+
+    Raises:
+        DataFormatError: more than one ``EGO_VEHICLE`` track.
+    """
+    first: dict[str, tuple[int, str]] = {}
+    for u, s in zip(uuids.tolist(), row_step.tolist(), strict=True):
+        if u not in first or s < first[u][0]:
+            first[u] = (s, u)
+    ids = sorted(first, key=lambda u: first[u])
+    ego_ids = sorted({u for u, c in zip(uuids, cats, strict=True) if c == "EGO_VEHICLE"})
+    if len(ego_ids) > 1:
+        raise DataFormatError(
+            ann_path, "category", "at most one EGO_VEHICLE track", f"{len(ego_ids)}"
+        )
+    return ids, (str(ego_ids[0]) if ego_ids else None)
+
+
+def _place_boxes(
+    arr: TrackArrays,
+    ann_path: Path,
+    ann: dict[str, Any],
+    row_track: NDArray[np.int64],
+    row_step: NDArray[np.int64],
+    r_pose: FloatArray,
+    t_pose: FloatArray,
+) -> None:
+    """Write every annotation row's cuboid, moved to the city frame, into ``arr``.
+
+    Args:
+        arr: the track arrays (position, heading, size, valid are written).
+        ann_path: the annotation file (named in errors).
+        ann: its columns.
+        row_track: ``(N,)`` track index of each row.
+        row_step: ``(N,)`` grid step of each row.
+        r_pose: ``(N, 3, 3)`` ego rotation (city <- ego) at each row's sweep.
+        t_pose: ``(N, 3)`` ego translation at each row's sweep.
+
+    Raises:
+        DataFormatError: two rows of one track in one sweep.
+    """
+    num_t = arr.valid.shape[1]
+    if len(np.unique(row_track * num_t + row_step)) != len(row_track):
+        raise DataFormatError(
+            ann_path, "track_uuid", "one cuboid per track and sweep", "duplicates"
+        )
+    r_box = quat_to_rotation(ann["qw"], ann["qx"], ann["qy"], ann["qz"])
+    t_box = np.stack([ann["tx_m"], ann["ty_m"], ann["tz_m"]], axis=-1).astype(np.float64)
+    city_t = np.einsum("nij,nj->ni", r_pose, t_box) + t_pose
+    city_r = np.einsum("nij,njk->nik", r_pose, r_box)
+    arr.position[row_track, row_step] = city_t[:, :2]
+    arr.heading[row_track, row_step] = np.arctan2(city_r[:, 1, 0], city_r[:, 0, 0])
+    arr.size[row_track, row_step, 0] = ann["length_m"].astype(np.float64)
+    arr.size[row_track, row_step, 1] = ann["width_m"].astype(np.float64)
+    arr.valid[row_track, row_step] = True
+
+
+def _place_ego_from_poses(
+    arr: TrackArrays, grid: NDArray[np.int64], r_pose: FloatArray, t_pose: FloatArray
+) -> None:
+    """Write the ego track (index 0) from the ego poses of the sweeps, sized :data:`EGO_SIZE`.
+
+    Args:
+        arr: the track arrays.
+        grid: ``(S,)`` grid step of each sweep.
+        r_pose: ``(S, 3, 3)`` ego rotation (city <- ego) per sweep.
+        t_pose: ``(S, 3)`` ego translation per sweep.
+    """
+    arr.position[0, grid] = t_pose[:, :2]
+    arr.heading[0, grid] = np.arctan2(r_pose[:, 1, 0], r_pose[:, 0, 0])
+    arr.size[0, grid] = EGO_SIZE
+    arr.valid[0, grid] = True
+
+
+def _city_of(map_path: Path) -> str:
+    """The city in a map file name ``log_map_archive_<log>____<CITY>_city_<id>.json``, or ""."""
+    stem = map_path.stem
+    return stem.split("____")[-1].split("_city_")[0] if "____" in stem else ""

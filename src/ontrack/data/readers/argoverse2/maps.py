@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -197,54 +197,19 @@ def read_av2_map(
     use_av2 = uses_av2(backend)
     da_polys, lanes, crossings = _map_parts_av2(p) if use_av2 else _map_parts_plain(raw, p)
 
-    json_centerlines: dict[str, Any] = {}
-    for key, ls in raw["lane_segments"].items():
-        if isinstance(ls, Mapping) and ls.get("centerline"):
-            json_centerlines[str(ls.get("id", key))] = ls["centerline"]
-
     usable_polys, dropped = usable_rings(da_polys, "drivable area")
     rings = polygons_to_rings(usable_polys)
-    centerlines: list[FloatArray] = []
-    connector: list[bool] = []
-    lines: list[FloatArray] = []
-    line_types: list[str] = []
-    seen_lines: set[tuple[float, ...]] = set()
-    used: Counter[str] = Counter()
-    ignored: Counter[str] = Counter()
-    derived = 0
-    for lid, ltype, is_int, left, right, lmark, rmark in lanes:
-        for xy, mark in ((left, lmark), (right, rmark)):
-            if mark in ("NONE", "UNKNOWN"):
-                continue
-            xy = drop_repeated_points(xy)
-            key = _boundary_key(xy)
-            if len(xy) >= 2 and key not in seen_lines:
-                seen_lines.add(key)
-                lines.append(xy)
-                line_types.append(mark)
-        if ltype not in opts.lane_types:
-            ignored[f"{ltype} lane"] += 1
-            continue
-        if opts.prefer_json_centerline and lid in json_centerlines:
-            xy = _xyz_list(json_centerlines[lid], p, f"lane_segments['{lid}'].centerline")
-        else:
-            xy = midpoint_centerline(left, right, spacing=opts.centerline_spacing)
-            derived += 1
-        cl = centerline_with_yaw(xy)
-        if cl is None:
-            ignored["degenerate lane"] += 1
-            continue
-        centerlines.append(cl)
-        connector.append(is_int)
-        used["connector" if is_int else "lane"] += 1
+    lines, line_types = _painted_boundaries(lanes)
+    found = _LaneCenterlines.of(lanes, _json_centerlines(raw), opts, p)
     cws, dropped_crossings = usable_rings(crossings, "crosswalk")
     dropped.update(dropped_crossings)
+    used = found.used
     used["crosswalk"] = len(cws)
     used["road_line"] = len(lines)
     md = MapData(
         drivable_rings=rings,
-        centerlines=tuple(centerlines),
-        centerline_is_connector=np.asarray(connector, dtype=bool),
+        centerlines=tuple(found.centerlines),
+        centerline_is_connector=np.asarray(found.connector, dtype=bool),
         road_edges=(),
         road_lines=tuple(lines),
         road_line_types=tuple(line_types),
@@ -254,10 +219,96 @@ def read_av2_map(
         "map_path": str(p),
         "map_backend": "av2" if use_av2 else "plain",
         "map_feature_counts": dict(used),
-        "ignored_map_features": dict(ignored),
-        "centerlines_derived": derived,
+        "ignored_map_features": dict(found.ignored),
+        "centerlines_derived": found.derived,
         "num_drivable_polygons": len(da_polys),
         "drivable_area_source": "av2-drivable-areas-unioned",
         "repairs": dict(dropped),
     }
     return md, info
+
+
+def _json_centerlines(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Lane id -> the ``centerline`` field of the lane segments that have a non-empty one."""
+    json_centerlines: dict[str, Any] = {}
+    for key, ls in raw["lane_segments"].items():
+        if isinstance(ls, Mapping) and ls.get("centerline"):
+            json_centerlines[str(ls.get("id", key))] = ls["centerline"]
+    return json_centerlines
+
+
+def _painted_boundaries(lanes: Sequence[_Lane]) -> tuple[list[FloatArray], list[str]]:
+    """The painted lane boundaries (mark type not ``NONE``/``UNKNOWN``), each boundary once.
+
+    Neighbouring lanes share a boundary, possibly stored in opposite directions: a boundary is
+    kept the first time its undirected key (:func:`_boundary_key`) is seen, lane by lane and
+    left before right; boundaries under two distinct points are left out.
+
+    Returns:
+        ``(lines, types)``: ``(N, 2)`` polylines (repeated points dropped) and mark types.
+    """
+    lines: list[FloatArray] = []
+    line_types: list[str] = []
+    seen_lines: set[tuple[float, ...]] = set()
+    for _, _, _, left, right, lmark, rmark in lanes:
+        for xy, mark in ((left, lmark), (right, rmark)):
+            if mark in ("NONE", "UNKNOWN"):
+                continue
+            xy = drop_repeated_points(xy)
+            key = _boundary_key(xy)
+            if len(xy) >= 2 and key not in seen_lines:
+                seen_lines.add(key)
+                lines.append(xy)
+                line_types.append(mark)
+    return lines, line_types
+
+
+@dataclass
+class _LaneCenterlines:
+    """The centrelines of a map's lanes of the kept types.
+
+    Attributes:
+        centerlines: ``(N, 3)`` (x, y, yaw) per kept lane.
+        connector: per centreline, whether its lane is in an intersection.
+        used: ``"lane"`` / ``"connector"`` -> centrelines kept.
+        ignored: ``"<type> lane"`` (a type not kept) / ``"degenerate lane"`` -> lanes left out.
+        derived: centrelines derived from the lane boundaries.
+    """
+
+    centerlines: list[FloatArray] = field(default_factory=list)
+    connector: list[bool] = field(default_factory=list)
+    used: Counter[str] = field(default_factory=Counter)
+    ignored: Counter[str] = field(default_factory=Counter)
+    derived: int = 0
+
+    @classmethod
+    def of(
+        cls,
+        lanes: Sequence[_Lane],
+        json_centerlines: Mapping[str, Any],
+        opts: Av2MapOptions,
+        p: Path,
+    ) -> _LaneCenterlines:
+        """Each lane's JSON ``centerline`` (when preferred and present) or boundary midline.
+
+        Raises:
+            DataFormatError: a malformed JSON centreline, naming its lane.
+        """
+        out = cls()
+        for lid, ltype, is_int, left, right, _, _ in lanes:
+            if ltype not in opts.lane_types:
+                out.ignored[f"{ltype} lane"] += 1
+                continue
+            if opts.prefer_json_centerline and lid in json_centerlines:
+                xy = _xyz_list(json_centerlines[lid], p, f"lane_segments['{lid}'].centerline")
+            else:
+                xy = midpoint_centerline(left, right, spacing=opts.centerline_spacing)
+                out.derived += 1
+            cl = centerline_with_yaw(xy)
+            if cl is None:
+                out.ignored["degenerate lane"] += 1
+                continue
+            out.centerlines.append(cl)
+            out.connector.append(is_int)
+            out.used["connector" if is_int else "lane"] += 1
+        return out

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
 from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import check_columns, decoding
@@ -195,19 +196,7 @@ def read_av2_scenario(
     if table.num_rows == 0:
         raise DataFormatError(parquet, "<rows>", "at least one row", "an empty table")
     use_av2 = uses_av2(backend)
-    meta = {
-        c: table.column(c)[0].as_py()
-        for c in ("start_timestamp", "end_timestamp", "num_timestamps")
-    }
-    num_t = int(meta["num_timestamps"])
-    if use_av2:
-        rows = _scenario_rows_av2(parquet)
-        ts_ns = rows.pop("_timestamps_ns")
-    else:
-        rows = _scenario_rows_plain(table)
-        ts_ns = np.linspace(meta["start_timestamp"], meta["end_timestamp"], num_t)
-    timestamps = (ts_ns - ts_ns[0]) / 1e9
-
+    rows, timestamps, num_t = _scenario_rows(parquet, table, use_av2)
     track_ids = rows["track_id"].astype(str)
     steps = rows["timestep"].astype(np.int64)
     if steps.min() < 0 or steps.max() >= num_t:
@@ -216,35 +205,15 @@ def read_av2_scenario(
         )
     ids = sorted(set(track_ids.tolist()))
     index_of = {t: i for i, t in enumerate(ids)}
-    ti = np.asarray([index_of[t] for t in track_ids], dtype=np.int64)
-    if len(np.unique(ti * num_t + steps)) != len(ti):
+    row_track = np.asarray([index_of[t] for t in track_ids], dtype=np.int64)
+    if len(np.unique(row_track * num_t + steps)) != len(row_track):
         raise DataFormatError(parquet, "timestep", "one row per track and step", "duplicates")
-    a = len(ids)
-    arr = TrackArrays.zeros(a, num_t)
-    arr.position[ti, steps, 0] = rows["position_x"].astype(np.float64)
-    arr.position[ti, steps, 1] = rows["position_y"].astype(np.float64)
-    arr.heading[ti, steps] = rows["heading"].astype(np.float64)
-    arr.velocity[ti, steps, 0] = rows["velocity_x"].astype(np.float64)
-    arr.velocity[ti, steps, 1] = rows["velocity_y"].astype(np.float64)
-    arr.valid[ti, steps] = True
+    arr = _track_states(rows, row_track, steps, len(ids), num_t)
     nan_steps = arr.invalidate_non_finite()
-
-    raw_type = [""] * a
-    category = np.zeros(a, dtype=np.int64)
-    for t, ty, cat in zip(
-        track_ids, rows["object_type"].astype(str), rows["object_category"], strict=True
-    ):
-        raw_type[index_of[t]] = str(ty)
-        category[index_of[t]] = max(category[index_of[t]], int(cat))
+    raw_type, category = _types_and_categories(rows, row_track, len(ids))
     for i, ty in enumerate(raw_type):
         arr.size[i, arr.valid[i]] = NOMINAL_SIZE.get(ty, _NOMINAL_OTHER)
-
-    focal = str(rows["focal_track_id"][0])
-    if focal not in index_of:
-        raise DataFormatError(parquet, "focal_track_id", "the id of a track", repr(focal))
-    targets = [index_of[focal]] + [
-        i for i in np.flatnonzero(category == 2).tolist() if i != index_of[focal]
-    ]
+    targets = _targets(parquet, str(rows["focal_track_id"][0]), index_of, category)
     observed = rows["observed"].astype(bool)
     current = int(steps[observed].max()) if observed.any() else None
 
@@ -273,3 +242,80 @@ def read_av2_scenario(
             **map_info,
         },
     )
+
+
+def _scenario_rows(
+    parquet: Path, table: pa.Table, use_av2: bool
+) -> tuple[dict[str, Any], Any, int]:
+    """The scenario's rows (one per track and step), its time grid and its number of steps.
+
+    Args:
+        parquet: the scenario file.
+        table: its table (columns checked, at least one row).
+        use_av2: read the rows through the ``av2`` package (its timestamps) instead of pyarrow
+            (``num_timestamps`` times evenly from ``start_timestamp`` to ``end_timestamp``).
+
+    Returns:
+        ``(rows, timestamps, num_t)``: column name -> ``(R,)`` values (see
+        :data:`SCENARIO_COLUMNS`; per-scenario columns may hold one value), the step times in
+        seconds from the first step, and ``num_timestamps``.
+    """
+    meta = {
+        c: table.column(c)[0].as_py()
+        for c in ("start_timestamp", "end_timestamp", "num_timestamps")
+    }
+    num_t = int(meta["num_timestamps"])
+    if use_av2:
+        rows = _scenario_rows_av2(parquet)
+        ts_ns = rows.pop("_timestamps_ns")
+    else:
+        rows = _scenario_rows_plain(table)
+        ts_ns = np.linspace(meta["start_timestamp"], meta["end_timestamp"], num_t)
+    return rows, (ts_ns - ts_ns[0]) / 1e9, num_t
+
+
+def _track_states(
+    rows: dict[str, Any], row_track: NDArray[np.int64], steps: NDArray[np.int64], a: int, t: int
+) -> TrackArrays:
+    """``(a, t)`` track arrays holding every row's position, heading and velocity (valid there)."""
+    arr = TrackArrays.zeros(a, t)
+    arr.position[row_track, steps, 0] = rows["position_x"].astype(np.float64)
+    arr.position[row_track, steps, 1] = rows["position_y"].astype(np.float64)
+    arr.heading[row_track, steps] = rows["heading"].astype(np.float64)
+    arr.velocity[row_track, steps, 0] = rows["velocity_x"].astype(np.float64)
+    arr.velocity[row_track, steps, 1] = rows["velocity_y"].astype(np.float64)
+    arr.valid[row_track, steps] = True
+    return arr
+
+
+def _types_and_categories(
+    rows: dict[str, Any], row_track: NDArray[np.int64], a: int
+) -> tuple[list[str], NDArray[np.int64]]:
+    """Per track, its source ``object_type`` (of its last row) and highest ``object_category``.
+
+    Returns:
+        ``(types, category (a,))``: category 3 is the focal track, 2 a scored one.
+    """
+    raw_type = [""] * a
+    category = np.zeros(a, dtype=np.int64)
+    for i, ty, cat in zip(
+        row_track.tolist(), rows["object_type"].astype(str), rows["object_category"], strict=True
+    ):
+        raw_type[i] = str(ty)
+        category[i] = max(category[i], int(cat))
+    return raw_type, category
+
+
+def _targets(
+    parquet: Path, focal: str, index_of: dict[str, int], category: NDArray[np.int64]
+) -> list[int]:
+    """The focal track, then the scored tracks (category 2) in track order.
+
+    Raises:
+        DataFormatError: ``focal`` names no track.
+    """
+    if focal not in index_of:
+        raise DataFormatError(parquet, "focal_track_id", "the id of a track", repr(focal))
+    return [index_of[focal]] + [
+        i for i in np.flatnonzero(category == 2).tolist() if i != index_of[focal]
+    ]

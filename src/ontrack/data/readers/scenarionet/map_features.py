@@ -46,6 +46,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -170,105 +171,155 @@ def convert_map(
     legacy_conn = options.legacy_connectors
     if legacy_conn is None:
         legacy_conn = legacy
-
-    raw_boundary: list[FloatArray] = []
-    raw_crosswalks: list[FloatArray] = []
-    centerlines: list[FloatArray] = []
-    connector: list[bool] = []
-    edges: list[FloatArray] = []
-    lines: list[FloatArray] = []
-    line_types: list[str] = []
-    others: list[FloatArray] = []
-    other_types: list[str] = []
-    sidewalks: list[FloatArray] = []
-    used: Counter[str] = Counter()
-    ignored: Counter[str] = Counter()
+    found = _Features(path, legacy_conn)
     for fid, feat in feats.items():
-        where = f"map_features['{fid}']"
-        ftype = str(field_of(feat, "type", path, where))
-        if str(fid).startswith("boundary_") and "polyline" in feat:
-            raw_boundary.append(_polyline(feat, "polyline", path, where))
-            continue
-        if ftype in CENTERLINE_TYPES or ftype in CONNECTOR_TYPES:
-            cl = centerline_with_yaw(_polyline(feat, "polyline", path, where))
-            if cl is None:
-                ignored[f"degenerate_{ftype}"] += 1
-                continue
-            is_conn = ftype in CONNECTOR_TYPES or (
-                legacy_conn and "speed_limit_kmh" in feat and "polygon" not in feat
-            )
-            centerlines.append(cl)
-            connector.append(is_conn)
-            used["connector" if is_conn else "lane"] += 1
-        elif ftype.startswith("ROAD_EDGE"):
-            if "polyline" in feat:
-                e = _line(feat, path, where)
-                if e is None:
-                    ignored[f"degenerate_{ftype}"] += 1
-                    continue
-                edges.append(e)
-                used["road_edge"] += 1
-            elif "polygon" in feat:
-                sidewalks.append(_polyline(feat, "polygon", path, where))
-                used["sidewalk_polygon"] += 1
-            else:
-                raise DataFormatError(path, where, "a 'polyline' or 'polygon'", "neither")
-        elif ftype.startswith("ROAD_LINE"):
-            ln = _line(feat, path, where)
-            if ln is None:
-                ignored[f"degenerate_{ftype}"] += 1
-                continue
-            lines.append(ln)
-            line_types.append(ftype)
-            used["road_line"] += 1
-        elif ftype in CROSSWALK_TYPES:
-            raw_crosswalks.append(_polyline(feat, "polygon", path, where))
-        elif ftype in OTHER_POLYLINE_TYPES | OTHER_POLYGON_TYPES | OTHER_POINT_TYPES:
-            shape = _other_feature(feat, ftype, path, where)
-            if shape is None:
-                ignored[f"degenerate_{ftype}"] += 1
-                continue
-            others.append(shape)
-            other_types.append(ftype)
-            used[ftype.lower()] += 1
-        else:
-            ignored[ftype] += 1
+        found.add(str(fid), feat)
 
     # rings the drivable area or the crosswalks cannot use are counted as repairs of the scene
-    boundary, dropped = usable_rings(raw_boundary, "boundary")
-    crosswalks, dropped_crosswalks = usable_rings(raw_crosswalks, "crosswalk")
+    boundary, dropped = usable_rings(found.boundary, "boundary")
+    crosswalks, dropped_crosswalks = usable_rings(found.crosswalks, "crosswalk")
     dropped.update(dropped_crosswalks)
-    used["crosswalk"] += len(crosswalks)
+    found.used["crosswalk"] += len(crosswalks)
     attrs: dict[str, Any] = {"repairs": dict(dropped)}
     rings, attrs["drivable_area_source"] = _drivable_rings(
-        options, use_rings, boundary, bool(edges), used, ignored
+        options, use_rings, boundary, bool(found.edges), found.used, found.ignored
     )
-
-    orientation: tuple[EdgeOrientation, ...] = ()
     rule = road_edge_orientation_rule(dataset, options.orient_road_edges)
-    chains, attrs["road_edges_joined"] = join_polyline_chains(edges)
-    if chains and rule == "nearest lane":
-        edges_t, orientation = orient_road_edges(
-            chains, centerlines, max_distance=options.road_edge_search_radius
-        )
-    else:
-        edges_t = chains
+    edges, orientation, attrs["road_edges_joined"] = _joined_oriented_edges(
+        found.edges, found.centerlines, rule, options.road_edge_search_radius
+    )
     attrs["road_edge_orientation_rule"] = rule
     attrs["road_edge_orientation"] = orientation
     attrs["road_edges_undecided"] = sum(not o.decided for o in orientation)
-    attrs["sidewalk_polygons"] = tuple(sidewalks)
-    attrs["map_feature_counts"] = dict(used)
-    attrs["ignored_map_features"] = dict(ignored)
+    attrs["sidewalk_polygons"] = tuple(found.sidewalks)
+    attrs["map_feature_counts"] = dict(found.used)
+    attrs["ignored_map_features"] = dict(found.ignored)
     attrs["legacy_nuscenes_converter"] = legacy
     md = MapData(
         drivable_rings=rings,
-        centerlines=tuple(centerlines),
-        centerline_is_connector=np.asarray(connector, dtype=bool),
-        road_edges=edges_t,
-        road_lines=tuple(lines),
-        road_line_types=tuple(line_types),
+        centerlines=tuple(found.centerlines),
+        centerline_is_connector=np.asarray(found.connector, dtype=bool),
+        road_edges=edges,
+        road_lines=tuple(found.lines),
+        road_line_types=tuple(found.line_types),
         crosswalks=tuple(crosswalks),
-        other_polylines=tuple(others),
-        other_polyline_types=tuple(other_types),
+        other_polylines=tuple(found.others),
+        other_polyline_types=tuple(found.other_types),
     )
     return md, attrs
+
+
+@dataclass
+class _Features:
+    """A scenario's map features, sorted by kind as they are read (see the module docs).
+
+    Attributes:
+        path: the scenario file, for error messages.
+        legacy_connectors: a centreline with ``speed_limit_kmh`` and no ``polygon`` is a
+            connector (the older nuScenes converter's lane connectors).
+        boundary: the ``boundary_*`` rings as stored (not yet checked).
+        crosswalks: the crosswalk polygons as stored (not yet checked).
+        centerlines: ``(N, 3)`` centrelines with recomputed yaw.
+        connector: per centreline, whether it is an intersection connector.
+        edges: ``ROAD_EDGE_*`` polylines (repeated points dropped), as stored.
+        lines: road-line polylines; line_types: their types.
+        others: model-input-only features; other_types: their types.
+        sidewalks: ``ROAD_EDGE_*`` polygons.
+        used: kind -> features used; ignored: kind -> features left out.
+    """
+
+    path: Path
+    legacy_connectors: bool
+    boundary: list[FloatArray] = field(default_factory=list)
+    crosswalks: list[FloatArray] = field(default_factory=list)
+    centerlines: list[FloatArray] = field(default_factory=list)
+    connector: list[bool] = field(default_factory=list)
+    edges: list[FloatArray] = field(default_factory=list)
+    lines: list[FloatArray] = field(default_factory=list)
+    line_types: list[str] = field(default_factory=list)
+    others: list[FloatArray] = field(default_factory=list)
+    other_types: list[str] = field(default_factory=list)
+    sidewalks: list[FloatArray] = field(default_factory=list)
+    used: Counter[str] = field(default_factory=Counter)
+    ignored: Counter[str] = field(default_factory=Counter)
+
+    def add(self, fid: str, feat: Mapping[str, Any]) -> None:
+        """Sort feature ``fid`` into its kind, or count it as ignored.
+
+        Raises:
+            DataFormatError: a missing key or wrong shape, naming the feature.
+        """
+        path, where = self.path, f"map_features['{fid}']"
+        ftype = str(field_of(feat, "type", path, where))
+        if fid.startswith("boundary_") and "polyline" in feat:
+            self.boundary.append(_polyline(feat, "polyline", path, where))
+        elif ftype in CENTERLINE_TYPES or ftype in CONNECTOR_TYPES:
+            self._add_centerline(feat, ftype, where)
+        elif ftype.startswith("ROAD_EDGE"):
+            self._add_road_edge(feat, ftype, where)
+        elif ftype.startswith("ROAD_LINE"):
+            line = _line(feat, path, where)
+            if line is None:
+                self.ignored[f"degenerate_{ftype}"] += 1
+                return
+            self.lines.append(line)
+            self.line_types.append(ftype)
+            self.used["road_line"] += 1
+        elif ftype in CROSSWALK_TYPES:
+            self.crosswalks.append(_polyline(feat, "polygon", path, where))
+        elif ftype in OTHER_POLYLINE_TYPES | OTHER_POLYGON_TYPES | OTHER_POINT_TYPES:
+            shape = _other_feature(feat, ftype, path, where)
+            if shape is None:
+                self.ignored[f"degenerate_{ftype}"] += 1
+                return
+            self.others.append(shape)
+            self.other_types.append(ftype)
+            self.used[ftype.lower()] += 1
+        else:
+            self.ignored[ftype] += 1
+
+    def _add_centerline(self, feat: Mapping[str, Any], ftype: str, where: str) -> None:
+        """A lane or connector centreline (ignored when under two distinct points)."""
+        cl = centerline_with_yaw(_polyline(feat, "polyline", self.path, where))
+        if cl is None:
+            self.ignored[f"degenerate_{ftype}"] += 1
+            return
+        is_conn = ftype in CONNECTOR_TYPES or (
+            self.legacy_connectors and "speed_limit_kmh" in feat and "polygon" not in feat
+        )
+        self.centerlines.append(cl)
+        self.connector.append(is_conn)
+        self.used["connector" if is_conn else "lane"] += 1
+
+    def _add_road_edge(self, feat: Mapping[str, Any], ftype: str, where: str) -> None:
+        """A ``ROAD_EDGE_*`` feature: a road edge with a ``polyline``, a sidewalk ``polygon``."""
+        if "polyline" in feat:
+            edge = _line(feat, self.path, where)
+            if edge is None:
+                self.ignored[f"degenerate_{ftype}"] += 1
+                return
+            self.edges.append(edge)
+            self.used["road_edge"] += 1
+        elif "polygon" in feat:
+            self.sidewalks.append(_polyline(feat, "polygon", self.path, where))
+            self.used["sidewalk_polygon"] += 1
+        else:
+            raise DataFormatError(self.path, where, "a 'polyline' or 'polygon'", "neither")
+
+
+def _joined_oriented_edges(
+    edges: list[FloatArray], centerlines: list[FloatArray], rule: str, search_radius: float
+) -> tuple[tuple[FloatArray, ...], tuple[EdgeOrientation, ...], int]:
+    """The road edges joined head to tail and, under the ``"nearest lane"`` rule, oriented.
+
+    Returns:
+        ``(edges, orientation, joined)``: the edges; one
+        :class:`~ontrack.data.readers._road_edges.EdgeOrientation` per edge when they were
+        oriented, else none; and the number of pieces appended to another
+        (:func:`~ontrack.data.readers._road_edges.join_polyline_chains`).
+    """
+    chains, joined = join_polyline_chains(edges)
+    if chains and rule == "nearest lane":
+        oriented, orientation = orient_road_edges(chains, centerlines, max_distance=search_radius)
+        return oriented, orientation, joined
+    return chains, (), joined

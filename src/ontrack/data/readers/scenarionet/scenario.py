@@ -33,7 +33,7 @@ from ontrack.data.readers.scenarionet.options import (
     is_legacy_nuscenes,
 )
 from ontrack.data.readers.scenarionet.tracks import convert_tracks
-from ontrack.data.scene import FloatArray, Scene
+from ontrack.data.scene import FloatArray, Scene, Tracks
 
 __all__ = [
     "SOURCE_NAME",
@@ -80,53 +80,14 @@ def convert_scenarionet_scenario(
     opts = options or ScenarioNetOptions()
     p = Path(path)
     meta = field_of(raw, "metadata", p, "")
-    length_raw = field_of(raw, "length", p, "")
-    try:
-        length = int(length_raw)
-    except (TypeError, ValueError) as exc:
-        raise DataFormatError(p, "length", "an integer", repr(length_raw)) from exc
-    if length < 1:
-        raise DataFormatError(p, "length", "a positive integer", str(length))
+    length = _scenario_length(raw, p)
     scenario_id = str(raw.get("id", meta.get("scenario_id", meta.get("id", p.stem))))
-
-    if "ts" in meta:
-        ts = float_array(meta["ts"], p, "metadata.ts", [(length,)])
-    elif "sample_rate" in meta:
-        ts = np.arange(length, dtype=np.float64) * float(meta["sample_rate"])
-    else:
-        raise DataFormatError(p, "metadata.ts", "'ts' or 'sample_rate'", "neither")
-    if length > 1 and not (np.diff(ts) > 0).all():
-        raise DataFormatError(
-            p, "metadata.ts", "strictly increasing times", "a non-increasing grid"
-        )
-
+    ts = _time_grid(meta, length, p)
     legacy = is_legacy_nuscenes(raw)
     tracks, raw_types, repairs = convert_tracks(raw, p, length, opts)
     index_of = {tid: i for i, tid in enumerate(tracks.ids)}
-
-    targets: list[int] = []
-    ttp = meta.get("tracks_to_predict") or {}
-    if not isinstance(ttp, Mapping):
-        raise DataFormatError(p, "metadata.tracks_to_predict", "a dict", type(ttp).__name__)
-    for key, entry in ttp.items():
-        tid = str(entry.get("track_id", key)) if isinstance(entry, Mapping) else str(key)
-        idx = entry.get("track_index") if isinstance(entry, Mapping) else None
-        if idx is not None and 0 <= int(idx) < tracks.num_agents and tracks.ids[int(idx)] == tid:
-            targets.append(int(idx))
-        elif tid in index_of:
-            targets.append(index_of[tid])
-        else:
-            raise DataFormatError(
-                p, f"metadata.tracks_to_predict['{key}']", "the id of a track", repr(tid)
-            )
-
-    sdc_index: int | None = None
-    sdc_id = meta.get("sdc_id")
-    if sdc_id is not None:
-        if str(sdc_id) not in index_of:
-            raise DataFormatError(p, "metadata.sdc_id", "the id of a track", repr(sdc_id))
-        sdc_index = index_of[str(sdc_id)]
-
+    targets = _target_indices(meta, tracks, index_of, p)
+    sdc_index = _sdc_index(meta, index_of, p)
     dataset = str(meta.get("dataset", "unknown"))
     current, rule = current_index_rule(meta, length, opts.future_steps, dataset, bool(targets))
     if current is not None and not 0 <= current < length:
@@ -155,6 +116,84 @@ def convert_scenarionet_scenario(
         sdc_index=sdc_index,
         attributes=attributes,
     )
+
+
+def _scenario_length(raw: Mapping[str, Any], p: Path) -> int:
+    """``raw["length"]``, the number of time steps, as a positive integer.
+
+    Raises:
+        DataFormatError: missing, not an integer, or below 1.
+    """
+    length_raw = field_of(raw, "length", p, "")
+    try:
+        length = int(length_raw)
+    except (TypeError, ValueError) as exc:
+        raise DataFormatError(p, "length", "an integer", repr(length_raw)) from exc
+    if length < 1:
+        raise DataFormatError(p, "length", "a positive integer", str(length))
+    return length
+
+
+def _time_grid(meta: Mapping[str, Any], length: int, p: Path) -> FloatArray:
+    """The ``(length,)`` step times, seconds: ``metadata.ts``, else ``sample_rate`` steps.
+
+    Raises:
+        DataFormatError: neither given, ``ts`` of another length, or times not increasing.
+    """
+    if "ts" in meta:
+        ts = float_array(meta["ts"], p, "metadata.ts", [(length,)])
+    elif "sample_rate" in meta:
+        ts = np.arange(length, dtype=np.float64) * float(meta["sample_rate"])
+    else:
+        raise DataFormatError(p, "metadata.ts", "'ts' or 'sample_rate'", "neither")
+    if length > 1 and not (np.diff(ts) > 0).all():
+        raise DataFormatError(
+            p, "metadata.ts", "strictly increasing times", "a non-increasing grid"
+        )
+    return ts
+
+
+def _target_indices(
+    meta: Mapping[str, Any], tracks: Tracks, index_of: Mapping[str, int], p: Path
+) -> list[int]:
+    """Track indices of ``metadata.tracks_to_predict``, in its order.
+
+    An entry's ``track_index`` is used when it points at a track of the entry's id
+    (``track_id``, else its key); otherwise the id is looked up.
+
+    Raises:
+        DataFormatError: ``tracks_to_predict`` not a dict, or an entry naming no track.
+    """
+    targets: list[int] = []
+    ttp = meta.get("tracks_to_predict") or {}
+    if not isinstance(ttp, Mapping):
+        raise DataFormatError(p, "metadata.tracks_to_predict", "a dict", type(ttp).__name__)
+    for key, entry in ttp.items():
+        tid = str(entry.get("track_id", key)) if isinstance(entry, Mapping) else str(key)
+        idx = entry.get("track_index") if isinstance(entry, Mapping) else None
+        if idx is not None and 0 <= int(idx) < tracks.num_agents and tracks.ids[int(idx)] == tid:
+            targets.append(int(idx))
+        elif tid in index_of:
+            targets.append(index_of[tid])
+        else:
+            raise DataFormatError(
+                p, f"metadata.tracks_to_predict['{key}']", "the id of a track", repr(tid)
+            )
+    return targets
+
+
+def _sdc_index(meta: Mapping[str, Any], index_of: Mapping[str, int], p: Path) -> int | None:
+    """Track index of ``metadata.sdc_id`` (the recording vehicle), or None when not given.
+
+    Raises:
+        DataFormatError: the id names no track.
+    """
+    sdc_id = meta.get("sdc_id")
+    if sdc_id is None:
+        return None
+    if str(sdc_id) not in index_of:
+        raise DataFormatError(p, "metadata.sdc_id", "the id of a track", repr(sdc_id))
+    return index_of[str(sdc_id)]
 
 
 def read_scenarionet_pickle(
