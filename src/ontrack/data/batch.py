@@ -15,18 +15,20 @@ import torch
 from torch import Tensor
 
 from ontrack.data import schema
+from ontrack.data.scene import OBJECT_TYPES, MapKind, ObjectType
 from ontrack.geometry.frames import to_world
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 
-#: Agent type ids used in ``agent_type`` (index into :data:`ontrack.data.scene.OBJECT_TYPES`).
-AGENT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
+#: The former name of :data:`~ontrack.data.scene.OBJECT_TYPES`, kept while modules outside the
+#: data layer's internals still import it from here; it goes once they import OBJECT_TYPES.
+AGENT_TYPES = OBJECT_TYPES
 
 #: Target types the map-compliance terms describe (offroad, direction consistency, the
 #: feasibility-gated diversity, their rates): vehicles keep to the drivable area and follow
 #: the lanes' direction; pedestrians and cyclists leave both legitimately (pavements,
 #: crossings). Other targets (Waymo's ``tracks_to_predict`` holds them) get no map term.
-MAP_TARGET_TYPES = ("VEHICLE",)
+MAP_TARGET_TYPES = (ObjectType.VEHICLE,)
 
 #: Map coverage rule, metres: a target has map coverage when, at its current position, some
 #: centreline (segment between consecutive points) lies within this distance *and* the map
@@ -64,7 +66,7 @@ class AgentBatch:
         agent_heading: ``(B, N, H)`` headings.
         agent_velocity: ``(B, N, H, 2)`` velocities, m/s.
         agent_size: ``(B, N, 2)`` box length and width, metres.
-        agent_type: ``(B, N)`` int64 ids into :data:`AGENT_TYPES`.
+        agent_type: ``(B, N)`` int64 ids into :data:`~ontrack.data.scene.OBJECT_TYPES`.
         agent_valid: ``(B, N, H)`` bool.
         polyline_position: ``(B, L, S, 2)`` map polylines (lanes, road lines, edges, crosswalks)
             resampled and split into pieces of ``S`` points, nearest ``L`` kept.
@@ -111,8 +113,8 @@ class AgentBatch:
 
     @property
     def map_kind(self) -> tuple[str, ...]:
-        """``B`` map kinds (``"drivable_area"``, ``"road_edges"``, ``"none"``) of the samples."""
-        return tuple(str(e.get("map_kind", "drivable_area")) for e in self.extras)
+        """``B`` map kinds (:class:`~ontrack.data.scene.MapKind` values) of the samples."""
+        return tuple(str(e.get("map_kind", MapKind.DRIVABLE_AREA)) for e in self.extras)
 
     @property
     def map_target(self) -> Tensor:
@@ -122,7 +124,7 @@ class AgentBatch:
         (``extras["map_coverage"]``, see :data:`MAP_COVERAGE_DISTANCE`; a sample without the
         key, e.g. of a batch built by hand, counts as covered).
         """
-        ids = [AGENT_TYPES.index(t) for t in MAP_TARGET_TYPES]
+        ids = [OBJECT_TYPES.index(t) for t in MAP_TARGET_TYPES]
         device = self.agent_type.device
         typed = torch.isin(self.agent_type[:, 0], torch.tensor(ids, device=device))
         if len(self.extras) != self.batch_size:

@@ -8,6 +8,7 @@ into this type; sample extraction (agent-centric windows) and map tensors are bu
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -18,8 +19,39 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 Float32Array = NDArray[np.float32]
 
-#: Object types every reader maps its own categories onto.
-OBJECT_TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")
+
+class ObjectType(StrEnum):
+    """The object types every reader maps its own categories onto.
+
+    A member is its string value (``ObjectType.VEHICLE == "VEHICLE"``), which is what files and
+    reports hold.
+    """
+
+    VEHICLE = "VEHICLE"
+    PEDESTRIAN = "PEDESTRIAN"
+    CYCLIST = "CYCLIST"
+    OTHER = "OTHER"
+
+
+#: The :class:`ObjectType` values in id order: samples' ``agent_type`` ids index this tuple.
+OBJECT_TYPES: tuple[str, ...] = tuple(t.value for t in ObjectType)
+
+
+class MapKind(StrEnum):
+    """What a sample's map boundary (``area_edges``, ``extras["map_kind"]``) is made of.
+
+    The drivable area (the even-odd fill of the scene's rings, used whenever a scene has
+    rings), the scene's oriented road edges, or nothing (only with
+    ``SampleConfig.require_drivable_area=False``). A member is its string value.
+    """
+
+    DRIVABLE_AREA = "drivable_area"
+    ROAD_EDGES = "road_edges"
+    NONE = "none"
+
+
+#: The :class:`MapKind` values.
+MAP_KINDS: tuple[str, ...] = tuple(k.value for k in MapKind)
 
 
 @dataclass(frozen=True)
@@ -28,7 +60,7 @@ class Tracks:
 
     Attributes:
         ids: ``A`` track identifiers.
-        object_type: ``(A,)`` strings from :data:`OBJECT_TYPES`.
+        object_type: ``(A,)`` :class:`ObjectType` members (or their string values).
         position: ``(A, T, 2)`` world positions in metres.
         heading: ``(A, T)`` yaw in radians, wrapped to (-pi, pi].
         velocity: ``(A, T, 2)`` world velocity in m/s.

@@ -22,7 +22,7 @@ Windows and targets (:attr:`SampleConfig.target_selection`):
   ``"moving_vehicles"``.
 
 Nothing is dropped silently: :func:`extract_samples` returns, next to the samples, a counter of
-every candidate that did not become a sample, by reason (see :data:`SKIP_REASONS`).
+every candidate that did not become a sample, by reason (see :class:`SkipReason`).
 
 Map coverage: a sample whose target has no centreline, or no map boundary, near its current
 position (:data:`MAP_COVERAGE_DISTANCE`, e.g. Argoverse 2 sensor-log windows outside the log's
@@ -33,7 +33,7 @@ adds no auxiliary map loss, like a non-vehicle target; sources count it under
 Scenes recorded at another rate than :attr:`SampleConfig.sample_rate_hz` are resampled first
 (:func:`resample_scene`, linear in position, velocity and size, shorter-arc in heading).
 
-Map kinds (:data:`MAP_KINDS`): the losses and metrics see one
+Map kinds (:class:`MapKind`): the losses and metrics see one
 :class:`~ontrack.maps.boundary.OrientedBoundary` per sample, ``area_edges``: the drivable area
 (even-odd fill of the scene's rings) when the scene has rings, else its oriented road edges
 (Waymo), so that when a source has both the drivable area is used. The kind is recorded in
@@ -67,7 +67,13 @@ from __future__ import annotations
 
 from ontrack.data.batch import MAP_COVERAGE_DISTANCE, NO_MAP_COVERAGE
 from ontrack.data.samples.collate import collate_samples
-from ontrack.data.samples.config import MAP_KINDS, SKIP_REASONS, SampleConfig
+from ontrack.data.samples.config import (
+    MAP_KINDS,
+    SKIP_REASONS,
+    MapKind,
+    SampleConfig,
+    SkipReason,
+)
 from ontrack.data.samples.extract import extract_samples
 from ontrack.data.samples.map_context import SceneContext
 from ontrack.data.samples.resample import ON_GRID_TOLERANCE, resample_scene
@@ -84,8 +90,10 @@ __all__ = [
     "ON_GRID_TOLERANCE",
     "SKIP_REASONS",
     "AgentSample",
+    "MapKind",
     "SampleConfig",
     "SceneContext",
+    "SkipReason",
     "collate_samples",
     "extract_samples",
     "make_sample_id",

@@ -13,17 +13,18 @@ from torch import Tensor
 from ontrack.data import schema
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples.sample import AgentSample
-from ontrack.data.scene import BoolArray
+from ontrack.data.scene import BoolArray, MapKind
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
 
 
 def _boundary_class(samples: Sequence[AgentSample]) -> type[OrientedBoundary]:
     """The container class of a batch's map boundary (see :func:`collate_samples`)."""
-    kinds = {str(s.extras.get("map_kind", "drivable_area")) for s in samples} - {"none"}
-    if kinds == {"road_edges"}:
+    default = MapKind.DRIVABLE_AREA
+    kinds = {str(s.extras.get("map_kind", default)) for s in samples} - {MapKind.NONE}
+    if kinds == {MapKind.ROAD_EDGES}:
         return RoadEdges
-    if kinds <= {"drivable_area"}:
+    if kinds <= {MapKind.DRIVABLE_AREA}:
         return DrivableArea
     return OrientedBoundary
 

@@ -1,33 +1,53 @@
 """Settings of sample extraction and the vocabularies samples are labelled with.
 
-:class:`SampleConfig` (every field enters the cache key), :data:`MAP_KINDS` (what a sample's
-``area_edges`` holds) and :data:`SKIP_REASONS` (why a candidate did not become a sample).
+:class:`SampleConfig` (every field enters the cache key), :class:`MapKind` (what a sample's
+``area_edges`` holds; defined with the scene types in :mod:`ontrack.data.scene`) and
+:class:`SkipReason` (why a candidate did not become a sample).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from enum import StrEnum
 from typing import Any, Literal
 
-#: What ``area_edges`` of a sample holds (``extras["map_kind"]``): the drivable area, the
-#: oriented road edges, or nothing (only with ``require_drivable_area=False``).
-MAP_KINDS = ("drivable_area", "road_edges", "none")
+from ontrack.data.scene import MAP_KINDS, MapKind
 
-#: Reasons under which :func:`~ontrack.data.samples.extract_samples` counts candidates that did
-#: not become samples (``"no drivable area"``: the scene has neither drivable rings nor road
-#: edges near the target).
-SKIP_REASONS = (
-    "target not valid at current step",
-    "future shorter than horizon",
-    "no valid future",
-    "no drivable area",
-    "not fully observed",
-    "moves less than min_future_displacement",
-    "scene shorter than one window",
-    "future leaves map coverage",
-    "no dataset targets",
-)
+__all__ = ["MAP_KINDS", "SKIP_REASONS", "MapKind", "SampleConfig", "SkipReason"]
+
+
+class SkipReason(StrEnum):
+    """Why :func:`~ontrack.data.samples.extract_samples` did not turn a candidate into a sample.
+
+    Counted per reason in the samples' skip counts (and so in the sources' counts, the cache
+    manifest and ``data inspect``); a member is its string value, which is what those hold.
+    """
+
+    #: A dataset target not valid at the current step (or a current step outside the scene).
+    TARGET_NOT_VALID = "target not valid at current step"
+    #: The scene ends before ``future_steps`` steps after the current one.
+    FUTURE_TOO_SHORT = "future shorter than horizon"
+    #: A dataset target with fewer than ``min_valid_future_steps`` valid future steps.
+    NO_VALID_FUTURE = "no valid future"
+    #: With ``require_drivable_area``: the scene has no map boundary (drivable rings or road
+    #: edges), or none within ``map_radius`` of the target.
+    NO_DRIVABLE_AREA = "no drivable area"
+    #: A ``"moving_vehicles"`` candidate with an unobserved future (or history) step.
+    NOT_FULLY_OBSERVED = "not fully observed"
+    #: A ``"moving_vehicles"`` candidate that moves at most ``min_future_displacement``.
+    TOO_LITTLE_MOTION = "moves less than min_future_displacement"
+    #: A whole log shorter than one history plus future window.
+    SCENE_TOO_SHORT = "scene shorter than one window"
+    #: A ``"moving_vehicles"`` future farther than ``max_future_centerline_distance`` from
+    #: every centreline.
+    LEAVES_MAP_COVERAGE = "future leaves map coverage"
+    #: ``target_selection="dataset"`` on a scene without a current step or targets.
+    NO_DATASET_TARGETS = "no dataset targets"
+
+
+#: The :class:`SkipReason` values.
+SKIP_REASONS: tuple[str, ...] = tuple(r.value for r in SkipReason)
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ontrack.data.batch import AGENT_TYPES
-from ontrack.data.samples.config import SampleConfig
+from ontrack.data.samples.config import SampleConfig, SkipReason
 from ontrack.data.samples.map_context import SceneContext, scene_map_kind
 from ontrack.data.samples.map_coverage import has_map_coverage
 from ontrack.data.samples.map_crop import (
@@ -20,12 +19,21 @@ from ontrack.data.samples.map_crop import (
 )
 from ontrack.data.samples.resample import resample_scene
 from ontrack.data.samples.sample import AgentSample, make_sample_id, split_key
-from ontrack.data.scene import BoolArray, Float32Array, FloatArray, Scene
+from ontrack.data.scene import (
+    OBJECT_TYPES,
+    BoolArray,
+    Float32Array,
+    FloatArray,
+    MapKind,
+    ObjectType,
+    Scene,
+)
 from ontrack.geometry.frames import rotate, to_agent, wrap_angle
 
 
 def _type_id(name: str) -> int:
-    return AGENT_TYPES.index(name) if name in AGENT_TYPES else AGENT_TYPES.index("OTHER")
+    """The ``agent_type`` id (index into :data:`OBJECT_TYPES`) of a type; unknown ones: OTHER."""
+    return OBJECT_TYPES.index(name if name in OBJECT_TYPES else ObjectType.OTHER)
 
 
 def _plain_scalar(value: Any) -> Any:
@@ -84,7 +92,7 @@ def _make_sample(
         "current_index": int(current),
         "target_index": int(target),
         "num_agents_available": available,
-        "map_kind": ctx.map_kind if len(area_edges) else "none",
+        "map_kind": ctx.map_kind if len(area_edges) else MapKind.NONE,
         "history_steps_available": int(min(cfg.history_steps, current + 1)),
         "map_coverage": has_map_coverage(area_edges, cl_xy, cl_id),
     }
@@ -158,7 +166,7 @@ def _agent_histories(
     agent_heading = np.zeros((n, h), dtype=np.float32)
     agent_velocity = np.zeros((n, h, 2), dtype=np.float32)
     agent_size = np.zeros((n, 2), dtype=np.float32)
-    agent_type = np.full(n, _type_id("OTHER"), dtype=np.int64)
+    agent_type = np.full(n, _type_id(ObjectType.OTHER), dtype=np.int64)
     agent_valid = np.zeros((n, h), dtype=bool)
     k = len(chosen)
     position = rotate(tr.position[rows][:, st] - origin, yaw)
@@ -207,16 +215,16 @@ def _candidates(scene: Scene, cfg: SampleConfig, skipped: Counter[str]) -> list[
     out: list[tuple[int, int]] = []
     if mode == "dataset":
         if scene.current_index is None or len(scene.target_indices) == 0:
-            skipped["no dataset targets"] += 1
+            skipped[SkipReason.NO_DATASET_TARGETS] += 1
             return out
         c = int(scene.current_index)
         for t in scene.target_indices.tolist():
             if not (0 <= c < num_t) or not tr.valid[t, c]:
-                skipped["target not valid at current step"] += 1
+                skipped[SkipReason.TARGET_NOT_VALID] += 1
             elif c + f > num_t - 1:
-                skipped["future shorter than horizon"] += 1
+                skipped[SkipReason.FUTURE_TOO_SHORT] += 1
             elif int(tr.valid[t, c + 1 : c + f + 1].sum()) < cfg.min_valid_future_steps:
-                skipped["no valid future"] += 1
+                skipped[SkipReason.NO_VALID_FUTURE] += 1
             else:
                 out.append((int(t), c))
         return out
@@ -225,12 +233,12 @@ def _candidates(scene: Scene, cfg: SampleConfig, skipped: Counter[str]) -> list[
     else:
         currents = list(range(h - 1, num_t - f, cfg.window_stride))
         if not currents:
-            skipped["scene shorter than one window"] += 1
+            skipped[SkipReason.SCENE_TOO_SHORT] += 1
             return out
-    vehicle = np.array([t == "VEHICLE" for t in tr.object_type], dtype=bool)
+    vehicle = np.array([t == ObjectType.VEHICLE for t in tr.object_type], dtype=bool)
     for c in currents:
         if c + f > num_t - 1:
-            skipped["future shorter than horizon"] += int((tr.valid[:, c] & vehicle).sum())
+            skipped[SkipReason.FUTURE_TOO_SHORT] += int((tr.valid[:, c] & vehicle).sum())
             continue
         lo = max(c - h + 1, 0)
         for t in np.flatnonzero(tr.valid[:, c] & vehicle).tolist():
@@ -238,11 +246,11 @@ def _candidates(scene: Scene, cfg: SampleConfig, skipped: Counter[str]) -> list[
             if cfg.require_full_history:
                 full = full and c - h + 1 >= 0 and bool(tr.valid[t, lo : c + 1].all())
             if not full:
-                skipped["not fully observed"] += 1
+                skipped[SkipReason.NOT_FULLY_OBSERVED] += 1
                 continue
             d = tr.position[t, c + 1 : c + f + 1] - tr.position[t, c]
             if float(np.hypot(d[:, 0], d[:, 1]).max()) <= cfg.min_future_displacement:
-                skipped["moves less than min_future_displacement"] += 1
+                skipped[SkipReason.TOO_LITTLE_MOTION] += 1
                 continue
             out.append((int(t), c))
     return out
@@ -264,7 +272,7 @@ def extract_samples(
     Returns:
         ``(samples, skipped)``: the samples in (window, target) order, and reason -> number of
         candidates that did not become a sample (see
-        :data:`~ontrack.data.samples.SKIP_REASONS`; also ``"no dataset targets"`` when
+        :class:`~ontrack.data.samples.SkipReason`; also ``"no dataset targets"`` when
         ``target_selection="dataset"`` meets a scene without them).
     """
     cfg = config if config is not None else SampleConfig()
@@ -273,8 +281,8 @@ def extract_samples(
     cands = _candidates(scene, cfg, skipped)
     if not cands:
         return [], skipped
-    if cfg.require_drivable_area and scene_map_kind(scene) == "none":
-        skipped["no drivable area"] += len(cands)
+    if cfg.require_drivable_area and scene_map_kind(scene) == MapKind.NONE:
+        skipped[SkipReason.NO_DRIVABLE_AREA] += len(cands)
         return [], skipped
     if context is None:
         origins = np.stack([scene.tracks.position[t, c] for t, c in cands]).astype(np.float64)
@@ -291,13 +299,13 @@ def extract_samples(
         if limit is not None and not dataset_mode:
             fut = scene.tracks.position[t, c + 1 : c + cfg.future_steps + 1]
             if not within_distance(fut, ctx.centerline_xy, limit):
-                skipped["future leaves map coverage"] += 1
+                skipped[SkipReason.LEAVES_MAP_COVERAGE] += 1
                 continue
         origin = scene.tracks.position[t, c].astype(np.float64)
         yaw = float(scene.tracks.heading[t, c])
         edges = crop_area_edges(ctx, origin, yaw, cfg.map_radius)
         if cfg.require_drivable_area and len(edges) == 0:
-            skipped["no drivable area"] += 1
+            skipped[SkipReason.NO_DRIVABLE_AREA] += 1
             continue
         samples.append(_make_sample(scene, ctx, t, c, edges, cfg))
     return samples, skipped

@@ -23,7 +23,7 @@ from ontrack.data.batch import POLYLINE_TYPES
 from ontrack.data.samples.chunk_boxes import REACH_MARGIN, ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.samples.polyline_resampling import Resampled, resample_polylines
-from ontrack.data.scene import FloatArray, IntArray, MapData, Scene
+from ontrack.data.scene import FloatArray, IntArray, MapData, MapKind, Scene
 from ontrack.geometry.frames import wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
 from ontrack.maps.centerlines import Centerlines
@@ -48,19 +48,19 @@ def _rings_near(
     return kept
 
 
-_AREA_CACHE: OrderedDict[tuple[str, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
+_AREA_CACHE: OrderedDict[tuple[MapKind, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
     OrderedDict()
 )
 _AREA_CACHE_SIZE = 8
 
 
 def _boundary_and_ring_lines(
-    kind: str, polylines: Sequence[FloatArray], spacing: float
+    kind: MapKind, polylines: Sequence[FloatArray], spacing: float
 ) -> tuple[OrientedBoundary | None, list[tuple[FloatArray, FloatArray]]]:
     """World map boundary of one kind and, for rings, the rings resampled as polylines, memoised.
 
-    ``kind`` ``"drivable_area"``: ``polylines`` are rings (:meth:`DrivableArea.from_rings`);
-    ``"road_edges"``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`, which
+    ``kind`` ``DRIVABLE_AREA``: ``polylines`` are rings (:meth:`DrivableArea.from_rings`);
+    ``ROAD_EDGES``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`, which
     already enter the model-input polylines as road edges, so no lines are returned).
 
     Scenes of one recording often share their map (the nuScenes prediction samples of one scene
@@ -81,7 +81,7 @@ def _boundary_and_ring_lines(
         return hit
     boundary: OrientedBoundary
     lines: list[tuple[FloatArray, FloatArray]] = []
-    if kind == "road_edges":
+    if kind == MapKind.ROAD_EDGES:
         boundary = RoadEdges.from_polylines([list(polylines)], dtype=torch.float64)
     else:
         boundary = DrivableArea.from_rings([list(polylines)], dtype=torch.float64)
@@ -119,13 +119,13 @@ def _meets(points: FloatArray, box: tuple[FloatArray, FloatArray]) -> bool:
     return bool(np.all(points.min(0) <= box[1]) and np.all(points.max(0) >= box[0]))
 
 
-def scene_map_kind(scene: Scene) -> str:
-    """The :data:`~ontrack.data.samples.MAP_KINDS` entry of a scene's samples (rings first)."""
+def scene_map_kind(scene: Scene) -> MapKind:
+    """The :class:`~ontrack.data.scene.MapKind` of a scene's samples (rings first)."""
     if scene.map.drivable_rings:
-        return "drivable_area"
+        return MapKind.DRIVABLE_AREA
     if scene.map.road_edges:
-        return "road_edges"
-    return "none"
+        return MapKind.ROAD_EDGES
+    return MapKind.NONE
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ class SceneContext:
         area: the scene's map boundary (``B = 1``, float64, world frame): a
             :class:`DrivableArea` when the scene has rings, else its :class:`RoadEdges`, else
             None.
-        map_kind: which (:data:`~ontrack.data.samples.MAP_KINDS`).
+        map_kind: which (:class:`~ontrack.data.scene.MapKind`).
         centerline_xy: ``(P, 2)`` centreline points (world).
         centerline_yaw: ``(P,)`` traffic direction.
         centerline_id: ``(P,)`` index of the source centreline of each point.
@@ -152,7 +152,7 @@ class SceneContext:
     """
 
     area: OrientedBoundary | None
-    map_kind: str
+    map_kind: MapKind
     centerline_xy: FloatArray
     centerline_yaw: FloatArray
     centerline_id: IntArray
@@ -193,7 +193,7 @@ class SceneContext:
         """
         m = scene.map
         kind = scene_map_kind(scene)
-        source = m.drivable_rings if kind == "drivable_area" else m.road_edges
+        source = m.drivable_rings if kind == MapKind.DRIVABLE_AREA else m.road_edges
         near = _rings_near(source, origins, config.map_radius)
         area, ring_lines = _boundary_and_ring_lines(kind, near, config.polyline_spacing)
         cl_xy, cl_yaw, cl_id = _centerline_points(m)
@@ -206,7 +206,7 @@ class SceneContext:
         poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled)
         return cls(
             area=area,
-            map_kind=kind if area is not None else "none",
+            map_kind=kind if area is not None else MapKind.NONE,
             centerline_xy=cl_xy,
             centerline_yaw=cl_yaw,
             centerline_id=cl_id,

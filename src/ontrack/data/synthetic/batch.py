@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from ontrack.data.batch import POLYLINE_TYPES, AgentBatch
+from ontrack.data.scene import OBJECT_TYPES, ObjectType
 from ontrack.maps.boundary import DrivableArea
 from ontrack.maps.centerlines import Centerlines
 
@@ -24,8 +25,8 @@ FloatArray = np.ndarray
 _LANE_WIDTH = 3.5
 _LANE = POLYLINE_TYPES.index("LANE")
 _EDGE = POLYLINE_TYPES.index("ROAD_EDGE")
-_VEHICLE = 0
-_OTHER_AGENT = 3
+_VEHICLE = OBJECT_TYPES.index(ObjectType.VEHICLE)
+_OTHER_AGENT = OBJECT_TYPES.index(ObjectType.OTHER)
 
 
 def _arc(s: FloatArray, curvature: float, lateral: float) -> tuple[FloatArray, FloatArray]:

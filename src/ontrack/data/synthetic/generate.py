@@ -11,7 +11,7 @@ import shapely
 import shapely.affinity
 from shapely.geometry.polygon import orient
 
-from ontrack.data.scene import FloatArray, MapData, Scene, Tracks
+from ontrack.data.scene import FloatArray, MapData, ObjectType, Scene, Tracks
 from ontrack.data.synthetic.config import LAYOUTS, SyntheticConfig
 from ontrack.data.synthetic.roads import Layout, build_curved, build_intersection, build_straight
 from ontrack.data.synthetic.vehicles import (
@@ -185,7 +185,7 @@ class _WorldPose:
 
 
 def _world_tracks(vehicles: list[Vehicle], world: _WorldPose, num_steps: int) -> Tracks:
-    """The vehicles' states in the world frame (ids ``veh_<i>``, all ``VEHICLE``).
+    """The vehicles' states in the world frame (ids ``veh_<i>``, all vehicles).
 
     Steps where a vehicle is not valid hold zeros.
     """
@@ -205,7 +205,7 @@ def _world_tracks(vehicles: list[Vehicle], world: _WorldPose, num_steps: int) ->
         valid[i] = m
     return Tracks(
         ids=tuple(f"veh_{i}" for i in range(num_a)),
-        object_type=("VEHICLE",) * num_a,
+        object_type=(ObjectType.VEHICLE,) * num_a,
         position=position,
         heading=heading,
         velocity=velocity,

@@ -37,7 +37,7 @@ from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import check_columns, decoding
 from ontrack.data.readers._tracks import TrackArrays
 from ontrack.data.readers.argoverse2.maps import Av2Backend, Av2MapOptions, read_av2_map
-from ontrack.data.scene import BoolArray, FloatArray, Scene
+from ontrack.data.scene import BoolArray, FloatArray, ObjectType, Scene
 
 __all__ = [
     "AV2_LOG_SOURCE",
@@ -68,9 +68,9 @@ ANNOTATION_COLUMNS = (
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
 
 #: Sensor-dataset cuboid categories -> common types (anything else: OTHER).
-LOG_CATEGORY_MAP = {
+LOG_CATEGORY_MAP: dict[str, ObjectType] = {
     **{
-        c: "VEHICLE"
+        c: ObjectType.VEHICLE
         for c in (
             "REGULAR_VEHICLE",
             "LARGE_VEHICLE",
@@ -86,8 +86,8 @@ LOG_CATEGORY_MAP = {
             "EGO_VEHICLE",
         )
     },
-    "PEDESTRIAN": "PEDESTRIAN",
-    **{c: "CYCLIST" for c in ("BICYCLIST", "MOTORCYCLIST", "WHEELED_RIDER", "BICYCLE")},
+    "PEDESTRIAN": ObjectType.PEDESTRIAN,
+    **{c: ObjectType.CYCLIST for c in ("BICYCLIST", "MOTORCYCLIST", "WHEELED_RIDER", "BICYCLE")},
 }
 
 #: (length, width) of the AV2 ego vehicle, as given by the logs that annotate it.
@@ -333,7 +333,7 @@ def read_av2_log(
         source="av2",
         map_name=_city_of(map_path),
         timestamps=np.arange(num_t, dtype=np.float64) * 0.1,
-        tracks=arr.to_tracks(ids, (LOG_CATEGORY_MAP.get(c, "OTHER") for c in raw_type)),
+        tracks=arr.to_tracks(ids, (LOG_CATEGORY_MAP.get(c, ObjectType.OTHER) for c in raw_type)),
         map=map_data,
         target_indices=np.zeros(0, dtype=np.int64),
         current_index=None,

@@ -36,7 +36,7 @@ from ontrack.data.readers.argoverse2.maps import (
     read_av2_map,
     uses_av2,
 )
-from ontrack.data.scene import Scene
+from ontrack.data.scene import ObjectType, Scene
 
 __all__ = [
     "AV2_SCENARIO_SOURCE",
@@ -69,12 +69,12 @@ SCENARIO_COLUMNS = (
 )
 
 #: Forecasting object types -> common types.
-SCENARIO_TYPE_MAP = {
-    "vehicle": "VEHICLE",
-    "bus": "VEHICLE",
-    "pedestrian": "PEDESTRIAN",
-    "cyclist": "CYCLIST",
-    "motorcyclist": "CYCLIST",
+SCENARIO_TYPE_MAP: dict[str, ObjectType] = {
+    "vehicle": ObjectType.VEHICLE,
+    "bus": ObjectType.VEHICLE,
+    "pedestrian": ObjectType.PEDESTRIAN,
+    "cyclist": ObjectType.CYCLIST,
+    "motorcyclist": ObjectType.CYCLIST,
 }
 
 
@@ -220,7 +220,7 @@ def read_av2_scenario(
     map_data, map_info = read_av2_map(map_path, map_options, backend=backend)
     repairs: dict[str, int] = {"nan_state": nan_steps} if nan_steps else {}
     repairs.update(map_info.pop("repairs"))
-    tracks = arr.to_tracks(ids, (SCENARIO_TYPE_MAP.get(t, "OTHER") for t in raw_type))
+    tracks = arr.to_tracks(ids, (SCENARIO_TYPE_MAP.get(t, ObjectType.OTHER) for t in raw_type))
     return Scene(
         scenario_id=str(rows["scenario_id"][0]),
         source="av2",

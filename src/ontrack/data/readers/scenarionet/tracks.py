@@ -2,11 +2,11 @@
 
 Each ``scenario["tracks"][id]`` has a ``type`` and a ``state`` with position ``(T, 2|3)``
 (elevation dropped), heading ``(T,)``, velocity ``(T, 2)``, valid ``(T,)`` and length / width
-``(T,)`` or ``(T, 1)``. Types outside :data:`~ontrack.data.scene.OBJECT_TYPES` become
-``"OTHER"``. A missing length or width is NaN at the valid steps, which are counted
-(``missing_size``); a non-finite
-position, heading or velocity at a valid step invalidates the step (``nan_<field>``) or raises,
-by :attr:`~ontrack.data.readers.scenarionet.options.ScenarioNetOptions.nan_policy`.
+``(T,)`` or ``(T, 1)``. A type that is an :class:`~ontrack.data.scene.ObjectType` value becomes
+that type, any other ``OTHER``. A missing length or width is NaN at the valid steps, which are
+counted (``missing_size``); a non-finite position, heading or velocity at a valid step
+invalidates the step (``nan_<field>``) or raises, by
+:attr:`~ontrack.data.readers.scenarionet.options.ScenarioNetOptions.nan_policy`.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._tracks import TrackArrays
 from ontrack.data.readers.scenarionet.loading import field_of, float_array, per_step_array
 from ontrack.data.readers.scenarionet.options import ScenarioNetOptions
-from ontrack.data.scene import OBJECT_TYPES, Tracks
+from ontrack.data.scene import ObjectType, Tracks
 from ontrack.geometry.frames import wrap_angle
 
 __all__ = ["convert_tracks"]
 
-_OBJECT_TYPE_MAP = {t: t for t in OBJECT_TYPES}
+_OBJECT_TYPE_MAP = {t.value: t for t in ObjectType}
 
 
 def convert_tracks(
@@ -56,7 +56,7 @@ def convert_tracks(
         where = f"tracks['{tid}']"
         raw_type = str(field_of(tr, "type", path, where))
         raw_types.append(raw_type)
-        types.append(_OBJECT_TYPE_MAP.get(raw_type, "OTHER"))
+        types.append(_OBJECT_TYPE_MAP.get(raw_type, ObjectType.OTHER))
         st = field_of(tr, "state", path, where)
         sw = f"{where}.state"
         p = float_array(
