@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Mapping
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -37,9 +38,15 @@ def _type_id(name: str) -> int:
 
 
 def _plain_scalar(value: Any) -> Any:
-    """Numpy scalars as Python numbers; arrays stay arrays (the cache tags and restores them)."""
+    """An extras value as a cached sample gives it back.
+
+    Numpy scalars become Python numbers and str enum members (:class:`MapKind`) their plain
+    strings; arrays stay arrays (the cache tags and restores them).
+    """
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, StrEnum):
+        return value.value
     return value
 
 
