@@ -45,7 +45,7 @@ class AgentSample:
         track_id: the target's track identifier.
         extras: JSON-able metadata (numpy arrays allowed): always ``sample_id``,
             ``timestamp``, ``source``, ``map_name``, ``split_key``, ``current_index``,
-            ``target_index``, ``map_kind`` (a :class:`~ontrack.data.scene.MapKind`),
+            ``target_index``, ``map_kind`` (a :class:`~ontrack.data.scene.MapKind` value),
             ``history_steps_available`` and ``map_coverage`` (bool, the rule of
             :data:`~ontrack.data.batch.MAP_COVERAGE_DISTANCE`: False gives the target no map
             term); synthetic scenes add
