@@ -318,9 +318,7 @@ def read_av2_log(
     t_sec = np.where(step_ns >= 0, (step_ns - sweep_ns[0]) / 1e9, np.arange(num_t) * 0.1)
     arr.velocity = _finite_difference_velocity(arr.position, arr.valid, t_sec)
 
-    raw_type = ["EGO_VEHICLE"] * len(ids)
-    for u, c in zip(uuids.tolist(), cats.tolist(), strict=True):
-        raw_type[index_of[u]] = c
+    raw_type = _raw_types(len(ids), row_track, cats)
     map_data, map_info = read_av2_map(map_path, map_options, backend=backend)
     repairs: dict[str, int] = {}
     if nan_steps:
@@ -384,6 +382,17 @@ def _track_ids(
             ann_path, "category", "at most one EGO_VEHICLE track", f"{len(ego_ids)}"
         )
     return ids, (str(ego_ids[0]) if ego_ids else None)
+
+
+def _raw_types(num_tracks: int, row_track: NDArray[np.int64], cats: NDArray[np.str_]) -> list[str]:
+    """Each track's annotation category (of its last row).
+
+    A track without rows (the ego track built from the poses) is ``EGO_VEHICLE``.
+    """
+    raw_type = ["EGO_VEHICLE"] * num_tracks
+    for i, c in zip(row_track.tolist(), cats.tolist(), strict=True):
+        raw_type[i] = c
+    return raw_type
 
 
 def _place_boxes(
