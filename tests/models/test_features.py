@@ -2,7 +2,8 @@ from __future__ import annotations
 
 import torch
 
-from ontrack.data.batch import AGENT_TYPES, POLYLINE_TYPES, AgentBatch
+from ontrack.data.batch import POLYLINE_TYPES, AgentBatch
+from ontrack.data.scene import OBJECT_TYPES
 from ontrack.models import (
     AGENT_FEATURE_DIM,
     POLYLINE_FEATURE_DIM,
@@ -24,7 +25,7 @@ def test_agent_features_layout(batch: AgentBatch) -> None:
     torch.testing.assert_close(feats[..., 2][v], torch.sin(batch.agent_heading)[v])
     torch.testing.assert_close(feats[..., 3][v], torch.cos(batch.agent_heading)[v])
     torch.testing.assert_close(feats[..., 4:6][v], batch.agent_velocity[v] / s.velocity)
-    kinds = feats[..., 10 : 10 + len(AGENT_TYPES)][v]
+    kinds = feats[..., 10 : 10 + len(OBJECT_TYPES)][v]
     assert torch.equal(kinds.argmax(-1), batch.agent_type[:, :, None].expand_as(v)[v])
     assert torch.all(feats[..., -1] == v.float())
     assert torch.all(feats[~v] == 0)

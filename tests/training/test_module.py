@@ -77,7 +77,7 @@ def test_a_pedestrian_target_adds_no_auxiliary_term() -> None:
     pedestrian out of the map metrics."""
     from dataclasses import replace
 
-    from ontrack.data.batch import AGENT_TYPES
+    from ontrack.data.scene import OBJECT_TYPES
     from ontrack.losses.offroad import offroad_per_mode
 
     torch.manual_seed(0)
@@ -85,7 +85,7 @@ def test_a_pedestrian_target_adds_no_auxiliary_term() -> None:
     module = TrajectoryLightningModule(model, AuxSettings(type="all", weights=WEIGHTS["all"]))
     batch = make_synthetic_batch(3, seed=4)
     kinds = batch.agent_type.clone()
-    kinds[1, 0] = AGENT_TYPES.index("PEDESTRIAN")
+    kinds[1, 0] = OBJECT_TYPES.index("PEDESTRIAN")
     mixed = replace(batch, agent_type=kinds)
     with torch.no_grad():
         output = module(mixed)

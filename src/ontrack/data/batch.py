@@ -20,10 +20,6 @@ from ontrack.geometry.frames import to_world
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 
-#: The former name of :data:`~ontrack.data.scene.OBJECT_TYPES`, kept while modules outside the
-#: data layer's internals still import it from here; it goes once they import OBJECT_TYPES.
-AGENT_TYPES = OBJECT_TYPES
-
 #: Target types the map-compliance terms describe (offroad, direction consistency, the
 #: feasibility-gated diversity, their rates): vehicles keep to the drivable area and follow
 #: the lanes' direction; pedestrians and cyclists leave both legitimately (pavements,

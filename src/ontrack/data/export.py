@@ -74,7 +74,7 @@ def samples_table(
     """
     import pyarrow as pa
 
-    from ontrack.data.batch import AGENT_TYPES
+    from ontrack.data.scene import OBJECT_TYPES
     from ontrack.formats.export import EXPORT_COLUMNS, METADATA_KEY, export_schema
     from ontrack.io import to_jsonable
 
@@ -88,7 +88,7 @@ def samples_table(
         cols["timestamp"].append(s.timestamp)
         cols["dataset"].append(str(s.extras.get("source", "")))
         cols["map_name"].append(str(s.extras.get("map_name", "")))
-        cols["target_type"].append(AGENT_TYPES[int(s.agent_type[0])])
+        cols["target_type"].append(OBJECT_TYPES[int(s.agent_type[0])])
         cols["origin_x"].append(float(s.origin[0]))
         cols["origin_y"].append(float(s.origin[1]))
         cols["yaw"].append(float(s.yaw))

@@ -9,7 +9,7 @@ Agent features per step (:data:`AGENT_FEATURE_DIM` = 15), in order:
 ``x, y`` (scaled by ``1 / position_scale``), ``sin(heading), cos(heading)``, ``vx, vy`` (scaled
 by ``1 / velocity_scale``), ``ax, ay`` (finite difference of velocity over ``dt``, scaled by
 ``1 / acceleration_scale``; zero where the previous step is invalid), ``length, width`` (scaled
-by ``1 / size_scale``), one-hot type over :data:`~ontrack.data.batch.AGENT_TYPES` (4), validity.
+by ``1 / size_scale``), one-hot type over :data:`~ontrack.data.scene.OBJECT_TYPES` (4), validity.
 
 Polyline features per point (:data:`POLYLINE_FEATURE_DIM` = 11), in order:
 ``x, y`` (scaled by ``1 / position_scale``), unit direction ``dx, dy``, one-hot type over
@@ -24,10 +24,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ontrack.data.batch import AGENT_TYPES, POLYLINE_TYPES, AgentBatch
+from ontrack.data.batch import POLYLINE_TYPES, AgentBatch
+from ontrack.data.scene import OBJECT_TYPES
 
 #: Width of the per-step agent feature vector.
-AGENT_FEATURE_DIM = 2 + 2 + 2 + 2 + 2 + len(AGENT_TYPES) + 1
+AGENT_FEATURE_DIM = 2 + 2 + 2 + 2 + 2 + len(OBJECT_TYPES) + 1
 #: Width of the per-point polyline feature vector.
 POLYLINE_FEATURE_DIM = 2 + 2 + len(POLYLINE_TYPES) + 1
 
@@ -79,7 +80,7 @@ def agent_features(batch: AgentBatch, scales: FeatureScales | None = None) -> tu
     heading = batch.agent_heading
     steps = valid.shape[2]
     size = batch.agent_size[:, :, None, :].expand(-1, -1, steps, -1)
-    kind = _one_hot(batch.agent_type, len(AGENT_TYPES), dtype)[:, :, None, :]
+    kind = _one_hot(batch.agent_type, len(OBJECT_TYPES), dtype)[:, :, None, :]
     features = torch.cat(
         [
             batch.agent_position / s.position,

@@ -57,11 +57,11 @@ def future_on_drivable(samples: Sequence[AgentSample], chunk: int = 64) -> tuple
 
 def _map_compliance(samples: Sequence[AgentSample], cfg: SampleConfig) -> dict[str, Any]:
     """Future-on-road fractions by target type, map kinds and short histories of samples."""
-    from ontrack.data.batch import AGENT_TYPES
+    from ontrack.data.scene import OBJECT_TYPES
 
     by_type: dict[str, Any] = {}
-    for name in AGENT_TYPES:
-        group = [s for s in samples if AGENT_TYPES[int(s.agent_type[0])] == name]
+    for name in OBJECT_TYPES:
+        group = [s for s in samples if OBJECT_TYPES[int(s.agent_type[0])] == name]
         if group:
             inside, total = future_on_drivable(group)
             by_type[name] = {

@@ -24,7 +24,7 @@ class AgentSample:
         agent_heading: ``(N, H)`` float32.
         agent_velocity: ``(N, H, 2)`` float32, m/s.
         agent_size: ``(N, 2)`` float32 length and width at the current step.
-        agent_type: ``(N,)`` int64 ids into :data:`~ontrack.data.batch.AGENT_TYPES`.
+        agent_type: ``(N,)`` int64 ids into :data:`~ontrack.data.scene.OBJECT_TYPES`.
         agent_valid: ``(N, H)`` bool.
         polyline_position: ``(L, S, 2)`` float32 map polyline pieces.
         polyline_direction: ``(L, S, 2)`` float32 unit directions.
