@@ -226,3 +226,18 @@ def check_same_batch(name: str, value: Tensor, batch: int, what: str) -> None:
         raise ValueError(
             f"{name}: batch size {value.shape[0]} does not match the {batch} scenes of {what}"
         )
+
+
+def check_prediction(pred: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
+    """Validate predicted trajectories ``pred`` ``(B, M, T, 2)``; expand ``valid`` to ``(B, M, T)``.
+
+    ``valid`` may be any boolean mask broadcastable to ``(B, M, T)``: ``(B, 1, T)`` for time
+    steps, ``(B, M, 1)`` for modes, or the full mask; None means every point.
+
+    Raises:
+        ValueError: naming ``pred`` or ``valid``, for a wrong shape, a non-floating dtype or NaN
+            coordinates, or a mask that is not boolean or does not broadcast.
+    """
+    check_tensor("pred", pred, ndim=4, last_dim=2)
+    mask = check_mask("valid", valid, tuple(pred.shape[:3]), pred.device)
+    return pred, mask

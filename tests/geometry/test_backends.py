@@ -14,9 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ontrack import Centerlines, DrivableArea, signed_distance
-from ontrack.geometry import _numba_kernels, nearest_elements
-from ontrack.geometry.search import HeadingTerm, fused_direction_costs, resolve_backend
-from ontrack.geometry.signed_distance import signed_distance_to_edges
+from ontrack.geometry import (
+    HeadingTerm,
+    _numba_kernels,
+    direction_costs,
+    nearest_elements,
+    resolve_backend,
+    signed_distance_to_edges,
+)
 from ontrack.losses import direction_consistency_loss, offroad_loss
 from ontrack.losses.offroad import offroad_terms
 from tests.real_maps import load_nuscenes_sample, nuscenes_sample_area, nuscenes_sample_files
@@ -367,14 +372,16 @@ def test_fused_direction_costs_equal_brute_force(
     defined = torch.as_tensor(rng.uniform(size=(2, n_points)) < 0.8)
     point_mask = torch.as_tensor(rng.uniform(size=(2, n_points)) < 0.9)
     seg_mask = torch.as_tensor(rng.uniform(size=(2, n_centres)) < 0.9)
-    state = torch.cat([points, heading.unsqueeze(-1)], -1)
-    cost, _, found, index = fused_direction_costs(
-        state,
+    cost, found, index = direction_costs(
+        points,
+        heading,
+        defined,
         point_mask,
-        HeadingTerm(heading, defined, yaw, margin),
         centres,
+        yaw,
         seg_mask,
-        dead_zone,
+        dead_zone=dead_zone,
+        margin=margin,
         backend="numba",
     )
     brute = _brute_heading_cost(points, heading, defined, centres, yaw, seg_mask, dead_zone, margin)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from ontrack import Centerlines, DrivableArea
-from ontrack.geometry.search import use_compiled_kernels
+from ontrack.geometry import use_compiled_kernels
 from ontrack.losses import direction_consistency_loss, offroad_loss
 
 

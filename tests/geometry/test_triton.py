@@ -33,9 +33,13 @@ DEVICE = torch.device("cuda" if CUDA else "cpu")
 import ontrack  # noqa: E402
 from ontrack import Centerlines, DrivableArea, signed_distance  # noqa: E402
 from ontrack.bench.loss_cases import build_cases, load_nuscenes_samples  # noqa: E402
-from ontrack.geometry import _triton_kernels, nearest_elements  # noqa: E402
-from ontrack.geometry.search import HeadingTerm, resolve_backend  # noqa: E402
-from ontrack.geometry.signed_distance import signed_distance_to_edges  # noqa: E402
+from ontrack.geometry import (  # noqa: E402
+    HeadingTerm,
+    _triton_kernels,
+    nearest_elements,
+    resolve_backend,
+    signed_distance_to_edges,
+)
 from ontrack.losses import direction_consistency_loss, offroad_loss  # noqa: E402
 from tests.real_maps import (  # noqa: E402
     av2_areas,

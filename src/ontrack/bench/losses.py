@@ -52,8 +52,7 @@ from ontrack.bench.loss_cases import (
     ring_padded_offroad,
     to_device,
 )
-from ontrack.geometry._numba_kernels import workspace_bytes
-from ontrack.geometry.search import resolve_backend
+from ontrack.geometry import numba_workspace_bytes, resolve_backend
 from ontrack.io import claim_output_file, to_jsonable
 from ontrack.losses import (
     AuxiliaryLoss,
@@ -178,9 +177,9 @@ def _loss_functions(case: Case) -> dict[str, Callable[[Tensor], Tensor]]:
 
 def _workspace_mib(case: Case, loss: str) -> float:
     """Memory the numba kernels take outside the torch allocator (upper bound), MiB."""
-    area = workspace_bytes(case.area.start, case.area.end, case.area.mask)
+    area = numba_workspace_bytes(case.area.start, case.area.end, case.area.mask)
     points = case.centerlines.points
-    lanes = workspace_bytes(points, points, case.centerlines.mask)
+    lanes = numba_workspace_bytes(points, points, case.centerlines.mask)
     needed = {"offroad": area, "direction": lanes, "all three": max(area, lanes)}.get(loss, 0)
     return needed / 2**20
 

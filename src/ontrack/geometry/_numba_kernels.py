@@ -1,7 +1,7 @@
 """Compiled CPU backend of the nearest-element search and of the signed distance (numba).
 
-Same contract as :func:`ontrack.geometry.search.nearest_elements` for its two built-in cost
-models (Euclidean distance, and distance plus :class:`~ontrack.geometry.search.HeadingTerm`), and
+Same contract as :func:`ontrack.geometry.nearest_elements` for its two built-in cost
+models (Euclidean distance, and distance plus :class:`~ontrack.geometry.HeadingTerm`), and
 the same culling idea as the torch backend, but fused into one kernel per scene so that no pair
 list is ever materialised and every scene's data stays in one core's cache:
 

@@ -582,7 +582,7 @@ def triton_direction_costs(
     """Direction-consistency minimum per point with its gradient.
 
     ``min over segments of max(d - dead_zone, 0) + defined * max(|wrap(theta - gamma)| -
-    margin, 0)``, the cost model of :class:`~ontrack.geometry.search.HeadingTerm`.
+    margin, 0)``, the cost model of :class:`~ontrack.geometry.HeadingTerm`.
 
     Args:
         point_state: ``(B, P, 3)`` ``x, y, heading`` of each point (radians in (-pi, pi]).

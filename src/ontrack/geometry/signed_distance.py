@@ -1,4 +1,9 @@
-"""Exact signed distance to oriented edges (road on the left), differentiable in the points."""
+"""Exact signed distance to oriented edges (road on the left), differentiable in the points.
+
+Two operations, each with every backend of :mod:`ontrack.geometry.backends`:
+:func:`signed_distance_to_edges` per point, and :func:`hinge_sums`, the offroad hinge
+``max(phi + margin, 0)`` summed over each trajectory (one fused pass on the compiled backends).
+"""
 
 from __future__ import annotations
 
@@ -7,10 +12,13 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from ontrack.geometry._numba_kernels import numba_signed_distance
-from ontrack.geometry._precomputed import with_precomputed_gradient
-from ontrack.geometry.search import Backend, gather_elements, nearest_elements, resolve_backend
+from ontrack.geometry._numba_kernels import numba_hinge_sums, numba_signed_distance
+from ontrack.geometry.autograd import with_precomputed_gradient
+from ontrack.geometry.backends import Backend, resolve_backend
+from ontrack.geometry.search import gather_elements, nearest_elements
 from ontrack.geometry.segments import cross2, projection_parameter, safe_norm
+
+__all__ = ["EdgeDistance", "hinge_sums", "signed_distance_to_edges"]
 
 
 class EdgeDistance(NamedTuple):
@@ -53,11 +61,10 @@ def signed_distance_to_edges(
           at a vertex, 0 exactly on a vertex; never NaN. Edges are not differentiated;
         - zero-length edges never win over their neighbours and produce no NaN;
         - memory grows with points + edges (see :mod:`ontrack.geometry.search`);
-        - backends (see :func:`~ontrack.geometry.search.nearest_elements`): the numba CPU
-          backend and the triton CUDA backend compute the distance and its gradient in one
-          kernel and hand them to autograd through a custom function; the torch backend
-          recomputes the winning edge's distance with tensor operations. All give the same
-          values and gradients.
+        - backends (:mod:`ontrack.geometry.backends`): the numba CPU backend and the triton
+          CUDA backend compute the distance and its gradient in one kernel and hand them to
+          autograd through a custom function; the torch backend recomputes the winning edge's
+          distance with tensor operations. All give the same values and gradients.
 
     Args:
         points: ``(B, P, 2)`` query points.
@@ -73,23 +80,29 @@ def signed_distance_to_edges(
     Returns:
         :class:`EdgeDistance`.
     """
+    edges = (start, end, start_normal, end_normal, edge_mask)
     chosen = resolve_backend(backend, points.device)
-    if chosen in ("numba", "triton"):
-        if chosen == "triton":
-            from ontrack.geometry._triton_kernels import triton_signed_distance as kernel
-        else:
-            kernel = numba_signed_distance
-        distance, valid, index = with_precomputed_gradient(
-            kernel,
-            points,
-            point_mask,
-            start,
-            end,
-            start_normal,
-            end_normal,
-            edge_mask,
-        )
-        return EdgeDistance(distance, valid, index)
+    if chosen == "torch":
+        return _searched_signed_distance(points, point_mask, *edges, group_sizes)
+    if chosen == "triton":
+        from ontrack.geometry._triton_kernels import triton_signed_distance as kernel
+    else:
+        kernel = numba_signed_distance
+    distance, valid, index = with_precomputed_gradient(kernel, points, point_mask, *edges)
+    return EdgeDistance(distance, valid, index)
+
+
+def _searched_signed_distance(
+    points: Tensor,
+    point_mask: Tensor,
+    start: Tensor,
+    end: Tensor,
+    start_normal: Tensor,
+    end_normal: Tensor,
+    edge_mask: Tensor,
+    group_sizes: tuple[int, ...],
+) -> EdgeDistance:
+    """The torch backend: search the nearest edge, then recompute its signed distance."""
     index, valid = nearest_elements(
         points, point_mask, start, end, edge_mask, group_sizes=group_sizes, backend="torch"
     )
@@ -117,3 +130,55 @@ def signed_distance_to_edges(
     distance = torch.where(interior, perpendicular, vertex_distance)
     distance = torch.where(valid, distance, 0.0)
     return EdgeDistance(distance, valid, index)
+
+
+def hinge_sums(
+    points: Tensor,
+    point_mask: Tensor,
+    start: Tensor,
+    end: Tensor,
+    start_normal: Tensor,
+    end_normal: Tensor,
+    edge_mask: Tensor,
+    *,
+    margin: float,
+    backend: Backend = "auto",
+) -> tuple[Tensor, Tensor]:
+    """``sum over t of max(phi(p_t) + margin, 0)`` per trajectory, differentiable in the points.
+
+    ``phi`` is the signed distance of :func:`signed_distance_to_edges`. On the numba and triton
+    backends the search, signed distance, hinge and sum run in one kernel that returns the
+    gradient too; on the torch backend the per-point distances are summed.
+
+    Args:
+        points: ``(B, G, T, 2)`` ``G`` trajectories of ``T`` points per scene.
+        point_mask: ``(B, G, T)`` validity of the points; masked points add 0.
+        start: ``(B, E, 2)`` edge starts.
+        end: ``(B, E, 2)`` edge ends.
+        start_normal: ``(B, E, 2)`` pseudo-normals at the starts.
+        end_normal: ``(B, E, 2)`` pseudo-normals at the ends.
+        edge_mask: ``(B, E)`` validity of the edges.
+        margin: metres added to the signed distance before the hinge, >= 0.
+        backend: ``"auto"``, ``"numba"``, ``"torch"`` or ``"triton"``.
+
+    Returns:
+        ``sums`` ``(B, G)`` (dtype of ``points``; 0 where not valid) and ``valid`` ``(B, G)``:
+        some point of the trajectory has a distance (a valid point in a scene with edges).
+    """
+    edges = (start, end, start_normal, end_normal, edge_mask)
+    chosen = resolve_backend(backend, points.device)
+    if chosen == "torch":
+        B, G, T, _ = points.shape
+        per_point = signed_distance_to_edges(
+            points.reshape(B, G * T, 2), point_mask.reshape(B, G * T), *edges, backend="torch"
+        )
+        distance = per_point.distance.reshape(B, G, T)
+        found = per_point.valid.reshape(B, G, T)
+        penalty = torch.where(found, torch.relu(distance + margin), 0.0)
+        return penalty.sum(-1), found.any(-1)
+    if chosen == "triton":
+        from ontrack.geometry._triton_kernels import triton_hinge_sums as kernel
+    else:
+        kernel = numba_hinge_sums
+    sums, valid = with_precomputed_gradient(kernel, points, point_mask, margin, *edges)
+    return sums, valid

@@ -8,11 +8,11 @@ from typing import Literal, NamedTuple
 
 from torch import Tensor, nn
 
-from ontrack.losses._common import reduce
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.losses.direction import direction_consistency_loss
 from ontrack.losses.diversity import diversity_loss, feasibility_gate, feasible_modes
 from ontrack.losses.offroad import offroad_per_mode
+from ontrack.losses.reduction import reduce
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 

@@ -8,20 +8,11 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ontrack._validation import check_same_batch, check_tensor, to_map_dtype
-from ontrack.geometry._precomputed import with_precomputed_gradient
+from ontrack._validation import check_prediction, check_same_batch, check_tensor, to_map_dtype
+from ontrack.geometry import direction_costs, direction_sums, gather_elements
 from ontrack.geometry.frames import wrap_angle
-from ontrack.geometry.search import (
-    HeadingTerm,
-    fused_direction_costs,
-    fused_direction_sums,
-    gather_elements,
-    nearest_elements,
-    resolve_backend,
-)
-from ontrack.geometry.segments import safe_norm
-from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
+from ontrack.losses.reduction import Reduction, check_reduction, reduce
 from ontrack.maps.centerlines import Centerlines
 
 
@@ -114,60 +105,55 @@ def direction_terms(
 
     ``margins`` gives ``distance_margin``, ``yaw_margin`` and ``min_step``.
     """
+    pred, mask = _check_inputs(pred, centerlines, valid)
+    return _terms(pred, mask, centerlines, start, margins)
+
+
+def _check_inputs(
+    pred: Tensor, centerlines: Centerlines, valid: Tensor | None
+) -> tuple[Tensor, Tensor]:
+    """Validate the direction arguments; return ``pred`` in the centrelines' dtype and the mask.
+
+    float16 / bfloat16 predictions (mixed precision) are cast to the map's dtype, see
+    :func:`ontrack._validation.to_map_dtype`.
+    """
     pred, mask = check_prediction(pred, valid)
     check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
-    pred = to_map_dtype("pred", pred, centerlines.dtype, "the centrelines")
-    distance_margin, yaw_margin = margins.distance_margin, margins.yaw_margin
-    min_step = margins.min_step
+    return to_map_dtype("pred", pred, centerlines.dtype, "the centrelines"), mask
+
+
+def _terms(
+    pred: Tensor,
+    mask: Tensor,
+    centerlines: Centerlines,
+    start: Tensor | None,
+    margins: MapLossConfig,
+) -> DirectionTerms:
+    """:func:`direction_terms` of checked inputs."""
     B, M, T, _ = pred.shape
-    headings = step_headings(pred, mask, start, min_step)
-    flat = pred.reshape(B, M * T, 2)
-    flat_mask = mask.reshape(B, M * T)
-    heading_term = HeadingTerm(
-        headings.heading.detach().reshape(B, M * T),
+    headings = step_headings(pred, mask, start, margins.min_step)
+    # The heading's gradient goes back to the neighbouring points through step_headings.
+    costs = direction_costs(
+        pred.reshape(B, M * T, 2),
+        headings.heading.reshape(B, M * T),
         headings.defined.reshape(B, M * T),
+        mask.reshape(B, M * T),
+        centerlines.points,
         centerlines.yaw,
-        yaw_margin,
+        centerlines.mask,
+        dead_zone=margins.distance_margin,
+        margin=margins.yaw_margin,
     )
-    cost: Tensor | None = None
-    if resolve_backend("auto", pred.device) != "torch":
-        # One fused kernel: the minimum and its gradient w.r.t. (x, y, heading); autograd takes
-        # the heading's share back to the neighbouring points through step_headings.
-        state = torch.cat([flat, headings.heading.reshape(B, M * T, 1)], -1)
-        flat_cost, found, index = with_precomputed_gradient(
-            fused_direction_costs,
-            state,
-            flat_mask,
-            heading_term,
-            centerlines.points,
-            centerlines.mask,
-            distance_margin,
-        )
-        cost = flat_cost.reshape(B, M, T)
-    else:
-        index, found = nearest_elements(
-            flat,
-            flat_mask,
-            centerlines.points,
-            centerlines.points,
-            centerlines.mask,
-            dead_zone=distance_margin,
-            heading=heading_term,
-        )
-    yaw_c = gather_elements(centerlines.yaw, index).reshape(B, M, T)
+    yaw_c = gather_elements(centerlines.yaw, costs.element).reshape(B, M, T)
     yaw_error = torch.where(headings.defined, wrap_angle(yaw_c - headings.heading).abs(), 0.0)
-    found = found.reshape(B, M, T)
-    if cost is None:
-        nearest = gather_elements(centerlines.points, index)
-        position = torch.relu(safe_norm(flat - nearest) - distance_margin).reshape(B, M, T)
-        cost = torch.where(found, position + torch.relu(yaw_error - yaw_margin), 0.0)
+    found = costs.found.reshape(B, M, T)
     return DirectionTerms(
-        cost=cost,
+        cost=costs.cost.reshape(B, M, T),
         yaw_error=torch.where(found, yaw_error, 0.0),
         heading_defined=headings.defined & found,
         valid=found,
         scene_valid=centerlines.has_points,
-        centerline_index=index.reshape(B, M, T),
+        centerline_index=costs.element.reshape(B, M, T),
     )
 
 
@@ -211,33 +197,30 @@ def direction_consistency_loss(
         centrelines contribute 0 and are left out of the mean.
     """
     check_reduction(reduction)
-    if resolve_backend("auto", pred.device) == "numba" and not (
-        start is not None and start.requires_grad
-    ):
-        # One compiled pass: headings, search, hinges, sum over time and the gradient.
-        pred, mask = check_prediction(pred, valid)
-        check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
-        pred = to_map_dtype("pred", pred, centerlines.dtype, "the centrelines")
+    pred, mask = _check_inputs(pred, centerlines, valid)
+    if start is None or not start.requires_grad:
+        # One compiled pass where the backend has one: headings, search, hinges, sum over time
+        # and the gradient (it gives ``start`` none).
         if start is not None:
             check_tensor("start", start, ndim=2, last_dim=2)
             check_same_batch("start", start, pred.shape[0], "pred")
-        sums, found = with_precomputed_gradient(
-            fused_direction_sums,
+        fused = direction_sums(
             pred,
             mask,
-            None if start is None else start.detach(),
-            min_step,
+            start,
             centerlines.points,
-            centerlines.mask,
             centerlines.yaw,
-            distance_margin,
-            yaw_margin,
+            centerlines.mask,
+            min_step=min_step,
+            dead_zone=distance_margin,
+            margin=yaw_margin,
         )
-        return reduce(sums, found, reduction)
+        if fused is not None:
+            return reduce(*fused, reduction)
     margins = replace(
         PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
     )
-    terms = direction_terms(pred, centerlines, start, margins, valid=valid)
+    terms = _terms(pred, mask, centerlines, start, margins)
     return reduce(terms.cost.sum(-1), terms.valid.any(-1), reduction)
 
 

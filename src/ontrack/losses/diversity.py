@@ -5,13 +5,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ontrack._validation import check_mask
-from ontrack.geometry._precomputed import with_precomputed_gradients
-from ontrack.geometry.search import resolve_backend
-from ontrack.geometry.segments import safe_norm
-from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack._validation import check_mask, check_prediction
+from ontrack.geometry import resolve_backend, safe_norm, with_precomputed_gradients
 from ontrack.losses._diversity_kernel import numba_diversity
 from ontrack.losses.config import PAPER_MARGINS
+from ontrack.losses.reduction import Reduction, check_reduction, reduce
 
 
 def feasible_modes(

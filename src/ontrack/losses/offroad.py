@@ -7,12 +7,10 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ontrack._validation import check_same_batch, to_map_dtype
-from ontrack.geometry._numba_kernels import numba_hinge_sums
-from ontrack.geometry._precomputed import with_precomputed_gradient
-from ontrack.geometry.search import resolve_backend
-from ontrack.losses._common import Reduction, check_prediction, check_reduction, reduce
+from ontrack._validation import check_prediction, check_same_batch, to_map_dtype
+from ontrack.geometry import hinge_sums
 from ontrack.losses.config import PAPER_MARGINS
+from ontrack.losses.reduction import Reduction, check_reduction, reduce
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.queries import signed_distance
 
@@ -107,35 +105,25 @@ def offroad_per_mode(
 ) -> tuple[Tensor, Tensor]:
     """The offroad loss per mode and which modes count: the one path of every offroad value.
 
-    On CPU with the numba backend and on CUDA with the triton backend the search, signed
-    distance, hinge and sum over time run in one fused kernel (gradient kept); otherwise the
-    per-point terms are summed over time.
+    The hinge sums of :func:`ontrack.geometry.hinge_sums`: on the numba (CPU) and triton (CUDA)
+    backends the search, signed distance, hinge and sum over time run in one fused kernel
+    (gradient kept); on the torch backend the per-point terms are summed over time.
 
     Returns:
         ``(B, M)`` loss per mode (0 where not valid) and ``(B, M)`` validity: the mode has a
         valid point in a scene with a drivable area.
     """
     pred, mask = _check_inputs(pred, area, margin, valid)
-    chosen = resolve_backend("auto", pred.device)
-    if chosen in ("numba", "triton"):
-        if chosen == "triton":
-            from ontrack.geometry._triton_kernels import triton_hinge_sums as kernel
-        else:
-            kernel = numba_hinge_sums
-        per_mode, mode_valid = with_precomputed_gradient(
-            kernel,
-            pred,
-            mask,
-            margin,
-            area.start,
-            area.end,
-            area.start_normal,
-            area.end_normal,
-            area.mask,
-        )
-        return per_mode, mode_valid
-    terms = _terms(pred, area, margin, mask)
-    return terms.penalty.sum(-1), terms.valid.any(-1)
+    return hinge_sums(
+        pred,
+        mask,
+        area.start,
+        area.end,
+        area.start_normal,
+        area.end_normal,
+        area.mask,
+        margin=margin,
+    )
 
 
 class OffroadLoss(nn.Module):

@@ -8,10 +8,14 @@ import torch
 from torch import Tensor
 
 from ontrack._validation import check_mask, check_same_batch, check_tensor, to_map_dtype
+from ontrack.geometry import (
+    gather_elements,
+    nearest_elements,
+    safe_norm,
+    signed_distance_to_edges,
+)
 from ontrack.geometry.frames import wrap_angle
-from ontrack.geometry.search import gather_elements, nearest_elements
-from ontrack.geometry.segments import projection_parameter, safe_norm
-from ontrack.geometry.signed_distance import signed_distance_to_edges
+from ontrack.geometry.segments import projection_parameter
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 
@@ -66,7 +70,7 @@ def signed_distance(
         ``(B, ...)`` signed distance: negative inside the drivable area (left of road edges),
         positive outside, magnitude = distance to the nearest boundary edge. Scenes without
         edges and masked points give 0 with validity False. Differentiable w.r.t. ``points``
-        (see :func:`ontrack.geometry.signed_distance.signed_distance_to_edges` for behaviour on
+        (see :func:`ontrack.geometry.signed_distance_to_edges` for behaviour on
         edges, vertices and zero-length edges). With ``return_valid`` a ``(distance, valid)``
         pair.
 

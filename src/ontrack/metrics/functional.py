@@ -19,12 +19,12 @@ from torch import Tensor
 from ontrack._validation import (
     COORDINATE_RANGE,
     check_mask,
+    check_prediction,
     check_probabilities,
     check_same_batch,
     check_tensor,
 )
-from ontrack.geometry.segments import safe_norm
-from ontrack.losses._common import check_prediction
+from ontrack.geometry import safe_norm
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
 from ontrack.losses.direction import DirectionTerms, direction_terms
 from ontrack.losses.diversity import diversity_loss, feasible_modes

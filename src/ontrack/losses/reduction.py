@@ -1,4 +1,4 @@
-"""Shared argument checks and reductions of the losses and metrics."""
+"""Reductions of the losses over modes and scenes: ``"none"``, ``"sum"`` and ``"mean"``."""
 
 from __future__ import annotations
 
@@ -7,21 +7,10 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from ontrack._validation import check_mask, check_tensor
+__all__ = ["REDUCTIONS", "Reduction", "check_reduction", "reduce"]
 
 Reduction = Literal["none", "mean", "sum"]
 REDUCTIONS = ("none", "mean", "sum")
-
-
-def check_prediction(pred: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
-    """Validate ``pred`` ``(B, M, T, 2)`` and expand ``valid`` to ``(B, M, T)``.
-
-    ``valid`` may be any boolean mask broadcastable to ``(B, M, T)``: ``(B, 1, T)`` for time
-    steps, ``(B, M, 1)`` for modes, or the full mask.
-    """
-    check_tensor("pred", pred, ndim=4, last_dim=2)
-    mask = check_mask("valid", valid, tuple(pred.shape[:3]), pred.device)
-    return pred, mask
 
 
 def check_reduction(reduction: str) -> None:

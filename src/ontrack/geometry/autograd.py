@@ -1,4 +1,9 @@
-"""Autograd glue for kernels that return their own gradient."""
+"""Autograd glue for kernels that return their own gradient.
+
+A compiled kernel (numba, Triton) computes a value and its gradient in one pass; these helpers
+hand both to autograd without recording a graph. The geometry operations use them, and so can
+other packages' kernels (the compiled mode diversity of :mod:`ontrack.losses.diversity`).
+"""
 
 from __future__ import annotations
 
