@@ -1,5 +1,13 @@
-"""Accuracy and map-compliance metrics: plain functions and torchmetrics classes."""
+"""Accuracy and map-compliance metrics: one registry, plain functions and torchmetrics classes.
 
+:data:`METRIC_REGISTRY` holds one :class:`MetricSpec` per metric (function, report label,
+unit, direction, whether it reads the map, per-mode form, paper Table I column);
+:data:`METRICS`, :data:`MAP_METRICS`, :data:`PER_MODE_METRICS` and :data:`PAPER_METRICS` are
+views of it. :class:`MetricConfig` holds the margins and thresholds (defaults written once:
+the paper's margins, :data:`DEFAULT_MISS_THRESHOLD_M`).
+"""
+
+from ontrack.metrics.accuracy import brier_min_fde, min_ade, min_fde, miss_rate
 from ontrack.metrics.classes import (
     BrierMinFDE,
     DirectionConsistency,
@@ -13,28 +21,33 @@ from ontrack.metrics.classes import (
     TrajectoryMetrics,
     WrongDirectionRate,
 )
-from ontrack.metrics.functional import (
+from ontrack.metrics.config import DEFAULT_METRIC_CONFIG, DEFAULT_MISS_THRESHOLD_M, MetricConfig
+from ontrack.metrics.context import MetricResult
+from ontrack.metrics.functional import compute_metrics
+from ontrack.metrics.registry import (
     MAP_METRICS,
+    METRIC_REGISTRY,
     METRICS,
     PAPER_METRICS,
     PER_MODE_METRICS,
-    MetricResult,
-    brier_min_fde,
-    compute_metrics,
-    min_ade,
-    min_fde,
-    miss_rate,
+    MetricSpec,
+    metric_spec,
 )
 
 __all__ = [
+    "DEFAULT_METRIC_CONFIG",
+    "DEFAULT_MISS_THRESHOLD_M",
     "MAP_METRICS",
     "METRICS",
+    "METRIC_REGISTRY",
     "PAPER_METRICS",
     "PER_MODE_METRICS",
     "BrierMinFDE",
     "DirectionConsistency",
     "Diversity",
+    "MetricConfig",
     "MetricResult",
+    "MetricSpec",
     "MinADE",
     "MinFDE",
     "MissRate",
@@ -45,6 +58,7 @@ __all__ = [
     "WrongDirectionRate",
     "brier_min_fde",
     "compute_metrics",
+    "metric_spec",
     "min_ade",
     "min_fde",
     "miss_rate",

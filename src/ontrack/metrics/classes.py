@@ -13,16 +13,17 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from ontrack.metrics.functional import METRICS, PAPER_METRICS, compute_metrics
+from ontrack.metrics.functional import compute_metrics
+from ontrack.metrics.registry import METRICS, PAPER_METRICS, metric_spec
 
 
 class TrajectoryMetrics(Metric):
     """Several trajectory metrics computed together (shared map terms computed once).
 
     Args:
-        names: metric names from :data:`ontrack.metrics.functional.METRICS`.
+        names: metric names from :data:`ontrack.metrics.METRIC_REGISTRY`.
         **options: keyword options of :func:`ontrack.metrics.compute_metrics` (margins,
-            thresholds).
+            thresholds: ``**MetricConfig(...).options()``).
 
     ``update`` takes the keyword inputs of :func:`~ontrack.metrics.compute_metrics`; ``compute``
     returns ``{name: mean over valid samples}`` (NaN-free: a metric that saw no valid sample
@@ -32,7 +33,7 @@ class TrajectoryMetrics(Metric):
     total: Tensor
     count: Tensor
     full_state_update = False
-    higher_is_better = None
+    higher_is_better: bool | None = None
     is_differentiable = False
 
     def __init__(self, names: Sequence[str] = PAPER_METRICS, **options: Any) -> None:
@@ -71,8 +72,13 @@ class TrajectoryMetrics(Metric):
         return {name: int(self.count[i]) for i, name in enumerate(self.names)}
 
 
-def _single(name: str, doc: str) -> type[TrajectoryMetrics]:
-    """A one-metric subclass whose ``compute`` returns a tensor instead of a dict."""
+def _single(name: str, class_name: str) -> type[TrajectoryMetrics]:
+    """A one-metric subclass whose ``compute`` returns a tensor instead of a dict.
+
+    Its docstring, unit and ``higher_is_better`` are the registry's
+    (:func:`~ontrack.metrics.registry.metric_spec`).
+    """
+    spec = metric_spec(name)
 
     class _One(TrajectoryMetrics):
         def __init__(self, **options: Any) -> None:
@@ -81,18 +87,21 @@ def _single(name: str, doc: str) -> type[TrajectoryMetrics]:
         def compute(self) -> Tensor:  # type: ignore[override]
             return super().compute()[name]
 
-    _One.__name__ = _One.__qualname__ = "".join(p.capitalize() for p in name.split("_"))
-    _One.__doc__ = doc
+    _One.__name__ = _One.__qualname__ = class_name
+    _One.__doc__ = (
+        f"{spec.description} Mean over valid samples ({spec.unit}); ``{name}`` of the registry."
+    )
+    _One.higher_is_better = spec.higher_is_better
     return _One
 
 
-MinADE = _single("min_ade", "minADE over valid samples (metres).")
-MinFDE = _single("min_fde", "minFDE over valid samples (metres).")
-MissRate = _single("miss_rate", "Fraction of samples whose best final error exceeds the threshold.")
-BrierMinFDE = _single("brier_min_fde", "brier-minFDE over valid samples.")
-Offroad = _single("offroad", "Paper-compatible offroad metric (metre-steps per mode).")
-DirectionConsistency = _single("direction", "Paper-compatible direction metric per mode.")
-Diversity = _single("diversity", "Paper-compatible diversity (sum over feasible mode pairs).")
-OffroadPointRate = _single("offroad_point_rate", "Fraction of predicted points off the road.")
-OffroadModeRate = _single("offroad_mode_rate", "Fraction of modes that leave the road.")
-WrongDirectionRate = _single("wrong_direction_rate", "Fraction of points against traffic.")
+MinADE = _single("min_ade", "MinADE")
+MinFDE = _single("min_fde", "MinFDE")
+MissRate = _single("miss_rate", "MissRate")
+BrierMinFDE = _single("brier_min_fde", "BrierMinFDE")
+Offroad = _single("offroad", "Offroad")
+DirectionConsistency = _single("direction", "DirectionConsistency")
+Diversity = _single("diversity", "Diversity")
+OffroadPointRate = _single("offroad_point_rate", "OffroadPointRate")
+OffroadModeRate = _single("offroad_mode_rate", "OffroadModeRate")
+WrongDirectionRate = _single("wrong_direction_rate", "WrongDirectionRate")
