@@ -39,8 +39,7 @@ from torchmetrics.aggregation import MeanMetric
 
 from ontrack.data.batch import AgentBatch
 from ontrack.losses.auxiliary import AuxiliaryLoss, AuxiliaryLossOutput
-from ontrack.metrics.classes import TrajectoryMetrics
-from ontrack.metrics.functional import METRICS
+from ontrack.metrics import DEFAULT_MISS_THRESHOLD_M, METRICS, MetricConfig, TrajectoryMetrics
 from ontrack.models.base import ModelOutput, TrajectoryModel
 from ontrack.training.coverage import DEFAULT_COVERAGE_THRESHOLD, ManeuverCoverage
 from ontrack.training.settings import AuxSettings, OptimSettings
@@ -119,7 +118,7 @@ class TrajectoryLightningModule(L.LightningModule):
         aux: AuxSettings | None = None,
         optim: OptimSettings | None = None,
         *,
-        miss_threshold: float = 2.0,
+        miss_threshold: float = DEFAULT_MISS_THRESHOLD_M,
         coverage_threshold: float = DEFAULT_COVERAGE_THRESHOLD,
         train_metrics: Sequence[str] = ("min_ade", "min_fde", "miss_rate"),
         config: Mapping[str, Any] | None = None,
@@ -136,7 +135,8 @@ class TrajectoryLightningModule(L.LightningModule):
             diversity_gate=a.diversity_gate,
         )
         # The metrics use the objective's margins (one MapLossConfig).
-        options: dict[str, Any] = {**a.margins.metric_options(), "miss_threshold": miss_threshold}
+        self.metric_config = MetricConfig(a.margins, miss_threshold)
+        options = self.metric_config.options()
         self.train_metrics = TrajectoryMetrics(tuple(train_metrics), **options)
         self.val_metrics = TrajectoryMetrics(VAL_METRICS, **options)
         self.val_coverage = ManeuverCoverage(coverage_threshold)

@@ -29,7 +29,7 @@ from typing import Any, Literal, get_args
 
 from ontrack.losses.auxiliary import AuxKind, DiversityGate, LossWeights
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
-from ontrack.metrics.functional import METRICS
+from ontrack.metrics import DEFAULT_MISS_THRESHOLD_M, METRICS
 
 __all__ = [
     "AUX_TYPES",
@@ -277,7 +277,7 @@ class EvalSettings:
         monitor: validation metric that selects the best checkpoint (lower is better).
     """
 
-    miss_threshold: float = field(default=2.0, metadata=_POSITIVE)
+    miss_threshold: float = field(default=DEFAULT_MISS_THRESHOLD_M, metadata=_POSITIVE)
     coverage_threshold: float = field(default=4.0, metadata=_POSITIVE)
     train_metrics: tuple[str, ...] = field(
         default=("min_ade", "min_fde", "miss_rate"), metadata=one_of(tuple(METRICS))
