@@ -298,34 +298,12 @@ def _train(
     print_summary: bool,
 ) -> RunResult:
     """:func:`train` in its claimed run directory, with ``guard`` handling the signals."""
-    from omegaconf import OmegaConf
-
     start = time.perf_counter()
-    run_dir = settings.run_dir
     last = settings.last_checkpoint
-    resume = resumes(run_dir, last, settings.resume)
-    L.seed_everything(settings.seed, workers=True, verbose=False)
-    if settings.trainer.num_threads > 0:
-        torch.set_num_threads(settings.trainer.num_threads)
-    module = build_module(settings, config)
-    if settings.finetune.checkpoint is not None and not resume:
-        load_model_weights(module.model, settings.finetune.checkpoint)
-    datamodule = _datamodule(settings, module.model)
-    trainer = build_trainer(settings, callbacks=[guard, *callbacks])
-    resumed_step = _checkpoint_step(last) if resume else 0
+    resume = resumes(settings.run_dir, last, settings.resume)
+    module, datamodule, trainer = _build_run(settings, config, [guard, *callbacks], resume)
     if trainer.is_global_zero:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        saved = run_dir / "config.yaml"
-        if resume and saved.is_file():
-            old = OmegaConf.to_container(OmegaConf.load(saved), resolve=False)
-            previous = {str(k): v for k, v in old.items()} if isinstance(old, dict) else {}
-            changes = config_diff(previous, dict(config))
-            changes = [c for c in changes if not c.startswith(("resume", "run_dir"))]
-            if changes:
-                print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
-        atomic_write_text(saved, to_yaml(config))
-        # The run logs every step from resumed_step on: rows from there on would be doubled.
-        truncate_log(run_dir / "logs" / "metrics.csv", resumed_step)
+        _write_run_config(settings.run_dir, config, resume, _checkpoint_step(last) if resume else 0)
     split = _check_split(datamodule, print_notes=trainer.is_global_zero)
     guard.check(None, saved=False)
     with warnings.catch_warnings():
@@ -334,49 +312,105 @@ def _train(
         guard.check(int(trainer.global_step), saved=True)  # last.ckpt: written at the end
         metrics = evaluate(module, datamodule, trainer)
         guard.check(int(trainer.global_step), saved=True)
-    best = ""
-    for cb in trainer.checkpoint_callbacks:
-        if isinstance(cb, ModelCheckpoint) and cb.monitor is not None:
-            best = cb.best_model_path
     result = RunResult(
-        run_dir=run_dir,
+        run_dir=settings.run_dir,
         metrics=metrics,
         global_step=int(trainer.global_step),
         resumed_from=str(last) if resume else None,
-        best_checkpoint=best,
+        best_checkpoint=_best_checkpoint(trainer),
         seconds=time.perf_counter() - start,
         module=module,
     )
     if trainer.is_global_zero:
-        payload = {
-            "metrics": metrics,
-            # Where the metrics come from: the final weights (= last.ckpt) on this split.
-            "evaluated_on": {**split, "weights": str(last)},
-            "global_step": result.global_step,
-            "epoch": int(trainer.current_epoch),
-            "resumed_from": result.resumed_from,
-            "best_checkpoint": best,
-            "last_checkpoint": str(last),
-            "seconds": result.seconds,
-            "model": asdict(settings.model),
-            "aux": asdict(settings.aux),
-            "evaluation": {
-                **asdict(settings.eval),
-                **asdict(settings.aux.margins),
-                "data": asdict(settings.data),
-            },
-        }
-        # Written last: its presence marks the run as finished (ontrack.training.rundir).
-        atomic_write_json(run_dir / "metrics.json", payload, non_finite="string", sort_keys=False)
+        _write_run_metrics(settings, result, split, int(trainer.current_epoch))
         if print_summary:
             print_metrics(
                 metrics,
-                title=f"{run_dir} (step {result.global_step})",
+                title=f"{settings.run_dir} (step {result.global_step})",
                 source=f"{split['split']} split ({split['samples']} samples, by "
                 f"{split['split_by']}), final weights ({last}); best.ckpt by "
-                f"{settings.eval.monitor}: {best or 'none (no validation ran)'}",
+                f"{settings.eval.monitor}: {result.best_checkpoint or 'none (no validation ran)'}",
             )
     return result
+
+
+def _build_run(
+    settings: RunSettings,
+    config: Mapping[str, Any],
+    callbacks: Sequence[Callback],
+    resume: bool,
+) -> tuple[TrajectoryLightningModule, TrainingDataModule, L.Trainer]:
+    """Seed, then build the module (fine-tuning weights loaded), the data and the trainer."""
+    L.seed_everything(settings.seed, workers=True, verbose=False)
+    if settings.trainer.num_threads > 0:
+        torch.set_num_threads(settings.trainer.num_threads)
+    module = build_module(settings, config)
+    if settings.finetune.checkpoint is not None and not resume:
+        load_model_weights(module.model, settings.finetune.checkpoint)
+    datamodule = _datamodule(settings, module.model)
+    trainer = build_trainer(settings, callbacks=callbacks)
+    return module, datamodule, trainer
+
+
+def _write_run_config(
+    run_dir: Path, config: Mapping[str, Any], resume: bool, resumed_step: int
+) -> None:
+    """Write ``config.yaml`` and cut the metrics log back to ``resumed_step``.
+
+    A resumed run whose configuration changed gets a warning; the run logs every step from
+    ``resumed_step`` on, so rows from there on would be doubled.
+    """
+    from omegaconf import OmegaConf
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    saved = run_dir / "config.yaml"
+    if resume and saved.is_file():
+        old = OmegaConf.to_container(OmegaConf.load(saved), resolve=False)
+        previous = {str(k): v for k, v in old.items()} if isinstance(old, dict) else {}
+        changes = config_diff(previous, dict(config))
+        changes = [c for c in changes if not c.startswith(("resume", "run_dir"))]
+        if changes:
+            print(f"warning: resuming {run_dir} with a changed configuration: {changes}")
+    atomic_write_text(saved, to_yaml(config))
+    truncate_log(run_dir / "logs" / "metrics.csv", resumed_step)
+
+
+def _best_checkpoint(trainer: L.Trainer) -> str:
+    """Path of the monitored checkpoint (``best.ckpt``); empty if no validation ran."""
+    best = ""
+    for cb in trainer.checkpoint_callbacks:
+        if isinstance(cb, ModelCheckpoint) and cb.monitor is not None:
+            best = cb.best_model_path
+    return best
+
+
+def _write_run_metrics(
+    settings: RunSettings, result: RunResult, split: Mapping[str, Any], epoch: int
+) -> None:
+    """Write ``metrics.json``: last, since its presence marks the run as finished."""
+    last = settings.last_checkpoint
+    payload = {
+        "metrics": result.metrics,
+        # Where the metrics come from: the final weights (= last.ckpt) on this split.
+        "evaluated_on": {**split, "weights": str(last)},
+        "global_step": result.global_step,
+        "epoch": epoch,
+        "resumed_from": result.resumed_from,
+        "best_checkpoint": result.best_checkpoint,
+        "last_checkpoint": str(last),
+        "seconds": result.seconds,
+        "model": asdict(settings.model),
+        "aux": asdict(settings.aux),
+        "evaluation": {
+            **asdict(settings.eval),
+            **asdict(settings.aux.margins),
+            "data": asdict(settings.data),
+        },
+    }
+    # ontrack.training.rundir reads a run with metrics.json as finished.
+    atomic_write_json(
+        settings.run_dir / "metrics.json", payload, non_finite="string", sort_keys=False
+    )
 
 
 def _checkpoint_step(path: Path) -> int:
@@ -433,8 +467,3 @@ def print_metrics(
     Console().print(table)
     if source:
         print(f"metrics of: {source}")
-
-
-def with_overrides(settings: RunSettings, **changes: Any) -> RunSettings:
-    """A copy of ``settings`` with top-level fields replaced (for scripts)."""
-    return replace(settings, **changes)
