@@ -158,7 +158,7 @@ def test_a_source_whose_units_give_no_sample_is_an_error(tmp_path: Path) -> None
 
 def test_training_data_from_no_sample_is_an_error(tmp_path: Path) -> None:
     pytest.importorskip("lightning")
-    from ontrack.data.datamodule import SampleDataModule
+    from ontrack.training.datamodule import SampleDataModule
 
     with pytest.raises(NoSamplesError, match="synthetic:0:1"):
         SampleDataModule("synthetic:0:1").setup()

@@ -9,8 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from ontrack.cli import main
-from ontrack.data.datamodule import SampleDataModule
 from ontrack.evaluation import evaluate_checkpoint
+from ontrack.training.datamodule import SampleDataModule
 
 SCENES = 12
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from ontrack.data.datamodule import SampleListDataset
 from ontrack.training.data import build_datamodule
+from ontrack.training.datamodule import SampleListDataset
 from ontrack.training.run import build_module, build_trainer, prepare_run
 
 NUM_SAMPLES = 15  # odd: the two shards differ in size, and nothing may be padded

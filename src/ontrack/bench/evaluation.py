@@ -56,7 +56,6 @@ def measure(
     import torch
     from torch.utils.data import DataLoader
 
-    from ontrack.data.datamodule import SampleListDataset
     from ontrack.data.samples import collate_samples
     from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.evaluation import evaluate_checkpoint
@@ -66,6 +65,7 @@ def measure(
         run_checkpoint,
     )
     from ontrack.training.checkpoint_model import DESCRIPTION_KEY
+    from ontrack.training.datamodule import SampleListDataset
     from ontrack.training.module import ADDED_HPARAMS, load_model_weights
     from ontrack.training.notices import ignore_known_warnings
     from ontrack.training.run import build_module

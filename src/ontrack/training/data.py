@@ -19,8 +19,8 @@ from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
 from ontrack.data.batch import AgentBatch
-from ontrack.data.datamodule import SampleDataModule, _worker_init
 from ontrack.data.samples import SampleConfig, collate_samples
+from ontrack.training.datamodule import SampleDataModule, _worker_init
 from ontrack.training.settings import DataSettings
 
 __all__ = ["TrainingDataModule", "build_datamodule", "run_sample_config"]

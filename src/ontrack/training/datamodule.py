@@ -3,6 +3,8 @@
 Train, validation and test are split by recording (:mod:`ontrack.data.split`); the split's
 settings and fallback moves go into the module's state, and so into checkpoints, for
 evaluation (:class:`~ontrack.data.split.RunSplit`).
+
+It is part of training (the ``train`` extra), so that the data layer needs no Lightning.
 """
 
 from __future__ import annotations
