@@ -170,3 +170,26 @@ def test_config_errors_survive_a_process_boundary() -> None:
         copy = pickle.loads(pickle.dumps(error))
         assert type(copy) is type(error)
         assert (copy.key, str(copy)) == (error.key, str(error))
+
+
+def test_best_checkpoint_follows_the_monitored_metrics_direction(tmp_path: Path) -> None:
+    """best.ckpt keeps the largest diversity or coverage and the smallest error or loss."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from ontrack.metrics import metric_spec
+    from ontrack.training.trainer import build_trainer
+
+    for monitor, mode in [
+        ("val/diversity", "max"),
+        ("val/maneuver_coverage", "max"),
+        ("val/min_ade", "min"),
+        ("val/offroad", "min"),
+        ("val/loss", "min"),
+    ]:
+        settings, _ = prepare_run([f"eval.monitor={monitor}", f"run_dir={tmp_path / 'run'}"])
+        callbacks = build_trainer(settings, logger=False).checkpoint_callbacks
+        (best,) = [c for c in callbacks if isinstance(c, ModelCheckpoint) and c.monitor]
+        assert best.monitor == monitor and best.mode == mode, monitor
+        name = monitor.removeprefix("val/")
+        if name not in ("loss", "maneuver_coverage"):
+            assert metric_spec(name).higher_is_better is (mode == "max")

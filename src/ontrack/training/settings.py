@@ -29,7 +29,7 @@ from typing import Any, Literal, get_args
 
 from ontrack.losses.auxiliary import AuxKind, DiversityGate, LossWeights
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
-from ontrack.metrics import DEFAULT_MISS_THRESHOLD_M, METRICS
+from ontrack.metrics import DEFAULT_MISS_THRESHOLD_M, METRIC_REGISTRY, METRICS
 
 __all__ = [
     "AUX_TYPES",
@@ -274,7 +274,8 @@ class EvalSettings:
         coverage_threshold: a manoeuvre counts as covered when some mode's final point lies
             within this distance of its endpoint, metres.
         train_metrics: metrics updated on every training step (a cheap subset).
-        monitor: validation metric that selects the best checkpoint (lower is better).
+        monitor: validation metric that selects the best checkpoint, in the direction that
+            :attr:`monitor_mode` says.
     """
 
     miss_threshold: float = field(default=DEFAULT_MISS_THRESHOLD_M, metadata=_POSITIVE)
@@ -286,6 +287,18 @@ class EvalSettings:
         default="val/min_ade",
         metadata=one_of((*(f"val/{n}" for n in METRICS), "val/loss", "val/maneuver_coverage")),
     )
+
+    @property
+    def monitor_mode(self) -> Literal["min", "max"]:
+        """``"max"`` where a larger monitored value is better, else ``"min"``.
+
+        The metrics' direction is the registry's (``higher_is_better``: diversity); the
+        manoeuvre coverage is better higher, the loss lower.
+        """
+        name = self.monitor.removeprefix("val/")
+        if name in METRIC_REGISTRY:
+            return "max" if METRIC_REGISTRY[name].higher_is_better else "min"
+        return "max" if name == "maneuver_coverage" else "min"
 
 
 @dataclass(frozen=True)

@@ -305,7 +305,6 @@ def build_trainer(
     quiet_known_notices()  # here, so that every process that trains has it (pool workers too)
     t = settings.trainer
     ckpt_dir = settings.run_dir / "checkpoints"
-    monitor = settings.eval.monitor
     all_callbacks: list[Callback] = [
         ModelCheckpoint(
             dirpath=ckpt_dir,
@@ -317,8 +316,8 @@ def build_trainer(
         ModelCheckpoint(
             dirpath=ckpt_dir,
             filename="best",
-            monitor=monitor,
-            mode="max" if monitor.endswith("coverage") else "min",
+            monitor=settings.eval.monitor,
+            mode=settings.eval.monitor_mode,
             save_top_k=1,
             enable_version_counter=False,
             auto_insert_metric_name=False,
