@@ -59,11 +59,11 @@ def measure(
     import torch
     from torch.utils.data import DataLoader
 
-    from ontrack.data.datamodule import SampleListDataset
     from ontrack.data.samples import collate_samples
     from ontrack.data.sources import is_cache_dir, load_samples
     from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
     from ontrack.training.checkpoint_model import Checkpoint
+    from ontrack.training.datamodule import SampleListDataset
     from ontrack.training.notices import ignore_known_warnings
     from ontrack.training.run import build_module
     from ontrack.training.schema import parse_settings

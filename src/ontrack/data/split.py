@@ -270,7 +270,7 @@ def _move_recordings(
 
 
 #: The key of the split record in
-#: :meth:`~ontrack.data.datamodule.SampleDataModule.state_dict` (and so in checkpoints).
+#: :meth:`~ontrack.training.datamodule.SampleDataModule.state_dict` (and so in checkpoints).
 SPLIT_STATE = "ontrack_split"
 
 

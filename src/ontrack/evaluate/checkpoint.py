@@ -43,7 +43,6 @@ from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
 from ontrack.data.batch import AgentBatch
-from ontrack.data.datamodule import SampleListDataset
 from ontrack.data.samples import AgentSample, collate_samples
 from ontrack.evaluate._rank_rows import ORDER_COLUMN, RANKS_DIR, RankPart, merge_parts
 from ontrack.formats.evaluation.files import (
@@ -61,6 +60,7 @@ from ontrack.scoring.scores import (
     prediction_rows,
     score_batch,
 )
+from ontrack.training.datamodule import SampleListDataset
 
 if TYPE_CHECKING:
     from ontrack.evaluate.options import EvaluationOptions
