@@ -56,19 +56,3 @@ def test_real_logs_split_three_ways(sample_data: Path) -> None:
     assert {s.extras["split_key"] for s in dm.test_set} == dm.test_keys  # type: ignore[attr-defined]
     state = dm.state_dict()[SPLIT_STATE]
     assert state["test_fraction"] == 0.33 and state["samples"]["test"] == len(dm.test_set)  # type: ignore[arg-type]
-
-
-def test_the_data_layer_does_not_import_lightning() -> None:
-    """The Lightning data module lives in training; no module of ontrack.data imports Lightning
-    (lazy imports included), so the data layer works on the base install."""
-    import ast
-
-    from tests.test_import_graph import SRC, _imports, _module_name
-
-    lightning = ("lightning", "pytorch_lightning", "lightning_fabric")
-    offenders = [
-        _module_name(path)
-        for path in sorted((SRC / "data").rglob("*.py"))
-        if any(name.split(".")[0] in lightning for name in _imports(ast.parse(path.read_text())))
-    ]
-    assert offenders == []
