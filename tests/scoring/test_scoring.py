@@ -17,11 +17,9 @@ from ontrack.data.samples import AgentSample, collate_samples
 from ontrack.data.sources import load_samples
 from ontrack.formats.evaluation.files import NO_ATTACK
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
-from ontrack.metrics import compute_metrics
+from ontrack.metrics import DEFAULT_MISS_THRESHOLD_M, MetricConfig, compute_metrics
 from ontrack.scoring.scores import (
-    DEFAULT_MISS_THRESHOLD_M,
     SCORE_DTYPE,
-    MetricOptions,
     Variant,
     score_batch,
     score_variant,
@@ -89,9 +87,9 @@ def test_metric_options_reach_the_metrics(real_batch: AgentBatch) -> None:
     pred, prob = _ground_truth_modes(real_batch, 1.5)  # best mode 1.5 m from the ground truth
     default = score_batch(real_batch, pred, prob)
     assert (default["miss_rate"] == 0.0).all()  # 1.5 m is within the default 2 m
-    tight = score_batch(real_batch, pred, prob, options=MetricOptions(miss_threshold_m=1.0))
+    tight = score_batch(real_batch, pred, prob, options=MetricConfig(miss_threshold=1.0))
     assert (tight["miss_rate"] == 1.0).all()
-    wide = MetricOptions(map_losses=MapLossConfig(offroad_margin=10.0))
+    wide = MetricConfig(margins=MapLossConfig(offroad_margin=10.0))
     offroad = score_batch(real_batch, pred, prob, options=wide)["offroad"]
     defined = np.isfinite(default["offroad"])
     assert defined.any()  # vehicles with map coverage
@@ -102,15 +100,15 @@ def test_metric_options_reach_the_metrics(real_batch: AgentBatch) -> None:
 
 def test_metric_options_write_the_settings_of_summary_json() -> None:
     margins = MapLossConfig(yaw_margin=0.5)
-    written = MetricOptions(margins, miss_threshold_m=4.0).to_dict()
+    written = MetricConfig(margins, miss_threshold=4.0).to_dict()
     assert written == {**dataclasses.asdict(margins), "miss_threshold": 4.0}
-    assert MetricOptions().to_dict() == {
+    assert MetricConfig().to_dict() == {
         **dataclasses.asdict(PAPER_MARGINS),
         "miss_threshold": DEFAULT_MISS_THRESHOLD_M,
     }
     for bad in (0.0, -1.0, math.inf, math.nan, True):
-        with pytest.raises(ValueError, match="miss_threshold_m: expected a finite number > 0"):
-            MetricOptions(miss_threshold_m=bad)
+        with pytest.raises(ValueError, match="miss_threshold: expected a finite number > 0"):
+            MetricConfig(miss_threshold=bad)
 
 
 def test_attacked_batches_are_scored_as_variants(real_samples: list[AgentSample]) -> None:

@@ -52,10 +52,10 @@ from ontrack.formats.evaluation.files import (
     SAMPLE_ID_COLUMN,
 )
 from ontrack.formats.predictions.reading import PredictionFileError
+from ontrack.metrics import MetricConfig
 from ontrack.models.base import TrajectoryModel
 from ontrack.scoring.scores import (
     SCORE_DTYPE,
-    MetricOptions,
     Variant,
     prediction_rows,
     score_batch,
@@ -167,14 +167,14 @@ class EvaluationModule(L.LightningModule):
         self,
         model: TrajectoryModel,
         out_dir: str | os.PathLike[str],
-        options: MetricOptions | None = None,
+        options: MetricConfig | None = None,
         variants: Callable[[AgentBatch], list[Variant]] | None = None,
         strict: bool = False,
     ) -> None:
         super().__init__()
         self.model = model
         self.out_dir = str(out_dir)
-        self.options = options or MetricOptions()
+        self.options = options or MetricConfig()
         self.variants = variants
         self.strict = strict
         self._rows: list[dict[str, Any]] = []

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from ontrack.scoring.scores import MetricOptions
+from ontrack.metrics import MetricConfig
 
 if TYPE_CHECKING:
     from ontrack.data.cache import ReaderOptions, SourceFormat
@@ -74,7 +74,7 @@ class EvaluationOptions:
     sample_settings: Mapping[str, Any] = field(default_factory=dict)
     source_format: SourceFormat = "auto"
     reader_options: ReaderOptions | None = None
-    metric_options: MetricOptions = field(default_factory=MetricOptions)
+    metric_options: MetricConfig = field(default_factory=MetricConfig)
     device: str = "cpu"
     devices: int | str = 1
     num_nodes: int = 1

@@ -34,7 +34,8 @@ class MetricConfig:
 
     def __post_init__(self) -> None:
         value = self.miss_threshold
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (number and math.isfinite(value) and value > 0):
             raise ValueError(f"miss_threshold: expected a finite number > 0, got {value!r}")
 
     def options(self) -> dict[str, Any]:
@@ -43,6 +44,20 @@ class MetricConfig:
         The same keywords configure :class:`~ontrack.metrics.TrajectoryMetrics`.
         """
         return {**self.margins.metric_options(), "miss_threshold": self.miss_threshold}
+
+    def to_dict(self) -> dict[str, float]:
+        """The flat record an evaluation's summary keeps (``settings.metric_options``).
+
+        The margins by their names and ``miss_threshold`` (metres), in the order evaluation
+        summaries have always had them (``miss_threshold`` before ``feasibility_threshold``).
+        """
+        margins = self.margins.metric_options()
+        feasibility = margins.pop("feasibility_threshold")
+        return {
+            **margins,
+            "miss_threshold": self.miss_threshold,
+            "feasibility_threshold": feasibility,
+        }
 
 
 #: The paper's margins and the 2 m miss radius.

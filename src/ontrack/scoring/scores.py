@@ -21,9 +21,7 @@ predictions are scored against its own batch (:func:`score_variant`) and give ro
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,7 +38,7 @@ from ontrack.formats.evaluation.files import (
     SAMPLE_ID_COLUMN,
 )
 from ontrack.formats.predictions.av2 import Av2Submission
-from ontrack.losses.config import MapLossConfig
+from ontrack.metrics import MetricConfig
 from ontrack.metrics.functional import MetricResult, compute_metrics
 
 # Re-exported for the importers of this module (evaluate/): the tables and the summary have
@@ -55,10 +53,8 @@ from ontrack.scoring.tables import (
 )
 
 __all__ = [
-    "DEFAULT_MISS_THRESHOLD_M",
     "METRIC_NAMES",
     "SCORE_DTYPE",
-    "MetricOptions",
     "Variant",
     "per_sample_schema",
     "prediction_rows",
@@ -73,57 +69,6 @@ __all__ = [
 
 #: Floating dtype of all scoring.
 SCORE_DTYPE = torch.float64
-
-
-#: Miss threshold of the miss rates, metres (the paper's and the benchmarks' 2 m). Held here
-#: until :mod:`ontrack.metrics` gives its default as a constant.
-DEFAULT_MISS_THRESHOLD_M = 2.0
-
-
-@dataclass(frozen=True)
-class MetricOptions:
-    """Margins and thresholds of the metrics (the defaults are the paper's definitions).
-
-    Attributes:
-        map_losses: the margins of the map metrics, the same object as the training
-            objective's (:class:`~ontrack.losses.config.MapLossConfig`, validated there).
-        miss_threshold_m: distance, metres, beyond which a final (or any) point is a miss.
-
-    Raises:
-        ValueError: for a miss threshold that is not a finite number > 0.
-    """
-
-    map_losses: MapLossConfig = field(default_factory=MapLossConfig)
-    miss_threshold_m: float = DEFAULT_MISS_THRESHOLD_M
-
-    def __post_init__(self) -> None:
-        value = self.miss_threshold_m
-        number = isinstance(value, int | float) and not isinstance(value, bool)
-        if not (number and math.isfinite(value) and value > 0):
-            raise ValueError(f"miss_threshold_m: expected a finite number > 0, got {value!r}")
-
-    def metric_arguments(self) -> dict[str, Any]:
-        """The keyword arguments of :func:`~ontrack.metrics.compute_metrics` for these options.
-
-        The metrics take their margins as keyword arguments (no config object yet): the map
-        margins as :meth:`MapLossConfig.metric_options` gives them, and ``miss_threshold``.
-        """
-        return {**self.map_losses.metric_options(), "miss_threshold": self.miss_threshold_m}
-
-    def to_dict(self) -> dict[str, float]:
-        """The flat dict of ``summary["settings"]["metric_options"]``.
-
-        The margins of :attr:`map_losses` by their names and ``miss_threshold`` (metres), in
-        the order summary.json has always had them (``miss_threshold`` before
-        ``feasibility_threshold``).
-        """
-        margins = self.map_losses.metric_options()
-        feasibility = margins.pop("feasibility_threshold")
-        return {
-            **margins,
-            "miss_threshold": self.miss_threshold_m,
-            "feasibility_threshold": feasibility,
-        }
 
 
 #: One version of a batch to score, ``(kind, power, batch)``: the original scenes as
@@ -216,7 +161,7 @@ def score_batch(
     *,
     kind: str = NO_ATTACK,
     power: float = 0.0,
-    options: MetricOptions | None = None,
+    options: MetricConfig | None = None,
 ) -> dict[str, list[Any]]:
     """Score predictions of one batch into per-sample rows.
 
@@ -237,7 +182,7 @@ def score_batch(
         where not defined), the per-mode lists (an Arrow list array: valid modes only, NaN
         where the metric does not score a mode) and the mode count.
     """
-    opts = options or MetricOptions()
+    opts = options or MetricConfig()
     # Only what the metrics read goes to SCORE_DTYPE (not the model inputs: agents, polylines).
     p = pred.detach().to(device=batch.future.device, dtype=SCORE_DTYPE)
     gt, gt_valid = _ground_truth(batch, p.shape[2])
@@ -259,7 +204,7 @@ def score_batch(
         mode_valid=None if every_mode else modes,
         map_valid=batch.map_target_mask(),
         per_mode=PER_MODE_METRICS_SCORED,
-        **opts.metric_arguments(),
+        **opts.options(),
     )
     return {**_key_columns(batch, kind, power), **_metric_columns(results, modes)}
 
@@ -270,7 +215,7 @@ def score_variant(
     prob: Tensor,
     mode_valid: Tensor | None = None,
     *,
-    options: MetricOptions | None = None,
+    options: MetricConfig | None = None,
 ) -> dict[str, list[Any]]:
     """:func:`score_batch` of predictions on one variant, against its own batch.
 
