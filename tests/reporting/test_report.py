@@ -284,3 +284,16 @@ def test_bad_inputs_name_file_and_column(tmp_path: Path) -> None:
     assert any("no 'offroad' column" in n for n in report.notes)
     assert math.isnan(report.rows[0].values["offroad"].estimate)
     assert "n/a" in render(report, "md")
+
+
+def test_report_columns_are_the_registry_metrics_with_its_labels() -> None:
+    from ontrack.metrics import METRIC_REGISTRY, PAPER_METRICS
+    from ontrack.reporting import COLUMNS
+    from ontrack.reporting.tables import COLUMN_ORDER
+
+    assert sorted(COLUMN_ORDER) == sorted(METRIC_REGISTRY)  # no metric left out of reports
+    assert COLUMN_ORDER[: len(PAPER_METRICS)] == PAPER_METRICS
+    assert [COLUMNS[m] for m in PAPER_METRICS] == [
+        "minADE", "minFDE", "MR", "Offroad", "Direction", "Diversity"
+    ]  # fmt: skip  # the paper's own column names
+    assert all(COLUMNS[m] == spec.label for m, spec in METRIC_REGISTRY.items())

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from ontrack.metrics import PAPER_METRICS
+
 __all__ = ["DATASETS", "TABLE1", "TABLE1_METRICS", "TABLE2", "PaperDataset", "baseline_of"]
 
 PaperDataset = Literal["nuscenes", "av2"]
@@ -19,8 +21,8 @@ PaperDataset = Literal["nuscenes", "av2"]
 #: Datasets of the paper's tables.
 DATASETS: tuple[PaperDataset, ...] = ("nuscenes", "av2")
 
-#: Table I's columns, by :mod:`ontrack.metrics` registry name.
-TABLE1_METRICS = ("min_ade", "min_fde", "miss_rate", "offroad", "direction", "diversity")
+#: Table I's columns: the registry's metrics of the paper's table, in its order.
+TABLE1_METRICS = PAPER_METRICS
 
 _ROWS = (
     "Wayformer",

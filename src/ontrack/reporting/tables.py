@@ -10,30 +10,29 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ontrack.metrics import PAPER_METRICS, metric_spec
 from ontrack.reporting.paper import PaperDataset
 from ontrack.scoring.stats import Interval
 
 ReportFormat = Literal["md", "csv", "tex"]
 AttackDetail = Literal["none", "kind", "power"]
 
-#: Metric -> column label, in the order of the paper's Table I and then our readable rates.
-#: The paper's six (:data:`~ontrack.reporting.paper.TABLE1_METRICS`) are always shown; the
-#: others where some evaluation defines them.
-COLUMNS: dict[str, str] = {
-    "min_ade": "minADE",
-    "min_fde": "minFDE",
-    "miss_rate": "MR",
-    "offroad": "Offroad",
-    "direction": "Direction",
-    "diversity": "Diversity",
-    "brier_min_fde": "brier-minFDE",
-    "miss_rate_max": "MR (max)",
-    "offroad_point_rate": "Off-point rate",
-    "offroad_mode_rate": "Off-mode rate",
-    "wrong_direction_rate": "Wrong-dir rate",
-    "maneuver_coverage": "Coverage",
-    "maneuver_coverage_multi": "Coverage (multi)",
-}
+#: The report's metric columns in order: the paper's Table I, then our readable rates (where
+#: some evaluation defines them). Only the order is a fact of the report; the labels are the
+#: metric registry's (:data:`ontrack.metrics.METRIC_REGISTRY`).
+COLUMN_ORDER = (
+    *PAPER_METRICS,
+    "brier_min_fde",
+    "miss_rate_max",
+    "offroad_point_rate",
+    "offroad_mode_rate",
+    "wrong_direction_rate",
+)
+#: The manoeuvre coverage a training run validates with (not a metric of the registry: it needs
+#: the manoeuvre endpoints that synthetic scenes carry).
+_COVERAGE_LABELS = {"maneuver_coverage": "Coverage", "maneuver_coverage_multi": "Coverage (multi)"}
+#: Metric -> column label, in :data:`COLUMN_ORDER` and then the coverage columns.
+COLUMNS: dict[str, str] = {m: metric_spec(m).label for m in COLUMN_ORDER} | _COVERAGE_LABELS
 
 
 @dataclass

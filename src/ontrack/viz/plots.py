@@ -40,6 +40,7 @@ from ontrack.formats.evaluation.reading import (
     load_predictions,
     row_keys,
 )
+from ontrack.metrics import metric_spec
 from ontrack.scoring.stats import bootstrap_mean, seed_interval
 
 if TYPE_CHECKING:
@@ -155,14 +156,10 @@ def _metric_text(
         return "not evaluated"
     i = int(hit[0])
     parts = []
-    for metric, label in (
-        ("min_ade", "minADE"),
-        ("offroad", "Offroad"),
-        ("direction", "Direction"),
-    ):
+    for metric in ("min_ade", "offroad", "direction"):
         v = evaluation.values(metric)[i]
         if math.isfinite(v):
-            parts.append(f"{label} {v:.2f}")
+            parts.append(f"{metric_spec(metric).label} {v:.2f}")
     return ", ".join(parts)
 
 
