@@ -143,7 +143,7 @@ def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, Summary
     assert twin.change is not None and twin.change.estimate == pytest.approx(0.0)
     assert set(row.detail) == {"smooth_turn", "ripple_road"}
     md = render(build_report([e], paper="nuscenes"), "md")
-    assert "## Table II" in md and "The paper's Table II (nuscenes, Offroad)" in md
+    assert "## Table II" in md and "The paper's Table II (nuscenes, Offroad; paper protocol)" in md
 
 
 def test_attack_with_predictions_is_an_error(
@@ -200,3 +200,45 @@ def test_speed_correction_needs_attack(checkpoint: Path, tmp_path: Path) -> None
         argv = ["evaluate", str(checkpoint), "--data", "synthetic:2:0", "--out", str(out)]
         assert main([*argv, *flags]) == 2
         assert not out.exists()
+
+
+def test_the_paper_protocol_is_recorded_and_never_mixed_with_another(
+    evaluations: tuple[str, Path, Path, Summary], checkpoint: Path, tmp_path: Path
+) -> None:
+    data, plain, faithful, summary = evaluations
+    assert summary.settings.attack_protocol == "faithful"
+    out = tmp_path / "paper"
+    argv = ["evaluate", str(checkpoint), "--data", data, "--out", str(out), "--limit", str(LIMIT)]
+    assert main([*argv, "--attack", VARIANTS, "--attack-protocol", "paper"]) == 0
+    paper = load_evaluation(out)
+    assert paper.settings.attack_protocol == "paper" and paper.attack_protocol == "paper"
+    rows = pq.read_table(out / "per_sample.parquet")
+    original = [k == NO_ATTACK for k in rows.column("attack_kind").to_pylist()]
+    reference = pq.read_table(plain / "per_sample.parquet")
+    # The original rows do not depend on the protocol; the attacked ones do (the paper
+    # protocol leaves the ground truth where it was, the faithful one warps it).
+    np.testing.assert_array_equal(
+        np.asarray(rows.column("min_ade"))[original], np.asarray(reference.column("min_ade"))
+    )
+    faithful_ade = np.asarray(pq.read_table(faithful / "per_sample.parquet").column("min_ade"))
+    assert not np.array_equal(np.asarray(rows.column("min_ade")), faithful_ade)
+    # Every Table II title and CSV row carries the protocol; two protocols are not compared.
+    report = build_report([paper])
+    assert report.attack_protocol == "paper"
+    assert "Table II (paper protocol)" in render(report, "md")
+    table2 = [r for r in render(report, "csv").splitlines() if r.startswith("table2")]
+    assert table2 and all(r.endswith(",paper") for r in table2)
+    with pytest.raises(ValueError, match="attacked under different protocols"):
+        build_report([load_evaluation(faithful), paper])
+    # A plain evaluation records no protocol (it attacked nothing).
+    assert load_evaluation(plain).settings.attack_protocol is None
+
+
+def test_protocol_flags_are_checked() -> None:
+    with pytest.raises(ValueError, match="--attack-protocol: applies to attacked scenes"):
+        EvaluationOptions(attack_protocol="paper")
+    with pytest.raises(ValueError, match="paper protocol never corrects the speed"):
+        EvaluationOptions(attack=parse_variants("smooth_turn:1"), attack_protocol="paper",
+                          speed_correction=True)  # fmt: skip
+    with pytest.raises(ValueError, match="--attack-protocol s-attak: expected one of"):
+        EvaluationOptions(attack=parse_variants("smooth_turn:1"), attack_protocol="s-attak")

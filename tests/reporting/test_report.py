@@ -166,7 +166,7 @@ def test_table2_layout_from_attacked_rows(tmp_path: Path) -> None:
     assert "## Table II" in md and "ripple_road" in md
     with_paper = build_report([a, b], paper="av2")
     md = render(with_paper, "md")
-    assert "## The paper's Table II (av2, Offroad)" in md
+    assert "## The paper's Table II (av2, Offroad; paper protocol)" in md
     # (1.01 - 0.21) / 0.21 and (1.01 - 1.19) / 1.19
     assert "| AutoBots + Offroad | 0.210 | 1.010 | +381% | -15% |" in md
     rows = list(csv.DictReader(io.StringIO(render(with_paper, "csv"))))

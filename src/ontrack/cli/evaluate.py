@@ -169,6 +169,7 @@ def _options(args: argparse.Namespace) -> EvaluationOptions:
         split=args.split,
         attack=parse_variants(args.attack),
         speed_correction=args.speed_correction,
+        attack_protocol=args.attack_protocol,
     )
 
 
@@ -298,6 +299,15 @@ def add_evaluation_commands(subparsers: Any) -> None:
         action="store_true",
         help="with --attack: slow each target's history down to the bent road's feasible "
         "speed sqrt(0.7 g R_min) (the corrected rows are counted in the summary)",
+    )
+    p.add_argument(
+        "--attack-protocol",
+        choices=("faithful", "paper"),
+        default="faithful",
+        help="with --attack: what is warped. faithful (default): the whole scene, densified, "
+        "headings, velocities, ground truth and centrelines through the warp; paper: as the "
+        "paper's released code, positions of histories, map polylines and area vertices only "
+        "(recorded in summary.json and shown with Table II)",
     )
     p.add_argument(
         "--split",

@@ -136,19 +136,28 @@ class AttackVariants:
     Args:
         variants: the ``(kind, power)`` pairs (:func:`ontrack.attack.parse_variants`).
         speed_correction: slow each target down to the variant's feasibility limit.
+        protocol: what is warped (:class:`ontrack.attack.AttackProtocol`'s value).
     """
 
-    def __init__(self, variants: Sequence[tuple[str, float]], speed_correction: bool) -> None:
+    def __init__(
+        self,
+        variants: Sequence[tuple[str, float]],
+        speed_correction: bool,
+        protocol: str = "faithful",
+    ) -> None:
         if not variants:
             raise ValueError("--attack: expected at least one variant")
         self.variants = [(str(k), float(p)) for k, p in variants]
         self.speed_correction = speed_correction
+        self.protocol = protocol
 
     def __call__(self, batch: AgentBatch) -> list[Variant]:
         """``[Variant(NO_ATTACK, 0, batch), Variant(kind, power, attacked batch), ...]``."""
         from ontrack.attack import attack_batch
 
-        attacked = attack_batch(batch, self.variants, speed_correction=self.speed_correction)
+        attacked = attack_batch(
+            batch, self.variants, speed_correction=self.speed_correction, protocol=self.protocol
+        )
         return [Variant(NO_ATTACK, 0.0, batch), *attacked]
 
 
@@ -301,7 +310,11 @@ def predict_rows(
     """
     from ontrack.training.notices import ignore_known_warnings, quiet_known_notices
 
-    variants = AttackVariants(options.attack, options.speed_correction) if options.attack else None
+    variants = (
+        AttackVariants(options.attack, options.speed_correction, options.attack_protocol)
+        if options.attack
+        else None
+    )
     module = EvaluationModule(model, out_dir, options.metric_options, variants, options.strict)
     quiet_known_notices()
     trainer = L.Trainer(

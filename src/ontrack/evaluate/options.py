@@ -58,7 +58,10 @@ class EvaluationOptions:
             the same pass over the data (:func:`ontrack.attack.parse_variants` reads a spec
             such as ``"all"``); empty: none.
         speed_correction: slow each attacked target's history down to its variant's
-            feasibility limit (needs ``attack``).
+            feasibility limit (needs ``attack``; not with the paper protocol).
+        attack_protocol: what the attack warps (:class:`ontrack.attack.AttackProtocol`:
+            ``"faithful"``, ontrack's, or ``"paper"``, the paper's released code); recorded
+            in the summary next to the variants.
 
     Raises:
         ValueError: for a value out of range (``batch_size``, ``limit``, ``devices`` or
@@ -83,6 +86,7 @@ class EvaluationOptions:
     split: str = "all"
     attack: tuple[tuple[str, float], ...] = ()
     speed_correction: bool = False
+    attack_protocol: str = "faithful"
 
     def __post_init__(self) -> None:
         for flag, value in (
@@ -107,6 +111,26 @@ class EvaluationOptions:
         object.__setattr__(self, "sample_settings", MappingProxyType(dict(self.sample_settings)))
         if self.speed_correction and not attack:
             raise ValueError("--speed-correction: applies to attacked scenes; give --attack too")
+        object.__setattr__(self, "attack_protocol", self._checked_protocol(bool(attack)))
+
+    def _checked_protocol(self, attacked: bool) -> str:
+        from ontrack.attack import AttackProtocol
+
+        names = ", ".join(p.value for p in AttackProtocol)
+        try:
+            protocol = AttackProtocol(self.attack_protocol)
+        except ValueError:
+            raise ValueError(
+                f"--attack-protocol {self.attack_protocol}: expected one of {names}"
+            ) from None
+        if protocol is not AttackProtocol.FAITHFUL and not attacked:
+            raise ValueError("--attack-protocol: applies to attacked scenes; give --attack too")
+        if protocol is AttackProtocol.PAPER and self.speed_correction:
+            raise ValueError(
+                "--speed-correction: the paper protocol never corrects the speed "
+                "(its released code does not)"
+            )
+        return protocol.value
 
     def refuse_checkpoint_options(self) -> None:
         """Refuse the options a prediction file cannot honour.

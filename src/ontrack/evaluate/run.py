@@ -366,6 +366,7 @@ def _checkpoint_settings(
         metric_options=options.metric_options.to_dict(),
         attack=attack or None,
         speed_correction=options.speed_correction,
+        attack_protocol=str(options.attack_protocol) if attack else None,
         split=split,
         ontrack_version=ontrack_version(),
     )

@@ -41,6 +41,26 @@ def quiet_statistics() -> Iterator[None]:
         yield
 
 
+def attack_protocol_of(evaluations: Sequence[Evaluation]) -> str | None:
+    """The one attack protocol of the evaluations with attacked rows (None: no such evaluation).
+
+    Raises:
+        ValueError: naming the evaluations when they were attacked under different protocols
+            (their Table II values measure different things and are not compared).
+    """
+    found: dict[str, list[str]] = {}
+    for e in evaluations:
+        if (protocol := e.attack_protocol) is not None:
+            found.setdefault(protocol, []).append(e.name)
+    if len(found) > 1:
+        detail = "; ".join(f"{p}: {', '.join(names)}" for p, names in found.items())
+        raise ValueError(
+            f"the evaluations were attacked under different protocols ({detail}); their "
+            "Table II values measure different things: report each protocol on its own"
+        )
+    return next(iter(found), None)
+
+
 def present_metrics(evaluations: Sequence[Evaluation]) -> list[str]:
     """The metrics a report shows, in :data:`COLUMNS` order.
 

@@ -133,7 +133,8 @@ def _seed_attack_section(report: Report) -> Section:
     """Table II across seeds."""
     level = _level(report)
     return Section(
-        f"Table II: Offroad on original and attacked scenes, mean across seeds [{level} "
+        f"Table II{_protocol(report)}: Offroad on original and attacked scenes, mean across "
+        f"seeds [{level} "
         "Student-t interval across seeds; pooled: paired bootstrap over (seed, sample)]",
         [
             "model",
@@ -246,7 +247,8 @@ def _attack_section(report: Report) -> Section:
     """Table II of a report of evaluations, with the per-kind or per-variant details."""
     details = sorted({label for r in report.attack_rows for label in r.detail})
     return Section(
-        f"Table II: Offroad on original and attacked scenes ({_level(report)} intervals)",
+        f"Table II{_protocol(report)}: Offroad on original and attacked scenes "
+        f"({_level(report)} intervals)",
         [
             "model",
             "original",
@@ -272,7 +274,7 @@ def _attack_section(report: Report) -> Section:
 def _paper_table2_section(paper: PaperDataset) -> Section:
     """The paper's Table II (Offroad) for the dataset."""
     return Section(
-        f"The paper's Table II ({paper}, Offroad)",
+        f"The paper's Table II ({paper}, Offroad; paper protocol)",
         ["model", "original", "attacked", "attacked vs original", "attacked vs its baseline"],
         [
             [n, _fmt(o), _fmt(a), _paper_change(a, o), _paper_attacked_change(paper, n)]
@@ -311,6 +313,11 @@ def _paper_attacked_change(paper: PaperDataset, name: str) -> str:
 def _paper_change(value: float, reference: float) -> str:
     """A change of the paper's numbers, in whole percent (``"-44%"``): they have two digits."""
     return f"{100 * (value - reference) / reference:+.0f}%"
+
+
+def _protocol(report: Report) -> str:
+    """`` (faithful protocol)``: what the attack warped, next to every Table II title."""
+    return "" if report.attack_protocol is None else f" ({report.attack_protocol} protocol)"
 
 
 def _level(report: Report) -> str:

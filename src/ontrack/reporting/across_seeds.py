@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,
+    attack_protocol_of,
     attacked_pairs,
     attacked_samples,
     matched_rows,
@@ -178,6 +179,9 @@ def build_seed_report(
         for g in groups:
             report.rows.append(_seed_row(report, g, by_slug, pooled, present, kw))
         if any(e.has_attacks for e in everything):
+            report.attack_protocol = attack_protocol_of(
+                [e for g in groups for e in g.evaluations.values()]
+            )
             report.attack_rows = [_seed_attack_row(report, g, by_slug, pooled, kw) for g in groups]
     counts = sorted({len(g.evaluations) for g in groups})
     if counts[0] < 3:

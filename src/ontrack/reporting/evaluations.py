@@ -17,6 +17,7 @@ from ontrack.formats.evaluation.files import variant_label
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,
+    attack_protocol_of,
     attacked_means,
     attacked_samples,
     matched_rows,
@@ -125,6 +126,7 @@ def _fill(
                 )
         report.rows.append(row)
     if any(e.has_attacks for e in evaluations):
+        report.attack_protocol = attack_protocol_of(evaluations)
         report.attack_rows = [
             _attack_row(evaluations[i], names[i], base if i != b else None, attack_detail, kw)
             for i in order

@@ -62,6 +62,7 @@ _CSV_HEADER = (
     "change_high",
     "change_count",
     "against",
+    "attack_protocol",
 )
 
 
@@ -69,6 +70,10 @@ def _csv(report: Report) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(_CSV_HEADER)
+    table2 = report.attack_protocol or ""
+
+    def write(cells: list[object], protocol: str = "") -> None:
+        w.writerow([*cells, protocol])
 
     def nums(iv: Interval | None) -> list[object]:
         if iv is None:
@@ -85,42 +90,50 @@ def _csv(report: Report) -> str:
     for r in report.rows:
         against = against_of(r)
         for m in report.metrics:
-            w.writerow(["table1", r.name, m, *nums(r.values[m]), *nums(r.change.get(m)), against])
+            write(["table1", r.name, m, *nums(r.values[m]), *nums(r.change.get(m)), against])
         if seeds and r.against is not None:
             for m in report.metrics:
-                w.writerow(
-                    ["table1_pooled", r.name, m, *nums(None), *nums(r.pooled.get(m)), against]
-                )
+                write(["table1_pooled", r.name, m, *nums(None), *nums(r.pooled.get(m)), against])
     # Table II rows are the Table I rows' order (or none at all).
     for a, r in zip(report.attack_rows, report.rows if report.attack_rows else [], strict=True):
         against = against_of(r)
-        w.writerow(["table2", a.name, "offroad_original", *nums(a.original), *nums(None), ""])
-        w.writerow(
-            ["table2", a.name, "offroad_attacked", *nums(a.attacked), *nums(a.change), against]
+        write(["table2", a.name, "offroad_original", *nums(a.original), *nums(None), ""], table2)
+        write(
+            ["table2", a.name, "offroad_attacked", *nums(a.attacked), *nums(a.change), against],
+            table2,
         )
         if seeds and a.pooled is not None:
-            w.writerow(
-                ["table2_pooled", a.name, "offroad_attacked", *nums(None), *nums(a.pooled), against]
+            write(
+                [
+                    "table2_pooled",
+                    a.name,
+                    "offroad_attacked",
+                    *nums(None),
+                    *nums(a.pooled),
+                    against,
+                ],
+                table2,
             )
-        w.writerow(
-            ["table2", a.name, "attacked_vs_original_pct", *nums(a.increase), *nums(None), ""]
+        write(
+            ["table2", a.name, "attacked_vs_original_pct", *nums(a.increase), *nums(None), ""],
+            table2,
         )
         for label, iv in a.detail.items():
-            w.writerow(["table2", a.name, f"offroad_attacked[{label}]", *nums(iv), *nums(None), ""])
+            cells = ["table2", a.name, f"offroad_attacked[{label}]", *nums(iv), *nums(None), ""]
+            write(cells, table2)
     for c in report.checks:
         label = f"{c.check.metric} ({c.check.target()}): {fmt_verdict(c)}"
-        w.writerow(["check", c.name, label, *nums(None), *nums(c.change), c.against])
+        write(["check", c.name, label, *nums(None), *nums(c.change), c.against])
     if report.paper is not None:
         for name, values in TABLE1[report.paper].items():
             for m, v in values.items():
-                w.writerow(
-                    [f"paper_table1_{report.paper}", name, m, v, "", "", "", *nums(None), ""]
-                )
+                write([f"paper_table1_{report.paper}", name, m, v, "", "", "", *nums(None), ""])
         if report.attack_rows:
             for name, (o, a_) in TABLE2[report.paper].items():
                 for m, v in (("offroad_original", o), ("offroad_attacked", a_)):
-                    w.writerow(
-                        [f"paper_table2_{report.paper}", name, m, v, "", "", "", *nums(None), ""]
+                    write(
+                        [f"paper_table2_{report.paper}", name, m, v, "", "", "", *nums(None), ""],
+                        "paper",
                     )
     return buf.getvalue()
 

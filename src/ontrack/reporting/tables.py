@@ -155,6 +155,8 @@ class Report:
         notes: what a reader must know (sample sets that differ, missing metrics).
         attack_rows: Table II rows (empty when no evaluation holds attacked rows).
         paper: the paper's dataset shown side by side, if any.
+        attack_protocol: what the attack of Table II warped (``ontrack.attack.AttackProtocol``;
+            None without Table II).
         confidence: the intervals' level.
         across_seeds: rows are means across training seeds
             (:func:`~ontrack.reporting.build_seed_report`).
@@ -168,6 +170,7 @@ class Report:
     notes: list[str] = field(default_factory=list)
     attack_rows: list[AttackRow] = field(default_factory=list)
     paper: PaperDataset | None = None
+    attack_protocol: str | None = None
     confidence: float = 0.95
     across_seeds: bool = False
     checks: list[CheckResult] = field(default_factory=list)

@@ -217,7 +217,7 @@ def plot_scenes(
         if attack is not None:
             panels.append((e, (attack[0], float(attack[1]))))
     predictions = [load_predictions(e, ids, a) for e, a in panels]
-    scenes = _panel_scenes(samples, len(evaluations), attack)
+    scenes = _panel_scenes(samples, evaluations, attack)
     modes = [_agent_modes(sample, predictions) for sample in samples]
     norm = _probability_scale(modes)
     fig = _draw_grid(samples, panels, scenes, modes, norm, panel_size, radius)
@@ -246,16 +246,33 @@ def _chosen_samples(
 
 
 def _panel_scenes(
-    samples: Sequence[AgentSample], evaluations: int, attack: tuple[str, float] | None
+    samples: Sequence[AgentSample],
+    evaluations: Sequence[Evaluation],
+    attack: tuple[str, float] | None,
 ) -> list[list[AgentSample]]:
-    """Per sample, the scene of each panel: the original, alternating with the attacked one."""
+    """Per sample, the scene of each panel: the original, alternating with the attacked one.
+
+    The attacked scene is rebuilt as the first evaluation attacked it (its protocol and speed
+    correction, from its summary).
+    """
     if attack is None:
-        return [[s] * evaluations for s in samples]
+        return [[s] * len(evaluations) for s in samples]
     from ontrack.attack import attack_sample, parse_variants
 
     parse_variants(f"{attack[0]}:{attack[1]}")  # a clear error for an unknown kind
-    bent = [attack_sample(s, attack[0], float(attack[1])) for s in samples]
-    return [[s, b] * evaluations for s, b in zip(samples, bent, strict=True)]
+    settings = evaluations[0].settings
+    protocol = settings.attack_protocol or "faithful"
+    bent = [
+        attack_sample(
+            s,
+            attack[0],
+            float(attack[1]),
+            speed_correction=settings.speed_correction,
+            protocol=protocol,
+        )
+        for s in samples
+    ]
+    return [[s, b] * len(evaluations) for s, b in zip(samples, bent, strict=True)]
 
 
 #: One panel's modes in the agent frame: ``(trajectories (M, T, 2), probabilities (M,))``.

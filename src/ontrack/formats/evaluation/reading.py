@@ -95,6 +95,17 @@ class Evaluation:
         """True when some rows were scored on attacked scenes."""
         return bool((~self.original).any())
 
+    @property
+    def attack_protocol(self) -> str | None:
+        """What the attack warped (``ontrack.attack.AttackProtocol``'s value).
+
+        None without attacked rows or without a summary (an evaluation made in memory);
+        ``"faithful"`` for a summary written before the protocol was recorded.
+        """
+        if not self.has_attacks or self.summary is None:
+            return None
+        return self.summary.settings.attack_protocol or "faithful"
+
     def values(self, metric: str) -> NDArray[np.float64]:
         """``(R,)`` values of ``metric``, all NaN when this evaluation has no such column."""
         got = self.metrics.get(metric)

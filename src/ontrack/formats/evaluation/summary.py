@@ -227,6 +227,9 @@ class Settings:
         metric_options: margins and thresholds of the metrics.
         attack: the scene-attack variants as ``"KIND:POWER"`` labels (None without).
         speed_correction: attacked targets were slowed down.
+        attack_protocol: what the attack warped (``ontrack.attack.AttackProtocol``'s value);
+            written with ``attack`` only (None otherwise; an older file without it was
+            ``"faithful"``).
         split: the side of the training split that was scored.
         ontrack_version: the version that wrote the file.
         num_nodes: nodes (checkpoints only; None otherwise, and not written).
@@ -253,15 +256,18 @@ class Settings:
     ontrack_version: str
     num_nodes: int | None = None
     strategy: str | None = None
+    attack_protocol: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of the file."""
+        protocol = {} if self.attack_protocol is None else {"attack_protocol": self.attack_protocol}
         launch: dict[str, Any] = {} if self.num_nodes is None else {"num_nodes": self.num_nodes}
         if self.strategy is not None:
             launch["strategy"] = self.strategy
         return {
             "attack": None if self.attack is None else list(self.attack),
             "speed_correction": self.speed_correction,
+            **protocol,
             "data": self.data,
             "checkpoint": self.checkpoint,
             "predictions": self.predictions,
@@ -286,11 +292,13 @@ class Settings:
         run_config = block.checked("run_config", lambda v: v is None or isinstance(v, dict),
                                    "an object or null")  # fmt: skip
         attack = block.raw("attack")
-        optional = {name: block.raw(name, optional=True) for name in ("num_nodes", "strategy")}
+        names = ("num_nodes", "strategy", "attack_protocol")
+        optional = {name: block.raw(name, optional=True) for name in names}
         if optional["num_nodes"] is not ABSENT and not is_int(optional["num_nodes"]):
             raise block.error("num_nodes", "an integer", optional["num_nodes"])
-        if optional["strategy"] is not ABSENT and not isinstance(optional["strategy"], str):
-            raise block.error("strategy", "a string", optional["strategy"])
+        for name in ("strategy", "attack_protocol"):
+            if optional[name] is not ABSENT and not isinstance(optional[name], str):
+                raise block.error(name, "a string", optional[name])
         return cls(
             data=block.text("data"),
             checkpoint=block.optional_text("checkpoint"),
