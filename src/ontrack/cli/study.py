@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ontrack.cli._errors import usage_error
+
+if TYPE_CHECKING:
+    from ontrack.studies.spec import ExperimentSpec
 
 __all__ = ["add_study_command", "add_sweep_command"]
 
@@ -43,10 +46,24 @@ def _needs_train_extra(command: str) -> int | None:
     return None
 
 
+def _run_spec(spec: ExperimentSpec, args: argparse.Namespace) -> None:
+    """Run ``spec`` in ``args.out`` with the training and evaluation flags of the command."""
+    from ontrack.studies.spec import run_spec
+
+    run_spec(
+        spec,
+        args.out,
+        jobs=args.jobs,
+        batch_size=args.batch_size,
+        device=args.device,
+        limit=args.limit,
+    )
+
+
 def _sweep(args: argparse.Namespace) -> int:
     if (refused := _needs_train_extra("sweep")) is not None:
         return refused
-    from ontrack.studies.spec import run_spec, spec_yaml, sweep_spec
+    from ontrack.studies.spec import spec_yaml, sweep_spec
 
     try:
         spec = sweep_spec(
@@ -60,14 +77,7 @@ def _sweep(args: argparse.Namespace) -> int:
         if args.print_spec:
             print(spec_yaml(spec), end="")
             return 0
-        run_spec(
-            spec,
-            args.out,
-            jobs=args.jobs,
-            batch_size=args.batch_size,
-            device=args.device,
-            limit=args.limit,
-        )
+        _run_spec(spec, args)
     except (ValueError, FileExistsError, FileNotFoundError) as exc:  # StudyError included
         return usage_error("sweep", exc)
     return 0
@@ -88,18 +98,11 @@ def _seeds(text: str) -> list[int]:
 def _study(args: argparse.Namespace) -> int:
     if (refused := _needs_train_extra("study")) is not None:
         return refused
-    from ontrack.studies.spec import load_spec, run_spec
+    from ontrack.studies.spec import load_spec
 
     try:
         spec = load_spec(args.spec, out=args.out.resolve(), seeds=args.seeds)
-        run_spec(
-            spec,
-            args.out,
-            jobs=args.jobs,
-            batch_size=args.batch_size,
-            device=args.device,
-            limit=args.limit,
-        )
+        _run_spec(spec, args)
     except (ValueError, FileExistsError, FileNotFoundError) as exc:  # StudyError included
         return usage_error("study", exc)
     return 0
