@@ -290,7 +290,7 @@ def test_seed_report_table_ii_across_seeds(tmp_path: Path) -> None:
 
 
 def test_seed_curve_points_are_means_across_seeds_with_t_intervals(tmp_path: Path) -> None:
-    from ontrack.viz.plots import plot_seed_curve
+    from ontrack.viz.curves import plot_seed_curve
 
     rng = np.random.default_rng(3)
     groups, expected = [], []

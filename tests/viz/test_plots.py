@@ -16,8 +16,9 @@ from ontrack.data.samples import AgentSample, SampleConfig, to_world
 from ontrack.data.sources import load_samples
 from ontrack.formats.evaluation.files import PREDICTIONS_FILE
 from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
+from ontrack.viz.curves import plot_curve
 from ontrack.viz.drawing import CONTENT_MARGIN, MIN_EXTENT, outside_drivable_area
-from ontrack.viz.plots import plot_curve, plot_scenes
+from ontrack.viz.plots import plot_scenes
 from tests.evaluation_files import write_evaluation
 
 SOURCE = "synthetic:3:0"

@@ -41,7 +41,8 @@ def _attack_variant(text: str | None) -> tuple[str, float] | None:
 
 def _plot(args: argparse.Namespace) -> int:
     from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
-    from ontrack.viz.plots import plot_curve, plot_scenes
+    from ontrack.viz.curves import plot_curve
+    from ontrack.viz.plots import plot_scenes
 
     try:
         out = Path(args.out)

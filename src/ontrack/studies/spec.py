@@ -369,7 +369,7 @@ def run_spec(
 def _write_curve(spec: ExperimentSpec, curve: CurveSpec, result: StudyResult, path: Path) -> None:
     from ontrack.formats.evaluation.reading import load_evaluation
     from ontrack.reporting import COLUMNS
-    from ontrack.viz.plots import plot_seed_curve
+    from ontrack.viz.curves import plot_seed_curve
 
     groups = []
     for r in spec.runs:
