@@ -39,6 +39,8 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from ontrack.formats.evaluation.files import variant_label
+
 __all__ = [
     "BORDER",
     "KINDS",
@@ -108,7 +110,7 @@ class AttackVariant(NamedTuple):
     power: float
 
     def __str__(self) -> str:
-        return f"{self.kind}:{self.power:g}"
+        return variant_label(self.kind, self.power)
 
 
 #: The 18 variants of the paper's Table II, type-major: every type with every power.

@@ -36,6 +36,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ontrack.attack import TABLE_II_VARIANTS, attack_batch, speed_limit, warp_points
 from ontrack.data.samples import AgentSample, collate_samples, extract_samples, to_agent
+from ontrack.formats.evaluation.files import variant_label
 from ontrack.maps import contains, wrap_angle
 
 BAND = (0.2, 5.0)
@@ -102,7 +103,7 @@ def _measure(
         step = (c.agent_position[:, 0, 1:] - c.agent_position[:, 0, :-1]).norm(dim=-1) / 0.1
         step = step[hv[:, 1:] & hv[:, :-1]]
         fastest = max([0.0, *(float(x.max()) for x in (speed, step) if x.numel())])
-        result["variants"][f"{kind}:{power:g}"] = {
+        result["variants"][variant_label(kind, power)] = {
             "flips": int(((contains(moved, a.area, mask=m) != t) & m).sum()),
             "flips_vertex_only": int(((contains(moved, v.area, mask=m) != t) & m).sum()),
             "gt_on_road": int(contains(a.future, a.area, mask=fv).sum()),

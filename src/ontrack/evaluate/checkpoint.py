@@ -39,6 +39,7 @@ import lightning as L
 import pyarrow as pa
 import torch
 import torch.distributed as dist
+from lightning.pytorch.callbacks import RichProgressBar
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
@@ -327,6 +328,8 @@ def predict_rows(
         enable_checkpointing=False,
         enable_model_summary=False,
         enable_progress_bar=options.progress,
+        # The Rich bar of every ontrack command (ontrack.progress), not Lightning's default.
+        callbacks=[RichProgressBar()] if options.progress else [],
         use_distributed_sampler=False,
     )
     data = _PredictData(samples, options.batch_size, options.num_workers, variants is not None)
