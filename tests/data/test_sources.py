@@ -44,5 +44,5 @@ def test_reading_a_raw_source_shows_its_progress_when_asked(
     assert capsys.readouterr().err == ""  # nor a word of the read cache
     shown = load_samples(source, progress=True, read_cache=False)
     err = capsys.readouterr().err
-    assert f"reading {source}" in err and f"samples={len(shown.samples)}" in err
+    assert f"reading {source}" in err and f"{len(shown.samples)} samples" in err
     assert [s.sample_id for s in shown.samples] == [s.sample_id for s in quiet.samples]
