@@ -127,7 +127,7 @@ def test_the_checks_see_what_they_forbid() -> None:
         "ontrack.losses.x -> ontrack.geometry._kernels.k",
     ]
     assert private_imports({"ontrack.geometry.search": tree}) == []
-    sibling = ast.parse("from ontrack.maps.boundary import _as_points\n")
+    sibling = ast.parse("from ontrack.maps.boundary import _as_points\n")  # a made-up sibling
     assert private_imports({"ontrack.maps.centerlines": sibling}) == []
     assert private_imports({"ontrack.data.x": sibling}) == [
         "ontrack.data.x -> ontrack.maps.boundary._as_points"

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from ontrack.maps.boundary import DrivableArea, even_odd_fill
+from ontrack.maps.boundary import DrivableArea
 from ontrack.maps.queries import signed_distance
+from ontrack.maps.rings import even_odd_fill
 
 #: A bow-tie whose lobes differ: left lobe (0,0)-(0,4)-(4/3,4/3), right lobe
 #: (2,0)-(2,2)-(4/3,4/3); they meet at the crossing (4/3, 4/3).

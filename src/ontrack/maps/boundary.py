@@ -10,7 +10,7 @@ follows from its nearest edge alone (Baerentzen and Aanaes' angle-weighted pseud
   built (exteriors counter-clockwise, holes clockwise, decided by how many other rings contain
   each ring), so callers may pass rings with any orientation. A self-intersecting ring (a
   bow-tie) has no single orientation that puts its fill on the left; it is replaced by the
-  simple rings of its even-odd fill (:func:`even_odd_fill`) first.
+  simple rings of its even-odd fill (:func:`~ontrack.maps.rings.even_odd_fill`) first.
 - :class:`RoadEdges` are polylines whose orientation the caller fixes (road on the left); a
   polyline whose last point equals its first is closed.
 """
@@ -27,91 +27,17 @@ from numpy.typing import ArrayLike, NDArray
 from torch import Tensor
 
 from ontrack.geometry.frames import agent_frame_transform
-from ontrack.geometry.parity import even_odd_contains
 from ontrack.maps._container import PaddedContainer
+from ontrack.maps.rings import (
+    as_points,
+    drop_repeats,
+    even_odd_rings,
+    is_simple,
+    orient_rings,
+    signed_area,
+)
 
 FloatArray = NDArray[np.float64]
-
-
-def _as_points(value: ArrayLike, name: str) -> FloatArray:
-    """Convert one polyline to a finite ``(N, 2)`` float64 array or raise naming it."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name}: expected an (N, 2) array of coordinates") from error
-    if array.ndim != 2 or array.shape[1] < 2:
-        raise ValueError(f"{name}: expected shape (N, 2), got {array.shape}")
-    array = array[:, :2]
-    if not np.isfinite(array).all():
-        raise ValueError(f"{name}: contains NaN or infinite coordinates")
-    return array
-
-
-def _drop_repeats(points: FloatArray, closed: bool) -> FloatArray:
-    """Remove consecutive duplicate points (zero-length edges), wrapping around if closed."""
-    if len(points) == 0:
-        return points
-    keep = np.ones(len(points), dtype=bool)
-    keep[1:] = np.any(points[1:] != points[:-1], axis=1)
-    points = points[keep]
-    if closed:
-        while len(points) > 1 and np.all(points[-1] == points[0]):
-            points = points[:-1]
-    return points
-
-
-def even_odd_fill(ring: ArrayLike) -> Any:
-    """The even-odd fill of one closed ring, self-intersecting or not, as shapely geometry.
-
-    A point is inside when a ray from it crosses the ring an odd number of times: a bow-tie's
-    two lobes are both inside, the centre of a pentagram (wound twice) is not. Computed by noding
-    the ring's lines at their crossings, cutting the plane into faces (``shapely.polygonize``),
-    and keeping the faces whose interior point has an odd crossing count.
-
-    Args:
-        ring: ``(N, 2)`` vertices, closing point optional.
-
-    Returns:
-        A (Multi)Polygon, empty when the fill is.
-    """
-    import shapely
-
-    points = np.asarray(ring, dtype=np.float64)[:, :2]
-    closed = np.concatenate([points, points[:1]])
-    noded = shapely.unary_union(shapely.LineString(closed))
-    faces = list(shapely.get_parts(shapely.polygonize(list(shapely.get_parts(noded)))))
-    if not faces:
-        return shapely.Polygon()
-    probes = torch.as_tensor(
-        np.array([f.representative_point().coords[0] for f in faces]), dtype=torch.float64
-    )
-    odd = even_odd_contains(
-        probes,
-        torch.as_tensor(closed[:-1], dtype=torch.float64),
-        torch.as_tensor(closed[1:], dtype=torch.float64),
-    ).numpy()
-    return shapely.unary_union([f for f, inside in zip(faces, odd, strict=True) if inside])
-
-
-def _even_odd_rings(ring: FloatArray) -> list[FloatArray]:
-    """Open simple rings (exteriors and holes) whose even-odd fill is that of ``ring``."""
-    import shapely
-    from shapely.geometry import Polygon
-
-    fill = even_odd_fill(ring)
-    polygons = [g for g in shapely.get_parts(fill) if isinstance(g, Polygon) and not g.is_empty]
-    rings = []
-    for polygon in polygons:
-        for boundary in [polygon.exterior, *polygon.interiors]:
-            points = _drop_repeats(np.asarray(boundary.coords, dtype=np.float64)[:, :2], True)
-            if len(points) >= 3:
-                rings.append(points)
-    return rings
-
-
-def _signed_area(ring: FloatArray) -> float:
-    x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 @dataclass(frozen=True)
@@ -313,53 +239,6 @@ class OrientedBoundary(PaddedContainer):
         )
 
 
-def _is_simple(rings: Sequence[FloatArray]) -> list[bool]:
-    """Per ring (open, >= 3 distinct points): True when it is simple (no crossing, no touch)."""
-    if not rings:
-        return []
-    import shapely
-
-    closed = [shapely.LinearRing(np.concatenate([r, r[:1]])) for r in rings]
-    return [bool(v) for v in shapely.is_simple(np.array(closed, dtype=object))]
-
-
-def _orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
-    """Orient rings so that the even-odd fill lies on their left.
-
-    A ring contained by an even number of the other rings bounds filled area on its inside and
-    becomes counter-clockwise; one contained by an odd number is a hole and becomes clockwise.
-    Containment is tested at the midpoint of each ring's longest edge. Rings must not cross each
-    other (touching is fine).
-    """
-    if not rings:
-        return []
-    if len(rings) == 1:  # no other ring can contain it: it bounds filled area
-        ring = rings[0]
-        return [ring if _signed_area(ring) > 0 else ring[::-1].copy()]
-    owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rings)])
-    starts = np.concatenate(rings)
-    ends = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
-    probes = []
-    for ring in rings:
-        nxt = np.roll(ring, -1, axis=0)
-        longest = int(np.argmax(np.linalg.norm(nxt - ring, axis=1)))
-        probes.append((ring[longest] + nxt[longest]) / 2)
-    probe_t = torch.as_tensor(np.stack(probes), dtype=torch.float64)
-    owner_t = torch.as_tensor(owner)
-    others = owner_t.unsqueeze(0) != torch.arange(len(rings)).unsqueeze(1)
-    depth_odd = even_odd_contains(
-        probe_t,
-        torch.as_tensor(starts, dtype=torch.float64),
-        torch.as_tensor(ends, dtype=torch.float64),
-        others,
-    ).numpy()
-    oriented = []
-    for ring, is_hole in zip(rings, depth_odd, strict=True):
-        counter_clockwise = _signed_area(ring) > 0
-        oriented.append(ring if counter_clockwise != bool(is_hole) else ring[::-1].copy())
-    return oriented
-
-
 class DrivableArea(OrientedBoundary):
     """Drivable area per scene: the even-odd fill of closed rings (holes are just rings)."""
 
@@ -377,7 +256,8 @@ class DrivableArea(OrientedBoundary):
             rings: list over the batch of lists of ``(N_i, 2)`` array-likes. A ring may repeat its
                 first point at the end (closing is implied otherwise) and may have either
                 orientation. Consecutive duplicate points (zero-length edges) are removed. A ring
-                that crosses or touches itself is filled even-odd (:func:`even_odd_fill`).
+                that crosses or touches itself is filled even-odd
+                (:func:`~ontrack.maps.rings.even_odd_fill`).
                 Rings must not cross each other; they may touch. A scene may have no rings: its
                 area is empty and queries on it report ``valid=False``.
             dtype: floating dtype of the tensors.
@@ -396,20 +276,20 @@ class DrivableArea(OrientedBoundary):
             cleaned = []
             for k, ring in enumerate(scene_rings):
                 name = f"rings[{b}][{k}]"
-                points = _drop_repeats(_as_points(ring, name), closed=True)
+                points = drop_repeats(as_points(ring, name), closed=True)
                 if len(points) < 3:
                     raise ValueError(
                         f"{name}: expected at least 3 distinct points, got {len(points)}"
                     )
                 cleaned.append((name, points))
-            simple = _is_simple([points for _, points in cleaned])
+            simple = is_simple([points for _, points in cleaned])
             kept = []
-            for (name, points), is_simple in zip(cleaned, simple, strict=True):
-                parts = [points] if is_simple else _even_odd_rings(points)
-                if not parts or all(abs(_signed_area(p)) <= 1e-12 for p in parts):
+            for (name, points), simple_ring in zip(cleaned, simple, strict=True):
+                parts = [points] if simple_ring else even_odd_rings(points)
+                if not parts or all(abs(signed_area(p)) <= 1e-12 for p in parts):
                     raise ValueError(f"{name}: ring has zero area")
                 kept.extend(parts)
-            oriented = _orient_rings(kept)
+            oriented = orient_rings(kept)
             scenes.append(_concat([_polyline_edges(r, closed=True) for r in oriented]))
         return cls._from_scene_edges(scenes, dtype, device)
 
@@ -463,7 +343,7 @@ class DrivableArea(OrientedBoundary):
                     continue
                 polygon = orient(polygon, sign=1.0)
                 for ring in [polygon.exterior, *polygon.interiors]:
-                    points = _drop_repeats(np.asarray(ring.coords, dtype=np.float64)[:, :2], True)
+                    points = drop_repeats(np.asarray(ring.coords, dtype=np.float64)[:, :2], True)
                     if len(points) >= 3:
                         parts.append(_polyline_edges(points, closed=True))
             scenes.append(_concat(parts))
@@ -500,9 +380,9 @@ class RoadEdges(OrientedBoundary):
             parts = []
             for k, line in enumerate(scene_lines):
                 name = f"polylines[{b}][{k}]"
-                points = _as_points(line, name)
+                points = as_points(line, name)
                 closed = len(points) > 3 and bool(np.all(points[0] == points[-1]))
-                points = _drop_repeats(points, closed)
+                points = drop_repeats(points, closed)
                 if len(points) < (3 if closed else 2):
                     raise ValueError(f"{name}: expected at least 2 distinct points")
                 parts.append(_polyline_edges(points, closed))

@@ -16,7 +16,7 @@ from ontrack.geometry.frames import (
     wrap_angle,  # re-exported (ontrack.maps.wrap_angle)
 )
 from ontrack.maps._container import PaddedContainer
-from ontrack.maps.boundary import _as_points
+from ontrack.maps.rings import as_points
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class Centerlines(PaddedContainer):
                     raise ValueError(f"{name}: expected shape (N, 2) or (N, 3), got {array.shape}")
                 if len(array) == 0:
                     continue
-                xy = _as_points(array[:, :2], name)
+                xy = as_points(array[:, :2], name)
                 if array.shape[1] == 3:
                     if not np.isfinite(array[:, 2]).all():
                         raise ValueError(f"{name}: yaw contains NaN or infinite values")

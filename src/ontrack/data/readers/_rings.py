@@ -2,7 +2,7 @@
 
 Conventions (:class:`~ontrack.data.scene.MapData`): rings are stored *open* (no repeated closing
 point) and their even-odd fill is the drivable area; a ring that crosses or touches itself is
-filled even-odd (:func:`~ontrack.maps.boundary.even_odd_fill`).
+filled even-odd (:func:`~ontrack.maps.rings.even_odd_fill`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.readers._polylines import DUP_EPS, drop_repeated_points
 from ontrack.data.scene import FloatArray
-from ontrack.maps.boundary import even_odd_fill
+from ontrack.maps.rings import even_odd_fill
 
 __all__ = [
     "RING_PROBLEMS",
@@ -60,7 +60,7 @@ def ring_problem(xy: FloatArray) -> str | None:
     """Why a ring cannot bound an area (one of :data:`RING_PROBLEMS`), or None when it can.
 
     A self-intersecting ring is usable: it is filled even-odd
-    (:func:`~ontrack.maps.boundary.even_odd_fill`).
+    (:func:`~ontrack.maps.rings.even_odd_fill`).
     """
     pts = np.asarray(xy, dtype=np.float64)[:, :2]
     if not np.isfinite(pts).all():
