@@ -54,12 +54,20 @@ def speed_correct(
     future_valid: Tensor,
     limit: float,
     dt: float,
+    scale_steps: int | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Slow the targets (agent 0) down to ``limit`` m/s; returns the new fields and the scales."""
+    """Slow the targets (agent 0) down to ``limit`` m/s; returns the new fields and the scales.
+
+    The scale is taken over the last ``scale_steps`` history steps (all when None: a sample's
+    history window) and applied to the whole history given (a scene track's full past): a
+    step of the window moves exactly as it would with the window alone.
+    """
     hist, vel, head, hv = position[:, 0], velocity[:, 0], heading[:, 0], valid[:, 0]
-    speed = torch.where(hv, torch.linalg.vector_norm(vel, dim=-1), 0.0)
-    both = hv[:, 1:] & hv[:, :-1]
-    step = torch.linalg.vector_norm(hist[:, 1:] - hist[:, :-1], dim=-1) / dt
+    first = 0 if scale_steps is None else max(hist.shape[1] - scale_steps, 0)
+    w_hist, w_valid = hist[:, first:], hv[:, first:]
+    speed = torch.where(w_valid, torch.linalg.vector_norm(vel[:, first:], dim=-1), 0.0)
+    both = w_valid[:, 1:] & w_valid[:, :-1]
+    step = torch.linalg.vector_norm(w_hist[:, 1:] - w_hist[:, :-1], dim=-1) / dt
     fastest = speed.amax(1)
     if step.shape[1]:
         fastest = torch.maximum(fastest, torch.where(both, step, 0.0).amax(1))

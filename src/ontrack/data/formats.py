@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["FORMAT_HELP", "SOURCE_FORMATS", "SourceFormat"]
+__all__ = ["ATTACK_MANIFEST_FILE", "FORMAT_HELP", "SOURCE_FORMATS", "SourceFormat"]
 
 SourceFormat = Literal["auto", "scenarionet", "av2", "av2-log", "nuscenes-mini", "synthetic"]
 
@@ -27,3 +27,7 @@ FORMAT_HELP: dict[SourceFormat, str] = {
     "*_drivable_area.json under it or given by --nuscenes-map-root",
     "synthetic": "generated scenes, 'synthetic:N[:SEED]'",
 }
+
+#: The manifest ``ontrack attack export`` writes next to its scene files: the readers know it
+#: is no scene (a directory of exported scenes reads without an "unrecognised file").
+ATTACK_MANIFEST_FILE = "attack_manifest.parquet"

@@ -54,6 +54,13 @@ class MapKind(StrEnum):
 MAP_KINDS: tuple[str, ...] = tuple(k.value for k in MapKind)
 
 
+#: ``Scene.attributes`` key of the ids a scene's samples take instead of :func:`make_sample_id`'s:
+#: target track index -> sample id, for the sample at the scene's ``current_index`` (the
+#: scenes ``ontrack attack export`` writes carry them, so that a sample read back keeps its
+#: export id).
+SAMPLE_IDS_ATTRIBUTE = "sample_ids"
+
+
 @dataclass(frozen=True)
 class Tracks:
     """Agent states on the scene's time grid.

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Literal
 
 from ontrack.data.errors import DataFormatError
-from ontrack.data.formats import SourceFormat
+from ontrack.data.formats import ATTACK_MANIFEST_FILE, SourceFormat
 from ontrack.data.readers.argoverse2 import (
     Av2MapOptions,
     read_av2_log,
@@ -142,6 +142,7 @@ def detect_sources(path: str | os.PathLike[str]) -> tuple[list[Source], list[Pat
             unrecognised.extend(u)
         elif child.is_file() and not (
             child.suffix == ".pkl"
+            or child.name == ATTACK_MANIFEST_FILE
             or (child.name.endswith("_drivable_area.json") and _is_nuscenes_map_dir(p))
         ):
             unrecognised.append(child)

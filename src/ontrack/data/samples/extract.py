@@ -22,6 +22,7 @@ from ontrack.data.samples.resample import resample_scene
 from ontrack.data.samples.sample import AgentSample, make_sample_id, split_key
 from ontrack.data.scene import (
     OBJECT_TYPES,
+    SAMPLE_IDS_ATTRIBUTE,
     BoolArray,
     Float32Array,
     FloatArray,
@@ -64,6 +65,14 @@ def _synthetic_extras(scene: Scene, target: int, origin: FloatArray, yaw: float)
     }
 
 
+def _sample_id(scene: Scene, target: int, current: int) -> str:
+    """The sample's key: the scene's own id for it (:data:`SAMPLE_IDS_ATTRIBUTE`), else made."""
+    given = scene.attributes.get(SAMPLE_IDS_ATTRIBUTE)
+    if isinstance(given, Mapping) and current == scene.current_index and target in given:
+        return str(given[target])
+    return make_sample_id(scene.scenario_id, str(scene.tracks.ids[target]), int(current))
+
+
 def _make_sample(
     scene: Scene,
     ctx: SceneContext,
@@ -91,7 +100,7 @@ def _make_sample(
     ppos, pdir, ptype, pvalid = crop_polylines(ctx, origin, yaw, cfg)
     cl_xy, cl_yaw, cl_id = crop_centerlines(ctx, origin, yaw, cfg.map_radius)
     extras: dict[str, Any] = {
-        "sample_id": make_sample_id(scene.scenario_id, str(tr.ids[target]), int(current)),
+        "sample_id": _sample_id(scene, target, current),
         "timestamp": float(scene.timestamps[current]),
         "source": scene.source,
         "map_name": scene.map_name,

@@ -18,6 +18,7 @@ track and the scored tracks (``object_category`` 3 and 2); the recording vehicle
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,7 @@ from ontrack.data.readers.argoverse2.maps import (
     read_av2_map,
     uses_av2,
 )
-from ontrack.data.scene import ObjectType, Scene
+from ontrack.data.scene import SAMPLE_IDS_ATTRIBUTE, ObjectType, Scene
 
 __all__ = [
     "AV2_SCENARIO_SOURCE",
@@ -217,6 +218,7 @@ def read_av2_scenario(
     observed = rows["observed"].astype(bool)
     current = int(steps[observed].max()) if observed.any() else None
 
+    given_ids = _given_sample_ids(table, index_of)
     map_data, map_info = read_av2_map(map_path, map_options, backend=backend)
     repairs: dict[str, int] = {"nan_state": nan_steps} if nan_steps else {}
     repairs.update(map_info.pop("repairs"))
@@ -240,8 +242,21 @@ def read_av2_scenario(
             "size_is_nominal": True,
             "repairs": repairs,
             **map_info,
+            **({SAMPLE_IDS_ATTRIBUTE: given_ids} if given_ids else {}),
         },
     )
+
+
+def _given_sample_ids(table: pa.Table, index_of: dict[str, int]) -> dict[int, str]:
+    """Track index -> sample id named in the schema metadata (``ontrack attack export``)."""
+    raw = (table.schema.metadata or {}).get(b"ontrack")
+    if raw is None:
+        return {}
+    try:
+        ids = json.loads(raw).get("sample_ids", {})
+    except (ValueError, AttributeError):
+        return {}
+    return {index_of[t]: str(v) for t, v in ids.items() if t in index_of}
 
 
 def _scenario_rows(

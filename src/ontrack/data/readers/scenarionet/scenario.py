@@ -33,7 +33,7 @@ from ontrack.data.readers.scenarionet.options import (
     is_legacy_nuscenes,
 )
 from ontrack.data.readers.scenarionet.tracks import convert_tracks
-from ontrack.data.scene import FloatArray, Scene, Tracks
+from ontrack.data.scene import SAMPLE_IDS_ATTRIBUTE, FloatArray, Scene, Tracks
 
 __all__ = [
     "SOURCE_NAME",
@@ -87,6 +87,7 @@ def convert_scenarionet_scenario(
     tracks, raw_types, repairs = convert_tracks(raw, p, length, opts)
     index_of = {tid: i for i, tid in enumerate(tracks.ids)}
     targets = _target_indices(meta, tracks, index_of, p)
+    sample_ids = _given_sample_ids(meta, targets)
     sdc_index = _sdc_index(meta, index_of, p)
     dataset = str(meta.get("dataset", "unknown"))
     current, rule = current_index_rule(meta, length, opts.future_steps, dataset, bool(targets))
@@ -104,6 +105,8 @@ def convert_scenarionet_scenario(
         "current_index_rule": rule,
         **map_attrs,
     }
+    if sample_ids:
+        attributes[SAMPLE_IDS_ATTRIBUTE] = sample_ids
     return Scene(
         scenario_id=scenario_id,
         source=opts.source or dataset,
@@ -180,6 +183,16 @@ def _target_indices(
                 p, f"metadata.tracks_to_predict['{key}']", "the id of a track", repr(tid)
             )
     return targets
+
+
+def _given_sample_ids(meta: Mapping[str, Any], targets: list[int]) -> dict[int, str]:
+    """Target index -> the ``sample_id`` its ``tracks_to_predict`` entry names (exports do)."""
+    entries = list((meta.get("tracks_to_predict") or {}).values())
+    return {
+        t: str(e["sample_id"])
+        for t, e in zip(targets, entries, strict=True)
+        if isinstance(e, Mapping) and e.get("sample_id") is not None
+    }
 
 
 def _sdc_index(meta: Mapping[str, Any], index_of: Mapping[str, int], p: Path) -> int | None:
