@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from ontrack.attack.scene import _check_protocol
 from ontrack.attack.scene_warp import warp_scene
 from ontrack.attack.warps import AttackProtocol, AttackVariant
 from ontrack.data.formats import ATTACK_MANIFEST_FILE
@@ -232,15 +233,15 @@ def export_attacked_scenes(
         OutputExistsError: ``out`` holds anything.
         NoSamplesError: the source gives no sample.
     """
-    from ontrack.data.cache import list_units, read_unit
+    from ontrack.data.cache import list_units
     from ontrack.data.counts import NoSamplesError
-    from ontrack.data.samples import SampleConfig, extract_samples, resample_scene
+    from ontrack.data.samples import SampleConfig
     from ontrack.data.sources import is_cache_dir
     from ontrack.io import claim_output_dir
     from ontrack.progress import progress_bar
 
     chosen = [AttackVariant(str(k), float(p)) for k, p in variants]
-    how = AttackProtocol(protocol)
+    how = _check_protocol(protocol, speed_correction)
     if not chosen:
         raise ValueError("variants: expected at least one (kind, power)")
     if format not in ("auto", "scenarionet", "av2"):
@@ -252,36 +253,19 @@ def export_attacked_scenes(
     cfg = config or SampleConfig()
     units, skips, map_root = list_units(source, source_format, options)
     result = AttackExportResult(Path(out), 0, len(chosen), 0, 0.0)
-    skipped: Counter[str] = Counter(f"read: {reason}" for _, reason, _ in skips)
-    formats: Counter[str] = Counter()
     start = time.perf_counter()
     with claim_output_dir(out, what=f"--out {out}") as directory:
         writer = _Writer(directory)
-        bar = progress_bar(
-            f"exporting attacked scenes of {source}", len(units), unit="file", show=progress
+        skipped, formats = _export_units(
+            _Job(
+                units, skips, map_root, options, cfg, chosen, how, speed_correction, format, limit
+            ),
+            writer,
+            result,
+            progress_bar(
+                f"exporting attacked scenes of {source}", len(units), unit="file", show=progress
+            ),
         )
-        try:
-            for unit in units:
-                scenes, report = read_unit(unit, options, map_root)
-                for sc in report.sources.values():
-                    skipped.update({f"read: {k}": v for k, v in sc.skipped.items()})
-                for scene in scenes:
-                    scene = resample_scene(scene, cfg.sample_rate_hz)
-                    samples, why = extract_samples(scene, cfg)
-                    skipped.update(why)
-                    for sample in samples:
-                        if limit is not None and result.samples >= limit:
-                            break
-                        fmt = _format_of(unit.format, format)
-                        _export_sample(
-                            writer, scene, sample, chosen, how, speed_correction, cfg, fmt, result
-                        )
-                        formats[fmt] += len(chosen)
-                bar.advance(note=f"{result.files} files")
-                if limit is not None and result.samples >= limit:
-                    break
-        finally:
-            bar.close()
         if result.samples == 0:
             raise NoSamplesError(f"{source}: no samples to export ({dict(skipped)})")
         writer.finish()
@@ -291,21 +275,67 @@ def export_attacked_scenes(
     return result
 
 
+@dataclass(frozen=True)
+class _Job:
+    """What :func:`export_attacked_scenes` exports, checked."""
+
+    units: Sequence[Any]
+    skips: Sequence[tuple[str, str, str]]
+    map_root: str | None
+    options: ReaderOptions | None
+    config: SampleConfig
+    variants: Sequence[AttackVariant]
+    protocol: AttackProtocol
+    speed_correction: bool
+    format: ExportFormat
+    limit: int | None
+
+
+def _export_units(
+    job: _Job, writer: _Writer, result: AttackExportResult, bar: Any
+) -> tuple[Counter[str], Counter[str]]:
+    """Read every unit, cut its samples and write their variants; ``(skipped, formats)``."""
+    from ontrack.data.cache import read_unit
+    from ontrack.data.samples import extract_samples, resample_scene
+
+    skipped: Counter[str] = Counter(f"read: {reason}" for _, reason, _ in job.skips)
+    formats: Counter[str] = Counter()
+    try:
+        for unit in job.units:
+            scenes, report = read_unit(unit, job.options, job.map_root)
+            for sc in report.sources.values():
+                skipped.update({f"read: {k}": v for k, v in sc.skipped.items()})
+            for scene in scenes:
+                scene = resample_scene(scene, job.config.sample_rate_hz)
+                samples, why = extract_samples(scene, job.config)
+                skipped.update(why)
+                fmt = _format_of(unit.format, job.format)
+                for sample in samples:
+                    if job.limit is not None and result.samples >= job.limit:
+                        break
+                    _export_sample(writer, scene, sample, job, fmt, result)
+                    formats[fmt] += len(job.variants)
+            bar.advance(note=f"{result.files} files")
+            if job.limit is not None and result.samples >= job.limit:
+                break
+    finally:
+        bar.close()
+    return skipped, formats
+
+
 def _export_sample(
     writer: _Writer,
     scene: Scene,
     sample: Any,
-    variants: Sequence[AttackVariant],
-    protocol: AttackProtocol,
-    speed_correction: bool,
-    cfg: SampleConfig,
+    job: _Job,
     fmt: str,
     result: AttackExportResult,
 ) -> None:
     """Every variant of one sample's scene, written, with its manifest rows."""
     target = int(sample.extras["target_index"])
     current = int(sample.extras["current_index"])
-    for kind, power in variants:
+    protocol, cfg = job.protocol, job.config
+    for kind, power in job.variants:
         eid = export_id(sample.sample_id, str(kind), power)
         bent, scale = warp_scene(
             scene,
@@ -314,7 +344,7 @@ def _export_sample(
             str(kind),
             power,
             protocol=protocol,
-            speed_correction=speed_correction,
+            speed_correction=job.speed_correction,
             history_steps=cfg.history_steps,
             dt=1.0 / cfg.sample_rate_hz,
             scenario_id=eid,

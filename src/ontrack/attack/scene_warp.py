@@ -9,7 +9,8 @@ field, only on the whole scene instead of a cropped sample:
 
 - every track at every valid step (other agents, the target's whole past and future); with the
   ``faithful`` protocol headings and velocities go through the warp's Jacobian
-  (:func:`~ontrack.attack.warps.warp_directions`); with ``paper`` they stay as recorded;
+  (:func:`~ontrack.attack.warps.warp_directions`); with ``paper`` only the positions up to the
+  current step move (the released code keeps the ground truth, headings and velocities);
 - the drivable-area rings and the road edges (the map boundary of the losses): with
   ``faithful`` every edge on which the warp bends straight lines is cut into equal pieces of at
   most ``max_edge_length`` first (the cut of ``attack_sample``), so the warped boundary follows
@@ -76,96 +77,121 @@ class _Frame(NamedTuple):
     power: float
     border: float
 
-    def agent(self, world: FloatArray) -> FloatArray:
-        return np.asarray(to_agent(world, self.origin, np.float64(self.yaw)), dtype=np.float64)
+    def agent(self, world: Any) -> FloatArray:
+        yaw = np.asarray(self.yaw, dtype=np.float64)
+        return np.asarray(to_agent(np.asarray(world, dtype=np.float64), self.origin, yaw))
 
-    def world(self, agent: FloatArray) -> FloatArray:
-        return np.asarray(to_world(agent, self.origin, np.float64(self.yaw)), dtype=np.float64)
-
-
-def _cut(agent: FloatArray, closed: bool, frame: _Frame, longest: float) -> tuple[FloatArray, Any]:
-    """A polyline (or ring) cut where the warp bends it: ``(points, source vertex or -1)``.
-
-    Every segment (a ring's closing one too) that meets the warp's bent interval is cut into
-    equal pieces of at most ``longest`` metres by the cut of the sample-level attack; a cut point
-    has source -1, a vertex of the input its index.
-    """
-    n = len(agent)
-    if n < 2 or math.isinf(longest):
-        return agent, np.arange(n)
-    ends = np.roll(agent, -1, axis=0) if closed else agent[1:]
-    starts = agent if closed else agent[:-1]
-    count = _pieces(
-        starts, ends, np.ones(len(starts), dtype=bool), frame.kind, frame.border, longest
-    )
-    none = np.full(len(starts), -1, dtype=np.int64)
-    p0, _, source, _, _, _, _ = _kernels.pieces(
-        starts, ends, count, np.zeros(len(starts), dtype=np.int64), none, none, 1
-    )
-    first = np.concatenate([[True], source[1:] != source[:-1]])
-    vertex = np.where(first, source, -1)
-    if not closed:
-        p0 = np.concatenate([p0, agent[-1:]])
-        vertex = np.concatenate([vertex, [n - 1]])
-    return p0, vertex
+    def world(self, agent: Any) -> FloatArray:
+        yaw = np.asarray(self.yaw, dtype=np.float64)
+        return np.asarray(to_world(np.asarray(agent, dtype=np.float64), self.origin, yaw))
 
 
-def _warp_line(
-    world: FloatArray,
+def _segments(sizes: Any, closed: Any) -> tuple[Any, Any]:
+    """``(start, end)`` point indices of every segment of concatenated polylines or rings."""
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    point = np.arange(int(np.sum(sizes)), dtype=np.int64)
+    feature = np.repeat(np.arange(len(sizes)), sizes)
+    last = offsets + sizes - 1
+    has_next = point < last[feature]
+    start = point[has_next]
+    end = start + 1
+    rings = np.flatnonzero(closed & (sizes >= 2))
+    start = np.concatenate([start, last[rings]])
+    end = np.concatenate([end, offsets[rings]])
+    order = np.lexsort((start, feature[start]))
+    return start[order], end[order]
+
+
+def _warp_lines(
+    features: tuple[FloatArray, ...],
     closed: bool,
     frame: _Frame,
     longest: float,
     *,
     turn_yaw: bool = True,
-) -> FloatArray:
-    """One map feature ``(N, 2|3)`` bent; a third column is a centreline yaw.
+) -> tuple[FloatArray, ...]:
+    """Map features ``(N, 2|3)`` bent together; a third column is a centreline yaw.
 
-    A cut point keeps the yaw of the vertex that starts its segment (as ``attack_sample``);
-    with ``turn_yaw`` every yaw then goes through the warp's Jacobian.
+    Every segment (a ring's closing one too) that meets the warp's bent interval is cut into
+    equal pieces of at most ``longest`` metres by the cut of the sample-level attack; a cut
+    point keeps the yaw of the vertex that starts its segment (as ``attack_sample``) and with
+    ``turn_yaw`` every yaw then goes through the warp's Jacobian. Vertices below the border
+    come back bit for bit.
     """
-    arr = np.asarray(world, dtype=np.float64)
-    xy = arr[:, :2]
-    agent, vertex = _cut(frame.agent(xy), closed, frame, longest)
-    out = frame.world(warp_points(agent, frame.kind, frame.power, frame.border))
-    keep = (vertex >= 0) & (agent[:, 0] < frame.border)
-    out[keep] = xy[vertex[keep]]
-    if arr.shape[1] < 3:
-        return out
-    heading = arr[np.maximum.accumulate(np.where(vertex >= 0, vertex, 0)), 2]
-    if turn_yaw:
-        local = heading - frame.yaw
-        vec = np.stack([np.cos(local), np.sin(local)], -1)
-        turned = warp_directions(agent, vec, frame.kind, frame.power, frame.border)
-        new = wrap_angle(np.arctan2(turned[:, 1], turned[:, 0]) + frame.yaw)
-        heading = np.where(agent[:, 0] < frame.border, heading, new)
-    return np.column_stack([out, heading])
+    arrays = [np.asarray(f, dtype=np.float64) for f in features]
+    if not arrays:
+        return ()
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    width = max(a.shape[1] if a.ndim == 2 else 2 for a in arrays)
+    flat = np.concatenate([a.reshape(len(a), -1) for a in arrays]) if sizes.sum() else None
+    if flat is None:
+        return tuple(arrays)
+    xy = flat[:, :2]
+    agent = frame.agent(xy)
+    start, end = _segments(sizes, np.full(len(sizes), closed))
+    count = np.ones(len(start), dtype=np.int64)
+    if not math.isinf(longest):
+        cut = np.ones(len(start), dtype=bool)
+        count = _pieces(agent[start], agent[end], cut, frame.kind, frame.border, longest)
+    none = np.full(len(start), -1, dtype=np.int64)
+    p0, _, source, _, _, _, _ = _kernels.pieces(
+        agent[start], agent[end], count, np.zeros(len(start), dtype=np.int64), none, none, 1
+    )
+    first = np.ones(len(source), dtype=bool)
+    first[1:] = source[1:] != source[:-1]
+    owner = start[source]  # the vertex that starts each piece's segment
+    vertex = np.where(first, owner, -1)
+    feature = np.repeat(np.arange(len(sizes)), sizes)
+    piece_feature = feature[owner]
+    per_feature = np.bincount(piece_feature, minlength=len(sizes))
+    if not closed:  # an open polyline ends with its last vertex
+        last = np.concatenate([[0], np.cumsum(sizes)])[1:] - 1
+        at = np.cumsum(per_feature)
+        keep = sizes > 0
+        p0 = np.insert(p0, at[keep], agent[last[keep]], axis=0)
+        vertex = np.insert(vertex, at[keep], last[keep])
+        owner = np.insert(owner, at[keep], last[keep])
+        per_feature = per_feature + keep
+    out = frame.world(warp_points(p0, frame.kind, frame.power, frame.border))
+    fixed = (vertex >= 0) & (p0[:, 0] < frame.border)
+    out[fixed] = xy[vertex[fixed]]
+    if width >= 3:
+        heading = flat[owner, 2]
+        if turn_yaw:
+            local = heading - frame.yaw
+            vec = np.stack([np.cos(local), np.sin(local)], -1)
+            turned = warp_directions(p0, vec, frame.kind, frame.power, frame.border)
+            new = wrap_angle(np.arctan2(turned[:, 1], turned[:, 0]) + frame.yaw)
+            heading = np.where(p0[:, 0] < frame.border, heading, new)
+        out = np.column_stack([out, heading])
+    return tuple(np.split(out, np.cumsum(per_feature)[:-1]))
 
 
 def _warp_map(m: MapData, frame: _Frame, longest: float, paper: bool) -> MapData:
     """Every map feature bent (module docs); the boundary is cut only when not ``paper``."""
     boundary_cut = math.inf if paper else longest
-
-    def lines(features: tuple[FloatArray, ...], closed: bool, cut: float) -> tuple[Any, ...]:
-        return tuple(_warp_line(f, closed, frame, cut) for f in features)
-
     return replace(
         m,
-        drivable_rings=lines(m.drivable_rings, True, boundary_cut),
-        centerlines=tuple(
-            _warp_line(c, False, frame, longest, turn_yaw=not paper) for c in m.centerlines
-        ),
-        road_edges=lines(m.road_edges, False, boundary_cut),
-        road_lines=lines(m.road_lines, False, longest),
-        crosswalks=lines(m.crosswalks, True, math.inf),
-        other_polylines=lines(m.other_polylines, False, longest),
+        drivable_rings=_warp_lines(m.drivable_rings, True, frame, boundary_cut),
+        centerlines=_warp_lines(m.centerlines, False, frame, longest, turn_yaw=not paper),
+        road_edges=_warp_lines(m.road_edges, False, frame, boundary_cut),
+        road_lines=_warp_lines(m.road_lines, False, frame, longest),
+        crosswalks=_warp_lines(m.crosswalks, True, frame, math.inf),
+        other_polylines=_warp_lines(m.other_polylines, False, frame, longest),
     )
 
 
-def _warp_tracks(tracks: Tracks, frame: _Frame, paper: bool) -> tuple[Any, Any, Any]:
-    """``(position, heading, velocity)`` of every track bent (world frame, float64)."""
+def _warp_tracks(tracks: Tracks, frame: _Frame, paper: bool, current: int) -> tuple[Any, Any, Any]:
+    """``(position, heading, velocity)`` of every track bent (world frame, float64).
+
+    With ``paper`` only the histories (steps up to ``current``) move, positions only: the
+    released code leaves the ground truth as recorded.
+    """
     pos = np.asarray(tracks.position, dtype=np.float64)
     agent = frame.agent(pos)
     moved = tracks.valid & (agent[..., 0] >= frame.border)
+    if paper:
+        moved = moved & (np.arange(tracks.num_steps) <= current)
     position = np.where(
         moved[..., None],
         frame.world(warp_points(agent, frame.kind, frame.power, frame.border)),
@@ -287,7 +313,7 @@ def warp_scene(
     bent, bent_map, scale = tracks, scene.map, 1.0
     if power != 0:  # a power of 0 gives the scene back as it is
         position, heading, velocity = (
-            np.array(a, dtype=np.float64) for a in _warp_tracks(tracks, frame, paper)
+            np.array(a, dtype=np.float64) for a in _warp_tracks(tracks, frame, paper, current)
         )
         if speed_correction:
             scale = _slow_target(
@@ -296,13 +322,10 @@ def warp_scene(
         bent = replace(tracks, position=position, heading=heading, velocity=velocity)
         bent_map = _warp_map(scene.map, frame, max_edge_length, paper)
     attrs = dict(scene.attributes)
-    attrs["attack"] = {
-        "kind": str(kind),
-        "power": float(power),
-        "protocol": how.value,
-        "speed_scale": scale,
-        "original_scenario_id": scene.scenario_id,
-    }
+    attrs["attack"] = dict(
+        kind=str(kind), power=float(power), protocol=how.value, speed_scale=scale,
+        original_scenario_id=scene.scenario_id,
+    )  # fmt: skip
     out = replace(
         scene,
         scenario_id=scene.scenario_id if scenario_id is None else scenario_id,

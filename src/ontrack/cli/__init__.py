@@ -3,7 +3,8 @@
 One module per command group adds its commands with an ``add_<x>_commands(subparsers)``
 function whose parsers are plain ``argparse`` and whose handlers import what they need:
 :mod:`~ontrack.cli.demo`, :mod:`~ontrack.cli.data` (one module per ``data`` subcommand),
-:mod:`~ontrack.cli.train`, :mod:`~ontrack.cli.evaluate`, :mod:`~ontrack.cli.report`,
+:mod:`~ontrack.cli.train`, :mod:`~ontrack.cli.evaluate`, :mod:`~ontrack.cli.attack`,
+:mod:`~ontrack.cli.report`,
 :mod:`~ontrack.cli.plot`, :mod:`~ontrack.cli.study` (``sweep``, ``study``) and
 :mod:`~ontrack.cli.bench`; the options of every command that reads a source are in
 :mod:`~ontrack.cli.sample_arguments`. Building the parser imports no torch, Lightning or Hydra,
@@ -31,6 +32,7 @@ start here:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ontrack`` command (imports no torch / Lightning / Hydra)."""
+    from ontrack.cli.attack import add_attack_commands
     from ontrack.cli.bench import add_bench_commands
     from ontrack.cli.data import add_data_commands
     from ontrack.cli.demo import add_demo_commands
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_data_commands(commands)
     add_training_commands(commands)
     add_evaluation_commands(commands)
+    add_attack_commands(commands)
     add_report_commands(commands)
     add_plot_commands(commands)
     add_sweep_command(commands)
