@@ -8,7 +8,8 @@ ground-truth future. A layer above :mod:`ontrack.maps` and :mod:`ontrack.data`, 
 
 - :mod:`ontrack.attack.warps`: :class:`AttackKind` (:data:`KINDS`), :func:`lateral_offset` and
   its exact derivatives, :func:`warp_points` / :func:`unwarp_points`, the speed limit,
-  :data:`TABLE_II_VARIANTS`, :func:`parse_variants`.
+  :data:`TABLE_II_VARIANTS` (and the original benchmark's :data:`S_ATTACK_VARIANTS`),
+  :class:`AttackProtocol`, :func:`parse_variants`.
 - :mod:`ontrack.attack.scene`: :func:`attack_sample` and the batched :func:`attack_batch`, built
   on the private ``_plans`` (what every power of a warp kind shares), ``_fields`` (one variant's
   warp of every field), ``_speed`` (the speed correction) and ``_kernels`` (the numba path).
@@ -19,6 +20,8 @@ from ontrack.attack.warps import (
     BORDER,
     KINDS,
     POWERS,
+    S_ATTACK_POWERS,
+    S_ATTACK_VARIANTS,
     TABLE_II_VARIANTS,
     AttackKind,
     AttackProtocol,
@@ -27,6 +30,7 @@ from ontrack.attack.warps import (
     min_turn_radius,
     nonlinear_interval,
     parse_variants,
+    protocol_powers,
     speed_limit,
     unwarp_points,
     warp_directions,
@@ -37,6 +41,8 @@ __all__ = [
     "BORDER",
     "KINDS",
     "POWERS",
+    "S_ATTACK_POWERS",
+    "S_ATTACK_VARIANTS",
     "TABLE_II_VARIANTS",
     "AttackKind",
     "AttackProtocol",
@@ -48,6 +54,7 @@ __all__ = [
     "min_turn_radius",
     "nonlinear_interval",
     "parse_variants",
+    "protocol_powers",
     "speed_limit",
     "unwarp_points",
     "warp_directions",

@@ -28,8 +28,8 @@ What is warped, and how (agent frame throughout; every field with ``x < border``
   scene, not an observation: a car that drove the original road would follow the bent road
   roughly like this (the warp stretches steps by at most ``sqrt(1 + f'^2)``, < 5% for the
   paper's powers; it is not re-spaced unless ``speed_correction`` is on).
-- **Speed correction** (off by default, as in the paper's released code; on in the original
-  benchmark): the target's history is slowed down along its own path so that neither its
+- **Speed correction** (off by default, as in the paper's released code; always on in the
+  original benchmark, the ``s-attack`` protocol): the target's history is slowed down along its own path so that neither its
   recorded speed nor its step speed exceeds ``sqrt(mu g R_min)`` (:func:`~ontrack.attack.warps.
   speed_limit`), and its future is re-spaced along the warped path by the same factor (a slower
   car keeps driving slower). The factor is recorded per sample in ``extras["attack_speed_scale"]``
@@ -39,7 +39,9 @@ All of the above is the ``faithful`` protocol (the default). The ``paper`` proto
 (:class:`~ontrack.attack.warps.AttackProtocol`) reproduces the released code's attacked inputs:
 agent history positions, map polyline points and the area's vertices (never densified) move,
 everything else (headings, velocities, polyline directions, ground truth, centrelines,
-manoeuvre endpoints) is kept bit for bit, and there is no speed correction.
+manoeuvre endpoints) is kept bit for bit, and there is no speed correction. The ``s-attack``
+protocol (the original benchmark's) warps like the faithful one with the speed correction
+always on.
 
 Each attacked sample's ``extras`` also get ``attack_kind`` and ``attack_power``. ``origin`` and
 ``yaw`` are kept: world coordinates of an attacked sample are those of the bent scene.
@@ -66,7 +68,14 @@ from ontrack.attack._plans import (
     WarpProfiles,
 )
 from ontrack.attack._speed import speed_correct
-from ontrack.attack.warps import BORDER, KINDS, AttackProtocol, AttackVariant, speed_limit
+from ontrack.attack.warps import (
+    BORDER,
+    KINDS,
+    AttackProtocol,
+    AttackVariant,
+    protocol_powers,
+    speed_limit,
+)
 from ontrack.data.batch import AgentBatch
 from ontrack.data.samples import AgentSample, collate_samples
 
@@ -126,15 +135,19 @@ def _check_settings(border: float, max_edge_length: float, dt: float) -> None:
         raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
 
 
-def _check_protocol(protocol: AttackProtocol | str, speed_correction: bool) -> AttackProtocol:
-    try:
-        how = AttackProtocol(protocol)
-    except ValueError:
-        names = ", ".join(p.value for p in AttackProtocol)
-        raise ValueError(f"protocol: expected one of {names}, got {protocol!r}") from None
+def _check_protocol(
+    protocol: AttackProtocol | str, speed_correction: bool | None
+) -> tuple[AttackProtocol, bool]:
+    """The protocol and whether the speed is corrected (None: the protocol's default)."""
+    protocol_powers(protocol)  # a clear error for an unknown protocol
+    how = AttackProtocol(protocol)
     if how is AttackProtocol.PAPER and speed_correction:
         raise ValueError("speed_correction: the paper protocol never corrects the speed")
-    return how
+    if how is AttackProtocol.S_ATTACK:
+        if speed_correction is False:
+            raise ValueError("speed_correction: the s-attack protocol always corrects the speed")
+        return how, True
+    return how, bool(speed_correction)
 
 
 def attack_batch(
@@ -143,7 +156,7 @@ def attack_batch(
     *,
     border: float = BORDER,
     max_edge_length: float = 0.5,
-    speed_correction: bool = False,
+    speed_correction: bool | None = None,
     dt: float = DEFAULT_DT,
     backend: Literal["auto", "numba", "torch"] = "auto",
     protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
@@ -169,7 +182,8 @@ def attack_batch(
         max_edge_length: longest piece of a bent area edge or centreline segment, metres;
             ``math.inf`` warps vertices only (the paper's released code).
         speed_correction: slow each target down to the variant's feasibility limit (module
-            docs); the factor is in each sample's ``extras["attack_speed_scale"]``.
+            docs); the factor is in each sample's ``extras["attack_speed_scale"]``. None: the
+            protocol's default (on for ``s-attack``, which refuses False; off otherwise).
         dt: seconds between history steps, for step speeds.
         backend: ``"numba"`` (compiled kernels, CPU tensors only), ``"torch"`` (any device) or
             ``"auto"`` (numba for CPU batches); both give the same values up to rounding.
@@ -181,12 +195,13 @@ def attack_batch(
 
     Raises:
         ValueError: for an unknown kind, a non-finite power or border, a non-positive
-            ``max_edge_length`` or ``dt``, an unknown protocol, or the speed correction asked
-            of the paper protocol (raised before anything is computed).
+            ``max_edge_length`` or ``dt``, an unknown protocol, the speed correction asked of
+            the paper protocol or refused to the s-attack one (raised before anything is
+            computed).
     """
     chosen = _check_variants(variants)
     _check_settings(border, max_edge_length, dt)
-    how = _check_protocol(protocol, speed_correction)
+    how, speed_correction = _check_protocol(protocol, speed_correction)
     if how is AttackProtocol.PAPER:
         max_edge_length = math.inf
     on_cpu = batch.agent_position.device.type == "cpu"
@@ -349,7 +364,7 @@ def attack_sample(
     *,
     border: float = BORDER,
     max_edge_length: float = 0.5,
-    speed_correction: bool = False,
+    speed_correction: bool | None = None,
     dt: float = DEFAULT_DT,
     protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
 ) -> AgentSample:
@@ -365,7 +380,8 @@ def attack_sample(
         border: the warp's border, metres.
         max_edge_length: longest piece of a bent area edge or centreline segment, metres
             (``math.inf``: vertices only).
-        speed_correction: slow the target down to the feasibility limit.
+        speed_correction: slow the target down to the feasibility limit (None: the
+            protocol's default, on for ``s-attack`` only).
         dt: seconds between history steps.
         protocol: what is warped (:class:`~ontrack.attack.warps.AttackProtocol`).
 

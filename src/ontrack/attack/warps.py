@@ -45,13 +45,17 @@ __all__ = [
     "BORDER",
     "KINDS",
     "POWERS",
+    "S_ATTACK_POWERS",
+    "S_ATTACK_VARIANTS",
     "TABLE_II_VARIANTS",
     "AttackKind",
+    "AttackProtocol",
     "AttackVariant",
     "lateral_offset",
     "min_turn_radius",
     "nonlinear_interval",
     "parse_variants",
+    "protocol_powers",
     "speed_limit",
     "unwarp_points",
     "warp_directions",
@@ -72,21 +76,40 @@ class AttackProtocol(StrEnum):
 
     - ``faithful`` (ontrack's): the whole scene as a car would see the bent road: area edges
       and centrelines densified (0.5 m) before warping, headings, velocities and centreline
-      yaws through the warp's Jacobian, the ground-truth future warped.
+      yaws through the warp's Jacobian, the ground-truth future warped; the speed correction
+      on request. ``--attack all``: the 18 :data:`TABLE_II_VARIANTS` (powers :data:`POWERS`).
     - ``paper`` (the paper's released code): positions only: every agent's history, the map
       polyline points and the drivable-area *vertices* (no densifying) move by ``f(x)``;
       headings, velocities, polyline directions, the ground-truth future and the centrelines
-      the direction metric reads stay as recorded; never a speed correction.
+      the direction metric reads stay as recorded; never a speed correction. ``--attack
+      all``: the 18 :data:`TABLE_II_VARIANTS`.
+    - ``s-attack`` (the original Scene Attack benchmark, Bahari et al., CVPR 2022): the
+      geometry warped as in the ``faithful`` protocol (what DESIGN.md records of the
+      benchmark, a warped map and history and a warped ground truth, is what the faithful
+      warp does; where the benchmark's own choices are not recorded the faithful warp is
+      used), plus the speed correction **always on**: the target's history slowed down along
+      its path to ``sqrt(0.7 * 9.8 * R_min)`` (:func:`speed_limit`) and the warped ground
+      truth re-spaced along the warped path by the same factor. ``R_min`` is the exact
+      smallest radius over ``x`` in [5, 65] m (:func:`min_turn_radius`: 1 mm grid plus the
+      joins); the benchmark samples 100 evenly spaced points there, which misses the sharpest point of the
+      double turn (its limit is up to 4% higher: 6.42 instead of 6.17 m/s at power 9).
+      ``--attack all``: the 54 :data:`S_ATTACK_VARIANTS` (powers :data:`S_ATTACK_POWERS`,
+      -9..9 except 0). Reported: per scene the worst case over powers (per kind and over all
+      kinds) of SOR (fraction of the points of the **most probable mode** that are off the
+      road) and HOR (1 if any of them is), averaged over scenes, in %.
     """
 
     FAITHFUL = "faithful"
     PAPER = "paper"
+    S_ATTACK = "s-attack"
 
 
 #: The attack types' names, in the order of the paper's Table II.
 KINDS: tuple[str, ...] = tuple(AttackKind)
 #: Powers (metres) of the paper's Table II, one deterministic variant per (type, power).
 POWERS = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
+#: Powers (metres) of the original Scene Attack benchmark: -9..9 except 0.
+S_ATTACK_POWERS = tuple(float(p) for p in range(-9, 10) if p != 0)
 #: Default border: the warp leaves ``x < BORDER`` metres untouched.
 BORDER = 5.0
 
@@ -119,6 +142,27 @@ TABLE_II_VARIANTS: tuple[AttackVariant, ...] = tuple(
 )
 
 
+#: The 54 variants of the original benchmark (:attr:`AttackProtocol.S_ATTACK`), type-major.
+S_ATTACK_VARIANTS: tuple[AttackVariant, ...] = tuple(
+    AttackVariant(kind, power) for kind in AttackKind for power in S_ATTACK_POWERS
+)
+
+
+def protocol_powers(protocol: AttackProtocol | str) -> tuple[float, ...]:
+    """The powers a protocol attacks with: :data:`S_ATTACK_POWERS` for ``s-attack``, else
+    :data:`POWERS` (the paper's Table II).
+
+    Raises:
+        ValueError: for an unknown protocol, listing the known ones.
+    """
+    try:
+        how = AttackProtocol(protocol)
+    except ValueError:
+        names = ", ".join(p.value for p in AttackProtocol)
+        raise ValueError(f"protocol: expected one of {names}, got {protocol!r}") from None
+    return S_ATTACK_POWERS if how is AttackProtocol.S_ATTACK else POWERS
+
+
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
@@ -130,21 +174,28 @@ def _check_scalar(name: str, value: float) -> float:
     return float(value)
 
 
-def parse_variants(spec: str | Sequence[str] | None) -> tuple[AttackVariant, ...]:
+def parse_variants(
+    spec: str | Sequence[str] | None, protocol: AttackProtocol | str = AttackProtocol.FAITHFUL
+) -> tuple[AttackVariant, ...]:
     """Parse a variant list as given on a command line.
 
     Args:
-        spec: ``"all"`` (the 18 :data:`TABLE_II_VARIANTS`), or comma-separated items, each
-            ``KIND:POWER`` (``"smooth_turn:2,ripple_road:-1"``, any finite power in metres) or a
-            bare ``KIND`` (that type with every power of :data:`POWERS`); a list of such strings
-            is joined. ``None``, ``""`` and ``"none"`` give no variant.
+        spec: ``"all"`` (every kind with every power of the protocol: the 18
+            :data:`TABLE_II_VARIANTS`, or the 54 :data:`S_ATTACK_VARIANTS` for ``s-attack``),
+            or comma-separated items, each ``KIND:POWER`` (``"smooth_turn:2,ripple_road:-1"``,
+            any finite power in metres) or a bare ``KIND`` (that type with every power of the
+            protocol, :func:`protocol_powers`); a list of such strings is joined. ``None``,
+            ``""`` and ``"none"`` give no variant.
+        protocol: the :class:`AttackProtocol` whose powers ``all`` and a bare ``KIND`` mean.
 
     Returns:
         The variants in the order given, duplicates removed.
 
     Raises:
-        ValueError: naming the item that is not ``all``, a known kind or ``KIND:POWER``.
+        ValueError: naming the item that is not ``all``, a known kind or ``KIND:POWER``, or
+            an unknown protocol.
     """
+    powers = protocol_powers(protocol)
     if spec is None:
         return ()
     text = spec if isinstance(spec, str) else ",".join(spec)
@@ -154,7 +205,7 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[AttackVariant, ...
         if not item or item.lower() == "none":
             continue
         if item.lower() == "all":
-            out.extend(TABLE_II_VARIANTS)
+            out.extend(AttackVariant(k, p) for k in AttackKind for p in powers)
             continue
         kind, sep, power_text = item.partition(":")
         kind = kind.strip()
@@ -165,7 +216,7 @@ def parse_variants(spec: str | Sequence[str] | None) -> tuple[AttackVariant, ...
             )
         kind = AttackKind(kind)
         if not sep:
-            out.extend(AttackVariant(kind, p) for p in POWERS)
+            out.extend(AttackVariant(kind, p) for p in powers)
             continue
         try:
             power = float(power_text)

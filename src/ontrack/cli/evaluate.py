@@ -29,8 +29,10 @@ examples:
   ontrack evaluate last.ckpt --data cache/<key> --out evals/ddp --devices 2 --strategy ddp
   ontrack evaluate last.ckpt --data cache/<key> --out evals/test --split test
   ontrack evaluate last.ckpt --data synthetic:500:100003 --out evals/attacked --attack all
-  ontrack evaluate last.ckpt --data ../shared/data --out evals/bent \
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/bent \\
       --attack smooth_turn:2,ripple_road:-1 --speed-correction
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/s-attack \\
+      --attack all --attack-protocol s-attack
   ontrack evaluate --predictions submission.parquet --data ../shared/data --out evals/theirs
   ontrack evaluate --predictions nuscenes.json --data ../shared/data/nuscenes-prediction-samples \\
       --out evals/nuscenes --strict
@@ -167,7 +169,7 @@ def _options(args: argparse.Namespace) -> EvaluationOptions:
         strategy=args.strategy,
         num_workers=args.workers,
         split=args.split,
-        attack=parse_variants(args.attack),
+        attack=parse_variants(args.attack, args.attack_protocol),
         speed_correction=args.speed_correction,
         attack_protocol=args.attack_protocol,
     )
@@ -291,7 +293,8 @@ def add_evaluation_commands(subparsers: Any) -> None:
         "--attack",
         metavar="VARIANTS",
         help="also evaluate scene-attack variants (checkpoints only): 'all' (the paper's 18 "
-        "Table II variants), KIND (every power) or KIND:POWER items, comma-separated, e.g. "
+        "Table II variants; 54 with --attack-protocol s-attack), KIND (every power of the "
+        "protocol) or KIND:POWER items, comma-separated, e.g. "
         "smooth_turn:2,ripple_road:-1; kinds: smooth_turn, double_turn, ripple_road",
     )
     p.add_argument(
@@ -302,11 +305,14 @@ def add_evaluation_commands(subparsers: Any) -> None:
     )
     p.add_argument(
         "--attack-protocol",
-        choices=("faithful", "paper"),
+        choices=("faithful", "paper", "s-attack"),
         default="faithful",
         help="with --attack: what is warped. faithful (default): the whole scene, densified, "
         "headings, velocities, ground truth and centrelines through the warp; paper: as the "
-        "paper's released code, positions of histories, map polylines and area vertices only "
+        "paper's released code, positions of histories, map polylines and area vertices only; "
+        "s-attack: the original Scene Attack benchmark, the faithful warp with the speed "
+        "correction always on, 'all' meaning powers -9..9 except 0 (54 variants), Table II "
+        "the per-scene worst case over powers of SOR / HOR of the most probable mode "
         "(recorded in summary.json and shown with Table II)",
     )
     p.add_argument(

@@ -58,10 +58,12 @@ class EvaluationOptions:
             the same pass over the data (:func:`ontrack.attack.parse_variants` reads a spec
             such as ``"all"``); empty: none.
         speed_correction: slow each attacked target's history down to its variant's
-            feasibility limit (needs ``attack``; not with the paper protocol).
+            feasibility limit (needs ``attack``; not with the paper protocol; always on, and
+            set True, with the s-attack protocol).
         attack_protocol: what the attack warps (:class:`ontrack.attack.AttackProtocol`:
-            ``"faithful"``, ontrack's, or ``"paper"``, the paper's released code); recorded
-            in the summary next to the variants.
+            ``"faithful"``, ontrack's, ``"paper"``, the paper's released code, or
+            ``"s-attack"``, the original benchmark's); recorded in the summary next to the
+            variants.
 
     Raises:
         ValueError: for a value out of range (``batch_size``, ``limit``, ``devices`` or
@@ -130,6 +132,9 @@ class EvaluationOptions:
                 "--speed-correction: the paper protocol never corrects the speed "
                 "(its released code does not)"
             )
+        if protocol is AttackProtocol.S_ATTACK:
+            # The original benchmark always slows the target down: recorded as such.
+            object.__setattr__(self, "speed_correction", True)
         return protocol.value
 
     def refuse_checkpoint_options(self) -> None:

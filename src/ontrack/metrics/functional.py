@@ -78,6 +78,8 @@ def compute_metrics(
           when ``area`` is given);
         - ``offroad_point_rate`` (fraction of points outside the area, no margin),
           ``offroad_mode_rate`` (fraction of modes with any point outside),
+          ``top_mode_offroad_point_rate`` / ``top_mode_offroad_rate`` (SOR / HOR of the
+          most probable mode: fraction of its points outside, 1 if any is; need ``prob``),
           ``wrong_direction_rate`` (fraction of points with a heading whose best-matching
           centreline point differs in direction by more than ``yaw_margin``).
 

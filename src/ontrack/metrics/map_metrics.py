@@ -2,7 +2,9 @@
 
 The paper-compatible values (``offroad``, ``direction``, ``diversity``) are the loss values:
 margins included, summed over time, mean over modes. The rates count points or modes with no
-margin (``offroad_*``) or against the yaw margin (``wrong_direction_rate``).
+margin (``offroad_*``) or against the yaw margin (``wrong_direction_rate``). The Scene Attack
+benchmark's SOR and HOR (``top_mode_offroad_point_rate``, ``top_mode_offroad_rate``) score a
+single prediction per sample: the most probable mode.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ __all__ = [
     "offroad_mode_rate",
     "offroad_mode_values",
     "offroad_point_rate",
+    "top_mode_offroad_point_rate",
+    "top_mode_offroad_rate",
     "wrong_direction_rate",
 ]
 
@@ -76,6 +80,39 @@ def offroad_mode_rate(ctx: MetricContext) -> MetricResult:
     counted = terms.valid.any(-1)
     leaves = ((terms.signed_distance > 0) & terms.valid).any(-1)
     return MetricResult(_per_mode_mean(leaves.to(ctx.pred.dtype), counted), counted.any(1))
+
+
+def _top_mode_points(ctx: MetricContext) -> tuple[Tensor, Tensor]:
+    """``(B, T)`` off-road flags and validity of the points of each sample's most probable mode.
+
+    The most probable mode is the argmax of ``prob`` over the valid modes; of equal
+    probabilities the first mode is taken. A point is off the road where its signed distance
+    to the drivable area is > 0 (no margin), as in :func:`offroad_point_rate`.
+    """
+    ctx.require("prob")
+    assert ctx.prob is not None
+    terms = ctx.offroad()
+    prob = ctx.prob
+    if ctx.mode_valid is not None:
+        prob = torch.where(ctx.mode_valid, prob, -torch.inf)
+    top = prob.argmax(1).view(-1, 1, 1).expand(-1, 1, terms.valid.shape[-1])
+    valid = terms.valid.gather(1, top).squeeze(1)
+    outside = (terms.signed_distance > 0).gather(1, top).squeeze(1) & valid
+    return outside, valid
+
+
+def top_mode_offroad_point_rate(ctx: MetricContext) -> MetricResult:
+    """SOR: fraction of the most probable mode's scored points outside the drivable area."""
+    outside, valid = _top_mode_points(ctx)
+    count = valid.sum(1)
+    rate = outside.sum(1).to(ctx.pred.dtype) / count.clamp_min(1).to(ctx.pred.dtype)
+    return MetricResult(rate, count > 0)
+
+
+def top_mode_offroad_rate(ctx: MetricContext) -> MetricResult:
+    """HOR: 1 where any scored point of the most probable mode is outside the area, else 0."""
+    outside, valid = _top_mode_points(ctx)
+    return MetricResult(outside.any(1).to(ctx.pred.dtype), valid.any(1))
 
 
 def wrong_direction_rate(ctx: MetricContext) -> MetricResult:

@@ -180,6 +180,30 @@ _SPECS = (
         description="Fraction of modes that leave the road.",
     ),
     MetricSpec(
+        "top_mode_offroad_point_rate",
+        m.top_mode_offroad_point_rate,
+        "SOR",
+        "fraction",
+        higher_is_better=False,
+        needs_map=True,
+        per_mode=None,
+        in_paper_table=False,
+        description="Fraction of the most probable mode's points off the road (the Scene "
+        "Attack benchmark's SOR of one prediction).",
+    ),
+    MetricSpec(
+        "top_mode_offroad_rate",
+        m.top_mode_offroad_rate,
+        "HOR",
+        "fraction",
+        higher_is_better=False,
+        needs_map=True,
+        per_mode=None,
+        in_paper_table=False,
+        description="1 where some point of the most probable mode is off the road, else 0 (the "
+        "Scene Attack benchmark's HOR of one prediction).",
+    ),
+    MetricSpec(
         "wrong_direction_rate",
         m.wrong_direction_rate,
         "Wrong-dir rate",

@@ -26,6 +26,8 @@ COLUMN_ORDER = (
     "miss_rate_max",
     "offroad_point_rate",
     "offroad_mode_rate",
+    "top_mode_offroad_point_rate",
+    "top_mode_offroad_rate",
     "wrong_direction_rate",
 )
 #: The manoeuvre coverage a training run validates with (not a metric of the registry: it needs

@@ -20,6 +20,7 @@ from ontrack.scoring.tables import METRIC_NAMES
 
 __all__ = [
     "WORST_CASE_METRICS",
+    "per_sample_values",
     "summarise_attack",
     "summarise_metrics",
 ]
@@ -36,23 +37,45 @@ def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
     return out
 
 
-#: Per-(sample, variant) quantities whose worst case over powers summary.json reports (schema).
-WORST_CASE_METRICS = {"sor": "offroad_point_rate", "hor": "offroad_mode_rate"}
+#: Per-(sample, variant) quantities whose worst case over powers summary.json reports (schema):
+#: the Scene Attack benchmark's SOR and HOR, scored on each sample's most probable mode.
+WORST_CASE_METRICS = {"sor": "top_mode_offroad_point_rate", "hor": "top_mode_offroad_rate"}
 
 
-def _per_sample_reduce(
+def per_sample_values(
     sample_ids: np.ndarray, values: np.ndarray, mask: np.ndarray, reduce: str
-) -> np.ndarray:
-    """One value per sample: the mean or max of its finite ``values`` among the ``mask`` rows.
+) -> dict[Any, float]:
+    """sample_id -> the mean (``"mean"``) or max (``"max"``) of its finite values in ``mask``.
 
-    Samples with no finite value are left out (so a bootstrap over the result counts samples).
+    The worst case of a sample over the powers of a kind is ``reduce="max"`` over the rows of
+    that kind. Samples with no finite value among the ``mask`` rows are left out (so a
+    bootstrap over the result counts samples); the samples keep their first row's order.
+
+    Args:
+        sample_ids: ``(R,)`` the rows' sample ids.
+        values: ``(R,)`` float values (NaN where not defined).
+        mask: ``(R,)`` bool, the rows that count.
+        reduce: ``"mean"`` or ``"max"``.
+
+    Raises:
+        ValueError: for another ``reduce``.
     """
+    if reduce not in ("mean", "max"):
+        raise ValueError(f"reduce: expected 'mean' or 'max', got {reduce!r}")
     groups: dict[Any, list[float]] = {}
     for sid, v in zip(sample_ids[mask], values[mask], strict=True):
         if math.isfinite(v):
             groups.setdefault(sid, []).append(float(v))
     fn = np.mean if reduce == "mean" else np.max
-    return np.array([fn(g) for g in groups.values()], dtype=np.float64)
+    return {sid: float(fn(g)) for sid, g in groups.items()}
+
+
+def _per_sample_reduce(
+    sample_ids: np.ndarray, values: np.ndarray, mask: np.ndarray, reduce: str
+) -> np.ndarray:
+    """The values of :func:`per_sample_values` as an array, one per sample."""
+    reduced = per_sample_values(sample_ids, values, mask, reduce)
+    return np.fromiter(reduced.values(), np.float64, len(reduced))
 
 
 def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:

@@ -96,8 +96,9 @@ class AttackSummary:
     Attributes:
         variants: the variants as ``"KIND:POWER"`` labels, in the order asked.
         metrics: every metric per variant, per kind and overall.
-        sor: worst-case SOR (``offroad_point_rate``) over powers.
-        hor: worst-case HOR (``offroad_mode_rate``) over powers.
+        sor: worst-case SOR over powers (``sor.metric``: the column, the most probable
+            mode's ``top_mode_offroad_point_rate``; a fraction).
+        hor: worst-case HOR over powers (``top_mode_offroad_rate``; a fraction).
         counts: variants, attacked rows, speed-corrected rows.
     """
 

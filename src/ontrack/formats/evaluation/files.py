@@ -51,13 +51,15 @@ warped ground truth). summary.json then has an :data:`ATTACK_SUMMARY_KEY` object
   independent draws).
 - ``worst_case``: ``{"sor": {"metric", "all": Interval, "per_kind": {kind: Interval}},
   "hor": {...}}`` (``metric``: the per_sample.parquet column it is computed from),
-  the original benchmark's per-scene worst case over powers. For a sample and variant,
-  SOR = ``offroad_point_rate`` (the fraction of all predicted points, **every mode** and every
-  step, that lie outside the drivable area: signed distance > 0, no margin) and HOR =
-  ``offroad_mode_rate`` (the fraction of modes with at least one point outside: each mode is
-  scored as the original benchmark scores its single prediction, "any point off-road").
-  The worst case of a sample is the maximum over the powers of one kind (``per_kind``) or over
-  every requested variant (``all``); the intervals are bootstrap means of it over samples.
+  the original benchmark's per-scene worst case over powers, scored as the benchmark scores
+  its single prediction per scene: on the **most probable mode** (the first of equal
+  probabilities). For a sample and variant, SOR = ``top_mode_offroad_point_rate`` (the
+  fraction of that mode's points outside the drivable area: signed distance > 0, no margin)
+  and HOR = ``top_mode_offroad_rate`` (1 if any of its points is outside, else 0). The worst
+  case of a sample is the maximum over the powers of one kind (``per_kind``) or over every
+  requested variant (``all``); the intervals are bootstrap means of it over samples, as
+  fractions (reports show them in %). Summaries written before the top-mode columns existed
+  name ``offroad_point_rate`` / ``offroad_mode_rate`` (every mode) in ``metric``.
 - ``counts``: ``{"variants": N, "attacked_rows": ..., "speed_corrected": rows whose target
   history was slowed down by ``--speed-correction`` (0 without it)}``.
 
