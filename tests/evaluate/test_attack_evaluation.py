@@ -23,7 +23,7 @@ from ontrack.formats.evaluation.files import (
     NO_ATTACK,
     SAMPLE_ID_COLUMN,
 )
-from ontrack.formats.evaluation.reading import load_evaluation
+from ontrack.formats.evaluation.reading import Evaluation, load_evaluation
 from ontrack.formats.evaluation.summary import Summary
 from ontrack.metrics import METRICS
 from ontrack.reporting import build_report, render
@@ -103,7 +103,8 @@ def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, Summary]
     rows = pq.read_table(attacked / "per_sample.parquet").to_pylist()
     assert summary.attack is not None
     worst = {"sor": summary.attack.sor, "hor": summary.attack.hor}
-    for key, column in (("sor", "offroad_point_rate"), ("hor", "offroad_mode_rate")):
+    # The benchmark's SOR / HOR: of the most probable mode.
+    for key, column in (("sor", "top_mode_offroad_point_rate"), ("hor", "top_mode_offroad_rate")):
         assert worst[key].metric == column
         by_sample: dict[str, dict[str, float]] = {}
         for r in rows:
@@ -125,6 +126,9 @@ def test_worst_case_sor_hor_by_hand(evaluations: tuple[str, Path, Path, Summary]
         )
         # a mode's off-road point fraction is at most its "any point off-road" indicator
         assert 0.0 <= r["offroad_point_rate"] <= r["offroad_mode_rate"] + 1e-12
+        # one prediction: HOR is 0 or 1, and at least its SOR
+        assert r["top_mode_offroad_rate"] in (0.0, 1.0)
+        assert 0.0 <= r["top_mode_offroad_point_rate"] <= r["top_mode_offroad_rate"]
 
 
 def test_report_table2_on_real_files(evaluations: tuple[str, Path, Path, Summary]) -> None:
@@ -240,5 +244,65 @@ def test_protocol_flags_are_checked() -> None:
     with pytest.raises(ValueError, match="paper protocol never corrects the speed"):
         EvaluationOptions(attack=parse_variants("smooth_turn:1"), attack_protocol="paper",
                           speed_correction=True)  # fmt: skip
+    every = parse_variants("all", "s-attack")
+    s_attack = EvaluationOptions(attack=every, attack_protocol="s-attack")
+    assert len(s_attack.attack) == 54 and s_attack.speed_correction is True
     with pytest.raises(ValueError, match="--attack-protocol s-attak: expected one of"):
         EvaluationOptions(attack=parse_variants("smooth_turn:1"), attack_protocol="s-attak")
+
+
+def attack_counts(e: Evaluation) -> tuple[int, int]:
+    """Attacked rows and speed-corrected rows of an evaluation's summary."""
+    assert e.summary is not None and e.summary.attack is not None
+    return e.summary.attack.counts.attacked_rows, e.summary.attack.counts.speed_corrected
+
+
+def test_s_attack_protocol_end_to_end(
+    evaluations: tuple[str, Path, Path, Summary], checkpoint: Path, tmp_path: Path
+) -> None:
+    """``--attack-protocol s-attack``: the speed correction always on, SOR / HOR worst cases of
+    the most probable mode in the summary and in the report's Table II (in %)."""
+    data, plain, faithful, _ = evaluations
+    out = tmp_path / "s-attack"
+    variants = "smooth_turn:9,double_turn:-9"
+    argv = ["evaluate", str(checkpoint), "--data", data, "--out", str(out), "--limit", str(LIMIT)]
+    assert main([*argv, "--attack", variants, "--attack-protocol", "s-attack"]) == 0
+    e = load_evaluation(out)
+    settings = e.settings
+    assert settings.attack_protocol == "s-attack" and e.attack_protocol == "s-attack"
+    assert settings.speed_correction is True  # always on, without --speed-correction
+    assert settings.attack == ("smooth_turn:9", "double_turn:-9")
+    assert e.summary is not None and e.summary.attack is not None
+    # The faithful warp with the speed correction: the attacked rows equal a faithful
+    # evaluation's with --speed-correction of the same variants.
+    same = tmp_path / "faithful-corrected"
+    argv_same = [*argv[:5], str(same), *argv[6:]]
+    assert main([*argv_same, "--attack", variants, "--speed-correction"]) == 0
+    table = pq.read_table(out / "per_sample.parquet")
+    assert table.equals(pq.read_table(same / "per_sample.parquet"))
+    assert attack_counts(e) == attack_counts(load_evaluation(same))
+    # (These three targets drive below 1.2 m/s, under every limit: tests/attack/test_s_attack.py
+    # shows faster ones slowed down.)
+    rows = table.to_pylist()
+    original = {r["sample_id"]: r for r in rows if r["attack_kind"] == NO_ATTACK}
+    reference = {r["sample_id"]: r for r in pq.read_table(plain / "per_sample.parquet").to_pylist()}
+    assert original == reference  # the original scenes do not depend on the protocol
+    by_sample: dict[str, dict[str, float]] = {}
+    for r in rows:
+        if r["attack_kind"] != NO_ATTACK:
+            worst = by_sample.setdefault(r["sample_id"], {"sor": -1.0, "hor": -1.0})
+            worst["sor"] = max(worst["sor"], r["top_mode_offroad_point_rate"])
+            worst["hor"] = max(worst["hor"], r["top_mode_offroad_rate"])
+    attack = e.summary.attack
+    for key, block in (("sor", attack.sor), ("hor", attack.hor)):
+        hand = sum(w[key] for w in by_sample.values()) / LIMIT
+        assert block.all.estimate == pytest.approx(hand) and block.all.count == LIMIT
+    report = build_report([e])
+    (row,) = report.worst_case_rows
+    assert row.worst["sor"].estimate == pytest.approx(100 * attack.sor.all.estimate)
+    assert row.per_kind["double_turn"]["hor"].estimate == pytest.approx(
+        100 * attack.hor.per_kind["double_turn"].estimate
+    )
+    assert "Table II (s-attack protocol): SOR / HOR" in render(report, "md")
+    with pytest.raises(ValueError, match="attacked under different protocols"):
+        build_report([load_evaluation(faithful), e])

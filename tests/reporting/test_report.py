@@ -297,3 +297,82 @@ def test_report_columns_are_the_registry_metrics_with_its_labels() -> None:
         "minADE", "minFDE", "MR", "Offroad", "Direction", "Diversity"
     ]  # fmt: skip  # the paper's own column names
     assert all(COLUMNS[m] == spec.label for m, spec in METRIC_REGISTRY.items())
+
+
+def _s_attack_table(sor_scale: float) -> tuple[list[str], dict[str, np.ndarray], list, list]:
+    """Two samples, their original rows and four variants, with hand-chosen SOR / HOR."""
+    nan = math.nan
+    rows = [  # sample, kind, power, SOR, HOR
+        ("a", "none", 0.0, 0.0, 0.0),
+        ("a", "smooth_turn", -1.0, 0.2, 1.0),
+        ("a", "smooth_turn", 2.0, 0.5, 1.0),
+        ("a", "ripple_road", 3.0, 0.3, 1.0),
+        ("a", "ripple_road", -3.0, 0.0, 0.0),
+        ("b", "none", 0.0, 0.1, 1.0),
+        ("b", "smooth_turn", -1.0, 0.0, 0.0),
+        ("b", "smooth_turn", 2.0, nan, nan),  # not defined (no map): left out
+        ("b", "ripple_road", 3.0, 0.4, 1.0),
+        ("b", "ripple_road", -3.0, 0.6, 1.0),
+    ]
+    from ontrack.metrics import METRICS
+
+    metrics = {m: np.full(len(rows), nan) for m in METRICS}
+    metrics["offroad"] = np.arange(len(rows), dtype=np.float64)
+    metrics["top_mode_offroad_point_rate"] = sor_scale * np.array([r[3] for r in rows])
+    metrics["top_mode_offroad_rate"] = np.array([r[4] for r in rows])
+    return [f"{r[0]}/7@20" for r in rows], metrics, [r[1] for r in rows], [r[2] for r in rows]
+
+
+def test_s_attack_worst_case_over_powers_by_hand(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from ontrack.scoring.summary import summarise_attack
+
+    settings = {"attack_protocol": "s-attack", "speed_correction": True}
+    paths = []
+    for name, scale in (("base", 1.0), ("robust", 0.5)):
+        ids, metrics, kinds, powers = _s_attack_table(scale)
+        paths.append(write_evaluation(tmp_path / name, ids, metrics, attack_kind=kinds,
+                                      attack_power=powers, settings=settings))  # fmt: skip
+    # Per sample the maximum over the powers, then the mean over the two samples:
+    # SOR all a 0.5, b 0.6; smooth_turn a 0.5, b 0.0; ripple_road a 0.3, b 0.6.
+    # HOR all a 1, b 1; smooth_turn a 1, b 0; ripple_road a 1, b 1. Original SOR 0, 0.1; HOR 0, 1.
+    summary = summarise_attack(pq.read_table(paths[0] / "per_sample.parquet"))
+    assert summary is not None
+    sor, hor = summary["worst_case"]["sor"], summary["worst_case"]["hor"]
+    assert sor["metric"] == "top_mode_offroad_point_rate"
+    assert hor["metric"] == "top_mode_offroad_rate"
+    assert sor["all"]["estimate"] == pytest.approx(0.55) and sor["all"]["count"] == 2
+    assert sor["per_kind"]["smooth_turn"]["estimate"] == pytest.approx(0.25)
+    assert sor["per_kind"]["ripple_road"]["estimate"] == pytest.approx(0.45)
+    assert hor["all"]["estimate"] == 1.0 and hor["per_kind"]["smooth_turn"]["estimate"] == 0.5
+    report = build_report([load_evaluation(p) for p in paths])
+    assert report.attack_protocol == "s-attack"
+    base, robust = report.worst_case_rows
+    assert base.original["sor"].estimate == pytest.approx(5.0)  # in %
+    assert base.original["hor"].estimate == pytest.approx(50.0)
+    assert base.worst["sor"].estimate == pytest.approx(55.0)
+    assert base.worst["hor"].estimate == pytest.approx(100.0)
+    assert base.per_kind["smooth_turn"]["sor"].estimate == pytest.approx(25.0)
+    assert base.per_kind["ripple_road"]["sor"].estimate == pytest.approx(45.0)
+    assert base.per_kind["smooth_turn"]["hor"].estimate == pytest.approx(50.0)
+    assert list(base.per_kind) == ["smooth_turn", "ripple_road"] and not base.change
+    assert robust.worst["sor"].estimate == pytest.approx(27.5)
+    change = robust.change["sor"]  # every sample's worst SOR halved: exactly -50%
+    assert (change.estimate, change.low, change.high) == pytest.approx((-50.0, -50.0, -50.0))
+    assert robust.change["hor"].estimate == 0.0
+    md = render(report, "md")
+    assert "Table II (s-attack protocol): SOR / HOR of the most probable mode, %" in md
+    table = list(csv.DictReader(io.StringIO(render(report, "csv"))))
+    worst = {(r["model"], r["metric"]): r for r in table if r["table"] == "table2_worst"}
+    assert float(worst["base", "sor_attacked"]["estimate"]) == pytest.approx(55.0)
+    assert float(worst["base", "hor_attacked[smooth_turn]"]["estimate"]) == pytest.approx(50.0)
+    assert float(worst["robust", "sor_attacked"]["change_pct"]) == pytest.approx(-50.0)
+    assert worst["robust", "sor_attacked"]["against"] == "base"
+    assert all(r["attack_protocol"] == "s-attack" for r in worst.values())
+    # Other protocols have no worst-case table (their Table II is the Offroad mean).
+    ids, metrics, kinds, powers = _s_attack_table(1.0)
+    other = {"attack_protocol": "faithful"}
+    faithful = write_evaluation(tmp_path / "faithful", ids, metrics, attack_kind=kinds,
+                                attack_power=powers, settings=other)  # fmt: skip
+    assert not build_report([load_evaluation(faithful)]).worst_case_rows

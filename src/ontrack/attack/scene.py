@@ -29,11 +29,12 @@ What is warped, and how (agent frame throughout; every field with ``x < border``
   roughly like this (the warp stretches steps by at most ``sqrt(1 + f'^2)``, < 5% for the
   paper's powers; it is not re-spaced unless ``speed_correction`` is on).
 - **Speed correction** (off by default, as in the paper's released code; always on in the
-  original benchmark, the ``s-attack`` protocol): the target's history is slowed down along its own path so that neither its
-  recorded speed nor its step speed exceeds ``sqrt(mu g R_min)`` (:func:`~ontrack.attack.warps.
-  speed_limit`), and its future is re-spaced along the warped path by the same factor (a slower
-  car keeps driving slower). The factor is recorded per sample in ``extras["attack_speed_scale"]``
-  (1.0 when no correction was needed).
+  original benchmark, the ``s-attack`` protocol): the target's history is slowed down along
+  its own path so that neither its recorded speed nor its step speed exceeds
+  ``sqrt(mu g R_min)`` (:func:`~ontrack.attack.warps.speed_limit`), and its future is
+  re-spaced along the warped path by the same factor (a slower car keeps driving slower). The
+  factor is recorded per sample in ``extras["attack_speed_scale"]`` (1.0 when no correction
+  was needed).
 
 All of the above is the ``faithful`` protocol (the default). The ``paper`` protocol
 (:class:`~ontrack.attack.warps.AttackProtocol`) reproduces the released code's attacked inputs:

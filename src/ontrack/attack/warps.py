@@ -91,8 +91,9 @@ class AttackProtocol(StrEnum):
       its path to ``sqrt(0.7 * 9.8 * R_min)`` (:func:`speed_limit`) and the warped ground
       truth re-spaced along the warped path by the same factor. ``R_min`` is the exact
       smallest radius over ``x`` in [5, 65] m (:func:`min_turn_radius`: 1 mm grid plus the
-      joins); the benchmark samples 100 evenly spaced points there, which misses the sharpest point of the
-      double turn (its limit is up to 4% higher: 6.42 instead of 6.17 m/s at power 9).
+      joins); the benchmark samples 100 evenly spaced points there, which misses the
+      sharpest point of the double turn (its limit is up to 4% higher: 6.42 instead of
+      6.17 m/s at power 9).
       ``--attack all``: the 54 :data:`S_ATTACK_VARIANTS` (powers :data:`S_ATTACK_POWERS`,
       -9..9 except 0). Reported: per scene the worst case over powers (per kind and over all
       kinds) of SOR (fraction of the points of the **most probable mode** that are off the
@@ -149,8 +150,9 @@ S_ATTACK_VARIANTS: tuple[AttackVariant, ...] = tuple(
 
 
 def protocol_powers(protocol: AttackProtocol | str) -> tuple[float, ...]:
-    """The powers a protocol attacks with: :data:`S_ATTACK_POWERS` for ``s-attack``, else
-    :data:`POWERS` (the paper's Table II).
+    """The powers a protocol attacks with (what ``all`` and a bare kind mean).
+
+    :data:`S_ATTACK_POWERS` for ``s-attack``, else :data:`POWERS` (the paper's Table II).
 
     Raises:
         ValueError: for an unknown protocol, listing the known ones.

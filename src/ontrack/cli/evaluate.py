@@ -212,7 +212,11 @@ def _given_sample_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_attack_summary(summary: Summary) -> None:
-    """Print the scene-attack part of a summary: Offroad and SOR / HOR per variant and kind."""
+    """Print the scene-attack part of a summary: Offroad per variant and kind, SOR / HOR (%).
+
+    SOR / HOR are the per-sample worst case over powers (of each kind, and over every variant)
+    of the columns the summary names (the most probable mode's SOR / HOR).
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -220,18 +224,22 @@ def print_attack_summary(summary: Summary) -> None:
     if attack is None:
         raise ValueError(f"{summary.name}: no scene-attack results in its summary")
     original = summary.metrics["offroad"].estimate
+    protocol = summary.settings.attack_protocol or "faithful"
     table = Table(
-        title=f"scene attack: {attack.counts.variants} variants, "
+        title=f"scene attack ({protocol} protocol): {attack.counts.variants} variants, "
         f"{attack.counts.attacked_rows} attacked rows, "
         f"{attack.counts.speed_corrected} speed-corrected "
         f"(Offroad on the original scenes: {original:.4f})"
     )
-    for column in ("variant", "Offroad", "95% interval", "SOR", "HOR"):
+    for column in ("variant", "Offroad", "95% interval", "SOR %", "HOR %"):
         table.add_column(column, justify="left" if column == "variant" else "right")
 
     def add(label: str, block: Mapping[str, Interval], sor: str = "", hor: str = "") -> None:
         off = block["offroad"]
         table.add_row(label, f"{off.estimate:.4f}", f"{off.low:.4f} - {off.high:.4f}", sor, hor)
+
+    def percent(iv: Interval) -> str:
+        return f"{100 * iv.estimate:.2f}"
 
     for label, block in attack.metrics.per_variant.items():
         add(label, block)
@@ -239,14 +247,14 @@ def print_attack_summary(summary: Summary) -> None:
         add(
             f"{kind} (all powers; SOR / HOR: worst case)",
             block,
-            f"{attack.sor.per_kind[kind].estimate:.4f}",
-            f"{attack.hor.per_kind[kind].estimate:.4f}",
+            percent(attack.sor.per_kind[kind]),
+            percent(attack.hor.per_kind[kind]),
         )
     add(
         "attacked (all variants)",
         attack.metrics.overall,
-        f"{attack.sor.all.estimate:.4f}",
-        f"{attack.hor.all.estimate:.4f}",
+        percent(attack.sor.all),
+        percent(attack.hor.all),
     )
     Console().print(table)
 

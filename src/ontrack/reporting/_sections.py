@@ -271,6 +271,40 @@ def _attack_section(report: Report) -> Section:
     )
 
 
+def _worst_case_section(report: Report) -> Section:
+    """The s-attack protocol's Table II: SOR / HOR worst case over powers per scene, in %."""
+    kinds = list(dict.fromkeys(k for r in report.worst_case_rows for k in r.per_kind))
+    keys = ("sor", "hor")
+
+    def cells(values: dict[str, Interval]) -> list[str]:
+        return [_fmt_interval(values[k]) if k in values else "n/a" for k in keys]
+
+    return Section(
+        f"Table II{_protocol(report)}: SOR / HOR of the most probable mode, %, per-scene worst "
+        f"case over powers, mean over scenes ({_level(report)} intervals)",
+        [
+            "model",
+            "SOR original",
+            "HOR original",
+            "SOR attacked",
+            "HOR attacked",
+            f"SOR vs {report.baseline}",
+            f"HOR vs {report.baseline}",
+            *(f"{key.upper()} {kind}" for kind in kinds for key in keys),
+        ],
+        [
+            [
+                r.name,
+                *cells(r.original),
+                *cells(r.worst),
+                *(_fmt_change(r.change.get(k)) for k in keys),
+                *(c for kind in kinds for c in cells(r.per_kind.get(kind, {}))),
+            ]
+            for r in report.worst_case_rows
+        ],
+    )
+
+
 def _paper_table2_section(paper: PaperDataset) -> Section:
     """The paper's Table II (Offroad) for the dataset."""
     return Section(
@@ -294,6 +328,8 @@ def sections(report: Report) -> list[Section]:
         out.append(_paper_table1_section(report, report.paper))
     if report.attack_rows:
         out.append(_attack_section(report))
+        if report.worst_case_rows:
+            out.append(_worst_case_section(report))
         if report.paper is not None:
             out.append(_paper_table2_section(report.paper))
     return out

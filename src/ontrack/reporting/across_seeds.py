@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ontrack.attack.warps import AttackProtocol
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,
@@ -183,6 +184,11 @@ def build_seed_report(
                 [e for g in groups for e in g.evaluations.values()]
             )
             report.attack_rows = [_seed_attack_row(report, g, by_slug, pooled, kw) for g in groups]
+            if report.attack_protocol == AttackProtocol.S_ATTACK:
+                report.notes.append(
+                    "s-attack protocol: the worst case of SOR / HOR over powers is reported per "
+                    "evaluation (ontrack report), not across seeds"
+                )
     counts = sorted({len(g.evaluations) for g in groups})
     if counts[0] < 3:
         report.notes.append(

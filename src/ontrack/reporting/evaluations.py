@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ontrack.attack.warps import AttackProtocol
 from ontrack.formats.evaluation.files import variant_label
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
@@ -26,6 +27,7 @@ from ontrack.reporting._pairing import (
 )
 from ontrack.reporting.paper import TABLE1_METRICS, PaperDataset
 from ontrack.reporting.tables import AttackDetail, AttackRow, Report, ReportRow
+from ontrack.reporting.worst_case import worst_case_row
 from ontrack.scoring.stats import bootstrap_mean, paired_change
 
 
@@ -134,6 +136,11 @@ def _fill(
         for i in order:
             if not evaluations[i].has_attacks:
                 report.notes.append(f"{names[i]}: no attacked rows (Table II shows n/a)")
+        if report.attack_protocol == AttackProtocol.S_ATTACK:
+            report.worst_case_rows = [
+                worst_case_row(evaluations[i], names[i], base if i != b else None, kw)
+                for i in order
+            ]
 
 
 def _attack_row(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Callable
 
 from ontrack.reporting._sections import fmt_verdict, sections
 from ontrack.reporting.paper import TABLE1, TABLE2
@@ -121,6 +122,7 @@ def _csv(report: Report) -> str:
         for label, iv in a.detail.items():
             cells = ["table2", a.name, f"offroad_attacked[{label}]", *nums(iv), *nums(None), ""]
             write(cells, table2)
+    _csv_worst_case(report, write, nums, table2)
     for c in report.checks:
         label = f"{c.check.metric} ({c.check.target()}): {fmt_verdict(c)}"
         write(["check", c.name, label, *nums(None), *nums(c.change), c.against])
@@ -136,6 +138,26 @@ def _csv(report: Report) -> str:
                         "paper",
                     )
     return buf.getvalue()
+
+
+def _csv_worst_case(
+    report: Report,
+    write: Callable[[list[object], str], None],
+    nums: Callable[[Interval | None], list[object]],
+    protocol: str,
+) -> None:
+    """The s-attack Table II rows (``table2_worst``): SOR / HOR original, worst, per kind (%)."""
+    for r in report.worst_case_rows:
+        against = "" if r.name == report.baseline else report.baseline
+        for key, iv in r.original.items():
+            write(["table2_worst", r.name, f"{key}_original", *nums(iv), *nums(None), ""], protocol)
+        for key, iv in r.worst.items():
+            cells = ["table2_worst", r.name, f"{key}_attacked", *nums(iv), *nums(r.change.get(key))]
+            write([*cells, against if key in r.change else ""], protocol)
+        for kind, values in r.per_kind.items():
+            for key, iv in values.items():
+                cells = ["table2_worst", r.name, f"{key}_attacked[{kind}]", *nums(iv), *nums(None)]
+                write([*cells, ""], protocol)
 
 
 def _num(value: float) -> object:

@@ -93,6 +93,30 @@ class AttackRow:
     pooled: Interval | None = None
 
 
+@dataclass
+class WorstCaseRow:
+    """One evaluation's row of the s-attack protocol's Table II (the original benchmark's).
+
+    Keys ``"sor"`` and ``"hor"`` (:data:`~ontrack.scoring.summary.WORST_CASE_METRICS`): SOR
+    (fraction of the most probable mode's points off the road) and HOR (1 if any is), in %.
+
+    Attributes:
+        name: the evaluation's name.
+        original: key -> mean over samples on the original scenes (%).
+        worst: key -> mean over samples of each sample's maximum over every attacked variant
+            (%), resampled by sample.
+        per_kind: kind -> key -> the same over the powers of that kind (%).
+        change: key -> relative change (%) of ``worst`` against the baseline's, paired per
+            sample; empty for the baseline.
+    """
+
+    name: str
+    original: dict[str, Interval] = field(default_factory=dict)
+    worst: dict[str, Interval] = field(default_factory=dict)
+    per_kind: dict[str, dict[str, Interval]] = field(default_factory=dict)
+    change: dict[str, Interval] = field(default_factory=dict)
+
+
 @dataclass(frozen=True)
 class Check:
     """An acceptance target on a row's change against its baseline, in %.
@@ -156,6 +180,8 @@ class Report:
         rows: Table I rows, the baseline first.
         notes: what a reader must know (sample sets that differ, missing metrics).
         attack_rows: Table II rows (empty when no evaluation holds attacked rows).
+        worst_case_rows: the s-attack protocol's Table II rows (SOR / HOR worst case over
+            powers, %; empty for the other protocols and for reports across seeds).
         paper: the paper's dataset shown side by side, if any.
         attack_protocol: what the attack of Table II warped (``ontrack.attack.AttackProtocol``;
             None without Table II).
@@ -171,6 +197,7 @@ class Report:
     rows: list[ReportRow]
     notes: list[str] = field(default_factory=list)
     attack_rows: list[AttackRow] = field(default_factory=list)
+    worst_case_rows: list[WorstCaseRow] = field(default_factory=list)
     paper: PaperDataset | None = None
     attack_protocol: str | None = None
     confidence: float = 0.95
