@@ -19,12 +19,19 @@ attacked row when every variant is defined): its interval, the attacked-vs-origi
 (paired with the sample's original value) and the change against the baseline (paired with the
 baseline's attacked value of the same sample).
 
+For evaluations attacked under the ``s-attack`` protocol (the original Scene Attack benchmark)
+the report also holds that benchmark's Table II (:mod:`~ontrack.reporting.worst_case`): SOR /
+HOR of the most probable mode in %, on the original scenes and as each scene's worst case over
+powers (over all kinds and per kind), averaged over scenes, with the paired change of the worst
+case against the baseline.
+
 :func:`render` writes a report as Markdown, CSV (one row per number, for machines) or LaTeX;
 :func:`print_report` shows it as Rich tables.
 
 The package's modules: :mod:`~ontrack.reporting.tables` (what a report holds),
 :mod:`~ontrack.reporting.evaluations` (:func:`build_report`),
 :mod:`~ontrack.reporting.across_seeds` (:func:`build_seed_report`),
+:mod:`~ontrack.reporting.worst_case` (the s-attack Table II rows),
 :mod:`~ontrack.reporting.render` (:func:`render`) and
 :mod:`~ontrack.reporting.console` (:func:`print_report`).
 """
@@ -43,6 +50,7 @@ from ontrack.reporting.tables import (
     Report,
     ReportFormat,
     ReportRow,
+    WorstCaseRow,
 )
 
 __all__ = [
@@ -54,6 +62,7 @@ __all__ = [
     "ReportFormat",
     "ReportRow",
     "SeedGroup",
+    "WorstCaseRow",
     "build_report",
     "build_seed_report",
     "print_report",
