@@ -29,8 +29,10 @@ examples:
   ontrack evaluate last.ckpt --data cache/<key> --out evals/ddp --devices 2 --strategy ddp
   ontrack evaluate last.ckpt --data cache/<key> --out evals/test --split test
   ontrack evaluate last.ckpt --data synthetic:500:100003 --out evals/attacked --attack all
-  ontrack evaluate last.ckpt --data ../shared/data --out evals/bent \
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/bent \\
       --attack smooth_turn:2,ripple_road:-1 --speed-correction
+  ontrack evaluate last.ckpt --data ../shared/data --out evals/s-attack \\
+      --attack all --attack-protocol s-attack
   ontrack evaluate --predictions submission.parquet --data ../shared/data --out evals/theirs
   ontrack evaluate --predictions nuscenes.json --data ../shared/data/nuscenes-prediction-samples \\
       --out evals/nuscenes --strict
@@ -167,7 +169,7 @@ def _options(args: argparse.Namespace) -> EvaluationOptions:
         strategy=args.strategy,
         num_workers=args.workers,
         split=args.split,
-        attack=parse_variants(args.attack),
+        attack=parse_variants(args.attack, args.attack_protocol),
         speed_correction=args.speed_correction,
         attack_protocol=args.attack_protocol,
     )
@@ -210,7 +212,11 @@ def _given_sample_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_attack_summary(summary: Summary) -> None:
-    """Print the scene-attack part of a summary: Offroad and SOR / HOR per variant and kind."""
+    """Print the scene-attack part of a summary: Offroad per variant and kind, SOR / HOR (%).
+
+    SOR / HOR are the per-sample worst case over powers (of each kind, and over every variant)
+    of the columns the summary names (the most probable mode's SOR / HOR).
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -218,18 +224,22 @@ def print_attack_summary(summary: Summary) -> None:
     if attack is None:
         raise ValueError(f"{summary.name}: no scene-attack results in its summary")
     original = summary.metrics["offroad"].estimate
+    protocol = summary.settings.attack_protocol or "faithful"
     table = Table(
-        title=f"scene attack: {attack.counts.variants} variants, "
+        title=f"scene attack ({protocol} protocol): {attack.counts.variants} variants, "
         f"{attack.counts.attacked_rows} attacked rows, "
         f"{attack.counts.speed_corrected} speed-corrected "
         f"(Offroad on the original scenes: {original:.4f})"
     )
-    for column in ("variant", "Offroad", "95% interval", "SOR", "HOR"):
+    for column in ("variant", "Offroad", "95% interval", "SOR %", "HOR %"):
         table.add_column(column, justify="left" if column == "variant" else "right")
 
     def add(label: str, block: Mapping[str, Interval], sor: str = "", hor: str = "") -> None:
         off = block["offroad"]
         table.add_row(label, f"{off.estimate:.4f}", f"{off.low:.4f} - {off.high:.4f}", sor, hor)
+
+    def percent(iv: Interval) -> str:
+        return f"{100 * iv.estimate:.2f}"
 
     for label, block in attack.metrics.per_variant.items():
         add(label, block)
@@ -237,14 +247,14 @@ def print_attack_summary(summary: Summary) -> None:
         add(
             f"{kind} (all powers; SOR / HOR: worst case)",
             block,
-            f"{attack.sor.per_kind[kind].estimate:.4f}",
-            f"{attack.hor.per_kind[kind].estimate:.4f}",
+            percent(attack.sor.per_kind[kind]),
+            percent(attack.hor.per_kind[kind]),
         )
     add(
         "attacked (all variants)",
         attack.metrics.overall,
-        f"{attack.sor.all.estimate:.4f}",
-        f"{attack.hor.all.estimate:.4f}",
+        percent(attack.sor.all),
+        percent(attack.hor.all),
     )
     Console().print(table)
 
@@ -291,7 +301,8 @@ def add_evaluation_commands(subparsers: Any) -> None:
         "--attack",
         metavar="VARIANTS",
         help="also evaluate scene-attack variants (checkpoints only): 'all' (the paper's 18 "
-        "Table II variants), KIND (every power) or KIND:POWER items, comma-separated, e.g. "
+        "Table II variants; 54 with --attack-protocol s-attack), KIND (every power of the "
+        "protocol) or KIND:POWER items, comma-separated, e.g. "
         "smooth_turn:2,ripple_road:-1; kinds: smooth_turn, double_turn, ripple_road",
     )
     p.add_argument(
@@ -302,11 +313,14 @@ def add_evaluation_commands(subparsers: Any) -> None:
     )
     p.add_argument(
         "--attack-protocol",
-        choices=("faithful", "paper"),
+        choices=("faithful", "paper", "s-attack"),
         default="faithful",
         help="with --attack: what is warped. faithful (default): the whole scene, densified, "
         "headings, velocities, ground truth and centrelines through the warp; paper: as the "
-        "paper's released code, positions of histories, map polylines and area vertices only "
+        "paper's released code, positions of histories, map polylines and area vertices only; "
+        "s-attack: the original Scene Attack benchmark, the faithful warp with the speed "
+        "correction always on, 'all' meaning powers -9..9 except 0 (54 variants), Table II "
+        "the per-scene worst case over powers of SOR / HOR of the most probable mode "
         "(recorded in summary.json and shown with Table II)",
     )
     p.add_argument(
