@@ -85,10 +85,11 @@ def _nearest(query: np.ndarray, points: np.ndarray) -> float:
 
 @pytest.mark.parametrize("source", SOURCES)
 @pytest.mark.parametrize(
-    "protocol,speed", [("faithful", False), ("faithful", True), ("paper", False)]
+    "protocol,speed",
+    [("faithful", False), ("faithful", True), ("paper", False), ("s-attack", None)],
 )
 def test_bent_scene_gives_the_attacked_sample(
-    sample_data: Path, source: str, protocol: str, speed: bool
+    sample_data: Path, source: str, protocol: str, speed: bool | None
 ) -> None:
     ((scene, sample),) = _first_samples(sample_data / source)
     target, current = sample.extras["target_index"], sample.extras["current_index"]
@@ -109,7 +110,7 @@ def test_bent_scene_gives_the_attacked_sample(
         near_a, near_b = np.hypot(*mid_a.T) < 150, np.hypot(*mid_b.T) < 150
         assert _on_edges(mid_a[near_a], got.area_edges) < 1e-3
         assert _on_edges(mid_b[near_b], expected.area_edges) < 1e-3
-        if protocol == "faithful":
+        if protocol != "paper":
             lines = expected.centerline_points
             assert _nearest(lines[np.hypot(*lines.T) < 150], got.centerline_points) < 1e-3
 
@@ -132,6 +133,10 @@ def test_unknown_kind_and_invalid_target_are_refused(sample_data: Path) -> None:
     with pytest.raises(ValueError, match="paper protocol never corrects"):
         warp_scene(
             scene, target, current, "smooth_turn", 1.0, protocol="paper", speed_correction=True
+        )
+    with pytest.raises(ValueError, match="s-attack protocol always corrects"):
+        warp_scene(
+            scene, target, current, "smooth_turn", 1.0, protocol="s-attack", speed_correction=False
         )
     invalid = int(np.flatnonzero(~scene.tracks.valid[:, current])[0])
     with pytest.raises(ValueError, match="not valid at the current step"):
@@ -258,3 +263,19 @@ def test_scenarionet_exports_hold_only_plain_types(exports: dict[str, Path]) -> 
     check(raw, "scenario")
     assert raw["metadata"]["ontrack"]["export_id"] == raw["id"]
     assert json.dumps(raw["metadata"]["ontrack"])
+
+
+def test_s_attack_export_uses_its_powers_and_the_speed_correction(
+    sample_data: Path, tmp_path: Path
+) -> None:
+    """``all`` / a bare kind mean the protocol's powers (-9..9 except 0) on the command line."""
+    from ontrack.cli import main
+
+    out = tmp_path / "s-attack"
+    source = str(sample_data / SOURCES[0])
+    argv = ["attack", "export", source, "--out", str(out), "--variants", "ripple_road"]
+    assert main([*argv, "--attack-protocol", "s-attack", "--limit", "1", "--json"]) == 0
+    manifest = pq.read_table(out / "attack_manifest.parquet").to_pydict()
+    assert sorted(manifest["power"]) == [p for p in range(-9, 10) if p != 0]
+    assert set(manifest["protocol"]) == {"s-attack"}
+    assert all(0 < s <= 1 for s in manifest["speed_scale"])

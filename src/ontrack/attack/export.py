@@ -201,7 +201,7 @@ def export_attacked_scenes(
     variants: Sequence[AttackVariant | tuple[str, float]],
     *,
     protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
-    speed_correction: bool = False,
+    speed_correction: bool | None = None,
     config: SampleConfig | None = None,
     source_format: SourceFormat = "auto",
     options: ReaderOptions | None = None,
@@ -241,7 +241,7 @@ def export_attacked_scenes(
     from ontrack.progress import progress_bar
 
     chosen = [AttackVariant(str(k), float(p)) for k, p in variants]
-    how = _check_protocol(protocol, speed_correction)
+    how, speed_correction = _check_protocol(protocol, speed_correction)
     if not chosen:
         raise ValueError("variants: expected at least one (kind, power)")
     if format not in ("auto", "scenarionet", "av2"):

@@ -266,7 +266,7 @@ def warp_scene(
     protocol: AttackProtocol | str = AttackProtocol.FAITHFUL,
     border: float = BORDER,
     max_edge_length: float = 0.5,
-    speed_correction: bool = False,
+    speed_correction: bool | None = None,
     history_steps: int = 21,
     dt: float = DEFAULT_DT,
     scenario_id: str | None = None,
@@ -301,7 +301,7 @@ def warp_scene(
     """
     ((kind, power),) = _check_variants([(kind, power)])
     _check_settings(border, max_edge_length, dt)
-    how = _check_protocol(protocol, speed_correction)
+    how, speed_correction = _check_protocol(protocol, speed_correction)
     tracks = scene.tracks
     if not (0 <= target < tracks.num_agents and 0 <= current < tracks.num_steps):
         raise ValueError(f"target {target} / current step {current}: outside the scene")

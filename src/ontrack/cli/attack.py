@@ -32,9 +32,9 @@ def _export(args: argparse.Namespace) -> int:
         result = export_attacked_scenes(
             args.source,
             args.out,
-            parse_variants(args.variants),
+            parse_variants(args.variants, args.attack_protocol),
             protocol=args.attack_protocol,
-            speed_correction=args.speed_correction,
+            speed_correction=args.speed_correction or None,
             config=config_from_args(args),
             source_format=args.format,
             options=reader_options(args),
@@ -75,20 +75,23 @@ def add_attack_commands(commands: argparse._SubParsersAction[argparse.ArgumentPa
     e.add_argument(
         "--variants",
         default="all",
-        help="'all' (the 18 Table II variants, default), KIND (every power) or KIND:POWER "
-        "items, comma-separated, e.g. smooth_turn:2,ripple_road:-1",
+        help="'all' (default: the protocol's variants, the 18 of Table II or the 54 of "
+        "s-attack), KIND (every power of the protocol) or KIND:POWER items, comma-separated, "
+        "e.g. smooth_turn:2,ripple_road:-1",
     )
     e.add_argument(
         "--attack-protocol",
+        choices=("faithful", "paper", "s-attack"),
         default="faithful",
         help="what is warped: faithful (default: densified boundary, headings and velocities "
-        "through the warp) or paper (positions only, area vertices only)",
+        "through the warp), paper (positions only, area vertices only) or s-attack (the "
+        "faithful warp with the speed correction always on, powers -9..9 except 0)",
     )
     e.add_argument(
         "--speed-correction",
         action="store_true",
         help="slow each target down to the bent road's feasible speed (as evaluate "
-        "--speed-correction); the scale is in the manifest",
+        "--speed-correction; always on with s-attack); the scale is in the manifest",
     )
     e.add_argument(
         "--export-format",
