@@ -30,6 +30,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "ontrack.bench.evaluation",
         "samples/s of ontrack evaluate against the training loop's validation pass (CKPT --data)",
     ),
+    "cache": (
+        "ontrack.bench.cache",
+        "bytes per sample by shard array and DataLoader load samples/s of each source's cache",
+    ),
     "attack": (
         "ontrack.bench.attack",
         "scene attack of a batch (all 18 variants) against one forward pass of the small AutoBots",
