@@ -4,18 +4,21 @@ Run ``ontrack bench cache [--data DIR] [--out DIR] [--passes 5] [--only NAME ...
 of the sample data (Argoverse 2, the nuScenes prediction samples, the nuScenes mini scenes with
 the drivable-area GeoJSON, Waymo through ScenarioNet) and ``synthetic:200`` is prepared with
 the default :class:`~ontrack.data.samples.SampleConfig` (AutoBots' inputs) in this process, or
-reused from ``--out``. Printed per source: the cache's bytes per sample, split by shard array
-(the rest is zip and ``.npy`` headers), and the load throughput: iterating
-:class:`~ontrack.data.cache.SampleDataset` through a ``DataLoader`` with the datamodule's
-defaults (batch 32, no workers, :func:`~ontrack.data.samples.collate_samples` in float32), in
-samples per CPU-second and per wall-second, the best of ``--passes`` passes after one warm-up
-(the warm-up pays the shards' SHA-256 check).
+reused from ``--out`` (a cache of the same key is not prepared again). Printed per source: the
+cache's bytes per sample, split by shard array (the rest is zip and ``.npy`` headers), and the
+load throughput: iterating :class:`~ontrack.data.cache.SampleDataset` through a ``DataLoader``
+with the datamodule's defaults (batch 32, no workers,
+:func:`~ontrack.data.samples.collate_samples` in float32), in order and shuffled (as training
+draws), in samples per CPU-second and per wall-second: the median and the best of ``--passes``
+passes after one warm-up (the warm-up pays the shards' SHA-256 check). The load average is
+printed with them: the machine may be shared.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 from collections import Counter
@@ -54,14 +57,23 @@ def array_bytes(cache: Path) -> tuple[Counter[str], int, int]:
     return per_array, files, ds.num_samples_total
 
 
-def load_rates(cache: Path, passes: int, batch_size: int = 32) -> tuple[float, float]:
-    """Best samples per CPU-second and per wall-second of full DataLoader passes (after a warm-up).
+def load_rates(
+    cache: Path, passes: int, batch_size: int = 32, shuffle: bool = False
+) -> tuple[list[float], list[float]]:
+    """Samples per CPU-second and per wall-second of full DataLoader passes (after a warm-up).
 
     The dataset is built once, as a DataModule does, so only the warm-up pass verifies shards.
+
+    Returns:
+        ``(per CPU-second, per wall-second)``, one rate per timed pass.
     """
     ds = SampleDataset(cache)
     loader = DataLoader(
-        ds, batch_size=batch_size, collate_fn=partial(collate_samples, dtype=torch.float32)
+        ds,
+        batch_size=batch_size,
+        shuffle=shuffle,
+        collate_fn=partial(collate_samples, dtype=torch.float32),
+        generator=torch.Generator().manual_seed(0),
     )
     cpu, wall = [], []
     for k in range(passes + 1):
@@ -69,19 +81,24 @@ def load_rates(cache: Path, passes: int, batch_size: int = 32) -> tuple[float, f
         for _ in loader:
             pass
         if k:
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - w0)
-    return len(ds) / min(cpu), len(ds) / min(wall)
+            cpu.append(len(ds) / (time.process_time() - c0))
+            wall.append(len(ds) / (time.perf_counter() - w0))
+    return cpu, wall
 
 
 def _report(name: str, cache: Path, passes: int) -> None:
     per_array, files, n = array_bytes(cache)
-    per_cpu, per_wall = load_rates(cache, passes)
     print(f"\n{name}: {n} samples, {files / n / 1000:.1f} KB per sample ({cache})")
     for array, size in per_array.most_common():
         print(f"  {array:28s} {size / n:12.0f} B  {100 * size / files:5.1f} %")
     print(f"  {'(headers)':28s} {(files - sum(per_array.values())) / n:12.0f} B")
-    print(f"  load: {per_cpu:.0f} samples per CPU-s, {per_wall:.0f} samples/s wall")
+    for order, shuffle in (("in order", False), ("shuffled", True)):
+        cpu, wall = load_rates(cache, passes, shuffle=shuffle)
+        print(
+            f"  load {order}: median {statistics.median(cpu):.0f} (best {max(cpu):.0f}) samples "
+            f"per CPU-s, median {statistics.median(wall):.0f} (best {max(wall):.0f}) samples/s "
+            f"wall (load average {os.getloadavg()[0]:.2f})"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
