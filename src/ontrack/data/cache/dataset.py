@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from ontrack.data.cache.shards import (
     mmap_npz,
     read_manifest,
-    sample_from_arrays,
+    samples_from_arrays,
     verify_shard,
 )
 from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
@@ -113,8 +113,26 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
     def __getitem__(self, i: int) -> AgentSample:
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} samples")
-        shard, j = self.locate(int(self.indices[i]))
-        return sample_from_arrays(self._arrays(shard), j)
+        return self.__getitems__([i])[0]
+
+    def __getitems__(self, items: Sequence[int]) -> list[AgentSample]:
+        """Several samples at once (what a ``DataLoader`` asks for): each shard's decoded together.
+
+        The same samples as ``[self[i] for i in items]``, with the per-call work of decoding
+        paid once per shard and batch.
+        """
+        located: dict[int, list[tuple[int, int]]] = {}
+        for k, i in enumerate(items):
+            if not -len(self) <= i < len(self):
+                raise IndexError(f"index {i} out of range for {len(self)} samples")
+            shard, j = self.locate(int(self.indices[i]))
+            located.setdefault(shard, []).append((k, j))
+        out: list[AgentSample | None] = [None] * len(items)
+        for shard, entries in located.items():
+            got = samples_from_arrays(self._arrays(shard), [j for _, j in entries])
+            for (k, _), sample in zip(entries, got, strict=True):
+                out[k] = sample
+        return [s for s in out if s is not None]
 
     def split_keys(self) -> list[str]:
         """Split key of every sample of the whole cache (reads only that column)."""

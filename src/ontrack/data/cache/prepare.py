@@ -22,14 +22,14 @@ from ontrack.data.cache.shards import (
     sha256_file,
     write_npz,
 )
-from ontrack.data.cache.units import iter_unit_samples, list_units
+from ontrack.data.cache.units import iter_unit_samples_in_context, list_units
 from ontrack.data.counts import NoSamplesError, SourceCounts, describe_skips
 from ontrack.data.formats import SourceFormat
 from ontrack.data.readers.registry import (
     ReaderOptions,
     Unit,
 )
-from ontrack.data.samples import AgentSample, SampleConfig
+from ontrack.data.samples import AgentSample, SampleConfig, SceneContext
 from ontrack.io import OutputBusyError, OutputLock, atomic_write_json
 from ontrack.progress import ProgressBar, progress_bar
 
@@ -67,10 +67,14 @@ def _write_shard(job: _ShardJob) -> dict[str, Any]:
     directory = Path(job.directory)
     per_source: dict[str, SourceCounts] = {}
     samples: list[AgentSample] = []
-    for unit, got, counts in iter_unit_samples(job.units, job.config, job.options, job.map_root):
+    contexts: list[SceneContext | None] = []
+    for unit, got, ctx, counts in iter_unit_samples_in_context(
+        job.units, job.config, job.options, job.map_root
+    ):
         per_source.setdefault(unit.source, SourceCounts()).add(counts)
         samples.extend(got)
-    arrays = samples_to_arrays(samples, job.config)
+        contexts.extend(ctx)
+    arrays = samples_to_arrays(samples, job.config, contexts)
     npz = directory / f"{_shard_name(job.shard)}.npz"
     write_npz(npz, arrays)
     record = {

@@ -27,12 +27,14 @@ from ontrack.data.readers.registry import (
     Unit,
     files_under,
 )
-from ontrack.data.samples import AgentSample, SampleConfig
+from ontrack.data.cache.compact import MAP_GROUPS, bits_equal, decode_columns, encode_columns
+from ontrack.data.samples import AgentSample, SampleConfig, SceneContext
 from ontrack.io import atomic_write_bytes
 
 #: Bumped whenever the shard layout or the sample extraction changes meaning (4: samples carry
-#: ``extras["map_coverage"]``; manifests record each shard's size).
-FORMAT_VERSION = 4
+#: ``extras["map_coverage"]``; manifests record each shard's size; 5: the compact columns of
+#: :mod:`ontrack.data.cache.compact`).
+FORMAT_VERSION = 5
 
 #: The file whose presence marks a cache directory complete (written last by ``prepare``).
 MANIFEST_FILE = "manifest.json"
@@ -219,7 +221,7 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
                 if math.prod(shape) == 0:
                     out[name] = np.zeros(shape, dtype=dtype)
                 else:
-                    out[name] = np.memmap(
+                    mapped = np.memmap(
                         p,
                         dtype=dtype,
                         mode="r",
@@ -227,56 +229,81 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
                         shape=tuple(shape),
                         order="F" if fortran else "C",
                     )
+                    # a plain view of the map: indexing an np.memmap runs Python code per call
+                    out[name] = mapped.view(np.ndarray)
     except (zipfile.BadZipFile, ValueError, OSError) as exc:
         raise CacheError(f"{p}: cannot read shard: {exc}") from exc
     return out
 
 
-def samples_to_arrays(samples: Sequence[AgentSample], config: SampleConfig) -> dict[str, Any]:
-    """Pack samples into the shard arrays, column by column of :data:`ontrack.data.schema.FIELDS`.
+def samples_to_arrays(
+    samples: Sequence[AgentSample],
+    config: SampleConfig,
+    contexts: Sequence[SceneContext | None] | None = None,
+) -> dict[str, Any]:
+    """Pack samples into the shard arrays (the compact columns of :mod:`.compact`).
 
-    Fixed fields and poses are stacked; each ragged group is concatenated, with
-    ``<group>_offsets`` (``B + 1`` int64); strings are unicode columns and the extras one JSON
-    column ``extras_json``; ``split_key`` repeats ``extras["split_key"]`` so that splitting a
-    cache reads one column.
+    Fixed, pose and ragged fields get the columns of
+    :func:`~ontrack.data.cache.compact.encode_columns` (map rows referenced into world rows of
+    ``contexts`` where that is smaller); ``<group>_offsets`` (``B + 1`` int64) bound each
+    sample's ragged rows; strings are unicode columns and the extras one JSON column
+    ``extras_json``; ``split_key`` repeats ``extras["split_key"]`` so that splitting a cache
+    reads one column.
+
+    Every sample is read back before the arrays are returned; a map group whose rows differ
+    in any bit is stored inline instead (exact by construction).
+
+    Raises:
+        RuntimeError: naming the sample and fields when a sample still reads back otherwise
+            (a codec bug, never a property of the data).
     """
-    out: dict[str, Any] = {}
-    for f in schema.fields_of_kind("fixed", "pose"):
-        dtype = np.dtype(f.dtype)
-        if samples:
-            out[f.name] = np.stack([np.asarray(getattr(s, f.name), dtype=dtype) for s in samples])
-        else:
-            out[f.name] = np.zeros((0, *schema.resolve_shape(f, config)), dtype=dtype)
-    for group in schema.RAGGED_GROUPS.values():
-        lengths = [len(getattr(s, group.fields[0])) for s in samples]
-        out[f"{group.name}_offsets"] = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
-    for f in schema.fields_of_kind("ragged"):
-        dtype = np.dtype(f.dtype)
-        parts = [np.asarray(getattr(s, f.name), dtype=dtype) for s in samples]
-        empty = np.zeros(schema.resolve_shape(f, config, ragged_length=0), dtype=dtype)
-        out[f.name] = np.concatenate(parts) if parts else empty
-    for f in schema.fields_of_kind("string"):
-        out[f.name] = np.array([getattr(s, f.name) for s in samples], dtype=np.str_)
-    out["split_key"] = np.array([str(s.extras.get("split_key", "")) for s in samples], np.str_)
-    out["extras_json"] = np.array([encode_extras(s.extras) for s in samples], dtype=np.str_)
+    inline: frozenset[str] = frozenset()
+    by_field = {name: g.name for g in MAP_GROUPS for name in g.fields}
+    while True:
+        out = encode_columns(samples, config, contexts, inline)
+        for group in schema.RAGGED_GROUPS.values():
+            lengths = [len(getattr(s, group.fields[0])) for s in samples]
+            out[f"{group.name}_offsets"] = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
+        for f in schema.fields_of_kind("string"):
+            out[f.name] = np.array([getattr(s, f.name) for s in samples], dtype=np.str_)
+        out["split_key"] = np.array([str(s.extras.get("split_key", "")) for s in samples], np.str_)
+        out["extras_json"] = np.array([encode_extras(s.extras) for s in samples], dtype=np.str_)
+        back = samples_from_arrays(dict(out), range(len(samples)))  # memos stay out of `out`
+        wrong = {name for a, b in zip(back, samples, strict=True) for name in differing_fields(a, b)}
+        if not wrong:
+            return out
+        groups = {by_field[name] for name in wrong if name in by_field}
+        if wrong - set(by_field) or groups <= inline:
+            raise RuntimeError(f"cache shard: fields {sorted(wrong)} do not read back exactly")
+        inline = inline | groups
+
+
+def differing_fields(a: AgentSample, b: AgentSample) -> list[str]:
+    """Names of the fields of two samples that differ in any bit (extras compared as JSON)."""
+    out = [
+        f.name
+        for f in schema.FIELDS
+        if f.kind != "extras" and not bits_equal(getattr(a, f.name), getattr(b, f.name))
+    ]
+    if encode_extras(a.extras) != encode_extras(b.extras):
+        out.append("extras")
+    return out
+
+
+def samples_from_arrays(arrays: dict[str, NDArray[Any]], rows: Sequence[int]) -> list[AgentSample]:
+    """Samples ``rows`` of a shard's arrays, decoded together (copies out of any memory map)."""
+    out = []
+    for i, values in zip(rows, decode_columns(arrays, rows), strict=True):
+        for f in schema.fields_of_kind("string"):
+            values[f.name] = str(arrays[f.name][i])
+        values["extras"] = decode_extras(str(arrays["extras_json"][i]))
+        out.append(AgentSample(**values))
     return out
 
 
 def sample_from_arrays(arrays: dict[str, NDArray[Any]], i: int) -> AgentSample:
     """Sample ``i`` of a shard's arrays (copies out of any memory map)."""
-    values: dict[str, Any] = {}
-    for f in schema.fields_of_kind("fixed", "pose"):
-        value = np.array(arrays[f.name][i])
-        values[f.name] = float(value) if f.kind == "pose" and not f.shape else value
-    for group in schema.RAGGED_GROUPS.values():
-        lo, hi = (int(v) for v in arrays[f"{group.name}_offsets"][i : i + 2])
-        for name in group.fields:
-            values[name] = np.array(arrays[name][lo:hi])
-    for f in schema.fields_of_kind("string"):
-        values[f.name] = str(arrays[f.name][i])
-    (extras,) = schema.fields_of_kind("extras")
-    values[extras.name] = decode_extras(str(arrays["extras_json"][i]))
-    return AgentSample(**values)
+    return samples_from_arrays(arrays, [i])[0]
 
 
 def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:

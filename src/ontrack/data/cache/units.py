@@ -8,6 +8,9 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from ontrack.data.counts import NoSamplesError, SourceCounts
 from ontrack.data.formats import SourceFormat
@@ -25,7 +28,14 @@ from ontrack.data.readers.registry import (
     is_synthetic_spec,
     reader_for,
 )
-from ontrack.data.samples import NO_MAP_COVERAGE, AgentSample, SampleConfig, extract_samples
+from ontrack.data.samples import (
+    NO_MAP_COVERAGE,
+    AgentSample,
+    SampleConfig,
+    SceneContext,
+    extract_samples,
+    resample_scene,
+)
 from ontrack.data.scene import Scene
 
 
@@ -120,6 +130,17 @@ def _unit_counts(unit: Unit, rep: ReadReport) -> SourceCounts:
     return c
 
 
+def _add_samples(counts: SourceCounts, unit: Unit, got: list[AgentSample], skipped: Any) -> None:
+    """Label a scene's samples with their unit's source and count them into ``counts``."""
+    for s in got:
+        s.extras["source_name"] = unit.source
+    counts.windows += len(got)
+    counts.skipped.update(skipped)
+    uncovered = sum(not s.extras.get("map_coverage", True) for s in got)
+    if uncovered:
+        counts.map_undefined[NO_MAP_COVERAGE] += uncovered
+
+
 def iter_unit_samples(
     units: Sequence[Unit],
     config: SampleConfig,
@@ -138,12 +159,35 @@ def iter_unit_samples(
         samples: list[AgentSample] = []
         for scene in scenes:
             got, skipped = extract_samples(scene, config)
-            for s in got:
-                s.extras["source_name"] = unit.source
+            _add_samples(counts, unit, got, skipped)
             samples.extend(got)
-            counts.windows += len(got)
-            counts.skipped.update(skipped)
-            uncovered = sum(not s.extras.get("map_coverage", True) for s in got)
-            if uncovered:
-                counts.map_undefined[NO_MAP_COVERAGE] += uncovered
         yield unit, samples, counts
+
+
+def iter_unit_samples_in_context(
+    units: Sequence[Unit],
+    config: SampleConfig,
+    options: ReaderOptions | None = None,
+    map_root: str | None = None,
+) -> Iterator[tuple[Unit, list[AgentSample], list[SceneContext], SourceCounts]]:
+    """:func:`iter_unit_samples` with the scene context each sample was cut from.
+
+    The cache stores map rows as references into these world-frame contexts. Each scene's
+    context is built here for every valid track position (a superset of its samples'
+    origins, which keeps every ring the samples' crops need: the samples are the same).
+    """
+    for unit in units:
+        scenes, rep = read_unit(unit, options, map_root)
+        counts = _unit_counts(unit, rep)
+        samples: list[AgentSample] = []
+        contexts: list[SceneContext] = []
+        for raw in scenes:
+            scene = resample_scene(raw, config.sample_rate_hz)
+            tracks = scene.tracks
+            origins = np.asarray(tracks.position[tracks.valid], dtype=np.float64)[:, :2]
+            context = SceneContext.build(scene, config, origins if len(origins) else None)
+            got, skipped = extract_samples(scene, config, context)
+            _add_samples(counts, unit, got, skipped)
+            samples.extend(got)
+            contexts.extend([context] * len(got))
+        yield unit, samples, contexts, counts
