@@ -30,12 +30,13 @@ def _copy(cache: Path, tmp_path: Path) -> Path:
 
 
 def _flip_one_bit(shard: Path) -> None:
-    """Flip the lowest bit of the last byte of the ``future`` array's data in ``shard``."""
+    """Flip the lowest bit of the last byte of the ``future`` column's data in ``shard``."""
     arrays = shards_mod.mmap_npz(shard)
-    future = arrays["future"]
-    assert isinstance(future, np.memmap)
-    offset = future.offset + future.nbytes - 1
-    del arrays, future
+    future = arrays["future@masked"]
+    mapped = future.base
+    assert isinstance(mapped, np.memmap)
+    offset = mapped.offset + future.nbytes - 1
+    del arrays, future, mapped
     data = bytearray(shard.read_bytes())
     data[offset] ^= 1
     shard.write_bytes(bytes(data))
@@ -52,10 +53,10 @@ def test_manifest_records_each_shard_digest(cache: Path) -> None:
 def test_a_flipped_bit_in_a_shard_is_an_error_naming_it(cache: Path, tmp_path: Path) -> None:
     path = _copy(cache, tmp_path)
     shard = path / "shard-00001.npz"
-    before = np.array(shards_mod.mmap_npz(shard)["future"])
+    before = np.array(shards_mod.mmap_npz(shard)["future@masked"])
     _flip_one_bit(shard)
     # the flip changes a ground-truth point (and so the scores) while the file still loads
-    after = np.array(shards_mod.mmap_npz(shard)["future"])
+    after = np.array(shards_mod.mmap_npz(shard)["future@masked"])
     assert (before != after).sum() == 1
     with pytest.raises(CacheError, match=r"shard-00001\.npz: sha256 .*cache is corrupt"):
         load_samples(path)

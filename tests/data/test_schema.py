@@ -10,6 +10,7 @@ import torch
 from ontrack.data import schema
 from ontrack.data.batch import AgentBatch
 from ontrack.data.cache import sample_from_arrays, samples_to_arrays
+from ontrack.data.cache.compact import MAP_GROUPS
 from ontrack.data.samples import AgentSample, SampleConfig, collate_samples, extract_samples
 from ontrack.data.samples import collate as collate_mod
 from ontrack.data.synthetic import generate_scene
@@ -65,9 +66,13 @@ def test_shard_columns_and_batch_follow_the_table() -> None:
     cfg = SampleConfig()
     got, _ = extract_samples(generate_scene(5), cfg)
     arrays = samples_to_arrays(got, cfg)
-    offsets = {f"{g}_offsets" for g in schema.RAGGED_GROUPS}
-    names = {f.name for f in schema.FIELDS if f.kind != "extras"}
-    assert set(arrays) == names | offsets | {"split_key", "extras_json"}
+    # every field has its column(s): its name, "<name>@<codec>" or its map group's
+    stored = {name.split("@")[0] for name in arrays}
+    groups = {name: g.name for g in MAP_GROUPS for name in g.fields}
+    for f in schema.FIELDS:
+        if f.kind != "extras":
+            assert groups.get(f.name, f.name) in stored, f.name
+    assert {f"{g}_offsets" for g in schema.RAGGED_GROUPS} | {"split_key", "extras_json"} <= stored
     empty = samples_to_arrays([], cfg)
     assert set(empty) == set(arrays)
     for name in arrays:

@@ -22,11 +22,16 @@ complete shards (checked against the size and SHA-256 their ``.json`` records) a
 Shards are written byte-for-byte deterministically (fixed zip timestamps, sorted members), so a
 resumed run produces exactly the files of an uninterrupted one.
 
-Shards hold only plain numpy arrays (no pickled objects): the fixed-size fields stacked over the
-shard's samples, the ragged ones (drivable-area edges, centrelines) concatenated with offsets,
-strings as unicode arrays, and the per-sample ``extras`` as JSON (arrays tagged and restored).
+Shards hold only plain numpy arrays (no pickled objects) in the compact columns of
+:mod:`~ontrack.data.cache.compact` (format 5): map pieces (polyline points, centreline points,
+map boundary edges) as world-frame rows stored once per shard and referenced by each sample, moved
+into its agent frame when loading exactly as extraction moves them; masks bit-packed, types int8,
+masked fields without their zero padding; strings as unicode arrays and the per-sample
+``extras`` as JSON (arrays tagged and restored). Every sample reads back bit for bit what was
+cut from the source: the writer decodes each one before the shard is written.
 
 Modules: :mod:`~ontrack.data.cache.shards` (the key, the shard arrays, the manifest),
+:mod:`~ontrack.data.cache.compact` (the column codecs; its loop in ``_kernels``),
 :mod:`~ontrack.data.cache.units` (sources split into units, read into samples),
 :mod:`~ontrack.data.cache.prepare` (the writer) and :mod:`~ontrack.data.cache.dataset` (the
 reader); :mod:`~ontrack.data.cache.read_cache` keeps the raw sources that commands read as
@@ -53,6 +58,7 @@ from ontrack.data.cache.shards import (
     mmap_npz,
     read_manifest,
     sample_from_arrays,
+    samples_from_arrays,
     samples_to_arrays,
     write_npz,
 )
@@ -84,6 +90,7 @@ __all__ = [
     "read_manifest",
     "read_unit",
     "sample_from_arrays",
+    "samples_from_arrays",
     "samples_to_arrays",
     "write_npz",
 ]

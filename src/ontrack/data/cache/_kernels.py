@@ -16,7 +16,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-#: Columns of the per-sample frame parameters (see :func:`~ontrack.data.cache.compact.frame_parameters`).
+#: Columns of the per-sample frame parameters
+#: (:func:`~ontrack.data.cache.compact.frame_parameters`).
 OX, OY, COS, SIN, R00, R01, R10, R11, TX, TY, YAW = range(11)
 #: Row kinds: polyline points (x, y, dx, dy), centreline points (x, y, heading), map boundary
 #: edges (start, end, start normal, end normal).
@@ -34,7 +35,8 @@ def _wrap_angle(a: float) -> float:  # pragma: no cover - compiled
             m += two_pi
     else:
         m = math.copysign(0.0, two_pi)
-    return math.pi - m
+    out: float = math.pi - m
+    return out
 
 
 @numba.njit(cache=True)
@@ -46,35 +48,39 @@ def _move_rows(
     frames: Any,
     kind: int,
     dest: Any,
-    out: Any,
+    head: Any,
+    tail: Any,
 ) -> None:  # pragma: no cover - compiled
     at = 0
     for r in range(len(run_length)):
-        f = frames[run_sample[r]]
-        c, s = f[COS], f[SIN]
+        k = run_sample[r]
+        c, s = frames[k, COS], frames[k, SIN]
+        ox, oy = frames[k, OX], frames[k, OY]
         for i in range(run_start[r], run_start[r] + run_length[r]):
-            w = table[i]
-            o = out[dest[at]] if len(dest) else out[at]
+            j = dest[at] if len(dest) else at
             if kind == AREA:
-                for k in range(4):
-                    x, y = w[2 * k], w[2 * k + 1]
-                    ax = x * f[R00] + y * f[R01]
-                    ay = x * f[R10] + y * f[R11]
-                    if k < 2:
-                        ax = ax + f[TX]
-                        ay = ay + f[TY]
-                    o[2 * k] = ax
-                    o[2 * k + 1] = ay
+                r00, r01, r10, r11 = frames[k, R00], frames[k, R01], frames[k, R10], frames[k, R11]
+                x, y = table[i, 0], table[i, 1]
+                head[j, 0] = (x * r00 + y * r01) + frames[k, TX]
+                head[j, 1] = (x * r10 + y * r11) + frames[k, TY]
+                for q in range(3):
+                    x, y = table[i, 2 * q + 2], table[i, 2 * q + 3]
+                    ax, ay = x * r00 + y * r01, x * r10 + y * r11
+                    if q == 0:
+                        ax, ay = ax + frames[k, TX], ay + frames[k, TY]
+                    tail[j, 2 * q] = ax
+                    tail[j, 2 * q + 1] = ay
             else:
-                dx = w[0] - f[OX]
-                dy = w[1] - f[OY]
-                o[0] = c * dx + s * dy
-                o[1] = -s * dx + c * dy
+                dx = table[i, 0] - ox
+                dy = table[i, 1] - oy
+                head[j, 0] = c * dx + s * dy
+                head[j, 1] = -s * dx + c * dy
                 if kind == POLYLINE:
-                    o[2] = c * w[2] + s * w[3]
-                    o[3] = -s * w[2] + c * w[3]
+                    u, v = table[i, 2], table[i, 3]
+                    tail[j, 0] = c * u + s * v
+                    tail[j, 1] = -s * u + c * v
                 else:
-                    o[2] = _wrap_angle(w[2] - f[YAW])
+                    tail[j, 0] = _wrap_angle(table[i, 2] - frames[k, YAW])
             at += 1
 
 
@@ -83,9 +89,9 @@ def move_rows(
     runs: tuple[NDArray[Any], NDArray[Any], NDArray[np.int64]],
     frames: NDArray[np.float64],
     kind: int,
-    out: NDArray[np.float32] | None = None,
+    out: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
     dest: NDArray[np.int64] | None = None,
-) -> NDArray[np.float32]:
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """Rows ``table[start : start + length]`` of each run, moved into its sample's frame.
 
     Args:
@@ -94,7 +100,8 @@ def move_rows(
             of ``frames``).
         frames: ``(b, 11)`` frame parameters (:data:`OX` ... :data:`YAW`).
         kind: :data:`POLYLINE`, :data:`CENTERLINE` or :data:`AREA`.
-        out: ``(M, width)`` float32 to write into (a new ``(n, width)`` when None).
+        out: float32 ``(M, 2)`` and ``(M, width - 2)`` to write the first two and the other
+            columns into (new ``(n, ...)`` arrays when None).
         dest: row of ``out`` of each moved row (consecutive from 0 when None).
 
     Returns:
@@ -102,7 +109,8 @@ def move_rows(
     """
     start, length, sample = (np.ascontiguousarray(a, dtype=np.int64) for a in runs)
     if out is None:
-        out = np.zeros((int(length.sum()), table.shape[1]), dtype=np.float32)
+        n = int(length.sum())
+        out = (np.zeros((n, 2), np.float32), np.zeros((n, table.shape[1] - 2), np.float32))
     _move_rows(
         np.ascontiguousarray(table, dtype=np.float64),
         start,
@@ -111,6 +119,74 @@ def move_rows(
         np.ascontiguousarray(frames, dtype=np.float64),
         kind,
         np.zeros(0, np.int64) if dest is None else np.ascontiguousarray(dest, dtype=np.int64),
-        out,
+        *out,
     )
+    return out
+
+
+@numba.njit(cache=True)
+def _run_ids(bits: Any, first: Any, counts: Any) -> Any:  # pragma: no cover - compiled
+    out = np.empty(counts.sum(), dtype=np.int64)
+    at = 0
+    for k in range(len(first)):
+        run = -1
+        for i in range(first[k], first[k] + counts[k]):
+            run += (bits[i >> 3] >> (7 - (i & 7))) & 1
+            out[at] = run
+            at += 1
+    return out
+
+
+def run_ids(bits: NDArray[np.uint8], first: NDArray[Any], counts: NDArray[Any]) -> NDArray[Any]:
+    """Run numbers from packed run-start flags, restarting at 0 in each sample.
+
+    Args:
+        bits: ``np.packbits`` of the flags of every row of the shard.
+        first: ``(b,)`` first row of each sample.
+        counts: ``(b,)`` its rows.
+
+    Returns:
+        ``(sum(counts),)`` int64: per row the number of run starts up to it in its sample, - 1.
+    """
+    out: NDArray[Any] = _run_ids(
+        np.ascontiguousarray(bits),
+        np.ascontiguousarray(first, dtype=np.int64),
+        np.ascontiguousarray(counts, dtype=np.int64),
+    )
+    return out
+
+
+@numba.njit(cache=True)
+def _copy_rows(
+    rows: Any, run_start: Any, run_length: Any, dest: Any, head: Any, tail: Any
+) -> None:  # pragma: no cover - compiled
+    at = 0
+    width = rows.shape[1]
+    for r in range(len(run_length)):
+        for i in range(run_start[r], run_start[r] + run_length[r]):
+            j = dest[at] if len(dest) else at
+            head[j, 0] = rows[i, 0]
+            head[j, 1] = rows[i, 1]
+            for q in range(2, width):
+                tail[j, q - 2] = rows[i, q]
+            at += 1
+
+
+def copy_rows(
+    rows: NDArray[np.float32],
+    runs: tuple[NDArray[Any], NDArray[Any]],
+    out: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
+    dest: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Rows ``rows[start : start + length]`` of each run, as they are.
+
+    :func:`move_rows`' counterpart for agent-frame rows stored inline (same ``out``, ``dest``).
+    """
+    start, length = (np.ascontiguousarray(a, dtype=np.int64) for a in runs)
+    if out is None:
+        n = int(length.sum())
+        out = (np.zeros((n, 2), np.float32), np.zeros((n, rows.shape[1] - 2), np.float32))
+    none = np.zeros(0, np.int64)
+    target = none if dest is None else np.ascontiguousarray(dest, dtype=np.int64)
+    _copy_rows(rows, start, length, target, *out)
     return out

@@ -34,8 +34,8 @@ import torch
 from numpy.typing import NDArray
 
 from ontrack.data import schema
-from ontrack.data.samples import AgentSample, SampleConfig, SceneContext
 from ontrack.data.cache import _kernels
+from ontrack.data.samples import AgentSample, SampleConfig, SceneContext
 from ontrack.geometry.frames import agent_frame_transform
 
 Arrays = dict[str, NDArray[Any]]
@@ -66,8 +66,10 @@ def frame_parameters(
     they may differ from ``math``'s in the last bit), then the yaw.
 
     Args:
-        origin: ``(b, 2)`` world origins; yaw ``(b,)`` headings.
-        rotation: ``(b, 2, 2)``; translation ``(b, 2)``.
+        origin: ``(b, 2)`` world origins.
+        yaw: ``(b,)`` headings, radians.
+        rotation: ``(b, 2, 2)``, or None.
+        translation: ``(b, 2)``, or None.
     """
     origin = np.asarray(origin, dtype=np.float64).reshape(-1, 2)
     yaw = np.asarray(yaw, dtype=np.float64).reshape(-1)
@@ -192,8 +194,8 @@ def match_rows(
         return None
     one = np.zeros(1, np.int64)
     runs = (one, np.array([len(near)]), one)
-    moved = _kernels.move_rows(world[near], runs, frame, group.kind)
-    candidates = _row_keys(moved)
+    head, tail = _kernels.move_rows(world[near], runs, frame, group.kind)
+    candidates = _row_keys(np.concatenate([head, tail], axis=1))
     order = np.argsort(candidates, kind="stable")
     ordered = candidates[order]
     keys = _row_keys(rows)
@@ -219,7 +221,8 @@ def _expand_runs(starts: NDArray[Any], lengths: NDArray[Any]) -> NDArray[np.int6
     lengths = lengths.astype(np.int64)
     total = int(lengths.sum())
     before = np.cumsum(lengths) - lengths
-    return np.repeat(starts.astype(np.int64) - before, lengths) + np.arange(total)
+    index: NDArray[np.int64] = np.repeat(starts.astype(np.int64) - before, lengths)
+    return index + np.arange(total)
 
 
 def _offsets(lengths: Sequence[int]) -> NDArray[np.int64]:
@@ -236,8 +239,9 @@ def _narrowest_float(column: NDArray[np.float64]) -> NDArray[Any]:
 
 def _encode_inline(group: MapGroup, samples: Sequence[AgentSample]) -> Arrays:
     rows = [group.rows(s) for s in samples]
+    empty = np.zeros((0, group.width), np.float32)
     return {
-        f"{group.name}@inline": np.concatenate(rows) if rows else np.zeros((0, group.width), np.float32),
+        f"{group.name}@inline": np.concatenate(rows) if rows else empty,
         f"{group.name}@inline_offsets": _offsets([len(r) for r in rows]),
     }
 
@@ -344,12 +348,16 @@ def _encode_fixed(samples: Sequence[AgentSample], config: SampleConfig) -> Array
         if f.kind == "pose":
             out[f.name] = value
         elif value.dtype == np.bool_:
-            out[f"{f.name}@bits"] = np.packbits(value.reshape(len(value), -1), axis=1)
-        elif value.dtype.kind == "i" and bits_equal(value.astype(np.int8).astype(value.dtype), value):
+            out[f"{f.name}@bits"] = np.packbits(
+                value.reshape(len(value), math.prod(value.shape[1:])), axis=1
+            )
+        elif value.dtype.kind == "i" and bits_equal(
+            value.astype(np.int8).astype(value.dtype), value
+        ):
             out[f"{f.name}@int8"] = value.astype(np.int8)
         elif mask is not None and _zero_outside(value, mask):
             out[f"{f.name}@masked"] = value[mask]
-            counts = mask.reshape(len(mask), -1).sum(1)
+            counts = mask.reshape(len(mask), math.prod(mask.shape[1:])).sum(1)
             out[f"{MASKED_BY[f.name]}@offsets"] = _offsets(counts.tolist())
         else:
             out[f.name] = value
@@ -367,7 +375,6 @@ def _encode_run_ids(samples: Sequence[AgentSample]) -> Arrays:
         flags.append(np.concatenate([[True], step == 1]) if len(ids) else np.zeros(0, bool))
     joined = np.concatenate([np.zeros(0, bool), *flags])
     return {"centerline_polyline@starts": np.packbits(joined)}
-
 
 
 def encode_columns(
@@ -437,16 +444,14 @@ _FIXED_MASKS_FIRST = tuple(
 
 def _decode_run_ids(arrays: Arrays, rows: NDArray[np.int64]) -> NDArray[np.int64]:
     """``centerline_polyline`` of the samples, concatenated."""
-    index, counts = _ranges(arrays["centerline_offsets"], rows)
+    offsets = arrays["centerline_offsets"]
     if "centerline_polyline" in arrays:
+        index, _ = _ranges(offsets, rows)
         return np.array(arrays["centerline_polyline"][index])
-    bits = arrays["centerline_polyline@starts"]
-    flags = (bits[index >> 3] >> (7 - (index & 7))) & 1
-    ends = np.cumsum(counts)
-    run = np.concatenate([[0], np.cumsum(flags, dtype=np.int64)])
-    # restart the numbering in each sample: less the runs started before its first row
-    before = run[np.concatenate([[0], ends[:-1]])] if len(ends) else np.zeros(0, np.int64)
-    ids: NDArray[np.int64] = run[1:] - np.repeat(before, counts) - 1
+    first = offsets[rows]
+    ids: NDArray[np.int64] = _kernels.run_ids(
+        arrays["centerline_polyline@starts"], first, offsets[rows + 1] - first
+    )
     return ids
 
 
@@ -464,20 +469,20 @@ def _group_rows(
     arrays: Arrays,
     rows: NDArray[np.int64],
     frames: NDArray[np.float64],
-    out: NDArray[np.float32] | None = None,
+    out: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
     dest: NDArray[np.int64] | None = None,
-) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], NDArray[np.int64]]:
     """The agent-frame rows of a group of the samples and their counts per sample.
 
-    The rows go to rows ``dest`` of ``out`` when given, else to a new array, in order.
+    The rows' first two columns and the others go to rows ``dest`` of ``out`` when given,
+    else to new arrays, in order.
     """
     name = group.name
     if f"{name}@inline" in arrays:
-        index, counts = _ranges(arrays[f"{name}@inline_offsets"], rows)
-        if out is None:
-            return arrays[f"{name}@inline"][index], counts
-        out[dest] = arrays[f"{name}@inline"][index]
-        return out, counts
+        offsets = arrays[f"{name}@inline_offsets"]
+        first = offsets[rows]
+        counts = offsets[rows + 1] - first
+        return _kernels.copy_rows(arrays[f"{name}@inline"], (first, counts), out, dest), counts
     runs, run_counts = _ranges(arrays[f"{name}@run_offsets"], rows)
     lengths = arrays[f"{name}@run_length"][runs]
     sample = np.repeat(np.arange(len(rows)), run_counts)
@@ -507,17 +512,17 @@ def decode_columns(arrays: Arrays, rows: Sequence[int]) -> list[dict[str, Any]]:
         arrays["frame@translation"][index],
     )
     valid = fixed["polyline_valid"]
-    slots = np.zeros((valid.size, 4), np.float32)
+    slots = (np.zeros((valid.size, 2), np.float32), np.zeros((valid.size, 2), np.float32))
     _group_rows(MAP_GROUPS[0], arrays, index, frames, slots, np.flatnonzero(valid))
-    fixed["polyline_position"] = np.ascontiguousarray(slots[:, :2]).reshape(*valid.shape, 2)
-    fixed["polyline_direction"] = np.ascontiguousarray(slots[:, 2:]).reshape(*valid.shape, 2)
-    lines, line_counts = _group_rows(MAP_GROUPS[1], arrays, index, frames)
-    edges, edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames)
+    fixed["polyline_position"] = slots[0].reshape(*valid.shape, 2)
+    fixed["polyline_direction"] = slots[1].reshape(*valid.shape, 2)
+    (points, heading), line_counts = _group_rows(MAP_GROUPS[1], arrays, index, frames)
+    (start, rest), edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames)
     ragged = {
-        "centerline_points": _split(np.ascontiguousarray(lines[:, :2]), line_counts),
-        "centerline_yaw": _split(np.ascontiguousarray(lines[:, 2]), line_counts),
+        "centerline_points": _split(np.ascontiguousarray(points), line_counts),
+        "centerline_yaw": _split(np.ascontiguousarray(heading).reshape(-1), line_counts),
         "centerline_polyline": _split(_decode_run_ids(arrays, index), line_counts),
-        "area_edges": _split(edges.reshape(-1, 4, 2), edge_counts),
+        "area_edges": _split(np.concatenate([start, rest], axis=1).reshape(-1, 4, 2), edge_counts),
     }
     out: list[dict[str, Any]] = []
     for k in range(len(index)):

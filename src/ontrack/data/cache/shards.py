@@ -1,8 +1,8 @@
 """The on-disk format of a cache: its key, the shard arrays, the extras JSON and the manifest.
 
-Shards hold only plain numpy arrays (no pickled objects): the fixed-size fields stacked over the
-shard's samples, the ragged ones (drivable-area edges, centrelines) concatenated with offsets,
-strings as unicode arrays, and the per-sample ``extras`` as JSON (arrays tagged and restored).
+Shards hold only plain numpy arrays (no pickled objects): the compact columns of
+:mod:`~ontrack.data.cache.compact` for the fixed, pose and ragged fields, strings as unicode
+arrays, and the per-sample ``extras`` as JSON (arrays tagged and restored).
 Shards are written byte-for-byte deterministically (fixed zip timestamps, sorted members).
 """
 
@@ -22,12 +22,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ontrack.data import schema
+from ontrack.data.cache.compact import MAP_GROUPS, bits_equal, decode_columns, encode_columns
 from ontrack.data.readers.registry import (
     ReaderOptions,
     Unit,
     files_under,
 )
-from ontrack.data.cache.compact import MAP_GROUPS, bits_equal, decode_columns, encode_columns
 from ontrack.data.samples import AgentSample, SampleConfig, SceneContext
 from ontrack.io import atomic_write_bytes
 
@@ -269,7 +269,9 @@ def samples_to_arrays(
         out["split_key"] = np.array([str(s.extras.get("split_key", "")) for s in samples], np.str_)
         out["extras_json"] = np.array([encode_extras(s.extras) for s in samples], dtype=np.str_)
         back = samples_from_arrays(dict(out), range(len(samples)))  # memos stay out of `out`
-        wrong = {name for a, b in zip(back, samples, strict=True) for name in differing_fields(a, b)}
+        wrong = {
+            name for a, b in zip(back, samples, strict=True) for name in differing_fields(a, b)
+        }
         if not wrong:
             return out
         groups = {by_field[name] for name in wrong if name in by_field}
