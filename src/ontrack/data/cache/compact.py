@@ -24,6 +24,7 @@ to a plainer codec for a column where anything differs (see :func:`encode_shard`
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -146,8 +147,8 @@ MAP_GROUPS: tuple[MapGroup, ...] = (
 )
 
 
-def _group_of_field() -> dict[str, MapGroup]:
-    return {name: g for g in MAP_GROUPS for name in g.fields}
+#: Field name -> its map group, for the fields a group stores.
+_GROUP_OF_FIELD = {name: g for g in MAP_GROUPS for name in g.fields}
 
 
 def bits_equal(a: Any, b: Any) -> bool:
@@ -156,10 +157,22 @@ def bits_equal(a: Any, b: Any) -> bool:
     return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
 
 
-def _row_keys(rows: NDArray[Any]) -> NDArray[Any]:
-    """Each float32 row as one opaque bytes value (sortable, compared bit for bit)."""
-    r = np.ascontiguousarray(rows, dtype=np.float32)
-    return r.view(np.dtype((np.void, 4 * r.shape[1]))).ravel()
+def _row_bits(rows: NDArray[Any]) -> NDArray[np.uint32]:
+    """The bits of each float32 row, ``(n, width)`` uint32."""
+    return np.ascontiguousarray(rows, dtype=np.float32).view(np.uint32)
+
+
+def _row_hashes(bits: NDArray[np.uint32]) -> NDArray[np.uint64]:
+    """One uint64 per row of :func:`_row_bits` (FNV-1a over its words): equal rows, equal hash.
+
+    Sorting and searching these is several times faster than the rows' bytes; a match found
+    through them is confirmed on the bits themselves.
+    """
+    h = np.full(len(bits), 0xCBF29CE484222325, dtype=np.uint64)
+    for j in range(bits.shape[1]):
+        h ^= bits[:, j]
+        h *= np.uint64(0x100000001B3)  # wraps modulo 2**64
+    return h
 
 
 def match_rows(
@@ -195,14 +208,14 @@ def match_rows(
     one = np.zeros(1, np.int64)
     runs = (one, np.array([len(near)]), one)
     head, tail = _kernels.move_rows(world[near], runs, frame, group.kind)
-    candidates = _row_keys(np.concatenate([head, tail], axis=1))
-    order = np.argsort(candidates, kind="stable")
-    ordered = candidates[order]
-    keys = _row_keys(rows)
-    at = np.minimum(np.searchsorted(ordered, keys), len(ordered) - 1)
-    if not bool(np.all(ordered[at] == keys)):
+    candidates = _row_bits(np.concatenate([head, tail], axis=1))
+    hashes = _row_hashes(candidates)
+    order = np.argsort(hashes, kind="stable")
+    wanted = _row_bits(rows)
+    at = order[np.minimum(np.searchsorted(hashes[order], _row_hashes(wanted)), len(order) - 1)]
+    if not np.array_equal(candidates[at], wanted):  # not found (or, vanishingly, a collision)
         return None
-    found: NDArray[np.int64] = near[order[at]]
+    found: NDArray[np.int64] = near[at]
     return found
 
 
@@ -331,7 +344,7 @@ def _zero_outside(values: NDArray[Any], mask: NDArray[np.bool_]) -> bool:
 
 def _encode_fixed(samples: Sequence[AgentSample], config: SampleConfig) -> Arrays:
     """Fixed-size and pose fields (not those of a map group), each with its narrowest codec."""
-    in_group = _group_of_field()
+    in_group = _GROUP_OF_FIELD
     stacked: Arrays = {}
     for f in schema.fields_of_kind("fixed", "pose"):
         dtype = np.dtype(f.dtype)
@@ -410,36 +423,54 @@ def _ranges(offsets: NDArray[Any], rows: NDArray[np.int64]) -> tuple[NDArray[np.
     return _expand_runs(lo, counts), counts
 
 
+#: Fixed and pose fields, masks before the fields they mask.
+_FIXED_MASKS_FIRST = tuple(
+    sorted(schema.fields_of_kind("fixed", "pose"), key=lambda f: f.name in MASKED_BY)
+)
+
+
+def _unmask(
+    mask: NDArray[np.bool_],
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+    values: NDArray[Any],
+    shape: tuple[int, ...],
+) -> NDArray[Any]:
+    """The ``shape`` array (``mask.shape`` + trailing axes) with ``values`` where ``mask`` is set.
+
+    Sample ``k``'s values are ``values[lo[k]:hi[k]]``, in row-major order; the rest is ``+0.0``.
+    """
+    out = np.zeros(shape, dtype=values.dtype)
+    flat = mask.reshape(len(mask), math.prod(mask.shape[1:]))
+    width = math.prod(shape[mask.ndim :])
+    packed = values.reshape(len(values), width)
+    _kernels.scatter_masked(flat, lo, hi, packed, out.reshape(flat.size, width))
+    return out
+
+
 def _decode_fixed(arrays: Arrays, rows: NDArray[np.int64]) -> Arrays:
-    """Fixed-size and pose fields of the samples ``rows``, stacked ``(b, ...)``."""
+    """Fixed-size and pose fields of the samples ``rows`` (not a map group's), ``(b, ...)``."""
     out: Arrays = {}
     for f in _FIXED_MASKS_FIRST:
         if f.name in arrays:
             out[f.name] = arrays[f.name][rows]
             continue
-        if f.name in _group_of_field():
+        if f.name in _GROUP_OF_FIELD:
             continue
-        shape = (len(rows), *(int(n) for n in arrays[f"{f.name}@shape"]))
+        shape = (len(rows), *arrays[f"{f.name}@shape"].tolist())
         if f"{f.name}@bits" in arrays:
-            count = math.prod(shape[1:])
-            bits = np.unpackbits(arrays[f"{f.name}@bits"][rows], axis=1, count=count)
-            out[f.name] = bits.astype(bool).reshape(shape)
+            bits = _kernels.unpack_rows(arrays[f"{f.name}@bits"], rows, math.prod(shape[1:]))
+            out[f.name] = bits.reshape(shape)
         elif f"{f.name}@int8" in arrays:
             out[f.name] = arrays[f"{f.name}@int8"][rows].astype(f.dtype)
         elif f"{f.name}@masked" in arrays:
             mask = MASKED_BY[f.name]
-            index, _ = _ranges(arrays[f"{mask}@offsets"], rows)
-            value = np.zeros(shape, dtype=f.dtype)
-            value[out[mask]] = arrays[f"{f.name}@masked"][index]
-            out[f.name] = value
+            offsets = arrays[f"{mask}@offsets"]
+            values = arrays[f"{f.name}@masked"]
+            out[f.name] = _unmask(out[mask], offsets[rows], offsets[rows + 1], values, shape)
         else:
             raise KeyError(f"shard has no column for field {f.name!r}")
     return out
-
-
-_FIXED_MASKS_FIRST = tuple(
-    sorted(schema.fields_of_kind("fixed", "pose"), key=lambda f: f.name in MASKED_BY)
-)
 
 
 def _decode_run_ids(arrays: Arrays, rows: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -464,41 +495,81 @@ def _world_table(arrays: Arrays, group: MapGroup) -> NDArray[np.float64]:
     return arrays[key]
 
 
-def _group_rows(
-    group: MapGroup,
-    arrays: Arrays,
-    rows: NDArray[np.int64],
-    frames: NDArray[np.float64],
-    out: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
-    dest: NDArray[np.int64] | None = None,
-) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], NDArray[np.int64]]:
-    """The agent-frame rows of a group of the samples and their counts per sample.
+def _group_runs(
+    group: MapGroup, arrays: Arrays, rows: NDArray[np.int64]
+) -> tuple[NDArray[Any], tuple[NDArray[Any], NDArray[Any], NDArray[Any]], int, NDArray[np.int64]]:
+    """What :func:`~._kernels.move_rows` needs for a group's rows of the samples ``rows``.
 
-    The rows' first two columns and the others go to rows ``dest`` of ``out`` when given,
-    else to new arrays, in order.
+    Returns:
+        ``(table, runs, kind, counts)``: the stored rows, the runs of them in sample order,
+        the row kind (:data:`~._kernels.COPY` for inline rows) and each sample's row count.
     """
     name = group.name
     if f"{name}@inline" in arrays:
         offsets = arrays[f"{name}@inline_offsets"]
         first = offsets[rows]
         counts = offsets[rows + 1] - first
-        return _kernels.copy_rows(arrays[f"{name}@inline"], (first, counts), out, dest), counts
-    runs, run_counts = _ranges(arrays[f"{name}@run_offsets"], rows)
-    lengths = arrays[f"{name}@run_length"][runs]
+        runs = (first, counts, np.arange(len(rows)))
+        return arrays[f"{name}@inline"], runs, _kernels.COPY, counts
+    index, run_counts = _ranges(arrays[f"{name}@run_offsets"], rows)
+    lengths = arrays[f"{name}@run_length"][index]
     sample = np.repeat(np.arange(len(rows)), run_counts)
     bounds = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
     counts = np.diff(bounds[np.concatenate([[0], np.cumsum(run_counts)])])
-    runs_of = (arrays[f"{name}@run_start"][runs], lengths, sample)
-    table = _world_table(arrays, group)
-    return _kernels.move_rows(table, runs_of, frames, group.kind, out, dest), counts
+    runs = (arrays[f"{name}@run_start"][index], lengths, sample)
+    return _world_table(arrays, group), runs, group.kind, counts
+
+
+def _group_rows(
+    group: MapGroup,
+    arrays: Arrays,
+    rows: NDArray[np.int64],
+    frames: NDArray[np.float64],
+    whole: bool = False,
+) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], NDArray[np.int64]]:
+    """The agent-frame rows of a group of the samples and their counts per sample.
+
+    The rows are ``(first two columns, the others)``: two arrays, or, when ``whole``, the two
+    views of one ``(n, width)`` array (``head.base``).
+    """
+    table, runs, kind, counts = _group_runs(group, arrays, rows)
+    out = None
+    if whole:
+        rows_of = np.empty((int(counts.sum()), group.width), np.float32)
+        out = (rows_of[:, :2], rows_of[:, 2:])
+    return _kernels.move_rows(table, runs, frames, kind, out), counts
 
 
 def _split(values: NDArray[Any], counts: NDArray[np.int64]) -> list[NDArray[Any]]:
-    return np.split(values, np.cumsum(counts)[:-1]) if len(counts) else []
+    """``values`` cut into consecutive pieces of ``counts`` rows (views)."""
+    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    return [values[lo:hi] for lo, hi in itertools.pairwise(bounds)]
+
+
+def _decode_polylines(
+    arrays: Arrays, rows: NDArray[np.int64], frames: NDArray[np.float64], fixed: Arrays
+) -> None:
+    """Add ``polyline_position`` and ``polyline_direction`` (zero where not valid) to ``fixed``.
+
+    The rows are moved straight to their places (the valid entries, in order).
+    """
+    valid = fixed["polyline_valid"]
+    table, runs, kind, counts = _group_runs(MAP_GROUPS[0], arrays, rows)
+    flat = valid.reshape(len(valid), math.prod(valid.shape[1:]))
+    if not np.array_equal(counts, flat.sum(axis=1)):
+        raise ValueError("shard: polyline rows do not match polyline_valid")
+    position = np.zeros((*valid.shape, 2), np.float32)
+    direction = np.zeros((*valid.shape, 2), np.float32)
+    out = (position.reshape(flat.size, 2), direction.reshape(flat.size, 2))
+    _kernels.move_rows(table, runs, frames, kind, out, flat)
+    fixed["polyline_position"], fixed["polyline_direction"] = position, direction
 
 
 def decode_columns(arrays: Arrays, rows: Sequence[int]) -> list[dict[str, Any]]:
     """The fixed, pose and ragged fields of the samples ``rows`` of :func:`encode_columns`.
+
+    Each field is decoded for all the samples at once, into one array; a sample's values are
+    views of it.
 
     Returns:
         One dict per sample, field name -> value (arrays; a shape-``()`` pose a float).
@@ -511,23 +582,21 @@ def decode_columns(arrays: Arrays, rows: Sequence[int]) -> list[dict[str, Any]]:
         arrays["frame@rotation"][index],
         arrays["frame@translation"][index],
     )
-    valid = fixed["polyline_valid"]
-    slots = (np.zeros((valid.size, 2), np.float32), np.zeros((valid.size, 2), np.float32))
-    _group_rows(MAP_GROUPS[0], arrays, index, frames, slots, np.flatnonzero(valid))
-    fixed["polyline_position"] = slots[0].reshape(*valid.shape, 2)
-    fixed["polyline_direction"] = slots[1].reshape(*valid.shape, 2)
+    _decode_polylines(arrays, index, frames, fixed)
     (points, heading), line_counts = _group_rows(MAP_GROUPS[1], arrays, index, frames)
-    (start, rest), edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames)
+    (start, _), edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames, whole=True)
+    edges: NDArray[np.float32] = start.base  # type: ignore[assignment]
     ragged = {
-        "centerline_points": _split(np.ascontiguousarray(points), line_counts),
-        "centerline_yaw": _split(np.ascontiguousarray(heading).reshape(-1), line_counts),
+        "centerline_points": _split(points, line_counts),
+        "centerline_yaw": _split(heading.reshape(-1), line_counts),
         "centerline_polyline": _split(_decode_run_ids(arrays, index), line_counts),
-        "area_edges": _split(np.concatenate([start, rest], axis=1).reshape(-1, 4, 2), edge_counts),
+        "area_edges": _split(edges.reshape(-1, 4, 2), edge_counts),
     }
+    yaws = fixed.pop("yaw").tolist()
     out: list[dict[str, Any]] = []
-    for k in range(len(index)):
+    for k, yaw in enumerate(yaws):
         values: dict[str, Any] = {name: value[k] for name, value in fixed.items()}
-        values["yaw"] = float(values["yaw"])
+        values["yaw"] = yaw
         values.update((name, parts[k]) for name, parts in ragged.items())
         out.append(values)
     return out
