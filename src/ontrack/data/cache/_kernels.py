@@ -3,10 +3,11 @@
 Each writes a batch's values straight to their final arrays, one pass, no temporaries:
 :func:`move_rows` moves world-frame map rows into their samples' agent frames (for polylines,
 to the places their validity mask marks), :func:`scatter_masked` puts the packed entries of a
-masked field in place, :func:`unpack_rows` unpacks mask bits. The arithmetic is extraction's, operation for
-operation in float64 (numba contracts no multiply-add unless asked to), then rounded to
-float32; the cache writer decodes every sample through this loop and compares it with the
-extracted one bit for bit, so a difference could only cost size, never correctness.
+masked field in place, :func:`unpack_rows` unpacks mask bits. The arithmetic is
+extraction's, operation for operation in float64 (numba contracts no multiply-add unless asked
+to), then rounded to float32; the cache writer decodes every sample through these loops and
+compares it with the extracted one bit for bit, so a difference could only cost size, never
+correctness.
 """
 
 from __future__ import annotations
@@ -45,82 +46,123 @@ def _wrap_angle(a: float) -> float:  # pragma: no cover - compiled
     return out
 
 
-@numba.njit(cache=True, inline="always")
-def _move_point(
-    table: Any, i: int, frame: Any, kind: int, head: Any, tail: Any, j: int
+@numba.njit(cache=True)
+def _move_centerlines(
+    table: Any, run_start: Any, run_length: Any, run_sample: Any, frames: Any, head: Any, tail: Any
 ) -> None:  # pragma: no cover - compiled
-    # crop_polylines / crop_centerlines: rotate(xy - origin, yaw) with math's cos and sin;
-    # directions by rotate, headings by wrap_angle(heading - yaw)
-    c, s = frame[COS], frame[SIN]
-    dx = table[i, 0] - frame[OX]
-    dy = table[i, 1] - frame[OY]
-    head[j, 0] = c * dx + s * dy
-    head[j, 1] = -s * dx + c * dy
-    if kind == POLYLINE:
-        u, v = table[i, 2], table[i, 3]
-        tail[j, 0] = c * u + s * v
-        tail[j, 1] = -s * u + c * v
-    else:
-        tail[j, 0] = _wrap_angle(table[i, 2] - frame[YAW])
-
-
-@numba.njit(cache=True, inline="always")
-def _move_edge(
-    table: Any, i: int, frame: Any, head: Any, tail: Any, j: int
-) -> None:  # pragma: no cover - compiled
-    # the boundary's own transform: points by x R^T + t, normals by x R^T
-    r00, r01, r10, r11 = frame[R00], frame[R01], frame[R10], frame[R11]
-    x, y = table[i, 0], table[i, 1]
-    head[j, 0] = (x * r00 + y * r01) + frame[TX]
-    head[j, 1] = (x * r10 + y * r11) + frame[TY]
-    x, y = table[i, 2], table[i, 3]
-    tail[j, 0] = (x * r00 + y * r01) + frame[TX]
-    tail[j, 1] = (x * r10 + y * r11) + frame[TY]
-    for q in (4, 6):
-        x, y = table[i, q], table[i, q + 1]
-        tail[j, q - 2] = x * r00 + y * r01
-        tail[j, q - 1] = x * r10 + y * r11
+    # crop_centerlines: rotate(xy - origin, yaw) with math's cos and sin, then
+    # wrap_angle(heading - yaw); rows consecutive. One loop per kind, without branches on
+    # the kind or the destination: three times faster than a shared one
+    at = 0
+    for r in range(len(run_length)):
+        frame = frames[run_sample[r]]
+        c, s, ox, oy, yaw = frame[COS], frame[SIN], frame[OX], frame[OY], frame[YAW]
+        lo = run_start[r]
+        for i in range(run_length[r]):
+            row = table[lo + i]
+            dx = row[0] - ox
+            dy = row[1] - oy
+            head[at + i, 0] = c * dx + s * dy
+            head[at + i, 1] = -s * dx + c * dy
+            tail[at + i, 0] = _wrap_angle(row[2] - yaw)
+        at += run_length[r]
 
 
 @numba.njit(cache=True)
-def _move_rows(
+def _move_edges(
+    table: Any, run_start: Any, run_length: Any, run_sample: Any, frames: Any, head: Any, tail: Any
+) -> None:  # pragma: no cover - compiled
+    # the boundary's own transform: points by x R^T + t, normals by x R^T; rows consecutive
+    at = 0
+    for r in range(len(run_length)):
+        frame = frames[run_sample[r]]
+        r00, r01, r10, r11 = frame[R00], frame[R01], frame[R10], frame[R11]
+        tx, ty = frame[TX], frame[TY]
+        lo = run_start[r]
+        for i in range(run_length[r]):
+            row = table[lo + i]
+            j = at + i
+            head[j, 0] = (row[0] * r00 + row[1] * r01) + tx
+            head[j, 1] = (row[0] * r10 + row[1] * r11) + ty
+            tail[j, 0] = (row[2] * r00 + row[3] * r01) + tx
+            tail[j, 1] = (row[2] * r10 + row[3] * r11) + ty
+            tail[j, 2] = row[4] * r00 + row[5] * r01
+            tail[j, 3] = row[4] * r10 + row[5] * r11
+            tail[j, 4] = row[6] * r00 + row[7] * r01
+            tail[j, 5] = row[6] * r10 + row[7] * r11
+        at += run_length[r]
+
+
+@numba.njit(cache=True, inline="always")
+def _next_slot(mask: Any, slot: int, end: int) -> int:  # pragma: no cover - compiled
+    # the first set entry of mask[slot:end], or end
+    while slot < end and not mask[slot]:
+        slot += 1
+    return slot
+
+
+@numba.njit(cache=True)
+def _move_polylines(
     table: Any,
     run_start: Any,
     run_length: Any,
     run_sample: Any,
     frames: Any,
-    kind: int,
     mask: Any,
+    slots: Any,
     head: Any,
     tail: Any,
 ) -> bool:  # pragma: no cover - compiled
-    masked = mask.shape[0] > 0
-    entries = mask.shape[1]
-    at, k, p = 0, -1, -1
+    # crop_polylines: points by rotate(xy - origin, yaw), directions by rotate (math's cos
+    # and sin); sample k's rows to the set entries of mask[slots[k]:slots[k + 1]], in order
+    k, slot, end = -1, 0, 0
     for r in range(len(run_length)):
         if run_sample[r] != k:
-            k, p = run_sample[r], -1
+            k = run_sample[r]
+            slot, end = slots[k], slots[k + 1]
         frame = frames[k]
+        c, s, ox, oy = frame[COS], frame[SIN], frame[OX], frame[OY]
         for i in range(run_start[r], run_start[r] + run_length[r]):
-            if masked:  # the next entry of the sample's mask
-                p += 1
-                while p < entries and not mask[k, p]:
-                    p += 1
-                if p == entries:
-                    return False
-                j = k * entries + p
-            else:
-                j = at
-                at += 1
-            if kind == AREA:
-                _move_edge(table, i, frame, head, tail, j)
-            elif kind == COPY:
-                head[j, 0] = table[i, 0]
-                head[j, 1] = table[i, 1]
-                for q in range(2, table.shape[1]):
-                    tail[j, q - 2] = table[i, q]
-            else:
-                _move_point(table, i, frame, kind, head, tail, j)
+            slot = _next_slot(mask, slot, end)
+            if slot == end:
+                return False
+            dx = table[i, 0] - ox
+            dy = table[i, 1] - oy
+            head[slot, 0] = c * dx + s * dy
+            head[slot, 1] = -s * dx + c * dy
+            u, v = table[i, 2], table[i, 3]
+            tail[slot, 0] = c * u + s * v
+            tail[slot, 1] = -s * u + c * v
+            slot += 1
+    return True
+
+
+@numba.njit(cache=True)
+def _copy_rows(
+    table: Any,
+    run_start: Any,
+    run_length: Any,
+    run_sample: Any,
+    mask: Any,
+    slots: Any,
+    head: Any,
+    tail: Any,
+) -> bool:  # pragma: no cover - compiled
+    # agent-frame rows as they are, placed as by _move_polylines
+    k, slot, end = -1, 0, 0
+    for r in range(len(run_length)):
+        if run_sample[r] != k:
+            k = run_sample[r]
+            slot, end = slots[k], slots[k + 1]
+        for i in range(run_start[r], run_start[r] + run_length[r]):
+            slot = _next_slot(mask, slot, end)
+            if slot == end:
+                return False
+            head[slot, 0] = table[i, 0]
+            head[slot, 1] = table[i, 1]
+            for q in range(2, table.shape[1]):
+                tail[slot, q - 2] = table[i, q]
+            slot += 1
     return True
 
 
@@ -137,22 +179,23 @@ def move_rows(
     Args:
         table: ``(R, width)`` world rows, float64 (:data:`COPY`: the agent-frame rows, float32).
         runs: ``(start, length, sample)`` per run: its first row, row count and sample (row
-            of ``frames``; a sample's runs are consecutive).
+            of ``frames``; a sample's runs are consecutive, samples in order).
         frames: ``(b, 11)`` frame parameters (:data:`OX` ... :data:`YAW`).
         kind: :data:`POLYLINE`, :data:`CENTERLINE`, :data:`AREA` or :data:`COPY`.
         out: float32 ``(M, 2)`` and ``(M, width - 2)`` (any strides: views of one
             ``(M, width)`` array give whole rows) to write the first two and the other
             columns into; new ``(n, ...)`` arrays when None.
-        mask: ``(b, P)`` bool: sample ``k``'s rows go, in order, to rows ``k * P + p`` of
-            ``out`` for the entries ``p`` its mask sets (``M = b * P``; the others are left as
-            they are); None: the ``n = sum(length)`` rows go to rows ``0 .. n - 1``.
+        mask: :data:`POLYLINE` and :data:`COPY` only: ``(b, P)`` bool: sample ``k``'s rows go,
+            in order, to rows ``k * P + p`` of ``out`` for the entries ``p`` its mask sets
+            (``M = b * P``; the others are left as they are); None: the ``n = sum(length)``
+            rows go to rows ``0 .. n - 1``.
 
     Returns:
         ``out``.
 
     Raises:
         ValueError: when a run lies outside ``table``, or the rows do not fit ``out`` (or
-            their count per sample differs from the mask's).
+            a sample has more rows than its mask sets).
     """
     start, length, sample = (np.ascontiguousarray(a, dtype=np.int64) for a in runs)
     n = int(length.sum())
@@ -161,9 +204,25 @@ def move_rows(
     room = n if mask is None else mask.size
     if len(out[0]) != room or len(out[1]) != room or not _within(start, length, len(table)):
         raise ValueError(f"move_rows: runs outside the {len(table)} rows or the output")
-    flags = np.zeros((0, 0), np.bool_) if mask is None else np.ascontiguousarray(mask)
-    if not _move_rows(table, start, length, sample, frames, kind, flags, *out):
-        raise ValueError("move_rows: a sample has more rows than its mask has entries")
+    if kind in (CENTERLINE, AREA):
+        if mask is not None:
+            raise ValueError("move_rows: centreline and boundary rows take no mask")
+        mover = _move_centerlines if kind == CENTERLINE else _move_edges
+        mover(table, start, length, sample, frames, *out)
+        return out
+    if mask is None:  # every slot, each sample's after the previous ones'
+        flags = np.ones(n, np.bool_)
+        counts = np.bincount(sample, weights=length, minlength=len(frames)).astype(np.int64)
+    else:
+        flags = np.ascontiguousarray(mask).reshape(mask.size)
+        counts = np.full(len(mask), mask.size // max(len(mask), 1), np.int64)
+    slots = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    if kind == COPY:
+        placed = _copy_rows(table, start, length, sample, flags, slots, *out)
+    else:
+        placed = _move_polylines(table, start, length, sample, frames, flags, slots, *out)
+    if not placed:
+        raise ValueError("move_rows: a sample has more rows than its mask sets")
     return out
 
 
@@ -239,8 +298,7 @@ def unpack_rows(bits: NDArray[np.uint8], rows: NDArray[np.int64], count: int) ->
 
 
 @numba.njit(cache=True)
-def _run_ids(bits: Any, first: Any, counts: Any) -> Any:  # pragma: no cover - compiled
-    out = np.empty(counts.sum(), dtype=np.int64)
+def _run_ids(bits: Any, first: Any, counts: Any, out: Any) -> None:  # pragma: no cover - compiled
     at = 0
     for k in range(len(first)):
         run = -1
@@ -248,23 +306,31 @@ def _run_ids(bits: Any, first: Any, counts: Any) -> Any:  # pragma: no cover - c
             run += (bits[i >> 3] >> (7 - (i & 7))) & 1
             out[at] = run
             at += 1
-    return out
 
 
-def run_ids(bits: NDArray[np.uint8], first: NDArray[Any], counts: NDArray[Any]) -> NDArray[Any]:
+def run_ids(
+    bits: NDArray[np.uint8],
+    first: NDArray[Any],
+    counts: NDArray[Any],
+    out: NDArray[np.int64] | None = None,
+) -> NDArray[np.int64]:
     """Run numbers from packed run-start flags, restarting at 0 in each sample.
 
     Args:
         bits: ``np.packbits`` of the flags of every row of the shard.
         first: ``(b,)`` first row of each sample.
         counts: ``(b,)`` its rows.
+        out: ``(sum(counts),)`` int64 to write into (new when None).
 
     Returns:
-        ``(sum(counts),)`` int64: per row the number of run starts up to it in its sample, - 1.
+        ``out``: per row the number of run starts up to it in its sample, - 1.
     """
-    out: NDArray[Any] = _run_ids(
-        np.ascontiguousarray(bits),
-        np.ascontiguousarray(first, dtype=np.int64),
-        np.ascontiguousarray(counts, dtype=np.int64),
-    )
+    first = np.ascontiguousarray(first, dtype=np.int64)
+    counts = np.ascontiguousarray(counts, dtype=np.int64)
+    n = int(counts.sum())
+    if out is None:
+        out = np.empty(n, np.int64)
+    if len(out) != n or not _within(first, counts, 8 * len(bits)):
+        raise ValueError(f"run_ids: rows outside the {8 * len(bits)} flags or the output")
+    _run_ids(bits, first, counts, out)
     return out

@@ -93,6 +93,7 @@ class MapGroup:
         fields: the sample's fields the rows hold (stored by the group, not by field codecs).
         rows: the sample's agent-frame rows ``(n, width)`` float32.
         world: the context's world-frame rows ``(m, width)`` float64, None without any.
+        count: the number of the sample's rows (``len(rows(sample))``, without building them).
     """
 
     name: str
@@ -101,6 +102,7 @@ class MapGroup:
     fields: tuple[str, ...]
     rows: Callable[[AgentSample], NDArray[np.float32]]
     world: Callable[[SceneContext], NDArray[np.float64] | None]
+    count: Callable[[AgentSample], int]
 
 
 def _polyline_rows(s: AgentSample) -> NDArray[np.float32]:
@@ -127,6 +129,7 @@ MAP_GROUPS: tuple[MapGroup, ...] = (
         ("polyline_position", "polyline_direction"),
         _polyline_rows,
         lambda ctx: np.concatenate([ctx.poly_xy, ctx.poly_dir], axis=1),
+        lambda s: int(np.count_nonzero(s.polyline_valid)),
     ),
     MapGroup(
         "centerline",
@@ -135,6 +138,7 @@ MAP_GROUPS: tuple[MapGroup, ...] = (
         ("centerline_points", "centerline_yaw"),
         _centerline_rows,
         lambda ctx: np.concatenate([ctx.centerline_xy, ctx.centerline_yaw[:, None]], axis=1),
+        lambda s: len(s.centerline_points),
     ),
     MapGroup(
         "area",
@@ -143,6 +147,7 @@ MAP_GROUPS: tuple[MapGroup, ...] = (
         ("area_edges",),
         lambda s: np.asarray(s.area_edges, dtype=np.float32).reshape(-1, 8),
         _area_world,
+        lambda s: len(s.area_edges),
     ),
 )
 
@@ -175,11 +180,41 @@ def _row_hashes(bits: NDArray[np.uint32]) -> NDArray[np.uint64]:
     return h
 
 
+@dataclass(frozen=True)
+class WorldRows:
+    """A context's world rows of a group, with the order that finds those near a point.
+
+    Attributes:
+        rows: ``(m, width)`` float64 world rows.
+        by_x: row indices sorted by the rows' first coordinate.
+        xy: ``(m, 2)`` the rows' first points in that order.
+    """
+
+    rows: NDArray[np.float64]
+    by_x: NDArray[np.int64]
+    xy: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, rows: NDArray[np.float64]) -> WorldRows:
+        """Index ``rows`` (one sort)."""
+        by_x = np.argsort(rows[:, 0], kind="stable")
+        return cls(rows, by_x, np.ascontiguousarray(rows[by_x, :2]))
+
+    def near(self, origin: NDArray[np.float64], reach: float) -> NDArray[np.int64]:
+        """Indices, ascending, of the rows whose first point lies within ``reach`` of ``origin``."""
+        x = float(origin[0])
+        lo, hi = np.searchsorted(self.xy[:, 0], [x - reach - 1.0, x + reach + 1.0])
+        d = self.xy[lo:hi] - origin
+        inside = np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 <= reach * reach)
+        near: NDArray[np.int64] = np.sort(self.by_x[lo + inside])
+        return near
+
+
 def match_rows(
     group: MapGroup,
     sample: AgentSample,
     frame: NDArray[np.float64],
-    world: NDArray[np.float64] | None,
+    world: WorldRows | None,
 ) -> NDArray[np.int64] | None:
     """The world row behind each of a sample's map rows, or None when one has none.
 
@@ -198,16 +233,15 @@ def match_rows(
     rows = group.rows(sample)
     if len(rows) == 0:
         return np.zeros(0, dtype=np.int64)
-    if world is None or len(world) == 0:
+    if world is None or len(world.rows) == 0:
         return None
     reach = float(np.hypot(rows[:, 0], rows[:, 1]).max()) + 1.0
-    d = world[:, :2] - frame[0, :2]
-    near = np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 <= reach * reach)
+    near = world.near(frame[0, :2], reach)
     if len(near) == 0:
         return None
     one = np.zeros(1, np.int64)
     runs = (one, np.array([len(near)]), one)
-    head, tail = _kernels.move_rows(world[near], runs, frame, group.kind)
+    head, tail = _kernels.move_rows(world.rows[near], runs, frame, group.kind)
     candidates = _row_bits(np.concatenate([head, tail], axis=1))
     hashes = _row_hashes(candidates)
     order = np.argsort(hashes, kind="stable")
@@ -266,18 +300,18 @@ def _encode_world(
     contexts: Sequence[SceneContext | None],
 ) -> Arrays | None:
     """The world-referenced columns of a group, or None when a row has no world row."""
-    world_of: dict[int, tuple[bytes, NDArray[np.float64] | None]] = {}
+    world_of: dict[int, tuple[bytes, WorldRows | None]] = {}
     per_sample: list[tuple[bytes, NDArray[np.int64]]] = []
     for k, (s, ctx) in enumerate(zip(samples, contexts, strict=True)):
         frame = frames[k : k + 1]
         if ctx is None:
             return None
         if id(ctx) not in world_of:
-            world = group.world(ctx)
-            digest = b"" if world is None else hashlib.blake2b(world.tobytes()).digest()
-            world_of[id(ctx)] = (digest, world)
-        digest, world = world_of[id(ctx)]
-        index = match_rows(group, s, frame, world)
+            rows_of = group.world(ctx)
+            digest = b"" if rows_of is None else hashlib.blake2b(rows_of.tobytes()).digest()
+            world_of[id(ctx)] = (digest, None if rows_of is None else WorldRows.of(rows_of))
+        digest, indexed = world_of[id(ctx)]
+        index = match_rows(group, s, frame, indexed)
         if index is None:
             return None
         per_sample.append((digest, index))
@@ -289,10 +323,10 @@ def _encode_world(
     tables, at = [], 0
     for digest, parts in used.items():
         rows = np.unique(np.concatenate(parts))
-        world = worlds[digest]
+        found = worlds[digest]
         if len(rows):
-            assert world is not None
-            tables.append(world[rows])
+            assert found is not None
+            tables.append(found.rows[rows])
         blocks[digest] = (at, rows)
         at += len(rows)
     table = np.concatenate(tables) if tables else np.zeros((0, group.width))
@@ -327,12 +361,13 @@ def encode_group(
     contexts: Sequence[SceneContext | None] | None,
 ) -> Arrays:
     """A group's columns: world referenced when every row is found and that is smaller."""
-    inline = _encode_inline(group, samples)
     if contexts is None or not samples:
-        return inline
+        return _encode_inline(group, samples)
     world = _encode_world(group, samples, frames, contexts)
-    if world is None or _nbytes(world) >= _nbytes(inline):
-        return inline
+    rows = sum(group.count(s) for s in samples)
+    inline_nbytes = 4 * group.width * rows + 8 * (len(samples) + 1)  # as _encode_inline's
+    if world is None or _nbytes(world) >= inline_nbytes:
+        return _encode_inline(group, samples)
     return world
 
 
@@ -480,10 +515,7 @@ def _decode_run_ids(arrays: Arrays, rows: NDArray[np.int64]) -> NDArray[np.int64
         index, _ = _ranges(offsets, rows)
         return np.array(arrays["centerline_polyline"][index])
     first = offsets[rows]
-    ids: NDArray[np.int64] = _kernels.run_ids(
-        arrays["centerline_polyline@starts"], first, offsets[rows + 1] - first
-    )
-    return ids
+    return _kernels.run_ids(arrays["centerline_polyline@starts"], first, offsets[rows + 1] - first)
 
 
 def _world_table(arrays: Arrays, group: MapGroup) -> NDArray[np.float64]:
@@ -521,23 +553,13 @@ def _group_runs(
 
 
 def _group_rows(
-    group: MapGroup,
-    arrays: Arrays,
-    rows: NDArray[np.int64],
-    frames: NDArray[np.float64],
-    whole: bool = False,
-) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], NDArray[np.int64]]:
-    """The agent-frame rows of a group of the samples and their counts per sample.
-
-    The rows are ``(first two columns, the others)``: two arrays, or, when ``whole``, the two
-    views of one ``(n, width)`` array (``head.base``).
-    """
+    group: MapGroup, arrays: Arrays, rows: NDArray[np.int64], frames: NDArray[np.float64]
+) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """The agent-frame rows ``(n, width)`` of a group of the samples, and their counts."""
     table, runs, kind, counts = _group_runs(group, arrays, rows)
-    out = None
-    if whole:
-        rows_of = np.empty((int(counts.sum()), group.width), np.float32)
-        out = (rows_of[:, :2], rows_of[:, 2:])
-    return _kernels.move_rows(table, runs, frames, kind, out), counts
+    moved = np.empty((int(counts.sum()), group.width), np.float32)
+    _kernels.move_rows(table, runs, frames, kind, (moved[:, :2], moved[:, 2:]))
+    return moved, counts
 
 
 def _split(values: NDArray[Any], counts: NDArray[np.int64]) -> list[NDArray[Any]]:
@@ -583,9 +605,11 @@ def decode_columns(arrays: Arrays, rows: Sequence[int]) -> list[dict[str, Any]]:
         arrays["frame@translation"][index],
     )
     _decode_polylines(arrays, index, frames, fixed)
-    (points, heading), line_counts = _group_rows(MAP_GROUPS[1], arrays, index, frames)
-    (start, _), edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames, whole=True)
-    edges: NDArray[np.float32] = start.base  # type: ignore[assignment]
+    table, runs, kind, line_counts = _group_runs(MAP_GROUPS[1], arrays, index)
+    lines = int(line_counts.sum())
+    points, heading = np.empty((lines, 2), np.float32), np.empty((lines, 1), np.float32)
+    _kernels.move_rows(table, runs, frames, kind, (points, heading))
+    edges, edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames)
     ragged = {
         "centerline_points": _split(points, line_counts),
         "centerline_yaw": _split(heading.reshape(-1), line_counts),
