@@ -111,3 +111,27 @@ def test_compact_columns_hold_no_padding() -> None:
     assert arrays["polyline@inline"].shape == (valid, 4)
     assert arrays["polyline_type@int8"].dtype == np.int8
     assert arrays["agent_valid@bits"].dtype == np.uint8
+
+
+def test_the_loader_heading_wrap_is_numpys_bit_for_bit() -> None:
+    from ontrack.data.cache._kernels import _wrap_angle
+    from ontrack.geometry.frames import wrap_angle
+
+    rng = np.random.default_rng(0)
+    edges = [0.0, -0.0, np.pi, -np.pi, 2 * np.pi, -2 * np.pi, 3 * np.pi, -3 * np.pi, 1e-300]
+    angles = np.concatenate([edges, np.nextafter(edges, 10), rng.uniform(-12, 12, 5000)])
+    want = wrap_angle(angles)
+    got = np.array([_wrap_angle(float(a)) for a in angles])
+    assert got.tobytes() == want.tobytes()
+
+
+def test_find_rows_takes_the_first_equal_row_and_reports_a_missing_one() -> None:
+    from ontrack.data.cache._kernels import find_rows
+
+    rows = np.random.default_rng(1).integers(0, 2**32, (500, 3), dtype=np.uint32)
+    rows[400] = rows[7]
+    found = find_rows(rows, rows[[3, 400, 499]])
+    assert found is not None and found.tolist() == [3, 7, 499]
+    assert find_rows(rows, np.zeros((1, 3), np.uint32)) is None
+    empty = find_rows(rows[:0], rows[:0])
+    assert empty is not None and len(empty) == 0

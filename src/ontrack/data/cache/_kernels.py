@@ -334,3 +334,61 @@ def run_ids(
         raise ValueError(f"run_ids: rows outside the {8 * len(bits)} flags or the output")
     _run_ids(bits, first, counts, out)
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _same_row(a: Any, i: int, b: Any, j: int) -> bool:  # pragma: no cover - compiled
+    for q in range(a.shape[1]):  # noqa: SIM110 - a plain loop compiles to a plain loop
+        if a[i, q] != b[j, q]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _row_hash(a: Any, i: int) -> Any:  # pragma: no cover - compiled
+    h = np.uint64(0xCBF29CE484222325)  # FNV-1a over the row's words, 63 bits kept
+    for q in range(a.shape[1]):
+        h = (h ^ np.uint64(a[i, q])) * np.uint64(0x100000001B3)
+    return np.int64(h & np.uint64(0x7FFFFFFFFFFFFFFF))
+
+
+@numba.njit(cache=True)
+def _find_rows(candidates: Any, wanted: Any, out: Any) -> bool:  # pragma: no cover - compiled
+    size = 2
+    while size < 2 * len(candidates):
+        size *= 2
+    slots = np.full(size, -1, np.int64)
+    for i in range(len(candidates)):  # open addressing; the first of equal rows stays
+        h = _row_hash(candidates, i) & (size - 1)
+        while slots[h] >= 0 and not _same_row(candidates, slots[h], candidates, i):
+            h = (h + 1) & (size - 1)
+        if slots[h] < 0:
+            slots[h] = i
+    for r in range(len(wanted)):
+        h = _row_hash(wanted, r) & (size - 1)
+        while slots[h] >= 0 and not _same_row(candidates, slots[h], wanted, r):
+            h = (h + 1) & (size - 1)
+        if slots[h] < 0:
+            return False
+        out[r] = slots[h]
+    return True
+
+
+def find_rows(
+    candidates: NDArray[np.uint32], wanted: NDArray[np.uint32]
+) -> NDArray[np.int64] | None:
+    """For each wanted row, the first candidate row with the same bits; None when one has none.
+
+    Args:
+        candidates: ``(m, w)`` rows (the bits of float32 values).
+        wanted: ``(n, w)``.
+
+    Returns:
+        ``(n,)`` int64 indices into ``candidates``, or None.
+    """
+    if candidates.shape[1:] != wanted.shape[1:]:
+        raise ValueError(f"find_rows: rows {candidates.shape[1:]} and {wanted.shape[1:]}")
+    out = np.empty(len(wanted), np.int64)
+    if not _find_rows(np.ascontiguousarray(candidates), np.ascontiguousarray(wanted), out):
+        return None
+    return out

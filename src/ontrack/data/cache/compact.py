@@ -167,19 +167,6 @@ def _row_bits(rows: NDArray[Any]) -> NDArray[np.uint32]:
     return np.ascontiguousarray(rows, dtype=np.float32).view(np.uint32)
 
 
-def _row_hashes(bits: NDArray[np.uint32]) -> NDArray[np.uint64]:
-    """One uint64 per row of :func:`_row_bits` (FNV-1a over its words): equal rows, equal hash.
-
-    Sorting and searching these is several times faster than the rows' bytes; a match found
-    through them is confirmed on the bits themselves.
-    """
-    h = np.full(len(bits), 0xCBF29CE484222325, dtype=np.uint64)
-    for j in range(bits.shape[1]):
-        h ^= bits[:, j]
-        h *= np.uint64(0x100000001B3)  # wraps modulo 2**64
-    return h
-
-
 @dataclass(frozen=True)
 class WorldRows:
     """A context's world rows of a group, with the order that finds those near a point.
@@ -219,10 +206,10 @@ def match_rows(
     """The world row behind each of a sample's map rows, or None when one has none.
 
     A world row matches when :func:`~ontrack.data.cache._kernels.move_rows` (the loader's
-    transform) moves it to exactly the sample's row. Only
-    world rows whose first point lies within the sample's farthest first point (+1 m) of its
-    origin are tried (every row's first point is a point of the map piece, the same distance
-    away in both frames).
+    transform) moves it to exactly the sample's row (the first such row in world order, found
+    through a hash table of the moved rows' bits). Only world rows whose first point lies
+    within the sample's farthest first point (+1 m) of its origin are tried (every row's first
+    point is a point of the map piece, the same distance away in both frames).
 
     Args:
         group: the group.
@@ -241,13 +228,10 @@ def match_rows(
         return None
     one = np.zeros(1, np.int64)
     runs = (one, np.array([len(near)]), one)
-    head, tail = _kernels.move_rows(world.rows[near], runs, frame, group.kind)
-    candidates = _row_bits(np.concatenate([head, tail], axis=1))
-    hashes = _row_hashes(candidates)
-    order = np.argsort(hashes, kind="stable")
-    wanted = _row_bits(rows)
-    at = order[np.minimum(np.searchsorted(hashes[order], _row_hashes(wanted)), len(order) - 1)]
-    if not np.array_equal(candidates[at], wanted):  # not found (or, vanishingly, a collision)
+    moved = np.empty((len(near), group.width), np.float32)
+    _kernels.move_rows(world.rows[near], runs, frame, group.kind, (moved[:, :2], moved[:, 2:]))
+    at = _kernels.find_rows(_row_bits(moved), _row_bits(rows))
+    if at is None:
         return None
     found: NDArray[np.int64] = near[at]
     return found
