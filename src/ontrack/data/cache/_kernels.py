@@ -346,9 +346,14 @@ def _same_row(a: Any, i: int, b: Any, j: int) -> bool:  # pragma: no cover - com
 
 @numba.njit(cache=True, inline="always")
 def _row_hash(a: Any, i: int) -> Any:  # pragma: no cover - compiled
-    h = np.uint64(0xCBF29CE484222325)  # FNV-1a over the row's words, 63 bits kept
+    # FNV-1a over the row's words, then murmur3's finaliser: FNV's low bits depend only on
+    # the words' low bits, which round map coordinates share (synthetic maps: all zero)
+    h = np.uint64(0xCBF29CE484222325)
     for q in range(a.shape[1]):
         h = (h ^ np.uint64(a[i, q])) * np.uint64(0x100000001B3)
+    h = (h ^ (h >> np.uint64(33))) * np.uint64(0xFF51AFD7ED558CCD)
+    h = (h ^ (h >> np.uint64(33))) * np.uint64(0xC4CEB9FE1A85EC53)
+    h ^= h >> np.uint64(33)
     return np.int64(h & np.uint64(0x7FFFFFFFFFFFFFFF))
 
 

@@ -284,18 +284,23 @@ def _encode_world(
     contexts: Sequence[SceneContext | None],
 ) -> Arrays | None:
     """The world-referenced columns of a group, or None when a row has no world row."""
+    if any(ctx is None for ctx in contexts):
+        return None
     world_of: dict[int, tuple[bytes, WorldRows | None]] = {}
-    per_sample: list[tuple[bytes, NDArray[np.int64]]] = []
-    for k, (s, ctx) in enumerate(zip(samples, contexts, strict=True)):
-        frame = frames[k : k + 1]
-        if ctx is None:
-            return None
-        if id(ctx) not in world_of:
+    for ctx in contexts:
+        if ctx is not None and id(ctx) not in world_of:
             rows_of = group.world(ctx)
             digest = b"" if rows_of is None else hashlib.blake2b(rows_of.tobytes()).digest()
             world_of[id(ctx)] = (digest, None if rows_of is None else WorldRows.of(rows_of))
+    if len({world_of[id(ctx)][0] for ctx in contexts}) == len(samples):
+        # no two samples share a map: each world row would be stored for one sample, in no
+        # fewer bytes than its agent-frame row, so the inline columns win (exactly as the size
+        # comparison would find, without matching any row)
+        return None
+    per_sample: list[tuple[bytes, NDArray[np.int64]]] = []
+    for k, (s, ctx) in enumerate(zip(samples, contexts, strict=True)):
         digest, indexed = world_of[id(ctx)]
-        index = match_rows(group, s, frame, indexed)
+        index = match_rows(group, s, frames[k : k + 1], indexed)
         if index is None:
             return None
         per_sample.append((digest, index))
