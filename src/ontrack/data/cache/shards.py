@@ -22,7 +22,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ontrack.data import schema
-from ontrack.data.cache.compact import MAP_GROUPS, bits_equal, decode_columns, encode_columns
+from ontrack.data.cache.compact import MAP_GROUPS, bits_equal
+from ontrack.data.cache.compact_decode import decode_columns
+from ontrack.data.cache.compact_encode import encode_columns
 from ontrack.data.readers.registry import (
     ReaderOptions,
     Unit,
