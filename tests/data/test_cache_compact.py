@@ -60,7 +60,7 @@ def test_cache_reads_back_the_raw_samples_and_batches(
     path = source if source.startswith("synthetic:") else str(sample_data / source)
     options = ReaderOptions(nuscenes_map_root=str(sample_data / maps) if maps else None)
     res = prepare_cache(path, tmp_path, options=options, units_per_shard=8)
-    raw = load_samples(path, options=options).samples
+    raw = load_samples(path, options=options, read_cache=False).samples  # the files themselves
     ds = SampleDataset(res.path)
     assert len(ds) == len(raw) > 0
     back = ds.__getitems__(list(range(len(ds))))
@@ -101,6 +101,27 @@ def test_a_cache_of_an_older_format_must_be_prepared_again(tmp_path: Path) -> No
         SampleDataset(res.path)
     with pytest.raises(CacheError, match="prepare the cache again"):
         load_samples(res.path)
+
+
+def test_a_read_cache_entry_of_an_older_format_is_written_again(
+    sample_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An entry that reads as format 4 is never loaded: it is written again, in format 5."""
+    source = sample_data / "waymo-scenarionet"
+    raw = load_samples(source, read_cache=False).samples
+    load_samples(source, read_cache=tmp_path)
+    (manifest_path,) = tmp_path.glob("*/manifest.json")
+    manifest = json.loads(manifest_path.read_text())
+    assert manifest["format_version"] == 5
+    manifest["format_version"] = 4
+    manifest_path.write_text(json.dumps(manifest))
+    capsys.readouterr()
+    again = load_samples(source, read_cache=tmp_path).samples
+    err = capsys.readouterr().err
+    assert "cannot be used" in err and "format_version 4, this ontrack reads 5" in err
+    assert json.loads(manifest_path.read_text())["format_version"] == 5
+    assert len(again) == len(raw) == 16
+    assert all(differing_fields(a, b) == [] for a, b in zip(again, raw, strict=True))
 
 
 def test_compact_columns_hold_no_padding() -> None:

@@ -31,7 +31,9 @@ masked fields without their zero padding; strings as unicode arrays and the per-
 cut from the source: the writer decodes each one before the shard is written.
 
 Modules: :mod:`~ontrack.data.cache.shards` (the key, the shard arrays, the manifest),
-:mod:`~ontrack.data.cache.compact` (the column codecs; its loop in ``_kernels``),
+:mod:`~ontrack.data.cache.compact` (the column codecs: what writer and loader share),
+:mod:`~ontrack.data.cache.compact_encode` and :mod:`~ontrack.data.cache.compact_decode`
+(the columns written, and decoded a batch at a time; their loops in ``_kernels``),
 :mod:`~ontrack.data.cache.units` (sources split into units, read into samples),
 :mod:`~ontrack.data.cache.prepare` (the writer) and :mod:`~ontrack.data.cache.dataset` (the
 reader); :mod:`~ontrack.data.cache.read_cache` keeps the raw sources that commands read as
