@@ -1,8 +1,13 @@
 """The loader's side of the compact shard columns (:mod:`~ontrack.data.cache.compact`).
 
-:func:`decode_columns` restores the fixed, pose and ragged fields of a batch of a shard's
-samples at once, through the compiled loops of ``_kernels`` (map rows moved into each sample's
-agent frame, masked fields and packed masks put in place).
+:class:`ShardColumns` resolves a shard's columns once, when the shard is opened: each field's
+codec, the world rows of each map group as one float64 table, every sample's frame parameters,
+the offsets as int64; every offset and run is checked against the arrays it indexes then, so
+decoding a batch (:meth:`ShardColumns.decode`) is one compiled loop per field over the
+shard's own columns (``_kernels``: map rows moved into each sample's agent frame, masked
+fields and packed masks put in place), with no index arrays and no checks built per batch.
+A shuffled batch falls into several shards: this keeps the cost of each shard's part close to
+the work its samples need.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,186 +32,272 @@ from ontrack.data.cache.compact import (
     frame_parameters,
 )
 
+#: Codecs of a fixed or pose field (:mod:`~ontrack.data.cache.compact`).
+_PLAIN, _BITS, _INT8, _MASKED = range(4)
 
-def _expand_runs(starts: NDArray[Any], lengths: NDArray[Any]) -> NDArray[np.int64]:
-    """The indices that runs ``(starts, lengths)`` cover, in order (the writer's runs undone)."""
-    lengths = lengths.astype(np.int64)
-    total = int(lengths.sum())
-    before = np.cumsum(lengths) - lengths
-    index: NDArray[np.int64] = np.repeat(starts.astype(np.int64) - before, lengths)
-    return index + np.arange(total)
-
-
-def _ranges(offsets: NDArray[Any], rows: NDArray[np.int64]) -> tuple[NDArray[np.int64], Any]:
-    """Indices of the entries of the given samples (``offsets`` ``B + 1``), and their counts."""
-    lo = offsets[rows].astype(np.int64)
-    counts = offsets[rows + 1].astype(np.int64) - lo
-    return _expand_runs(lo, counts), counts
-
-
-#: Fixed and pose fields, masks before the fields they mask.
+#: Fixed and pose fields (not a map group's), masks before the fields they mask.
 _FIXED_MASKS_FIRST = tuple(
-    sorted(schema.fields_of_kind("fixed", "pose"), key=lambda f: f.name in MASKED_BY)
+    sorted(
+        (f for f in schema.fields_of_kind("fixed", "pose") if f.name not in GROUP_OF_FIELD),
+        key=lambda f: f.name in MASKED_BY,
+    )
 )
 
 
-def _unmask(
-    mask: NDArray[np.bool_],
-    lo: NDArray[np.int64],
-    hi: NDArray[np.int64],
-    values: NDArray[Any],
-    shape: tuple[int, ...],
-) -> NDArray[Any]:
-    """The ``shape`` array (``mask.shape`` + trailing axes) with ``values`` where ``mask`` is set.
+def _offsets(arrays: Arrays, name: str, samples: int, entries: int) -> NDArray[np.int64]:
+    """Column ``name`` as int64 offsets of ``samples`` samples into ``entries`` entries.
 
-    Sample ``k``'s values are ``values[lo[k]:hi[k]]``, in row-major order; the rest is ``+0.0``.
+    Raises:
+        ValueError: naming the column unless it starts at 0, never decreases and ends at
+            ``entries``.
     """
-    out = np.zeros(shape, dtype=values.dtype)
-    flat = mask.reshape(len(mask), math.prod(mask.shape[1:]))
-    width = math.prod(shape[mask.ndim :])
-    packed = values.reshape(len(values), width)
-    _kernels.scatter_masked(flat, lo, hi, packed, out.reshape(flat.size, width))
-    return out
+    offsets = np.ascontiguousarray(arrays[name], dtype=np.int64)
+    if offsets.shape != (samples + 1,) or offsets[0] != 0 or offsets[-1] != entries:
+        raise ValueError(
+            f"shard column {name!r}: expected {samples + 1} offsets from 0 to {entries}, "
+            f"got shape {offsets.shape}"
+        )
+    if np.any(np.diff(offsets) < 0):
+        raise ValueError(f"shard column {name!r}: offsets decrease")
+    return offsets
 
 
-def _decode_fixed(arrays: Arrays, rows: NDArray[np.int64]) -> Arrays:
-    """Fixed-size and pose fields of the samples ``rows`` (not a map group's), ``(b, ...)``."""
-    out: Arrays = {}
-    for f in _FIXED_MASKS_FIRST:
-        if f.name in arrays:
-            out[f.name] = arrays[f.name][rows]
-            continue
-        if f.name in GROUP_OF_FIELD:
-            continue
-        shape = (len(rows), *arrays[f"{f.name}@shape"].tolist())
-        if f"{f.name}@bits" in arrays:
-            bits = _kernels.unpack_rows(arrays[f"{f.name}@bits"], rows, math.prod(shape[1:]))
-            out[f.name] = bits.reshape(shape)
-        elif f"{f.name}@int8" in arrays:
-            out[f.name] = arrays[f"{f.name}@int8"][rows].astype(f.dtype)
-        elif f"{f.name}@masked" in arrays:
-            mask = MASKED_BY[f.name]
-            offsets = arrays[f"{mask}@offsets"]
-            values = arrays[f"{f.name}@masked"]
-            out[f.name] = _unmask(out[mask], offsets[rows], offsets[rows + 1], values, shape)
-        else:
-            raise KeyError(f"shard has no column for field {f.name!r}")
-    return out
+@dataclass(frozen=True)
+class _Field:
+    """A fixed or pose field's codec, its stored values and each sample's shape."""
+
+    name: str
+    codec: int
+    values: NDArray[Any]
+    shape: tuple[int, ...]
+    dtype: np.dtype[Any]
+    mask: str = ""
+    offsets: NDArray[np.int64] | None = None
+    entries: int = 0
+    width: int = 0
 
 
-def _decode_run_ids(arrays: Arrays, rows: NDArray[np.int64]) -> NDArray[np.int64]:
-    """``centerline_polyline`` of the samples, concatenated."""
-    offsets = arrays["centerline_offsets"]
-    if "centerline_polyline" in arrays:
-        index, _ = _ranges(offsets, rows)
-        return np.array(arrays["centerline_polyline"][index])
-    first = offsets[rows]
-    return _kernels.run_ids(arrays["centerline_polyline@starts"], first, offsets[rows + 1] - first)
+@dataclass(frozen=True)
+class _Rows:
+    """A map group's stored rows and each sample's runs of them (inline: one run a sample).
 
-
-def _world_table(arrays: Arrays, group: MapGroup) -> NDArray[np.float64]:
-    """The shard's world rows of a group as one float64 table (memoised in ``arrays``)."""
-    key = f"{group.name}@table"
-    if key not in arrays:
-        columns = [arrays[f"{group.name}@world{j}"] for j in range(group.width)]
-        arrays[key] = np.stack(columns, axis=1).astype(np.float64)
-    return arrays[key]
-
-
-def _group_runs(
-    group: MapGroup, arrays: Arrays, rows: NDArray[np.int64]
-) -> tuple[NDArray[Any], tuple[NDArray[Any], NDArray[Any], NDArray[Any]], int, NDArray[np.int64]]:
-    """What :func:`~._kernels.move_rows` needs for a group's rows of the samples ``rows``.
-
-    Returns:
-        ``(table, runs, kind, counts)``: the stored rows, the runs of them in sample order,
-        the row kind (:data:`~._kernels.COPY` for inline rows) and each sample's row count.
+    Attributes:
+        table: ``(R, width)`` float64 world rows, or the float32 agent-frame rows.
+        runs: ``(run_offsets, run_start, run_length)`` int64 (``B + 1``, ``n``, ``n``).
+        loop: the ``_kernels`` loop that moves (or copies) them.
+        counts: ``(B,)`` each sample's rows.
     """
+
+    table: NDArray[Any]
+    runs: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]
+    loop: Any
+    counts: NDArray[np.int64]
+
+
+def _group_rows(arrays: Arrays, group: MapGroup, samples: int) -> _Rows:
+    """A group's columns resolved, every run checked to lie within the stored rows."""
     name = group.name
     if f"{name}@inline" in arrays:
-        offsets = arrays[f"{name}@inline_offsets"]
-        first = offsets[rows]
-        counts = offsets[rows + 1] - first
-        runs = (first, counts, np.arange(len(rows)))
-        return arrays[f"{name}@inline"], runs, _kernels.COPY, counts
-    index, run_counts = _ranges(arrays[f"{name}@run_offsets"], rows)
-    lengths = arrays[f"{name}@run_length"][index]
-    sample = np.repeat(np.arange(len(rows)), run_counts)
-    bounds = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
-    counts = np.diff(bounds[np.concatenate([[0], np.cumsum(run_counts)])])
-    runs = (arrays[f"{name}@run_start"][index], lengths, sample)
-    return _world_table(arrays, group), runs, group.kind, counts
+        table = arrays[f"{name}@inline"]
+        first = _offsets(arrays, f"{name}@inline_offsets", samples, len(table))
+        runs = (np.arange(samples + 1, dtype=np.int64), first[:-1], np.diff(first))
+        loop = _kernels.copy_polylines if group.kind == _kernels.POLYLINE else _kernels.copy_rows
+    else:
+        columns = [arrays[f"{name}@world{j}"] for j in range(group.width)]
+        table = np.stack(columns, axis=1).astype(np.float64)
+        start = np.ascontiguousarray(arrays[f"{name}@run_start"], dtype=np.int64)
+        length = np.ascontiguousarray(arrays[f"{name}@run_length"], dtype=np.int64)
+        run_offsets = _offsets(arrays, f"{name}@run_offsets", samples, len(start))
+        inside = not len(start) or (start.min() >= 0 and (start + length).max() <= len(table))
+        if len(length) != len(start) or not inside or (len(length) and length.min() < 0):
+            raise ValueError(f"shard column {name!r}@run_*: runs outside the {len(table)} rows")
+        runs = (run_offsets, start, length)
+        loop = _kernels.MOVERS[group.kind]
+    if table.ndim != 2 or table.shape[1] != group.width:
+        raise ValueError(f"shard group {name!r}: expected rows of {group.width}, got {table.shape}")
+    bounds = np.concatenate([[0], np.cumsum(runs[2])]).astype(np.int64)
+    return _Rows(table, runs, loop, bounds[runs[0][1:]] - bounds[runs[0][:-1]])
 
 
-def _group_rows(
-    group: MapGroup, arrays: Arrays, rows: NDArray[np.int64], frames: NDArray[np.float64]
-) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    """The agent-frame rows ``(n, width)`` of a group of the samples, and their counts."""
-    table, runs, kind, counts = _group_runs(group, arrays, rows)
-    moved = np.empty((int(counts.sum()), group.width), np.float32)
-    _kernels.move_rows(table, runs, frames, kind, (moved[:, :2], moved[:, 2:]))
-    return moved, counts
+def _resolve_field(arrays: Arrays, f: schema.SampleField, samples: int) -> _Field:
+    """A fixed or pose field's codec and columns, their shapes checked."""
+    name = f.name
+    shape = tuple(int(n) for n in arrays[f"{name}@shape"].tolist())
+    dtype = np.dtype(f.dtype)
+    size = math.prod(shape)
+    if name in arrays:
+        field = _Field(name, _PLAIN, arrays[name], shape, dtype)
+        want: tuple[int, ...] = (samples, *shape)
+    elif f"{name}@bits" in arrays:
+        field = _Field(name, _BITS, arrays[f"{name}@bits"], shape, dtype)
+        want = (samples, (size + 7) // 8)
+    elif f"{name}@int8" in arrays:
+        field = _Field(name, _INT8, arrays[f"{name}@int8"], shape, dtype)
+        want = (samples, *shape)
+    elif f"{name}@masked" in arrays:
+        values = arrays[f"{name}@masked"]
+        mask = MASKED_BY[name]
+        offsets = _offsets(arrays, f"{mask}@offsets", samples, len(values))
+        axes = len(arrays[f"{mask}@shape"])
+        entries, width = math.prod(shape[:axes]), math.prod(shape[axes:])
+        field = _Field(name, _MASKED, values, shape, dtype, mask, offsets, entries, width)
+        want = (len(values), *shape[axes:])
+    else:
+        raise KeyError(f"shard has no column for field {name!r}")
+    if field.values.shape != want:
+        raise ValueError(f"shard column of {name!r}: shape {field.values.shape}, expected {want}")
+    return field
 
 
-def _split(values: NDArray[Any], counts: NDArray[np.int64]) -> list[NDArray[Any]]:
-    """``values`` cut into consecutive pieces of ``counts`` rows (views)."""
-    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+class ShardColumns:
+    """A shard's compact columns, resolved and checked once; decodes batches of its samples.
+
+    Args:
+        arrays: the shard's arrays (:func:`~ontrack.data.cache.compact_encode.encode_columns`
+            and the ``<group>_offsets`` of the ragged groups), e.g. memory-mapped.
+
+    Raises:
+        KeyError: for a field without any column.
+        ValueError: naming the column whose shape, offsets or runs do not fit the arrays they
+            index, or whose sample entry counts differ from their masks' (a damaged shard).
+    """
+
+    def __init__(self, arrays: Arrays) -> None:
+        samples = len(arrays["origin"])
+        self.samples = samples
+        self.fields = [_resolve_field(arrays, f, samples) for f in _FIXED_MASKS_FIRST]
+        rotation, translation = arrays["frame@rotation"], arrays["frame@translation"]
+        frames = frame_parameters(arrays["origin"], arrays["yaw"], rotation, translation)
+        self.frames = np.ascontiguousarray(frames)
+        self.yaw: list[float] = np.asarray(arrays["yaw"], dtype=np.float64).tolist()
+        self.polyline_slots = math.prod(arrays["polyline_valid@shape"].tolist())
+        self.groups = {g.name: _group_rows(arrays, g, samples) for g in MAP_GROUPS}
+        self._check_counts(arrays)
+        self.run_ids = arrays.get("centerline_polyline@starts")
+        self.plain_run_ids = arrays.get("centerline_polyline")
+        self.line_offsets = np.ascontiguousarray(arrays["centerline_offsets"], dtype=np.int64)
+
+    def _check_counts(self, arrays: Arrays) -> None:
+        """Every sample's entries and rows are as many as its masks and offsets say."""
+        every = np.arange(self.samples, dtype=np.int64)
+        masks = {f.name: self._field(f, every, {}) for f in self.fields if f.dtype == np.bool_}
+        for f in self.fields:
+            if f.codec == _MASKED:
+                assert f.offsets is not None
+                set_ = masks[f.mask].reshape(self.samples, f.entries).sum(axis=1)
+                if not np.array_equal(set_, np.diff(f.offsets)):
+                    raise ValueError(f"shard column {f.name!r}: counts differ from {f.mask!r}")
+        valid = masks["polyline_valid"].reshape(self.samples, self.polyline_slots).sum(axis=1)
+        if not np.array_equal(self.groups["polyline"].counts, valid):
+            raise ValueError("shard: polyline rows do not match polyline_valid")
+        for ragged in ("centerline", "area"):
+            rows = int(self.groups[ragged].counts.sum())
+            offsets = _offsets(arrays, f"{ragged}_offsets", self.samples, rows)
+            if not np.array_equal(np.diff(offsets), self.groups[ragged].counts):
+                raise ValueError(f"shard column {ragged + '_offsets'!r}: not the rows' counts")
+        lines = int(self.groups["centerline"].counts.sum())
+        if "centerline_polyline" in arrays:
+            if len(arrays["centerline_polyline"]) != lines:
+                raise ValueError(f"shard column 'centerline_polyline': expected {lines} rows")
+        elif 8 * len(arrays["centerline_polyline@starts"]) < lines:
+            raise ValueError(f"shard column 'centerline_polyline@starts': under {lines} flags")
+
+    def _field(self, f: _Field, rows: NDArray[np.int64], done: Arrays) -> NDArray[Any]:
+        """Field ``f`` of the samples ``rows``, ``(b, *shape)`` (its mask already in ``done``)."""
+        b = len(rows)
+        if f.codec == _PLAIN:
+            return f.values[rows]
+        if f.codec == _INT8:
+            return f.values[rows].astype(f.dtype)
+        if f.codec == _BITS:
+            size = math.prod(f.shape)
+            out = np.empty((b, size), np.bool_)
+            _kernels.unpack_rows(f.values, rows, out)
+            return out.reshape(b, *f.shape)
+        out = np.zeros((b, *f.shape), f.values.dtype)
+        flat = done[f.mask].reshape(b, f.entries)
+        values = f.values.reshape(len(f.values), f.width)
+        if not _kernels.scatter_masked(flat, rows, f.offsets, values, out.reshape(-1, f.width)):
+            raise ValueError(f"shard column {f.name!r}: entry counts differ from {f.mask!r}")
+        return out
+
+    def _moved(self, name: str, rows: NDArray[np.int64], head: Any, tail: Any, *mask: Any) -> Any:
+        group = self.groups[name]
+        return group.loop(group.table, rows, *group.runs, self.frames, *mask, head, tail)
+
+    def decode(self, rows: Sequence[int]) -> list[dict[str, Any]]:
+        """The fixed, pose and ragged fields of the samples ``rows`` (of ``0 .. B - 1``).
+
+        Each field is decoded for all the samples at once, into one array; a sample's values
+        are views of it.
+
+        Returns:
+            One dict per sample, field name -> value (arrays; a shape-``()`` pose a float).
+        """
+        index = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if len(index) and (index.min() < 0 or index.max() >= self.samples):
+            raise IndexError(f"rows: expected values in [0, {self.samples})")
+        fixed: Arrays = {}
+        for f in self.fields:
+            if f.name != "yaw":
+                fixed[f.name] = self._field(f, index, fixed)
+        valid = fixed["polyline_valid"]
+        flat = valid.reshape(len(index), self.polyline_slots)
+        position = np.zeros((*valid.shape, 2), np.float32)
+        direction = np.zeros((*valid.shape, 2), np.float32)
+        out = (position.reshape(flat.size, 2), direction.reshape(flat.size, 2))
+        if not self._moved("polyline", index, *out, flat):
+            raise ValueError("shard: polyline rows do not match polyline_valid")
+        fixed["polyline_position"], fixed["polyline_direction"] = position, direction
+        line_counts = self.groups["centerline"].counts[index]
+        edge_counts = self.groups["area"].counts[index]
+        lines, edges = int(line_counts.sum()), int(edge_counts.sum())
+        points, heading = np.empty((lines, 2), np.float32), np.empty((lines, 1), np.float32)
+        self._moved("centerline", index, points, heading)
+        edge_rows = np.empty((edges, 8), np.float32)
+        self._moved("area", index, edge_rows, edge_rows[:, 2:])
+        line_bounds = _bounds(line_counts)
+        ragged: dict[str, list[Any]] = {
+            "centerline_points": _split(points, line_bounds),
+            "centerline_yaw": _split(heading.reshape(-1), line_bounds),
+            "centerline_polyline": _split(self._run_ids(index, lines), line_bounds),
+            "area_edges": _split(edge_rows.reshape(-1, 4, 2), _bounds(edge_counts)),
+        }
+        ragged["yaw"] = [self.yaw[i] for i in index.tolist()]
+        columns: dict[str, list[Any]] = {name: list(value) for name, value in fixed.items()}
+        columns.update(ragged)
+        per_sample = zip(*columns.values(), strict=True)
+        return [dict(zip(columns, values, strict=True)) for values in per_sample]
+
+    def _run_ids(self, rows: NDArray[np.int64], lines: int) -> NDArray[np.int64]:
+        """``centerline_polyline`` of the samples, concatenated."""
+        if self.run_ids is None:
+            assert self.plain_run_ids is not None
+            lo, hi = self.line_offsets[rows], self.line_offsets[rows + 1]
+            return np.concatenate([np.zeros(0, np.int64), *map(self._slice, lo, hi)])
+        out = np.empty(lines, np.int64)
+        _kernels.run_ids(self.run_ids, rows, self.line_offsets, out)
+        return out
+
+    def _slice(self, lo: int, hi: int) -> NDArray[np.int64]:
+        assert self.plain_run_ids is not None
+        return np.asarray(self.plain_run_ids[lo:hi], dtype=np.int64)
+
+
+def _bounds(counts: NDArray[np.int64]) -> list[int]:
+    """``[0, c0, c0 + c1, ...]``: where each sample's rows start, and the end."""
+    bounds: list[int] = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    return bounds
+
+
+def _split(values: NDArray[Any], bounds: list[int]) -> list[NDArray[Any]]:
+    """``values`` cut into the consecutive pieces between ``bounds`` (views)."""
     return [values[lo:hi] for lo, hi in itertools.pairwise(bounds)]
 
 
-def _decode_polylines(
-    arrays: Arrays, rows: NDArray[np.int64], frames: NDArray[np.float64], fixed: Arrays
-) -> None:
-    """Add ``polyline_position`` and ``polyline_direction`` (zero where not valid) to ``fixed``.
-
-    The rows are moved straight to their places (the valid entries, in order).
-    """
-    valid = fixed["polyline_valid"]
-    table, runs, kind, counts = _group_runs(MAP_GROUPS[0], arrays, rows)
-    flat = valid.reshape(len(valid), math.prod(valid.shape[1:]))
-    if not np.array_equal(counts, flat.sum(axis=1)):
-        raise ValueError("shard: polyline rows do not match polyline_valid")
-    position = np.zeros((*valid.shape, 2), np.float32)
-    direction = np.zeros((*valid.shape, 2), np.float32)
-    out = (position.reshape(flat.size, 2), direction.reshape(flat.size, 2))
-    _kernels.move_rows(table, runs, frames, kind, out, flat)
-    fixed["polyline_position"], fixed["polyline_direction"] = position, direction
-
-
 def decode_columns(arrays: Arrays, rows: Sequence[int]) -> list[dict[str, Any]]:
-    """The fixed, pose and ragged fields of the samples ``rows`` of :func:`encode_columns`.
+    """The fixed, pose and ragged fields of the samples ``rows`` of a shard's arrays.
 
-    Each field is decoded for all the samples at once, into one array; a sample's values are
-    views of it.
-
-    Returns:
-        One dict per sample, field name -> value (arrays; a shape-``()`` pose a float).
+    Resolves the columns for this call (:class:`ShardColumns` keeps them for many).
     """
-    index = np.asarray(rows, dtype=np.int64)
-    fixed = _decode_fixed(arrays, index)
-    frames = frame_parameters(
-        fixed["origin"],
-        fixed["yaw"],
-        arrays["frame@rotation"][index],
-        arrays["frame@translation"][index],
-    )
-    _decode_polylines(arrays, index, frames, fixed)
-    table, runs, kind, line_counts = _group_runs(MAP_GROUPS[1], arrays, index)
-    lines = int(line_counts.sum())
-    points, heading = np.empty((lines, 2), np.float32), np.empty((lines, 1), np.float32)
-    _kernels.move_rows(table, runs, frames, kind, (points, heading))
-    edges, edge_counts = _group_rows(MAP_GROUPS[2], arrays, index, frames)
-    ragged = {
-        "centerline_points": _split(points, line_counts),
-        "centerline_yaw": _split(heading.reshape(-1), line_counts),
-        "centerline_polyline": _split(_decode_run_ids(arrays, index), line_counts),
-        "area_edges": _split(edges.reshape(-1, 4, 2), edge_counts),
-    }
-    yaws = fixed.pop("yaw").tolist()
-    out: list[dict[str, Any]] = []
-    for k, yaw in enumerate(yaws):
-        values: dict[str, Any] = {name: value[k] for name, value in fixed.items()}
-        values["yaw"] = yaw
-        values.update((name, parts[k]) for name, parts in ragged.items())
-        out.append(values)
-    return out
+    return ShardColumns(arrays).decode(rows)

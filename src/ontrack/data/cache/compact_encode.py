@@ -94,10 +94,7 @@ def match_rows(
     near = world.near(frame[0, :2], reach)
     if len(near) == 0:
         return None
-    one = np.zeros(1, np.int64)
-    runs = (one, np.array([len(near)]), one)
-    moved = np.empty((len(near), group.width), np.float32)
-    _kernels.move_rows(world.rows[near], runs, frame, group.kind, (moved[:, :2], moved[:, 2:]))
+    moved = _kernels.move_rows(world.rows[near], frame, group.kind)
     at = _kernels.find_rows(_row_bits(moved), _row_bits(rows))
     if at is None:
         return None

@@ -12,7 +12,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from ontrack.data.cache.compact_decode import ShardColumns
 from ontrack.data.cache.shards import (
+    CacheError,
     mmap_npz,
     read_manifest,
     samples_from_arrays,
@@ -70,7 +72,7 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
             if len(self.indices) and (self.indices.min() < 0 or self.indices.max() >= total):
                 raise IndexError(f"indices: expected values in [0, {total})")
         self.max_open_shards = max_open_shards
-        self._open: OrderedDict[int, dict[str, NDArray[Any]]] = OrderedDict()
+        self._open: OrderedDict[int, tuple[dict[str, NDArray[Any]], ShardColumns]] = OrderedDict()
         self._verified: set[int] = set()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -93,17 +95,23 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
         """Samples in the whole cache (ignoring ``indices``)."""
         return int(self._starts[-1])
 
-    def _arrays(self, shard: int) -> dict[str, NDArray[Any]]:
-        arrays = self._open.get(shard)
-        if arrays is None:
+    def _shard(self, shard: int) -> tuple[dict[str, NDArray[Any]], ShardColumns]:
+        """Shard ``shard``'s mapped arrays and resolved columns (opened, checked on first use)."""
+        opened = self._open.get(shard)
+        if opened is None:
             self._verify(shard)
-            arrays = mmap_npz(self.shard_files[shard])
-            self._open[shard] = arrays
+            path = self.shard_files[shard]
+            arrays = mmap_npz(path)
+            try:
+                opened = (arrays, ShardColumns(arrays))
+            except (KeyError, ValueError) as exc:
+                raise CacheError(f"{path}: {exc}; prepare the cache again") from exc
+            self._open[shard] = opened
             while len(self._open) > self.max_open_shards:
                 self._open.popitem(last=False)
         else:
             self._open.move_to_end(shard)
-        return arrays
+        return opened
 
     def locate(self, index: int) -> tuple[int, int]:
         """(shard, position in shard) of global sample ``index``."""
@@ -129,7 +137,8 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
             located.setdefault(shard, []).append((k, j))
         out: list[AgentSample | None] = [None] * len(items)
         for shard, entries in located.items():
-            got = samples_from_arrays(self._arrays(shard), [j for _, j in entries])
+            arrays, columns = self._shard(shard)
+            got = samples_from_arrays(arrays, [j for _, j in entries], columns)
             for (k, _), sample in zip(entries, got, strict=True):
                 out[k] = sample
         return [s for s in out if s is not None]

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ontrack.data import schema
 from ontrack.data.cache.compact import MAP_GROUPS, bits_equal
-from ontrack.data.cache.compact_decode import decode_columns
+from ontrack.data.cache.compact_decode import ShardColumns
 from ontrack.data.cache.compact_encode import encode_columns
 from ontrack.data.readers.registry import (
     ReaderOptions,
@@ -294,10 +294,21 @@ def differing_fields(a: AgentSample, b: AgentSample) -> list[str]:
     return out
 
 
-def samples_from_arrays(arrays: dict[str, NDArray[Any]], rows: Sequence[int]) -> list[AgentSample]:
-    """Samples ``rows`` of a shard's arrays, decoded together (copies out of any memory map)."""
+def samples_from_arrays(
+    arrays: dict[str, NDArray[Any]], rows: Sequence[int], columns: ShardColumns | None = None
+) -> list[AgentSample]:
+    """Samples ``rows`` of a shard's arrays, decoded together (copies out of any memory map).
+
+    Args:
+        arrays: the shard's arrays.
+        rows: positions of the samples in the shard.
+        columns: ``ShardColumns(arrays)`` when kept from an earlier call (a
+            :class:`~ontrack.data.cache.SampleDataset` keeps one per open shard); resolved
+            (and checked) for this call when None.
+    """
+    decoded = (columns or ShardColumns(arrays)).decode(rows)
     out = []
-    for i, values in zip(rows, decode_columns(arrays, rows), strict=True):
+    for i, values in zip(rows, decoded, strict=True):
         for f in schema.fields_of_kind("string"):
             values[f.name] = str(arrays[f.name][i])
         values["extras"] = decode_extras(str(arrays["extras_json"][i]))
