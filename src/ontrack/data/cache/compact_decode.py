@@ -243,24 +243,30 @@ class ShardColumns:
                 fixed[f.name] = self._field(f, index, fixed)
         valid = fixed["polyline_valid"]
         flat = valid.reshape(len(index), self.polyline_slots)
-        position = np.zeros((*valid.shape, 2), np.float32)
-        direction = np.zeros((*valid.shape, 2), np.float32)
-        out = (position.reshape(flat.size, 2), direction.reshape(flat.size, 2))
-        if not self._moved("polyline", index, *out, flat):
-            raise ValueError("shard: polyline rows do not match polyline_valid")
-        fixed["polyline_position"], fixed["polyline_direction"] = position, direction
         line_counts = self.groups["centerline"].counts[index]
         edge_counts = self.groups["area"].counts[index]
         lines, edges = int(line_counts.sum()), int(edge_counts.sum())
-        points, heading = np.empty((lines, 2), np.float32), np.empty((lines, 1), np.float32)
+        position, direction, points, heading, edge_rows, run_ids = _carve(
+            ((flat.size, 2), np.float32),
+            ((flat.size, 2), np.float32),
+            ((lines, 2), np.float32),
+            ((lines, 1), np.float32),
+            ((edges, 8), np.float32),
+            ((lines,), np.int64),
+        )
+        position[...] = 0.0
+        direction[...] = 0.0
+        if not self._moved("polyline", index, position, direction, flat):
+            raise ValueError("shard: polyline rows do not match polyline_valid")
+        fixed["polyline_position"] = position.reshape(*valid.shape, 2)
+        fixed["polyline_direction"] = direction.reshape(*valid.shape, 2)
         self._moved("centerline", index, points, heading)
-        edge_rows = np.empty((edges, 8), np.float32)
         self._moved("area", index, edge_rows, edge_rows[:, 2:])
         line_bounds = _bounds(line_counts)
         ragged: dict[str, list[Any]] = {
             "centerline_points": _split(points, line_bounds),
             "centerline_yaw": _split(heading.reshape(-1), line_bounds),
-            "centerline_polyline": _split(self._run_ids(index, lines), line_bounds),
+            "centerline_polyline": _split(self._run_ids(index, run_ids), line_bounds),
             "area_edges": _split(edge_rows.reshape(-1, 4, 2), _bounds(edge_counts)),
         }
         ragged["yaw"] = [self.yaw[i] for i in index.tolist()]
@@ -269,19 +275,35 @@ class ShardColumns:
         per_sample = zip(*columns.values(), strict=True)
         return [dict(zip(columns, values, strict=True)) for values in per_sample]
 
-    def _run_ids(self, rows: NDArray[np.int64], lines: int) -> NDArray[np.int64]:
-        """``centerline_polyline`` of the samples, concatenated."""
-        if self.run_ids is None:
-            assert self.plain_run_ids is not None
-            lo, hi = self.line_offsets[rows], self.line_offsets[rows + 1]
-            return np.concatenate([np.zeros(0, np.int64), *map(self._slice, lo, hi)])
-        out = np.empty(lines, np.int64)
-        _kernels.run_ids(self.run_ids, rows, self.line_offsets, out)
+    def _run_ids(self, rows: NDArray[np.int64], out: NDArray[np.int64]) -> NDArray[np.int64]:
+        """``centerline_polyline`` of the samples, concatenated, written to ``out``."""
+        if self.run_ids is not None:
+            _kernels.run_ids(self.run_ids, rows, self.line_offsets, out)
+            return out
+        assert self.plain_run_ids is not None
+        at = 0
+        for lo, hi in zip(
+            self.line_offsets[rows].tolist(), self.line_offsets[rows + 1].tolist(), strict=True
+        ):
+            out[at : at + hi - lo] = self.plain_run_ids[lo:hi]
+            at += hi - lo
         return out
 
-    def _slice(self, lo: int, hi: int) -> NDArray[np.int64]:
-        assert self.plain_run_ids is not None
-        return np.asarray(self.plain_run_ids[lo:hi], dtype=np.int64)
+
+def _carve(*arrays: tuple[tuple[int, ...], Any]) -> list[NDArray[Any]]:
+    """New arrays of the given shapes and dtypes, all views of one allocation (8-byte aligned).
+
+    One block instead of several: freed together, the allocator serves the next batch's from
+    the same memory instead of new pages (each first touch of a page is a fault).
+    """
+    sizes = [math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in arrays]
+    ends = np.cumsum([-(-n // 8) * 8 for n in sizes]).tolist()
+    block = np.empty(ends[-1] if ends else 0, np.uint8)
+    starts = [0, *ends[:-1]]
+    return [
+        block[at : at + n].view(dtype).reshape(shape)
+        for (shape, dtype), at, n in zip(arrays, starts, sizes, strict=True)
+    ]
 
 
 def _bounds(counts: NDArray[np.int64]) -> list[int]:
