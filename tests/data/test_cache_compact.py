@@ -156,3 +156,28 @@ def test_find_rows_takes_the_first_equal_row_and_reports_a_missing_one() -> None
     assert find_rows(rows, np.zeros((1, 3), np.uint32)) is None
     empty = find_rows(rows[:0], rows[:0])
     assert empty is not None and len(empty) == 0
+
+
+def test_a_shard_whose_offsets_or_runs_overrun_is_refused_when_opened() -> None:
+    """Offsets and runs are checked once, against the arrays they index, before any decode."""
+    cfg = SampleConfig()
+    scene = generate_scene(11)
+    samples = cut(scene, cfg)[0]
+    inline = samples_to_arrays(samples, cfg)
+    world = samples_to_arrays(
+        samples * 3, cfg, [SceneContext.build(scene, cfg)] * (3 * len(samples))
+    )
+    assert "area@inline" in inline and "polyline@run_start" in world
+    past_end = dict(inline)
+    past_end["area@inline_offsets"] = inline["area@inline_offsets"] + 1  # one row past the end
+    with pytest.raises(ValueError, match="'area@inline_offsets'"):
+        sample_from_arrays(past_end, 0)
+    outside = dict(world)
+    outside["polyline@run_start"] = world["polyline@run_start"] + len(world["polyline@world0"])
+    with pytest.raises(ValueError, match=r"polyline.*runs outside"):
+        sample_from_arrays(outside, 0)
+    fewer = dict(world)  # the first sample's entries moved to the second (same total)
+    fewer["agent_valid@offsets"] = world["agent_valid@offsets"].copy()
+    fewer["agent_valid@offsets"][1] = 0
+    with pytest.raises(ValueError, match="counts differ from 'agent_valid'"):
+        sample_from_arrays(fewer, 0)

@@ -10,7 +10,8 @@ load throughput: iterating :class:`~ontrack.data.cache.SampleDataset` through a 
 with the datamodule's defaults (batch 32, no workers,
 :func:`~ontrack.data.samples.collate_samples` in float32), in order and shuffled (as training
 draws), in samples per CPU-second and per wall-second: the median and the best of ``--passes``
-passes after one warm-up (the warm-up pays the shards' SHA-256 check). The load average is
+passes after one warm-up (the warm-up pays the shards' SHA-256 check and the
+one-time resolving of their columns). The load average is
 printed with them: the machine may be shared.
 """
 
