@@ -12,6 +12,7 @@ import pytest
 from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint, evaluate_predictions
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
+    ATTACK_SPEED_SCALE_COLUMN,
     AV2_SUBMISSION_COLUMNS,
     COUNT_KEYS,
     KEY_COLUMNS,
@@ -54,6 +55,7 @@ def test_checkpoint_predictions_file_scores_the_same(
     assert per_sample.column_names == [
         *KEY_COLUMNS,
         *ATTACK_COLUMNS,
+        ATTACK_SPEED_SCALE_COLUMN,
         *METRICS,
         *PER_MODE_COLUMNS,
         NUM_MODES_COLUMN,

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from ontrack.attack.manifest import MANIFEST_COLUMNS
 from ontrack.attack.scene import _check_protocol
 from ontrack.attack.scene_warp import warp_scene
 from ontrack.attack.warps import AttackProtocol, AttackVariant
@@ -64,22 +65,6 @@ __all__ = [
 #: What ``--format`` accepts: ``auto`` writes Argoverse 2 scenes for Argoverse 2 sources and
 #: ScenarioNet pickles for every other source.
 ExportFormat = Literal["auto", "scenarionet", "av2"]
-
-#: The manifest's columns: export id, the original sample's keys, the variant, the protocol, the
-#: target's speed scale (1.0 unless slowed down), the format and the file (relative to the
-#: output directory).
-MANIFEST_COLUMNS = (
-    "export_id",
-    "sample_id",
-    "scenario_id",
-    "track_id",
-    "kind",
-    "power",
-    "protocol",
-    "speed_scale",
-    "format",
-    "path",
-)
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 

@@ -18,12 +18,19 @@ import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
 
 from ontrack.evaluate.directory import build_summary, ontrack_version, plain_config, write_directory
+from ontrack.evaluate.exported import (
+    AttackExport,
+    ExportAttack,
+    attack_export_of,
+    label_export_rows,
+)
 from ontrack.evaluate.options import EvaluationOptions
 from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
 from ontrack.formats.evaluation.summary import Counts, Settings, Split, Summary
@@ -59,7 +66,11 @@ def evaluate_predictions(
     """Score a prediction file (world frame) against the samples of ``data``.
 
     The file is checked (schema, types, keys, values) before the source is read, so that a bad
-    file fails in seconds; it needs only the samples' future length.
+    file fails in seconds; it needs only the samples' future length. When ``data`` is a
+    directory written by ``ontrack attack export`` (its manifest next to the scenes) the
+    predictions are keyed by export ids and every row is labelled as the attacked variant of
+    its original sample (:func:`~ontrack.evaluate.exported.label_export_rows`): the summary
+    records the variants and the protocol as an ``--attack`` evaluation does.
 
     Args:
         predictions: an Argoverse 2 submission ``.parquet`` or a nuScenes ``.json``.
@@ -75,6 +86,8 @@ def evaluate_predictions(
 
     Raises:
         ValueError: for ``split``, ``attack`` or ``speed_correction`` in ``options``.
+        ManifestError: (a ``ValueError``) an export whose manifest lacks a scored sample or
+            mixes protocols.
         FileNotFoundError: for a missing file or source.
         PredictionFileError: for an unreadable file, missing columns or fields, and with
             ``strict`` any problem; the message names the file, row or key and field.
@@ -90,6 +103,7 @@ def evaluate_predictions(
     start = time.perf_counter()
     if not Path(predictions).is_file():
         raise FileNotFoundError(f"{predictions}: prediction file not found")
+    export = attack_export_of(data)
     with claim_output_dir(out) as out_dir:
         config, horizon = _prediction_samples_config(data, options)
         problems = ProblemLog(strict=options.strict)
@@ -109,14 +123,26 @@ def evaluate_predictions(
             origins=np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
         )
         per_sample = _score_matched(samples, pfile, matched, options)
+        per_sample, attack = _label_if_export(per_sample, export)
         counts = _prediction_counts(loaded, pfile, matched, problems, per_sample.num_rows)
-        settings = _prediction_settings(str(predictions), data, pfile, loaded, options)
+        if attack is not None:
+            counts = replace(counts, speed_corrected=attack.speed_corrected)
+        settings = _prediction_settings(str(predictions), data, pfile, loaded, options, attack)
         name = options.name or out_dir.name
         summary = build_summary(
             name, per_sample, counts, settings, start, problems=problems.examples
         )
         write_directory(out_dir, per_sample, summary)
         return summary
+
+
+def _label_if_export(
+    per_sample: pa.Table, export: AttackExport | None
+) -> tuple[pa.Table, ExportAttack | None]:
+    """The rows as attacked variants of their original samples when the data is an export."""
+    if export is None:
+        return per_sample, None
+    return label_export_rows(per_sample, export)
 
 
 def _prediction_samples_config(
@@ -199,6 +225,7 @@ def _prediction_settings(
     pfile: PredictionFile,
     loaded: LoadedSamples,
     options: EvaluationOptions,
+    attack: ExportAttack | None,
 ) -> Settings:
     return Settings(
         data=str(data),
@@ -215,8 +242,9 @@ def _prediction_settings(
         limit=options.limit,
         strict=options.strict,
         metric_options=options.metric_options.to_dict(),
-        attack=None,
+        attack=None if attack is None else attack.variants,
         speed_correction=False,
+        attack_protocol=None if attack is None else attack.protocol,
         split=Split("all"),
         ontrack_version=ontrack_version(),
     )
@@ -243,7 +271,9 @@ def evaluate_checkpoint(
     With ``options.split`` other than ``"all"`` only the samples on that side of the
     checkpoint's training split are scored (its saved fractions, seed and fallback moves: see
     :func:`ontrack.data.split.select_split`); the others are counted in
-    ``counts.not_in_split`` by side.
+    ``counts.not_in_split`` by side. An attack export as ``data`` gives attacked rows as for
+    :func:`evaluate_predictions` (predictions.parquet keeps the export ids: it is a prediction
+    file for the same export).
 
     Args:
         checkpoint: a ``.ckpt`` written by ``ontrack train`` / ``ontrack finetune``, or one
@@ -261,8 +291,11 @@ def evaluate_checkpoint(
 
     Raises:
         ImportError: without the ``train`` extra (lightning), with the install command.
-        ValueError: for sample settings other than the checkpoint's, or a ``split`` side that
-            holds no sample of ``data`` (naming the source and the run's fractions).
+        ValueError: for sample settings other than the checkpoint's, a ``split`` side that
+            holds no sample of ``data`` (naming the source and the run's fractions), or
+            ``options.attack`` with an attack export.
+        ManifestError: (a ``ValueError``) an export whose manifest lacks a scored sample or
+            mixes protocols.
         FileNotFoundError: for a missing checkpoint or source.
         OutputExistsError: if ``out`` already holds something.
     """
@@ -272,6 +305,12 @@ def evaluate_checkpoint(
     from ontrack.training.checkpoint_model import Checkpoint
 
     start = time.perf_counter()
+    export = attack_export_of(data)
+    if export is not None and options.attack:
+        raise ValueError(
+            f"{data}: an attack export (its scenes are already attacked, see "
+            f"{export.manifest.name}); leave --attack out"
+        )
     with ExitStack() as claim:
         out_dir = _claim_as_rank(claim, out)
         trained = checkpoint if isinstance(checkpoint, Checkpoint) else Checkpoint.load(checkpoint)
@@ -283,12 +322,16 @@ def evaluate_checkpoint(
         if rows is None:  # another process of a DDP launch: rank 0 writes
             return None
         counts = _checkpoint_counts(loaded, chosen, rows)
+        per_sample, attack = _label_if_export(rows.per_sample, export)
         settings = _checkpoint_settings(trained, data, loaded, chosen.split, options)
+        if attack is not None:
+            counts = replace(counts, speed_corrected=attack.speed_corrected)
+            settings = replace(settings, attack=attack.variants, attack_protocol=attack.protocol)
         name = options.name or out_dir.name
         summary = build_summary(
-            name, rows.per_sample, counts, settings, start, predict_seconds=rows.seconds
+            name, per_sample, counts, settings, start, predict_seconds=rows.seconds
         )
-        write_directory(out_dir, rows.per_sample, summary, rows.predictions, rows.attacked)
+        write_directory(out_dir, per_sample, summary, rows.predictions, rows.attacked)
         return summary
 
 

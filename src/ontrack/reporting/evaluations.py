@@ -25,6 +25,7 @@ from ontrack.reporting._pairing import (
     present_metrics,
     quiet_statistics,
 )
+from ontrack.reporting.exports import join_attack_exports
 from ontrack.reporting.paper import TABLE1_METRICS, PaperDataset
 from ontrack.reporting.tables import AttackDetail, AttackRow, Report, ReportRow
 from ontrack.reporting.worst_case import worst_case_row
@@ -67,7 +68,9 @@ def build_report(
     """Compute a report of evaluations (the package docstring).
 
     Args:
-        evaluations: at least one evaluation.
+        evaluations: at least one evaluation; the evaluation of an attack export joins the
+            evaluation of original scenes listed before it
+            (:func:`~ontrack.reporting.exports.join_attack_exports`).
         baseline: name (or directory) of the evaluation the changes are measured against; the
             first one when None.
         paper: also show the paper's numbers of this dataset.
@@ -77,15 +80,18 @@ def build_report(
         seed: bootstrap seed (the same seed gives the same report).
 
     Raises:
-        ValueError: for no evaluation, or a baseline that names none of them.
+        ValueError: for no evaluation, a baseline that names none of them, or an attack
+            export's evaluation that does not pair with the one before it.
     """
     if not evaluations:
         raise ValueError("evaluations: expected at least one evaluation directory")
+    evaluations, joined_notes = join_attack_exports(evaluations)
     names = _unique_names(evaluations)
     b = _find_baseline(evaluations, names, baseline)
     order = [b, *(i for i in range(len(evaluations)) if i != b)]
     present = present_metrics(evaluations)
     report = Report(baseline=names[b], metrics=present, rows=[], paper=paper)
+    report.notes.extend(joined_notes)
     for m in TABLE1_METRICS:
         lacking = [names[i] for i, e in enumerate(evaluations) if m not in e.metrics]
         if lacking:

@@ -32,6 +32,7 @@ from torch import Tensor
 from ontrack.attack import AttackedBatch
 from ontrack.data.batch import AgentBatch
 from ontrack.formats.evaluation.files import (
+    ATTACK_SPEED_SCALE_COLUMN,
     NO_ATTACK,
     NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
@@ -123,6 +124,9 @@ def _key_columns(batch: AgentBatch, kind: str, power: float) -> dict[str, Any]:
         "dataset": [str(e.get("source", "")) for e in extras],
         "attack_kind": [kind] * n,
         "attack_power": np.full(n, float(power), dtype=np.float64),
+        ATTACK_SPEED_SCALE_COLUMN: np.fromiter(
+            (float(e.get(ATTACK_SPEED_SCALE_COLUMN, 1.0)) for e in extras), np.float64, n
+        ),
     }
 
 

@@ -15,6 +15,7 @@ import pyarrow as pa
 
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
+    ATTACK_SPEED_SCALE_COLUMN,
     KEY_COLUMNS,
     NUM_MODES_COLUMN,
     PER_MODE_COLUMNS,
@@ -50,6 +51,7 @@ def per_sample_schema() -> pa.Schema:
         pa.field("attack_power", pa.float64()),
     ]
     assert [f.name for f in fields] == [*KEY_COLUMNS, *ATTACK_COLUMNS]
+    fields.append(pa.field(ATTACK_SPEED_SCALE_COLUMN, pa.float64()))
     fields += [pa.field(name, pa.float64()) for name in METRIC_NAMES]
     fields += [pa.field(c, pa.list_(pa.float64())) for c in PER_MODE_COLUMNS]
     fields.append(pa.field(NUM_MODES_COLUMN, pa.int64()))

@@ -3,7 +3,8 @@
 An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
 
 - :data:`PER_SAMPLE_FILE`: one row per scored sample (and per attack variant when the scene
-  attack is evaluated): the :data:`KEY_COLUMNS`, the :data:`ATTACK_COLUMNS`, one float64 column
+  attack is evaluated): the :data:`KEY_COLUMNS`, the :data:`ATTACK_COLUMNS`,
+  :data:`ATTACK_SPEED_SCALE_COLUMN`, one float64 column
   per metric of :mod:`ontrack.metrics` named as its registry names it (``min_ade``, ``min_fde``,
   ``brier_min_fde``, ``offroad``, ...; every name of ``ontrack.metrics.METRICS``; NaN where the
   metric is not defined for the sample: no valid step, no map, or, for the map metrics, a
@@ -90,6 +91,7 @@ from ontrack.formats.export import EXPORT_COLUMNS, KEY_COLUMNS
 __all__ = [
     "ATTACKED_PREDICTIONS_FILE",
     "ATTACK_COLUMNS",
+    "ATTACK_SPEED_SCALE_COLUMN",
     "ATTACK_SUMMARY_KEY",
     "AV2_SUBMISSION_COLUMNS",
     "COUNT_KEYS",
@@ -118,6 +120,11 @@ ATTACK_SUMMARY_KEY = "attack"
 
 #: Columns that identify a scene-attack variant of a sample.
 ATTACK_COLUMNS = ("attack_kind", "attack_power")
+
+#: Column of per_sample.parquet (float64): the factor a row's target was slowed down by (the
+#: speed correction of ``--speed-correction`` or of an export); 1.0 when not slowed, and for
+#: original scenes. Not part of a row's key.
+ATTACK_SPEED_SCALE_COLUMN = "attack_speed_scale"
 
 #: ``attack_kind`` of rows scored on the original scenes (their ``attack_power`` is 0).
 NO_ATTACK = "none"

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
+    ATTACK_SPEED_SCALE_COLUMN,
     ATTACKED_PREDICTIONS_FILE,
     KEY_COLUMNS,
     NO_ATTACK,
@@ -43,7 +44,9 @@ __all__ = [
 ]
 
 #: Columns of ``per_sample.parquet`` that are neither keys, attack columns nor metrics.
-_NON_METRIC_COLUMNS = frozenset((*KEY_COLUMNS, *ATTACK_COLUMNS, *PER_MODE_COLUMNS, "num_modes"))
+_NON_METRIC_COLUMNS = frozenset(
+    (*KEY_COLUMNS, *ATTACK_COLUMNS, ATTACK_SPEED_SCALE_COLUMN, *PER_MODE_COLUMNS, "num_modes")
+)
 
 
 @dataclass
