@@ -305,12 +305,7 @@ def evaluate_checkpoint(
     from ontrack.training.checkpoint_model import Checkpoint
 
     start = time.perf_counter()
-    export = attack_export_of(data)
-    if export is not None and options.attack:
-        raise ValueError(
-            f"{data}: an attack export (its scenes are already attacked, see "
-            f"{export.manifest.name}); leave --attack out"
-        )
+    export = _export_to_score(data, options)
     with ExitStack() as claim:
         out_dir = _claim_as_rank(claim, out)
         trained = checkpoint if isinstance(checkpoint, Checkpoint) else Checkpoint.load(checkpoint)
@@ -333,6 +328,17 @@ def evaluate_checkpoint(
         )
         write_directory(out_dir, per_sample, summary, rows.predictions, rows.attacked)
         return summary
+
+
+def _export_to_score(data: str, options: EvaluationOptions) -> AttackExport | None:
+    """The attack export ``data`` is (None for another source); refuses attacking it again."""
+    export = attack_export_of(data)
+    if export is not None and options.attack:
+        raise ValueError(
+            f"{data}: an attack export (its scenes are already attacked, see "
+            f"{export.manifest.name}); leave --attack out"
+        )
+    return export
 
 
 def _require_lightning() -> None:
