@@ -797,10 +797,71 @@ _CELLS_PER_POINT = 4
 
 
 @numba.njit(cache=True)
+def _reachable_points(
+    points: np.ndarray,
+    point_valid: np.ndarray,
+    elements: np.ndarray,
+    element_valid: np.ndarray,
+    dead_zone: float,
+    margin: float,
+) -> np.ndarray:  # pragma: no cover - numba
+    """Ids, ascending, of the valid point elements that can be some point's heading-model minimiser.
+
+    The same set as :func:`_reachable` with ``start = end = elements`` and the heading model
+    (its nonzero entries; an empty array when no point is valid, as then nothing is searched),
+    in two passes over the elements instead of that function's mask plus the three passes of a
+    grid over it: the distance to a point element needs no projection, and the survivors
+    (typically a seventh of a scene's centreline points) are listed as they are found.
+    """
+    x0, y0, x1, y1, _ = _masked_bounds(points, point_valid)
+    if not x0 <= x1:
+        return np.empty(0, np.int64)
+    cx = 0.5 * (x0 + x1)
+    cy = 0.5 * (y0 + y1)
+    nearest = -1
+    nearest_sq = np.inf
+    for e in range(element_valid.shape[0]):
+        if element_valid[e]:
+            wx = cx - np.float64(elements[e, 0])
+            wy = cy - np.float64(elements[e, 1])
+            d = wx * wx + wy * wy
+            if d < nearest_sq:
+                nearest_sq = d
+                nearest = e
+    if nearest < 0:
+        return np.empty(0, np.int64)
+    nx = np.float64(elements[nearest, 0])
+    ny = np.float64(elements[nearest, 1])
+    reach_sq = 0.0
+    for i in range(point_valid.shape[0]):
+        if point_valid[i]:
+            wx = np.float64(points[i, 0]) - nx
+            wy = np.float64(points[i, 1]) - ny
+            reach_sq = max(reach_sq, wx * wx + wy * wy)
+    reach = math.sqrt(reach_sq)
+    # The limit of :func:`_reachable`'s heading model, term for term (the same rounding).
+    limit = max(reach - dead_zone, 0.0) + max(math.pi - margin, 0.0) + dead_zone
+    limit += 1e-9 * (1.0 + abs(cx) + abs(cy) + reach)
+    limit_sq = limit * limit
+    ids = np.empty(element_valid.shape[0], np.int64)
+    n = 0
+    for e in range(element_valid.shape[0]):
+        if element_valid[e]:
+            ex = np.float64(elements[e, 0])
+            ey = np.float64(elements[e, 1])
+            gap_x = max(ex - x1, 0.0, x0 - ex)
+            gap_y = max(ey - y1, 0.0, y0 - ey)
+            if not gap_x * gap_x + gap_y * gap_y > limit_sq:
+                ids[n] = e
+                n += 1
+    return ids[:n]
+
+
+@numba.njit(cache=True)
 def _point_grid(
-    elements: np.ndarray, keep: np.ndarray, heading: np.ndarray, cell: float
+    elements: np.ndarray, ids: np.ndarray, heading: np.ndarray, cell: float
 ) -> tuple[np.ndarray, np.ndarray, float, float, float, int, int]:  # pragma: no cover
-    """Uniform grid over the kept element points, for :func:`_nearest_point_in_grid`.
+    """Uniform grid over the element points ``ids`` (ascending), for :func:`_nearest_point_in_grid`.
 
     Returns ``table`` ``(4, n)`` (rows x, y, wrapped heading, element id; columns sorted by
     cell, one contiguous row per quantity so that a cell's scan vectorises),
@@ -808,10 +869,21 @@ def _point_grid(
     corner, its cell side (at least ``cell``; larger when the extent would need more than
     :data:`_CELLS_PER_POINT` cells per point) and its size ``nx, ny``.
     """
-    x0, y0, x1, y1, n = _masked_bounds(elements, keep)
+    n = ids.shape[0]
     table = np.empty((4, n), np.float64)
     if n == 0:
         return table, np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for q in range(n):
+        x = np.float64(elements[ids[q], 0])
+        y = np.float64(elements[ids[q], 1])
+        x0 = min(x0, x)
+        y0 = min(y0, y)
+        x1 = max(x1, x)
+        y1 = max(y1, y)
     side = max(cell, 1e-6)
     cap = max(_CELLS_PER_POINT * n, 16)
     while (int((x1 - x0) / side) + 1) * (int((y1 - y0) / side) + 1) > cap:
@@ -820,27 +892,23 @@ def _point_grid(
     ny = int((y1 - y0) / side) + 1
     cell_start = np.zeros(nx * ny + 1, np.int64)
     slot = np.empty(n, np.int64)
-    q = 0
-    for e in range(keep.shape[0]):
-        if keep[e]:
-            i = min(int((np.float64(elements[e, 0]) - x0) / side), nx - 1)
-            j = min(int((np.float64(elements[e, 1]) - y0) / side), ny - 1)
-            slot[q] = j * nx + i
-            cell_start[slot[q] + 1] += 1
-            q += 1
+    for q in range(n):
+        e = ids[q]
+        i = min(int((np.float64(elements[e, 0]) - x0) / side), nx - 1)
+        j = min(int((np.float64(elements[e, 1]) - y0) / side), ny - 1)
+        slot[q] = j * nx + i
+        cell_start[slot[q] + 1] += 1
     for c in range(nx * ny):
         cell_start[c + 1] += cell_start[c]
     fill = cell_start[:-1].copy()
-    q = 0
-    for e in range(keep.shape[0]):
-        if keep[e]:
-            row = fill[slot[q]]
-            fill[slot[q]] += 1
-            table[0, row] = np.float64(elements[e, 0])
-            table[1, row] = np.float64(elements[e, 1])
-            table[2, row] = _wrap(np.float64(heading[e]))
-            table[3, row] = e
-            q += 1
+    for q in range(n):
+        e = ids[q]
+        row = fill[slot[q]]
+        fill[slot[q]] += 1
+        table[0, row] = np.float64(elements[e, 0])
+        table[1, row] = np.float64(elements[e, 1])
+        table[2, row] = _wrap(np.float64(heading[e]))
+        table[3, row] = e
     return table, cell_start, x0, y0, side, nx, ny
 
 
@@ -1020,15 +1088,13 @@ def _nearest_points_in_scene(
     """The heading model's minimiser among point elements (centreline points), one scene.
 
     The same minimum as :func:`_nearest_in_scene` with ``start = end = elements``, from a
-    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable`)
+    grid (:func:`_point_grid`) over the elements that can win (:func:`_reachable_points`)
     instead of the tree: the direction term's elements are points, and most of its queries end
     at the first zero cost next to the previous point's winner, so a grid's cheap cell test
     beats the tree's bounds. ``out_found`` is preset to False; ``out_cost`` receives the cost
     of each found point's minimiser as the search computed it (0 exactly for a zero cost).
     """
-    reachable = _reachable(
-        points, point_valid, elements, elements, element_valid, True, dead_zone, margin
-    )
+    reachable = _reachable_points(points, point_valid, elements, element_valid, dead_zone, margin)
     table, cell_start, x0, y0, side, nx, ny = _point_grid(
         elements, reachable, element_heading, max(_GRID_CELL, dead_zone)
     )
