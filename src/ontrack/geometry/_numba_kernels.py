@@ -1700,7 +1700,9 @@ def _direction_sums_scenes(
     Headings come from the steps (:func:`_step`), the minimum from
     :func:`_nearest_points_in_scene`,
     and the gradient of each point's cost goes to the point (distance part) and to both ends
-    of its heading's step (``d atan2(dy, dx) = (-dy, dx) / |d|^2``).
+    of its heading's step (``d atan2(dy, dx) = (-dy, dx) / |d|^2``). Sums and gradients are
+    accumulated in float64 and written once per scene in the outputs' dtype (that of ``pred``):
+    the same rounding as casting float64 results afterwards.
     """
     M = valid.shape[1]
     T = valid.shape[2]
@@ -1712,6 +1714,7 @@ def _direction_sums_scenes(
     searched = np.zeros(P, np.float64)
     points = np.empty((P, 2), np.float64)
     flat_valid = np.empty(P, np.bool_)
+    gradient = np.zeros((M, T, 2), np.float64)
     limit = min_step * min_step
     for b in range(first, last, step):
         scene = pred[b]
@@ -1727,6 +1730,7 @@ def _direction_sums_scenes(
                 defined[i] = both and dx * dx + dy * dy >= limit
                 heading[i] = math.atan2(dy, dx) if defined[i] else 0.0
         found[:] = False
+        gradient[:] = 0.0
         _nearest_points_in_scene(
             points,
             flat_valid,
@@ -1757,8 +1761,8 @@ def _direction_sums_scenes(
                 distance = math.sqrt(wx * wx + wy * wy)
                 if distance > dead_zone:
                     total += distance - dead_zone
-                    out_gradient[b, m, t, 0] += wx / distance
-                    out_gradient[b, m, t, 1] += wy / distance
+                    gradient[m, t, 0] += wx / distance
+                    gradient[m, t, 1] += wy / distance
                 if defined[i]:
                     gap = _wrap(np.float64(element_heading[b, e]) - heading[i])
                     if abs(gap) > margin:
@@ -1766,13 +1770,17 @@ def _direction_sums_scenes(
                         to, frm, dx, dy, _ = _step(scene, scene_valid, origin, has_start, m, t)
                         # d cost / d heading = -sign(gap); d heading / d (to - from) below
                         scale = (-1.0 if gap > 0.0 else 1.0) / (dx * dx + dy * dy)
-                        out_gradient[b, m, to, 0] += -dy * scale
-                        out_gradient[b, m, to, 1] += dx * scale
+                        gradient[m, to, 0] += -dy * scale
+                        gradient[m, to, 1] += dx * scale
                         if frm >= 0:
-                            out_gradient[b, m, frm, 0] -= -dy * scale
-                            out_gradient[b, m, frm, 1] -= dx * scale
+                            gradient[m, frm, 0] -= -dy * scale
+                            gradient[m, frm, 1] -= dx * scale
             out_sum[b, m] = total
             out_valid[b, m] = any_found
+        for m in range(M):
+            for t in range(T):
+                out_gradient[b, m, t, 0] = gradient[m, t, 0]
+                out_gradient[b, m, t, 1] = gradient[m, t, 1]
 
 
 def numba_direction_sums(
@@ -1809,9 +1817,10 @@ def numba_direction_sums(
         w.r.t. the points, and ``valid`` ``(B, M)`` (some point of the mode found a centreline).
     """
     B, M, T = valid.shape
-    sums = torch.zeros(B, M, dtype=torch.float64)
+    # Written by the kernel from float64 (every entry of a scene with elements).
+    sums = torch.zeros(B, M, dtype=pred.dtype)
     found = torch.zeros(B, M, dtype=torch.bool)
-    gradient = torch.zeros(B, M, T, 2, dtype=torch.float64)
+    gradient = torch.zeros(B, M, T, 2, dtype=pred.dtype)
     if B and M and T and elements.shape[1]:
         origin = start if start is not None else pred.new_zeros(B, 2)
         _over_scenes(
@@ -1831,4 +1840,4 @@ def numba_direction_sums(
             found.numpy(),
             gradient.numpy(),
         )
-    return sums.to(pred.dtype), gradient.to(pred.dtype), found
+    return sums, gradient, found
