@@ -8,10 +8,11 @@ from typing import Literal, NamedTuple
 
 from torch import Tensor, nn
 
+from ontrack._validation import check_prediction, check_same_batch, check_tensor, to_map_dtype
 from ontrack.losses.config import PAPER_MARGINS, MapLossConfig
-from ontrack.losses.direction import direction_consistency_loss
-from ontrack.losses.diversity import diversity_loss, feasibility_gate, feasible_modes
-from ontrack.losses.offroad import offroad_per_mode
+from ontrack.losses.direction import checked_direction_loss
+from ontrack.losses.diversity import checked_diversity, feasibility_gate, feasible_modes
+from ontrack.losses.offroad import checked_offroad_per_mode
 from ontrack.losses.reduction import reduce
 from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
@@ -172,14 +173,19 @@ class AuxiliaryLoss(nn.Module):
             ValueError: if a weighted term lacks the map it needs.
         """
         w = self.weights
+        m = self.margins
+        # The predictions are checked (shape, finite values, mask) once for all terms.
+        checked, mask = check_prediction(pred, valid)
         zero = pred.new_zeros(())
         offroad = direction = diversity = zero
         feasible: Tensor | None = None
         if w.offroad > 0 or (w.diversity > 0 and area is not None):
             if area is None:
                 raise ValueError("area: the offroad term has a weight but no drivable area")
-            m = self.margins
-            per_mode, mode_valid = offroad_per_mode(pred, area, m.offroad_margin, valid=valid)
+            check_same_batch("pred", pred, area.batch_size, "the drivable area")
+            per_mode, mode_valid = checked_offroad_per_mode(
+                to_map_dtype("pred", checked, area.dtype, "the map"), mask, area, m.offroad_margin
+            )
             offroad = reduce(per_mode, mode_valid, "mean")
             if self.diversity_gate == "barrier":
                 feasible = feasibility_gate(per_mode, m.feasibility_threshold)
@@ -188,23 +194,15 @@ class AuxiliaryLoss(nn.Module):
         if w.direction > 0:
             if centerlines is None:
                 raise ValueError("centerlines: the direction term has a weight but no centrelines")
-            direction = direction_consistency_loss(
-                pred,
-                centerlines,
-                start,
-                self.margins.distance_margin,
-                self.margins.yaw_margin,
-                self.margins.min_step,
-                valid=valid,
-                reduction="mean",
-            )
+            check_same_batch("pred", pred, centerlines.batch_size, "the centrelines")
+            if start is not None:
+                check_tensor("start", start, ndim=2, last_dim=2)
+                check_same_batch("start", start, pred.shape[0], "pred")
+            lanes_pred = to_map_dtype("pred", checked, centerlines.dtype, "the centrelines")
+            direction = checked_direction_loss(lanes_pred, mask, centerlines, start, m, "mean")
         if w.diversity > 0:
-            diversity = diversity_loss(
-                pred,
-                feasible,
-                valid=valid,
-                max_distance=self.max_diversity_distance,
-                reduction="mean",
+            diversity = checked_diversity(
+                checked, mask, feasible, self.max_diversity_distance, "mean"
             )
         auxiliary = w.offroad * offroad + w.direction * direction - w.diversity * diversity
         total = w.alpha * auxiliary

@@ -198,12 +198,32 @@ def direction_consistency_loss(
     """
     check_reduction(reduction)
     pred, mask = _check_inputs(pred, centerlines, valid)
+    if start is not None:
+        check_tensor("start", start, ndim=2, last_dim=2)
+        check_same_batch("start", start, pred.shape[0], "pred")
+    margins = replace(
+        PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
+    )
+    return checked_direction_loss(pred, mask, centerlines, start, margins, reduction)
+
+
+def checked_direction_loss(
+    pred: Tensor,
+    mask: Tensor,
+    centerlines: Centerlines,
+    start: Tensor | None,
+    margins: MapLossConfig,
+    reduction: Reduction,
+) -> Tensor:
+    """:func:`direction_consistency_loss` of inputs already checked.
+
+    ``pred`` is in the centrelines' dtype, ``mask`` its ``(B, M, T)`` validity and ``start``
+    checked (the combined objective checks the predictions once for its terms); ``margins``
+    gives ``distance_margin``, ``yaw_margin`` and ``min_step``.
+    """
     if start is None or not start.requires_grad:
         # One compiled pass where the backend has one: headings, search, hinges, sum over time
         # and the gradient (it gives ``start`` none).
-        if start is not None:
-            check_tensor("start", start, ndim=2, last_dim=2)
-            check_same_batch("start", start, pred.shape[0], "pred")
         fused = direction_sums(
             pred,
             mask,
@@ -211,15 +231,12 @@ def direction_consistency_loss(
             centerlines.points,
             centerlines.yaw,
             centerlines.mask,
-            min_step=min_step,
-            dead_zone=distance_margin,
-            margin=yaw_margin,
+            min_step=margins.min_step,
+            dead_zone=margins.distance_margin,
+            margin=margins.yaw_margin,
         )
         if fused is not None:
             return reduce(*fused, reduction)
-    margins = replace(
-        PAPER_MARGINS, distance_margin=distance_margin, yaw_margin=yaw_margin, min_step=min_step
-    )
     terms = _terms(pred, mask, centerlines, start, margins)
     return reduce(terms.cost.sum(-1), terms.valid.any(-1), reduction)
 

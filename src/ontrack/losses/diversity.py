@@ -132,6 +132,21 @@ def diversity_loss(
     """
     check_reduction(reduction)
     pred, mask = check_prediction(pred, valid)
+    return checked_diversity(pred, mask, feasible, max_distance, reduction)
+
+
+def checked_diversity(
+    pred: Tensor,
+    mask: Tensor,
+    feasible: Tensor | None,
+    max_distance: float | None,
+    reduction: Reduction,
+) -> Tensor:
+    """:func:`diversity_loss` of checked predictions: ``mask`` is their ``(B, M, T)`` validity.
+
+    The combined objective checks the predictions once for its terms; ``feasible`` and
+    ``max_distance`` are checked here.
+    """
     B, M = pred.shape[:2]
     weight: Tensor | None = None
     if feasible is not None and feasible.is_floating_point():

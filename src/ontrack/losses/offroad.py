@@ -114,6 +114,17 @@ def offroad_per_mode(
         valid point in a scene with a drivable area.
     """
     pred, mask = _check_inputs(pred, area, margin, valid)
+    return checked_offroad_per_mode(pred, mask, area, margin)
+
+
+def checked_offroad_per_mode(
+    pred: Tensor, mask: Tensor, area: OrientedBoundary, margin: float
+) -> tuple[Tensor, Tensor]:
+    """:func:`offroad_per_mode` of inputs already checked.
+
+    ``pred`` is in the map's dtype and ``mask`` its ``(B, M, T)`` validity (the combined objective
+    checks the predictions once for its terms).
+    """
     return hinge_sums(
         pred,
         mask,
