@@ -390,3 +390,44 @@ def test_fused_direction_costs_equal_brute_force(
     torch.testing.assert_close(cost[found], best[found], atol=1e-9, rtol=0)
     chosen = brute.gather(2, index.unsqueeze(2)).squeeze(2)
     torch.testing.assert_close(chosen[found], best[found], atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_reachable_centreline_points_equal_the_segment_filter(
+    real_batch: tuple[DrivableArea, Centerlines, torch.Tensor], dtype: torch.dtype
+) -> None:
+    # The direction search lists its reachable centreline points in two passes of its own; the
+    # list must be the segment search's filter (centreline points as zero-length segments, the
+    # heading model), so that the grid and every result stay those of that filter.
+    _, lanes, pred = real_batch
+    B = pred.shape[0]
+    points = pred.reshape(B, -1, 2).to(dtype).numpy()
+    elements = lanes.points.to(dtype).numpy()
+    element_valid = lanes.mask.numpy()
+    rng = np.random.default_rng(5)
+    dropped = 0
+    for b in range(B):
+        for keep in (0.9, 0.05):
+            point_valid = rng.uniform(size=points.shape[1]) < keep
+            for dead_zone, margin in ((2.0, math.pi / 3), (0.0, 0.0), (5.0, 3.0)):
+                ids = _numba_kernels._reachable_points(
+                    points[b], point_valid, elements[b], element_valid[b], dead_zone, margin
+                )
+                mask = _numba_kernels._reachable(
+                    points[b],
+                    point_valid,
+                    elements[b],
+                    elements[b],
+                    element_valid[b],
+                    True,
+                    dead_zone,
+                    margin,
+                )
+                np.testing.assert_array_equal(ids, np.flatnonzero(mask))
+                dropped += int(element_valid[b].sum()) - len(ids)
+    assert dropped > 0  # the filter does drop points on these maps
+    # No valid point: nothing to search, nothing listed.
+    none = _numba_kernels._reachable_points(
+        points[0], np.zeros(points.shape[1], bool), elements[0], element_valid[0], 2.0, 1.0
+    )
+    assert none.shape == (0,)
