@@ -59,18 +59,22 @@ class ChunkBoxes:
             empty = np.zeros((0, 2))
             return cls(empty, empty.copy(), 0)
         chunks = -(-n // CHUNK_ROWS)
-        pad = chunks * CHUNK_ROWS - n
-        lo = np.full((chunks, 2), np.inf)
-        hi = np.full((chunks, 2), -np.inf)
+        lo: FloatArray | None = None
+        hi: FloatArray | None = None
         for p in points:
+            # (2, chunks, CHUNK_ROWS): each chunk's coordinates contiguous, as the reductions
+            # along the last axis want them (far faster than reducing the (N, 2) rows in place)
+            columns = np.empty((2, chunks * CHUNK_ROWS))
             a = np.asarray(p, dtype=np.float64)[:, :2]
-            if pad:  # repeat the last row: it changes no box
-                a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
-            blocks = a.reshape(chunks, CHUNK_ROWS, 2)
+            columns[:, :n] = a.T
+            columns[:, n:] = a[-1][:, None]  # the last row repeated: it changes no box
+            blocks = columns.reshape(2, chunks, CHUNK_ROWS)
             # fmin / fmax skip NaN rows (which no crop test accepts) instead of spreading them
-            lo = np.fmin(lo, np.fmin.reduce(blocks, axis=1))
-            hi = np.fmax(hi, np.fmax.reduce(blocks, axis=1))
-        return cls(lo, hi, n)
+            p_lo, p_hi = np.fmin.reduce(blocks, axis=2).T, np.fmax.reduce(blocks, axis=2).T
+            lo = p_lo if lo is None else np.fmin(lo, p_lo)
+            hi = p_hi if hi is None else np.fmax(hi, p_hi)
+        assert lo is not None and hi is not None
+        return cls(np.ascontiguousarray(lo), np.ascontiguousarray(hi), n)
 
     def rows_near(self, centre: FloatArray, reach: float) -> IntArray:
         """Ascending rows of the chunks whose box meets the square ``centre +- reach``.

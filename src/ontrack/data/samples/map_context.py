@@ -40,12 +40,16 @@ def _rings_near(
         return rings
     lo = origins.min(0) - radius
     hi = origins.max(0) + radius
-    kept = []
-    for r in rings:
-        a = np.asarray(r)[:, :2]
-        if np.all(a.max(0) >= lo) and np.all(a.min(0) <= hi):
-            kept.append(r)
-    return kept
+    arrays = [np.asarray(r)[:, :2] for r in rings]
+    sizes = np.array([len(a) for a in arrays])
+    if not sizes.all():  # (an empty ring has no box: as np.max, refuse it)
+        raise ValueError("rings: an empty ring or polyline has no bounding box")
+    # every ring's box at once (NaN coordinates give a NaN box, which meets nothing)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    stacked = np.concatenate(arrays)
+    meets = np.all(np.maximum.reduceat(stacked, starts) >= lo, axis=1)
+    meets &= np.all(np.minimum.reduceat(stacked, starts) <= hi, axis=1)
+    return [r for r, m in zip(rings, meets.tolist(), strict=True) if m]
 
 
 _AREA_CACHE: OrderedDict[tuple[MapKind, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
@@ -112,11 +116,6 @@ def _polyline_box(
         + REACH_MARGIN
     )
     return origins.min(0) - reach, origins.max(0) + reach
-
-
-def _meets(points: FloatArray, box: tuple[FloatArray, FloatArray]) -> bool:
-    """Whether the bounding box of ``points`` ``(N, 2)`` meets ``box``."""
-    return bool(np.all(points.min(0) <= box[1]) and np.all(points.max(0) >= box[0]))
 
 
 def scene_map_kind(scene: Scene) -> MapKind:
@@ -189,7 +188,10 @@ class SceneContext:
                 unchanged), a road edge's pseudo-normals are its own, and all their edges would
                 be cropped away anyway. Likewise map polylines whose box lies outside every
                 sample's polyline window are not resampled: the pieces of a window are cut
-                where the polyline changes, so the others' pieces are the same.
+                where the polyline changes, so the others' pieces are the same. And of the
+                resampled points only those inside that box are kept (a point outside lies in
+                no sample's window), each run of kept points of a polyline under an id of its
+                own, so that the pieces are still cut where the points were left out.
         """
         m = scene.map
         kind = scene_map_kind(scene)
@@ -200,10 +202,8 @@ class SceneContext:
         box = _polyline_box(origins, config)
         resampled = _resampled_map_polylines(m, config.polyline_spacing, box)
         if not m.road_edges and config.edges_from_drivable_area:
-            resampled.extend(
-                (_ROAD_EDGE, res) for res in ring_lines if box is None or _meets(res[0], box)
-            )
-        poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled)
+            resampled.extend((_ROAD_EDGE, res) for res in ring_lines)
+        poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled, box)
         return cls(
             area=area,
             map_kind=kind if area is not None else MapKind.NONE,
@@ -306,23 +306,27 @@ def _resampled_map_polylines(
 
 
 def _polyline_points(
-    resampled: Sequence[tuple[int, Resampled]],
+    resampled: Sequence[tuple[int, Resampled]], box: tuple[FloatArray, FloatArray] | None = None
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray]:
-    """The points of resampled polylines, concatenated.
+    """The points of resampled polylines, concatenated (given ``box``, only those inside it).
 
     Returns:
-        ``(xy (Q, 2), unit (Q, 2), id (Q,), type (Q,))``: a polyline's id is its place in
-        ``resampled``.
+        ``(xy (Q, 2), unit (Q, 2), id (Q,), type (Q,))``: without ``box`` a polyline's id is
+        its place in ``resampled``; with it, ids number the runs of kept consecutive points of
+        one polyline (a polyline whose points left the box in between has several), in order.
     """
-    xs, ds, ids, types = [], [], [], []
-    for pid, (ptype, res) in enumerate(resampled):
-        xs.append(res[0])
-        ds.append(res[1])
-        ids.append(np.full(len(res[0]), pid, dtype=np.int64))
-        types.append(np.full(len(res[0]), ptype, dtype=np.int64))
-    return (
-        _concat_or_empty(xs, (0, 2), np.float64),
-        _concat_or_empty(ds, (0, 2), np.float64),
-        _concat_or_empty(ids, (0,), np.int64),
-        _concat_or_empty(types, (0,), np.int64),
-    )
+    if not resampled:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    sizes = np.array([len(res[0]) for _, res in resampled], dtype=np.int64)
+    xy = np.concatenate([res[0] for _, res in resampled])
+    unit = np.concatenate([res[1] for _, res in resampled])
+    line = np.repeat(np.arange(len(resampled), dtype=np.int64), sizes)
+    ptype = np.repeat(np.array([t for t, _ in resampled], dtype=np.int64), sizes)
+    if box is None:
+        return xy, unit, line, ptype
+    lo, hi = box
+    inside = (xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1])
+    rows = np.flatnonzero(inside)
+    run_starts = np.ones(len(rows), dtype=bool)
+    run_starts[1:] = (np.diff(rows) != 1) | (line[rows[1:]] != line[rows[:-1]])
+    return xy[rows], unit[rows], np.cumsum(run_starts) - 1, ptype[rows]
