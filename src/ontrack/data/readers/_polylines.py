@@ -6,6 +6,7 @@ Conventions (the README's "Conventions"): metres, yaw = ``atan2(dy, dx)`` wrappe
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -16,6 +17,7 @@ from ontrack.maps.centerlines import polyline_directions
 __all__ = [
     "DUP_EPS",
     "centerline_with_yaw",
+    "centerlines_with_yaw",
     "drop_repeated_points",
     "midpoint_centerline",
     "polyline_yaw",
@@ -77,10 +79,56 @@ def centerline_with_yaw(xy: FloatArray) -> FloatArray | None:
     Returns:
         ``(M, 3)`` float64, or None when fewer than two distinct points remain.
     """
-    pts = drop_repeated_points(np.asarray(xy, dtype=np.float64)[:, :2])
-    if len(pts) < 2:
-        return None
-    return np.column_stack([pts, polyline_yaw(pts)])
+    return centerlines_with_yaw([xy])[0]
+
+
+def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]:
+    """:func:`centerline_with_yaw` of every polyline, bit for bit, with shared array operations.
+
+    A map carries hundreds of centrelines of some tens of points; the repeated points, segment
+    headings and wrapping of all of them are computed on their concatenation (each value by the
+    same element-wise operations as for the polyline alone). A polyline that keeps a zero-length
+    segment (possible only below the :data:`DUP_EPS` threshold's rounding) takes the per-polyline
+    rule of :func:`polyline_yaw`.
+
+    Args:
+        lines: ``(N_i, 2+)`` points per polyline.
+
+    Returns:
+        Per polyline ``(M_i, 3)`` float64 rows (views of one array), or None when fewer than two
+        distinct points remain.
+    """
+    out: list[FloatArray | None] = [None] * len(lines)
+    arrays = [np.asarray(xy, dtype=np.float64)[:, :2] for xy in lines]
+    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
+    if sizes.sum() == 0:
+        return out
+    raw = np.concatenate(arrays)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    keep = np.ones(len(raw), dtype=bool)
+    keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
+    keep[starts[sizes > 0]] = True  # (drop_repeated_points keeps a polyline's first point)
+    counts = np.bincount(np.repeat(np.arange(len(arrays)), sizes)[keep], minlength=len(arrays))
+    pts = raw[keep]
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    step = np.diff(pts, axis=0)
+    heading = np.arctan2(step[:, 1], step[:, 0])
+    # each point takes the segment leaving it; a polyline's last point the one arriving at it
+    segment = np.arange(len(pts))
+    lines_kept = np.flatnonzero(counts >= 2)
+    segment[first[lines_kept] + counts[lines_kept] - 1] -= 1
+    yaw = wrap_angle(heading[np.minimum(segment, len(heading) - 1)]) if len(heading) else None
+    moving = np.any(step != 0, axis=1)
+    rows = np.empty((len(pts), 3))
+    rows[:, :2] = pts
+    for k in lines_kept.tolist():
+        a, n = int(first[k]), int(counts[k])
+        if yaw is not None and moving[a : a + n - 1].all():
+            rows[a : a + n, 2] = yaw[a : a + n]
+        else:
+            rows[a : a + n, 2] = polyline_yaw(pts[a : a + n])
+        out[k] = rows[a : a + n]
+    return out
 
 
 def resample_polyline(xy: FloatArray, num: int) -> FloatArray:

@@ -53,7 +53,11 @@ from typing import Any
 import numpy as np
 
 from ontrack.data.errors import DataFormatError
-from ontrack.data.readers._polylines import centerline_with_yaw, drop_repeated_points
+from ontrack.data.readers._polylines import (
+    centerline_with_yaw,
+    centerlines_with_yaw,
+    drop_repeated_points,
+)
 from ontrack.data.readers._rings import open_ring, usable_rings
 from ontrack.data.readers._road_edges import (
     EdgeOrientation,
@@ -171,9 +175,9 @@ def convert_map(
     legacy_conn = options.legacy_connectors
     if legacy_conn is None:
         legacy_conn = legacy
-    found = _Features(path, legacy_conn)
-    for fid, feat in feats.items():
-        found.add(str(fid), feat)
+    found = _Features(path, legacy_conn, _centerline_rows(feats, path))
+    for index, (fid, feat) in enumerate(feats.items()):
+        found.add(str(fid), feat, index)
 
     # rings the drivable area or the crosswalks cannot use are counted as repairs of the scene
     boundary, dropped = usable_rings(found.boundary, "boundary")
@@ -209,6 +213,31 @@ def convert_map(
     return md, attrs
 
 
+def _centerline_rows(feats: Mapping[Any, Any], path: Path) -> dict[int, FloatArray | None]:
+    """The centrelines of ``feats`` with their yaw, all computed together, by feature position.
+
+    The features :meth:`_Features.add` will take as centrelines, each
+    :func:`~ontrack.data.readers._polylines.centerline_with_yaw` of its polyline (None: under two
+    distinct points). A feature whose polyline is malformed is left out, so that its error is
+    raised when it is added, in file order.
+    """
+    where: list[int] = []
+    lines: list[FloatArray] = []
+    for index, (fid, feat) in enumerate(feats.items()):
+        if not isinstance(feat, Mapping) or "type" not in feat:
+            continue
+        if str(fid).startswith("boundary_") and "polyline" in feat:
+            continue  # a boundary ring, whatever its type
+        if str(feat["type"]) not in CENTERLINE_TYPES | CONNECTOR_TYPES:
+            continue
+        try:
+            lines.append(_polyline(feat, "polyline", path, f"map_features['{fid}']"))
+        except DataFormatError:
+            continue
+        where.append(index)
+    return dict(zip(where, centerlines_with_yaw(lines), strict=True))
+
+
 @dataclass
 class _Features:
     """A scenario's map features, sorted by kind as they are read (see the module docs).
@@ -217,6 +246,8 @@ class _Features:
         path: the scenario file, for error messages.
         legacy_connectors: a centreline with ``speed_limit_kmh`` and no ``polygon`` is a
             connector (the older nuScenes converter's lane connectors).
+        centerline_rows: feature position -> its centreline with yaw, computed beforehand
+            (:func:`_centerline_rows`); a centreline not there is computed when added.
         boundary: the ``boundary_*`` rings as stored (not yet checked).
         crosswalks: the crosswalk polygons as stored (not yet checked).
         centerlines: ``(N, 3)`` centrelines with recomputed yaw.
@@ -230,6 +261,7 @@ class _Features:
 
     path: Path
     legacy_connectors: bool
+    centerline_rows: dict[int, FloatArray | None] = field(default_factory=dict)
     boundary: list[FloatArray] = field(default_factory=list)
     crosswalks: list[FloatArray] = field(default_factory=list)
     centerlines: list[FloatArray] = field(default_factory=list)
@@ -243,8 +275,8 @@ class _Features:
     used: Counter[str] = field(default_factory=Counter)
     ignored: Counter[str] = field(default_factory=Counter)
 
-    def add(self, fid: str, feat: Mapping[str, Any]) -> None:
-        """Sort feature ``fid`` into its kind, or count it as ignored.
+    def add(self, fid: str, feat: Mapping[str, Any], index: int = -1) -> None:
+        """Sort feature ``fid`` (at ``index`` in the file's features) into its kind, or count it.
 
         Raises:
             DataFormatError: a missing key or wrong shape, naming the feature.
@@ -254,7 +286,7 @@ class _Features:
         if fid.startswith("boundary_") and "polyline" in feat:
             self.boundary.append(_polyline(feat, "polyline", path, where))
         elif ftype in CENTERLINE_TYPES or ftype in CONNECTOR_TYPES:
-            self._add_centerline(feat, ftype, where)
+            self._add_centerline(feat, ftype, where, index)
         elif ftype.startswith("ROAD_EDGE"):
             self._add_road_edge(feat, ftype, where)
         elif ftype.startswith("ROAD_LINE"):
@@ -278,9 +310,12 @@ class _Features:
         else:
             self.ignored[ftype] += 1
 
-    def _add_centerline(self, feat: Mapping[str, Any], ftype: str, where: str) -> None:
+    def _add_centerline(self, feat: Mapping[str, Any], ftype: str, where: str, index: int) -> None:
         """A lane or connector centreline (ignored when under two distinct points)."""
-        cl = centerline_with_yaw(_polyline(feat, "polyline", self.path, where))
+        if index in self.centerline_rows:
+            cl = self.centerline_rows[index]
+        else:
+            cl = centerline_with_yaw(_polyline(feat, "polyline", self.path, where))
         if cl is None:
             self.ignored[f"degenerate_{ftype}"] += 1
             return
