@@ -22,7 +22,11 @@ import torch
 from ontrack.data.batch import POLYLINE_TYPES
 from ontrack.data.samples.chunk_boxes import REACH_MARGIN, ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
-from ontrack.data.samples.polyline_resampling import Resampled, resample_polylines
+from ontrack.data.samples.polyline_resampling import (
+    Resampled,
+    resample_polylines,
+    resample_polylines_in_box,
+)
 from ontrack.data.scene import FloatArray, IntArray, MapData, MapKind, Scene
 from ontrack.geometry.frames import wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
@@ -52,52 +56,41 @@ def _rings_near(
     return [r for r, m in zip(rings, meets.tolist(), strict=True) if m]
 
 
-_AREA_CACHE: OrderedDict[tuple[MapKind, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
-    OrderedDict()
-)
+_AREA_CACHE: OrderedDict[tuple[MapKind, bytes], OrientedBoundary] = OrderedDict()
 _AREA_CACHE_SIZE = 8
 
 
-def _boundary_and_ring_lines(
-    kind: MapKind, polylines: Sequence[FloatArray], spacing: float
-) -> tuple[OrientedBoundary | None, list[tuple[FloatArray, FloatArray]]]:
-    """World map boundary of one kind and, for rings, the rings resampled as polylines, memoised.
+def _map_boundary(kind: MapKind, polylines: Sequence[FloatArray]) -> OrientedBoundary | None:
+    """World map boundary of one kind, memoised; None without polylines.
 
     ``kind`` ``DRIVABLE_AREA``: ``polylines`` are rings (:meth:`DrivableArea.from_rings`);
-    ``ROAD_EDGES``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`, which
-    already enter the model-input polylines as road edges, so no lines are returned).
+    ``ROAD_EDGES``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`).
 
     Scenes of one recording often share their map (the nuScenes prediction samples of one scene
     carry the same 500 m of rings), so the last few results are kept, keyed by the kind and a
     digest of the coordinates.
     """
     if not polylines:
-        return None, []
+        return None
     h = hashlib.blake2b(digest_size=16)
     for r in polylines:
         a = np.ascontiguousarray(np.asarray(r, dtype=np.float64)[:, :2])
         h.update(np.int64(len(a)).tobytes())
         h.update(a.tobytes())
-    key = (kind, h.digest(), float(spacing))
+    key = (kind, h.digest())
     hit = _AREA_CACHE.get(key)
     if hit is not None:
         _AREA_CACHE.move_to_end(key)
         return hit
     boundary: OrientedBoundary
-    lines: list[tuple[FloatArray, FloatArray]] = []
     if kind == MapKind.ROAD_EDGES:
         boundary = RoadEdges.from_polylines([list(polylines)], dtype=torch.float64)
     else:
         boundary = DrivableArea.from_rings([list(polylines)], dtype=torch.float64)
-        lines = [
-            res
-            for res in resample_polylines([(r, True) for r in polylines], spacing)
-            if res is not None
-        ]
-    _AREA_CACHE[key] = (boundary, lines)
+    _AREA_CACHE[key] = boundary
     while len(_AREA_CACHE) > _AREA_CACHE_SIZE:
         _AREA_CACHE.popitem(last=False)
-    return boundary, lines
+    return boundary
 
 
 def _polyline_box(
@@ -189,21 +182,25 @@ class SceneContext:
                 be cropped away anyway. Likewise map polylines whose box lies outside every
                 sample's polyline window are not resampled: the pieces of a window are cut
                 where the polyline changes, so the others' pieces are the same. And of the
-                resampled points only those inside that box are kept (a point outside lies in
-                no sample's window), each run of kept points of a polyline under an id of its
-                own, so that the pieces are still cut where the points were left out.
+                resampled points only those inside that box are computed and kept (a point
+                outside lies in no sample's window), each run of kept points of a polyline
+                under an id of its own, so that the pieces are still cut where points were
+                left out.
         """
         m = scene.map
         kind = scene_map_kind(scene)
         source = m.drivable_rings if kind == MapKind.DRIVABLE_AREA else m.road_edges
         near = _rings_near(source, origins, config.map_radius)
-        area, ring_lines = _boundary_and_ring_lines(kind, near, config.polyline_spacing)
+        area = _map_boundary(kind, near)
         cl_xy, cl_yaw, cl_id = _centerline_points(m)
         box = _polyline_box(origins, config)
         resampled = _resampled_map_polylines(m, config.polyline_spacing, box)
-        if not m.road_edges and config.edges_from_drivable_area:
-            resampled.extend((_ROAD_EDGE, res) for res in ring_lines)
-        poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled, box)
+        if kind == MapKind.DRIVABLE_AREA and not m.road_edges and config.edges_from_drivable_area:
+            rings = [(ring, True) for ring in near]
+            resampled.extend(
+                (_ROAD_EDGE, res) for _, res in _resampled(rings, config.polyline_spacing, box)
+            )
+        poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled)
         return cls(
             area=area,
             map_kind=kind if area is not None else MapKind.NONE,
@@ -287,46 +284,57 @@ def _typed_map_polylines(
     return polylines, points
 
 
+def _resampled(
+    lines: Sequence[tuple[FloatArray, bool]],
+    spacing: float,
+    box: tuple[FloatArray, FloatArray] | None,
+) -> list[tuple[int, Resampled]]:
+    """``(polyline index, (xy, unit))`` of the polylines resampled every ``spacing`` metres.
+
+    Without ``box`` each polyline that resamples to something, whole
+    (:func:`resample_polylines`); with it, each run of its samples inside the box
+    (:func:`resample_polylines_in_box`).
+    """
+    if box is None:
+        done = resample_polylines(lines, spacing)
+        return [(k, res) for k, res in enumerate(done) if res is not None]
+    return [(k, (xy, unit)) for k, xy, unit in resample_polylines_in_box(lines, spacing, box)]
+
+
 def _resampled_map_polylines(
     m: MapData, spacing: float, box: tuple[FloatArray, FloatArray] | None
 ) -> list[tuple[int, Resampled]]:
     """The map's polylines resampled every ``spacing`` metres, with their type id.
 
-    Polylines outside ``box`` (see :func:`resample_polylines`) and those that resample to
-    nothing are left out; a point feature comes last as one point with a zero direction.
+    Given ``box``, only the runs of samples inside it (see :func:`_resampled`); polylines that
+    resample to nothing are left out; a point feature comes last as one point with a zero
+    direction (given ``box``, only when inside it).
     """
     polylines, points = _typed_map_polylines(m)
-    done = resample_polylines([(line, closed) for _, line, closed in polylines], spacing, box)
-    resampled = [
-        (ptype, res) for (ptype, _, _), res in zip(polylines, done, strict=True) if res is not None
-    ]
+    done = _resampled([(line, closed) for _, line, closed in polylines], spacing, box)
+    resampled = [(polylines[k][0], res) for k, res in done]
+    if box is not None:
+        points = [p for p in points if bool(np.all((p[0] >= box[0]) & (p[0] <= box[1])))]
     # a point feature (stop sign) is one point with no direction
     resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in points)
     return resampled
 
 
 def _polyline_points(
-    resampled: Sequence[tuple[int, Resampled]], box: tuple[FloatArray, FloatArray] | None = None
+    resampled: Sequence[tuple[int, Resampled]],
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray]:
-    """The points of resampled polylines, concatenated (given ``box``, only those inside it).
+    """The points of resampled polylines (or runs of them), concatenated.
 
     Returns:
-        ``(xy (Q, 2), unit (Q, 2), id (Q,), type (Q,))``: without ``box`` a polyline's id is
-        its place in ``resampled``; with it, ids number the runs of kept consecutive points of
-        one polyline (a polyline whose points left the box in between has several), in order.
+        ``(xy (Q, 2), unit (Q, 2), id (Q,), type (Q,))``: a polyline's id is its place in
+        ``resampled``.
     """
     if not resampled:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     sizes = np.array([len(res[0]) for _, res in resampled], dtype=np.int64)
-    xy = np.concatenate([res[0] for _, res in resampled])
-    unit = np.concatenate([res[1] for _, res in resampled])
-    line = np.repeat(np.arange(len(resampled), dtype=np.int64), sizes)
-    ptype = np.repeat(np.array([t for t, _ in resampled], dtype=np.int64), sizes)
-    if box is None:
-        return xy, unit, line, ptype
-    lo, hi = box
-    inside = (xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1])
-    rows = np.flatnonzero(inside)
-    run_starts = np.ones(len(rows), dtype=bool)
-    run_starts[1:] = (np.diff(rows) != 1) | (line[rows[1:]] != line[rows[:-1]])
-    return xy[rows], unit[rows], np.cumsum(run_starts) - 1, ptype[rows]
+    return (
+        np.concatenate([res[0] for _, res in resampled]),
+        np.concatenate([res[1] for _, res in resampled]),
+        np.repeat(np.arange(len(resampled), dtype=np.int64), sizes),
+        np.repeat(np.array([t for t, _ in resampled], dtype=np.int64), sizes),
+    )

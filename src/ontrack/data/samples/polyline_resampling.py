@@ -10,6 +10,7 @@ give on its own.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +19,7 @@ import numpy as np
 
 from ontrack.data.scene import BoolArray, FloatArray, IntArray
 
-__all__ = ["resample_polylines"]
+__all__ = ["resample_polylines", "resample_polylines_in_box"]
 
 #: Per polyline ``(xy (K, 2), unit (K, 2))`` or None (see :func:`resample_polylines`).
 Resampled = tuple[FloatArray, FloatArray]
@@ -45,24 +46,89 @@ def resample_polylines(
         points are dropped first.
     """
     out: list[Resampled | None] = [None] * len(lines)
-    stacked = _StackedLines.of(lines)
-    if stacked is None:
+    found = _arc_samples(lines, spacing, box)
+    if found is None:
         return out
-    kept, all_rows = stacked.kept_lines(box)
-    closed = np.array([c for _, c in lines], dtype=bool)
-    points, line_of = stacked.rows_of(kept, all_rows, closed)
-    if len(points) == 0:
-        return out
-    points, line_of, first = _without_repeats(points, line_of)
-    samples = _ArcSamples.along(points, line_of, first, closed, spacing)
-    if samples is None:
-        return out
-    xy, unit = samples.points_and_directions(points)
+    samples, points = found
+    xy, unit = samples.interpolated(points, samples.rows)
     at = 0
     for k, r in samples.lines:
         out[k] = (xy[at : at + len(r)], unit[at : at + len(r)])
         at += len(r)
     return out
+
+
+def resample_polylines_in_box(
+    lines: Sequence[tuple[Any, bool]], spacing: float, box: tuple[FloatArray, FloatArray]
+) -> list[tuple[int, FloatArray, FloatArray]]:
+    """The samples of :func:`resample_polylines` that lie inside ``box``, as runs.
+
+    Only the samples on segments near the box are interpolated (each by the very operations
+    :func:`resample_polylines` applies to it, so bit for bit its value), which on a map far
+    larger than the box is a small share of them.
+
+    Args:
+        lines: as for :func:`resample_polylines`.
+        spacing: as for :func:`resample_polylines`.
+        box: ``(lo (2,), hi (2,))``; a sample is inside when ``lo <= xy <= hi`` on both axes.
+
+    Returns:
+        ``(polyline index, xy (K, 2), unit (K, 2))`` per run of consecutive samples of one
+        polyline inside the box, in polyline and then arc-length order (a polyline that leaves
+        the box and comes back has several runs; one that never enters it, none).
+    """
+    lo, hi = box
+    # (the box padded for the polylines' boxes too: a sample lies within its vertices' box only
+    # up to rounding)
+    found = _arc_samples(lines, spacing, (lo - _CANDIDATE_PAD, hi + _CANDIDATE_PAD))
+    if found is None:
+        return []
+    samples, points = found
+    # candidates: samples on a segment whose box meets the (padded) box; a sample lies on its
+    # segment up to rounding, far below the pad, so no sample inside the box is left out
+    seg_lo = np.minimum(points[:-1], points[1:])
+    seg_hi = np.maximum(points[:-1], points[1:])
+    near = np.all(seg_lo <= hi + _CANDIDATE_PAD, axis=1)
+    near &= np.all(seg_hi >= lo - _CANDIDATE_PAD, axis=1)
+    candidates = np.flatnonzero(near[samples.rows])
+    xy, unit = samples.interpolated(points, samples.rows[candidates], candidates)
+    inside = (xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1])
+    kept = candidates[inside]
+    xy, unit = xy[inside], unit[inside]
+    line = np.repeat([k for k, _ in samples.lines], [len(r) for _, r in samples.lines])[kept]
+    breaks = np.flatnonzero((np.diff(kept) != 1) | (line[1:] != line[:-1])) + 1
+    bounds = [0, *breaks.tolist(), len(kept)]
+    return [(int(line[a]), xy[a:b], unit[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+#: Metres by which the box is padded when choosing the segments whose samples are computed.
+_CANDIDATE_PAD = 1.0
+
+
+def _arc_samples(
+    lines: Sequence[tuple[Any, bool]],
+    spacing: float,
+    box: tuple[FloatArray, FloatArray] | None,
+) -> tuple[_ArcSamples, FloatArray] | None:
+    """Where the samples of the polylines fall (see :func:`resample_polylines`), and the rows.
+
+    Returns:
+        ``(samples, points)``: the samples' segments and arc lengths, and the ``(R, 2)`` rows
+        (repeats dropped, closed polylines closed) they lie on; None when no polyline has one.
+    """
+    stacked = _StackedLines.of(lines)
+    if stacked is None:
+        return None
+    kept, all_rows = stacked.kept_lines(box)
+    closed = np.array([c for _, c in lines], dtype=bool)
+    points, line_of = stacked.rows_of(kept, all_rows, closed)
+    if len(points) == 0:
+        return None
+    points, line_of, first = _without_repeats(points, line_of)
+    samples = _ArcSamples.along(points, line_of, first, closed, spacing)
+    if samples is None:
+        return None
+    return samples, points
 
 
 @dataclass(frozen=True)
@@ -215,11 +281,24 @@ class _ArcSamples:
             return None
         return cls(lines, np.concatenate(arcs), cumulative, segment, length)
 
-    def points_and_directions(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``(xy (S, 2), unit (S, 2))``: every sample, interpolated on its segment of ``points``."""
-        row = np.concatenate([r for _, r in self.lines])
+    @property
+    def rows(self) -> IntArray:
+        """``(S,)`` the row of the segment start under every sample, all polylines."""
+        return np.concatenate([r for _, r in self.lines])
+
+    def interpolated(
+        self, points: FloatArray, row: IntArray, which: IntArray | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(xy (K, 2), unit (K, 2))`` of samples ``which`` (all when None), on their segments.
+
+        Args:
+            points: the ``(R, 2)`` rows the samples lie on.
+            row: ``(K,)`` the segment start row of each of those samples (``rows[which]``).
+            which: ``(K,)`` indices into :attr:`arc`, or None for every sample.
+        """
+        arc = self.arc if which is None else self.arc[which]
         seg, length = self.segment[row], self.length[row]
-        t = (self.arc - self.cumulative[row]) / length
+        t = (arc - self.cumulative[row]) / length
         xy = points[row] + t[:, None] * seg
         unit = seg / length[:, None]
         return xy, unit

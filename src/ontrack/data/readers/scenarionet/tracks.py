@@ -132,8 +132,12 @@ class _TrackFields:
                 self.missing[i, k] = True
 
     def _non_finite(self) -> tuple[list[BoolArray], BoolArray]:
-        """Per field of :data:`_NAN_FIELDS`, the ``(A, T)`` valid steps it invalidates (each
-        field sees the validity the previous ones left), and the validity left at the end."""
+        """The valid steps each field of :data:`_NAN_FIELDS` invalidates, and what stays valid.
+
+        Returns:
+            ``(bad, valid)``: per field the ``(A, T)`` steps it invalidates (each field sees
+            the validity the previous ones left), and the ``(A, T)`` validity left at the end.
+        """
         ok = self.valid
         bad = []
         for arr in (self.position, self.heading[..., None], self.velocity):
