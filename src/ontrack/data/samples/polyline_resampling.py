@@ -4,8 +4,9 @@
 :mod:`ontrack.data.samples`): each polyline becomes points at arc lengths ``0, spacing, ...``
 with the unit direction of the segment under each. All polylines go through each array
 operation together; only the running sums and the searches run per polyline (a sum over the
-concatenation would round differently), so each result is bit for bit what the polyline would
-give on its own.
+concatenation would round differently), in one compiled loop over all of them
+(:mod:`._resampling_kernels`), so each result is bit for bit what the
+polyline would give on its own.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ontrack.data.samples import _resampling_kernels
 from ontrack.data.scene import BoolArray, FloatArray, IntArray
 
 __all__ = ["resample_polylines", "resample_polylines_in_box"]
@@ -263,23 +265,16 @@ class _ArcSamples:
         segment = points[1:] - points[:-1]
         length = np.hypot(segment[:, 0], segment[:, 1])
         cumulative = np.zeros(len(points))
-        lines: list[tuple[int, IntArray]] = []
-        arcs: list[FloatArray] = []
-        for k, a, n in zip(line_of[starts].tolist(), starts.tolist(), counts.tolist(), strict=True):
-            if n < 2:
-                continue
-            cum_k = cumulative[a : a + n]  # (a view: the running sum is written in place)
-            cum_k[1:] = np.cumsum(length[a : a + n - 1])
-            total = float(cum_k[-1])
-            s = np.arange(0.0, total, spacing)
-            if not closed[k] and total - s[-1] > 1e-9:
-                s = np.concatenate([s, [total]])
-            idx = np.minimum(np.maximum(np.searchsorted(cum_k, s, side="right") - 1, 0), n - 2)
-            lines.append((k, a + idx))
-            arcs.append(s)
-        if not lines:
+        line = line_of[starts]
+        row, arc, samples = _resampling_kernels.arc_samples(
+            length, starts, counts, ~closed[line], float(spacing), cumulative
+        )
+        with_samples = np.flatnonzero(samples)
+        if len(with_samples) == 0:
             return None
-        return cls(lines, np.concatenate(arcs), cumulative, segment, length)
+        rows = np.split(row, np.cumsum(samples[with_samples])[:-1])
+        lines = list(zip(line[with_samples].tolist(), rows, strict=True))
+        return cls(lines, arc, cumulative, segment, length)
 
     @property
     def rows(self) -> IntArray:
