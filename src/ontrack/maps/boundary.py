@@ -50,36 +50,46 @@ class _SceneEdges:
     end_normal: FloatArray
 
 
-def _polyline_edges(points: FloatArray, closed: bool) -> _SceneEdges:
-    """Edges and vertex pseudo-normals of one oriented polyline (road on the left)."""
-    nxt = np.roll(points, -1, axis=0) if closed else points[1:]
-    start = points if closed else points[:-1]
-    direction = nxt - start
+def _polylines_edges(polylines: Sequence[FloatArray], closed: Sequence[bool]) -> _SceneEdges:
+    """Edges and vertex pseudo-normals of oriented polylines (road on the left), concatenated.
+
+    A closed polyline of ``n`` points has ``n`` edges (the last back to its first point), an
+    open one ``n - 1``; a vertex's pseudo-normal is the sum of the unit outward normals of the
+    edges meeting there (one edge at an open end). All polylines are computed together, each
+    value by element-wise operations, so as for the polyline alone.
+    """
+    if not polylines:
+        empty = np.zeros((0, 2))
+        return _SceneEdges(empty, empty, empty, empty)
+    sizes = np.array([len(p) for p in polylines], dtype=np.int64)
+    is_closed = np.asarray(closed, dtype=bool)
+    edges = np.where(is_closed, sizes, sizes - 1)
+    points = np.concatenate(polylines)
+    first_point = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    first_edge = np.concatenate([[0], np.cumsum(edges)[:-1]])
+    owner = np.repeat(np.arange(len(polylines)), edges)
+    j = np.arange(len(owner)) - first_edge[owner]  # the edge's place in its polyline
+    n, wraps = edges[owner], is_closed[owner]
+    start = points[first_point[owner] + j]
+    end = points[first_point[owner] + np.where(wraps, (j + 1) % np.maximum(n, 1), j + 1)]
+    direction = end - start
     length = np.linalg.norm(direction, axis=1, keepdims=True)
     unit = direction / length
     normal = np.stack([unit[:, 1], -unit[:, 0]], axis=1)  # outward = right of the direction
-    if closed:
-        previous = np.roll(normal, 1, axis=0)
-        start_normal = normal + previous
-        end_normal = np.roll(start_normal, -1, axis=0)
-    else:
-        start_normal = normal.copy()
-        end_normal = normal.copy()
-        start_normal[1:] += normal[:-1]
-        end_normal[:-1] += normal[1:]
-    return _SceneEdges(start, nxt, start_normal, end_normal)
-
-
-def _concat(parts: Sequence[_SceneEdges]) -> _SceneEdges:
-    if not parts:
-        empty = np.zeros((0, 2))
-        return _SceneEdges(empty, empty, empty, empty)
-    return _SceneEdges(
-        np.concatenate([p.start for p in parts]),
-        np.concatenate([p.end for p in parts]),
-        np.concatenate([p.start_normal for p in parts]),
-        np.concatenate([p.end_normal for p in parts]),
+    # neighbouring edges in the polyline (around a closed one), -1 at an open end
+    previous = np.where(
+        j > 0, first_edge[owner] + j - 1, np.where(wraps, first_edge[owner] + n - 1, -1)
     )
+    following = np.where(
+        j < n - 1, first_edge[owner] + j + 1, np.where(wraps, first_edge[owner], -1)
+    )
+    start_normal = normal.copy()
+    has = previous >= 0
+    start_normal[has] = normal[has] + normal[previous[has]]
+    end_normal = normal.copy()
+    has = following >= 0
+    end_normal[has] = normal[has] + normal[following[has]]
+    return _SceneEdges(start, end, start_normal, end_normal)
 
 
 @dataclass(frozen=True)
@@ -290,7 +300,7 @@ class DrivableArea(OrientedBoundary):
                     raise ValueError(f"{name}: ring has zero area")
                 kept.extend(parts)
             oriented = orient_rings(kept)
-            scenes.append(_concat([_polyline_edges(r, closed=True) for r in oriented]))
+            scenes.append(_polylines_edges(oriented, [True] * len(oriented)))
         return cls._from_scene_edges(scenes, dtype, device)
 
     @classmethod
@@ -345,8 +355,8 @@ class DrivableArea(OrientedBoundary):
                 for ring in [polygon.exterior, *polygon.interiors]:
                     points = drop_repeats(np.asarray(ring.coords, dtype=np.float64)[:, :2], True)
                     if len(points) >= 3:
-                        parts.append(_polyline_edges(points, closed=True))
-            scenes.append(_concat(parts))
+                        parts.append(points)
+            scenes.append(_polylines_edges(parts, [True] * len(parts)))
         return cls._from_scene_edges(scenes, dtype, device)
 
 
@@ -377,7 +387,7 @@ class RoadEdges(OrientedBoundary):
         """
         scenes = []
         for b, scene_lines in enumerate(polylines):
-            parts = []
+            parts, closed_parts = [], []
             for k, line in enumerate(scene_lines):
                 name = f"polylines[{b}][{k}]"
                 points = as_points(line, name)
@@ -385,6 +395,7 @@ class RoadEdges(OrientedBoundary):
                 points = drop_repeats(points, closed)
                 if len(points) < (3 if closed else 2):
                     raise ValueError(f"{name}: expected at least 2 distinct points")
-                parts.append(_polyline_edges(points, closed))
-            scenes.append(_concat(parts))
+                parts.append(points)
+                closed_parts.append(closed)
+            scenes.append(_polylines_edges(parts, closed_parts))
         return cls._from_scene_edges(scenes, dtype, device)

@@ -136,15 +136,18 @@ def orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
     if len(rings) == 1:  # no other ring can contain it: it bounds filled area
         ring = rings[0]
         return [ring if signed_area(ring) > 0 else ring[::-1].copy()]
-    owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rings)])
+    sizes = np.array([len(r) for r in rings])
+    owner = np.repeat(np.arange(len(rings)), sizes)
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     starts = np.concatenate(rings)
-    ends = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
-    probes = []
-    for ring in rings:
-        nxt = np.roll(ring, -1, axis=0)
-        longest = int(np.argmax(np.linalg.norm(nxt - ring, axis=1)))
-        probes.append((ring[longest] + nxt[longest]) / 2)
-    probe_t = torch.as_tensor(np.stack(probes), dtype=torch.float64)
+    following = np.arange(len(starts)) + 1
+    following[first + sizes - 1] = first  # the last vertex of a ring goes back to its first
+    ends = starts[following]
+    edge_length = np.linalg.norm(ends - starts, axis=1)
+    longest = [
+        a + int(np.argmax(edge_length[a : a + n])) for a, n in zip(first, sizes, strict=True)
+    ]
+    probe_t = torch.as_tensor((starts[longest] + ends[longest]) / 2, dtype=torch.float64)
     owner_t = torch.as_tensor(owner)
     others = owner_t.unsqueeze(0) != torch.arange(len(rings)).unsqueeze(1)
     depth_odd = even_odd_contains(
