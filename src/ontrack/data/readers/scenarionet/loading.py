@@ -142,11 +142,14 @@ def float_array(
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise DataFormatError(path, name, "a numeric array", f"{type(value).__name__}") from exc
+    got = a.shape
     for shape in shapes:
-        if a.ndim == len(shape) and all(
-            s is None or s == n for s, n in zip(shape, a.shape, strict=True)
-        ):
-            return a
+        if len(shape) == len(got):
+            for s, n in zip(shape, got, strict=True):
+                if s is not None and s != n:
+                    break
+            else:
+                return a
     want = " or ".join(str(tuple("N" if s is None else s for s in sh)) for sh in shapes)
     raise DataFormatError(path, name, f"shape {want}", f"shape {a.shape}")
 
