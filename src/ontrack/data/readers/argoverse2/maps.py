@@ -27,7 +27,7 @@ import numpy as np
 from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import decoding, load_json
 from ontrack.data.readers._polylines import (
-    centerline_with_yaw,
+    centerlines_with_yaw,
     drop_repeated_points,
     midpoint_centerline,
 )
@@ -295,16 +295,22 @@ class _LaneCenterlines:
             DataFormatError: a malformed JSON centreline, naming its lane.
         """
         out = cls()
-        for lid, ltype, is_int, left, right, _, _ in lanes:
+        lines: list[FloatArray] = []
+        for lid, ltype, _, left, right, _, _ in lanes:
             if ltype not in opts.lane_types:
-                out.ignored[f"{ltype} lane"] += 1
                 continue
             if opts.prefer_json_centerline and lid in json_centerlines:
                 xy = _xyz_list(json_centerlines[lid], p, f"lane_segments['{lid}'].centerline")
             else:
                 xy = midpoint_centerline(left, right, spacing=opts.centerline_spacing)
                 out.derived += 1
-            cl = centerline_with_yaw(xy)
+            lines.append(xy)
+        with_yaw = iter(centerlines_with_yaw(lines))  # all lanes' yaws at once
+        for _, ltype, is_int, _, _, _, _ in lanes:
+            if ltype not in opts.lane_types:
+                out.ignored[f"{ltype} lane"] += 1
+                continue
+            cl = next(with_yaw)
             if cl is None:
                 out.ignored["degenerate lane"] += 1
                 continue
