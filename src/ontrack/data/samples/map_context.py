@@ -22,7 +22,11 @@ import torch
 from ontrack.data.batch import POLYLINE_TYPES
 from ontrack.data.samples.chunk_boxes import REACH_MARGIN, ChunkBoxes
 from ontrack.data.samples.config import SampleConfig
-from ontrack.data.samples.polyline_resampling import Resampled, resample_polylines
+from ontrack.data.samples.polyline_resampling import (
+    Resampled,
+    resample_polylines,
+    resample_polylines_in_box,
+)
 from ontrack.data.scene import FloatArray, IntArray, MapData, MapKind, Scene
 from ontrack.geometry.frames import wrap_angle
 from ontrack.maps.boundary import DrivableArea, OrientedBoundary, RoadEdges
@@ -40,60 +44,53 @@ def _rings_near(
         return rings
     lo = origins.min(0) - radius
     hi = origins.max(0) + radius
-    kept = []
-    for r in rings:
-        a = np.asarray(r)[:, :2]
-        if np.all(a.max(0) >= lo) and np.all(a.min(0) <= hi):
-            kept.append(r)
-    return kept
+    arrays = [np.asarray(r)[:, :2] for r in rings]
+    sizes = np.array([len(a) for a in arrays])
+    if not sizes.all():  # (an empty ring has no box: as np.max, refuse it)
+        raise ValueError("rings: an empty ring or polyline has no bounding box")
+    # every ring's box at once (NaN coordinates give a NaN box, which meets nothing)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    stacked = np.concatenate(arrays)
+    meets = np.all(np.maximum.reduceat(stacked, starts) >= lo, axis=1)
+    meets &= np.all(np.minimum.reduceat(stacked, starts) <= hi, axis=1)
+    return [r for r, m in zip(rings, meets.tolist(), strict=True) if m]
 
 
-_AREA_CACHE: OrderedDict[tuple[MapKind, bytes, float], tuple[OrientedBoundary, list[Any]]] = (
-    OrderedDict()
-)
+_AREA_CACHE: OrderedDict[tuple[MapKind, bytes], OrientedBoundary] = OrderedDict()
 _AREA_CACHE_SIZE = 8
 
 
-def _boundary_and_ring_lines(
-    kind: MapKind, polylines: Sequence[FloatArray], spacing: float
-) -> tuple[OrientedBoundary | None, list[tuple[FloatArray, FloatArray]]]:
-    """World map boundary of one kind and, for rings, the rings resampled as polylines, memoised.
+def _map_boundary(kind: MapKind, polylines: Sequence[FloatArray]) -> OrientedBoundary | None:
+    """World map boundary of one kind, memoised; None without polylines.
 
     ``kind`` ``DRIVABLE_AREA``: ``polylines`` are rings (:meth:`DrivableArea.from_rings`);
-    ``ROAD_EDGES``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`, which
-    already enter the model-input polylines as road edges, so no lines are returned).
+    ``ROAD_EDGES``: oriented road-edge polylines (:meth:`RoadEdges.from_polylines`).
 
     Scenes of one recording often share their map (the nuScenes prediction samples of one scene
     carry the same 500 m of rings), so the last few results are kept, keyed by the kind and a
     digest of the coordinates.
     """
     if not polylines:
-        return None, []
+        return None
     h = hashlib.blake2b(digest_size=16)
     for r in polylines:
         a = np.ascontiguousarray(np.asarray(r, dtype=np.float64)[:, :2])
         h.update(np.int64(len(a)).tobytes())
         h.update(a.tobytes())
-    key = (kind, h.digest(), float(spacing))
+    key = (kind, h.digest())
     hit = _AREA_CACHE.get(key)
     if hit is not None:
         _AREA_CACHE.move_to_end(key)
         return hit
     boundary: OrientedBoundary
-    lines: list[tuple[FloatArray, FloatArray]] = []
     if kind == MapKind.ROAD_EDGES:
         boundary = RoadEdges.from_polylines([list(polylines)], dtype=torch.float64)
     else:
         boundary = DrivableArea.from_rings([list(polylines)], dtype=torch.float64)
-        lines = [
-            res
-            for res in resample_polylines([(r, True) for r in polylines], spacing)
-            if res is not None
-        ]
-    _AREA_CACHE[key] = (boundary, lines)
+    _AREA_CACHE[key] = boundary
     while len(_AREA_CACHE) > _AREA_CACHE_SIZE:
         _AREA_CACHE.popitem(last=False)
-    return boundary, lines
+    return boundary
 
 
 def _polyline_box(
@@ -112,11 +109,6 @@ def _polyline_box(
         + REACH_MARGIN
     )
     return origins.min(0) - reach, origins.max(0) + reach
-
-
-def _meets(points: FloatArray, box: tuple[FloatArray, FloatArray]) -> bool:
-    """Whether the bounding box of ``points`` ``(N, 2)`` meets ``box``."""
-    return bool(np.all(points.min(0) <= box[1]) and np.all(points.max(0) >= box[0]))
 
 
 def scene_map_kind(scene: Scene) -> MapKind:
@@ -189,19 +181,24 @@ class SceneContext:
                 unchanged), a road edge's pseudo-normals are its own, and all their edges would
                 be cropped away anyway. Likewise map polylines whose box lies outside every
                 sample's polyline window are not resampled: the pieces of a window are cut
-                where the polyline changes, so the others' pieces are the same.
+                where the polyline changes, so the others' pieces are the same. And of the
+                resampled points only those inside that box are computed and kept (a point
+                outside lies in no sample's window), each run of kept points of a polyline
+                under an id of its own, so that the pieces are still cut where points were
+                left out.
         """
         m = scene.map
         kind = scene_map_kind(scene)
         source = m.drivable_rings if kind == MapKind.DRIVABLE_AREA else m.road_edges
         near = _rings_near(source, origins, config.map_radius)
-        area, ring_lines = _boundary_and_ring_lines(kind, near, config.polyline_spacing)
+        area = _map_boundary(kind, near)
         cl_xy, cl_yaw, cl_id = _centerline_points(m)
         box = _polyline_box(origins, config)
         resampled = _resampled_map_polylines(m, config.polyline_spacing, box)
-        if not m.road_edges and config.edges_from_drivable_area:
+        if kind == MapKind.DRIVABLE_AREA and not m.road_edges and config.edges_from_drivable_area:
+            rings = [(ring, True) for ring in near]
             resampled.extend(
-                (_ROAD_EDGE, res) for res in ring_lines if box is None or _meets(res[0], box)
+                (_ROAD_EDGE, res) for _, res in _resampled(rings, config.polyline_spacing, box)
             )
         poly_xy, poly_dir, poly_id, poly_type = _polyline_points(resampled)
         return cls(
@@ -287,19 +284,37 @@ def _typed_map_polylines(
     return polylines, points
 
 
+def _resampled(
+    lines: Sequence[tuple[FloatArray, bool]],
+    spacing: float,
+    box: tuple[FloatArray, FloatArray] | None,
+) -> list[tuple[int, Resampled]]:
+    """``(polyline index, (xy, unit))`` of the polylines resampled every ``spacing`` metres.
+
+    Without ``box`` each polyline that resamples to something, whole
+    (:func:`resample_polylines`); with it, each run of its samples inside the box
+    (:func:`resample_polylines_in_box`).
+    """
+    if box is None:
+        done = resample_polylines(lines, spacing)
+        return [(k, res) for k, res in enumerate(done) if res is not None]
+    return [(k, (xy, unit)) for k, xy, unit in resample_polylines_in_box(lines, spacing, box)]
+
+
 def _resampled_map_polylines(
     m: MapData, spacing: float, box: tuple[FloatArray, FloatArray] | None
 ) -> list[tuple[int, Resampled]]:
     """The map's polylines resampled every ``spacing`` metres, with their type id.
 
-    Polylines outside ``box`` (see :func:`resample_polylines`) and those that resample to
-    nothing are left out; a point feature comes last as one point with a zero direction.
+    Given ``box``, only the runs of samples inside it (see :func:`_resampled`); polylines that
+    resample to nothing are left out; a point feature comes last as one point with a zero
+    direction (given ``box``, only when inside it).
     """
     polylines, points = _typed_map_polylines(m)
-    done = resample_polylines([(line, closed) for _, line, closed in polylines], spacing, box)
-    resampled = [
-        (ptype, res) for (ptype, _, _), res in zip(polylines, done, strict=True) if res is not None
-    ]
+    done = _resampled([(line, closed) for _, line, closed in polylines], spacing, box)
+    resampled = [(polylines[k][0], res) for k, res in done]
+    if box is not None:
+        points = [p for p in points if bool(np.all((p[0] >= box[0]) & (p[0] <= box[1])))]
     # a point feature (stop sign) is one point with no direction
     resampled.extend((_OTHER, (p, np.zeros((1, 2)))) for p in points)
     return resampled
@@ -308,21 +323,18 @@ def _resampled_map_polylines(
 def _polyline_points(
     resampled: Sequence[tuple[int, Resampled]],
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray]:
-    """The points of resampled polylines, concatenated.
+    """The points of resampled polylines (or runs of them), concatenated.
 
     Returns:
         ``(xy (Q, 2), unit (Q, 2), id (Q,), type (Q,))``: a polyline's id is its place in
         ``resampled``.
     """
-    xs, ds, ids, types = [], [], [], []
-    for pid, (ptype, res) in enumerate(resampled):
-        xs.append(res[0])
-        ds.append(res[1])
-        ids.append(np.full(len(res[0]), pid, dtype=np.int64))
-        types.append(np.full(len(res[0]), ptype, dtype=np.int64))
+    if not resampled:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    sizes = np.array([len(res[0]) for _, res in resampled], dtype=np.int64)
     return (
-        _concat_or_empty(xs, (0, 2), np.float64),
-        _concat_or_empty(ds, (0, 2), np.float64),
-        _concat_or_empty(ids, (0,), np.int64),
-        _concat_or_empty(types, (0,), np.int64),
+        np.concatenate([res[0] for _, res in resampled]),
+        np.concatenate([res[1] for _, res in resampled]),
+        np.repeat(np.arange(len(resampled), dtype=np.int64), sizes),
+        np.repeat(np.array([t for t, _ in resampled], dtype=np.int64), sizes),
     )
