@@ -89,3 +89,15 @@ def test_out_that_cannot_be_created_fails_before_reading(
         err = capsys.readouterr().err
         assert str(out) in err and len(err.strip().splitlines()) == 1, err
     assert blocker.read_text() == "user data"
+
+
+def test_attack_protocol_choices_are_the_protocols(capsys: pytest.CaptureFixture[str]) -> None:
+    from ontrack.attack import AttackProtocol
+    from ontrack.cli.attack import ATTACK_PROTOCOLS
+
+    assert tuple(protocol.value for protocol in AttackProtocol) == ATTACK_PROTOCOLS
+    for command in (["evaluate"], ["attack", "export"]):
+        with pytest.raises(SystemExit) as exited:
+            main([*command, "--attack-protocol", "nonsense"])
+        assert exited.value.code == 2
+        assert "'faithful', 'paper', 's-attack'" in capsys.readouterr().err

@@ -20,7 +20,18 @@ from ontrack.cli.sample_arguments import (
     reader_options,
 )
 
-__all__ = ["add_attack_commands"]
+__all__ = ["ATTACK_PROTOCOLS", "add_attack_commands", "add_attack_protocol_argument"]
+
+#: ``--attack-protocol``'s choices, the values of :class:`ontrack.attack.AttackProtocol`
+#: (spelled out so that building the parser imports no torch; a test holds them equal).
+ATTACK_PROTOCOLS: tuple[str, ...] = ("faithful", "paper", "s-attack")
+
+
+def add_attack_protocol_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """Add ``--attack-protocol`` (default ``faithful``) to ``parser`` with ``help_text``."""
+    parser.add_argument(
+        "--attack-protocol", choices=ATTACK_PROTOCOLS, default="faithful", help=help_text
+    )
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -79,11 +90,9 @@ def add_attack_commands(commands: argparse._SubParsersAction[argparse.ArgumentPa
         "s-attack), KIND (every power of the protocol) or KIND:POWER items, comma-separated, "
         "e.g. smooth_turn:2,ripple_road:-1",
     )
-    e.add_argument(
-        "--attack-protocol",
-        choices=("faithful", "paper", "s-attack"),
-        default="faithful",
-        help="what is warped: faithful (default: densified boundary, headings and velocities "
+    add_attack_protocol_argument(
+        e,
+        "what is warped: faithful (default: densified boundary, headings and velocities "
         "through the warp), paper (positions only, area vertices only) or s-attack (the "
         "faithful warp with the speed correction always on, powers -9..9 except 0)",
     )

@@ -15,6 +15,8 @@ import sys
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from ontrack.cli.attack import add_attack_protocol_argument
+
 if TYPE_CHECKING:
     from ontrack.evaluate.options import EvaluationOptions
     from ontrack.formats.evaluation.summary import Summary
@@ -311,11 +313,9 @@ def add_evaluation_commands(subparsers: Any) -> None:
         help="with --attack: slow each target's history down to the bent road's feasible "
         "speed sqrt(0.7 g R_min) (the corrected rows are counted in the summary)",
     )
-    p.add_argument(
-        "--attack-protocol",
-        choices=("faithful", "paper", "s-attack"),
-        default="faithful",
-        help="with --attack: what is warped. faithful (default): the whole scene, densified, "
+    add_attack_protocol_argument(
+        p,
+        "with --attack: what is warped. faithful (default): the whole scene, densified, "
         "headings, velocities, ground truth and centrelines through the warp; paper: as the "
         "paper's released code, positions of histories, map polylines and area vertices only; "
         "s-attack: the original Scene Attack benchmark, the faithful warp with the speed "
