@@ -14,7 +14,6 @@ import math
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
@@ -214,11 +213,6 @@ class SceneContext:
         )
 
 
-def _concat_or_empty(parts: list[Any], shape: tuple[int, ...], dtype: Any) -> Any:
-    """``np.concatenate(parts)``, or an empty array of ``shape`` and ``dtype`` for no part."""
-    return np.concatenate(parts) if parts else np.zeros(shape, dtype=dtype)
-
-
 def _centerline_points(m: MapData) -> tuple[FloatArray, FloatArray, IntArray]:
     """All centreline points of a map with their traffic direction and source centreline.
 
@@ -229,23 +223,28 @@ def _centerline_points(m: MapData) -> tuple[FloatArray, FloatArray, IntArray]:
     Returns:
         ``(xy (P, 2), yaw (P,), id (P,))`` float64, float64, int64.
     """
-    cl_xy, cl_yaw, cl_id = [], [], []
-    for k, line in enumerate(m.centerlines):
-        arr = np.asarray(line, dtype=np.float64)
-        if arr.ndim != 2 or len(arr) == 0:
-            continue
-        if arr.shape[1] >= 3:
-            yaw = wrap_angle(arr[:, 2])
-        else:
-            one = Centerlines.from_polylines([[arr[:, :2]]], dtype=torch.float64)
-            yaw = one.yaw[0].numpy()
-        cl_xy.append(arr[:, :2])
-        cl_yaw.append(yaw)
-        cl_id.append(np.full(len(arr), k, dtype=np.int64))
+    arrays = [(k, np.asarray(line, dtype=np.float64)) for k, line in enumerate(m.centerlines)]
+    kept = [(k, arr) for k, arr in arrays if arr.ndim == 2 and len(arr) > 0]
+    if not kept:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
+    sizes = np.array([len(arr) for _, arr in kept], dtype=np.int64)
+    # (wrap_angle is element-wise: wrapping all stored yaws at once gives each its own value)
+    with_yaw = np.array([arr.shape[1] >= 3 for _, arr in kept], dtype=bool)
+    yaw = np.empty(int(sizes.sum()))
+    if with_yaw.all():
+        yaw[:] = wrap_angle(np.concatenate([arr[:, 2] for _, arr in kept]))
+    else:
+        start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).tolist()
+        for (_, arr), a, third in zip(kept, start, with_yaw.tolist(), strict=True):
+            if third:
+                yaw[a : a + len(arr)] = wrap_angle(arr[:, 2])
+            else:
+                one = Centerlines.from_polylines([[arr[:, :2]]], dtype=torch.float64)
+                yaw[a : a + len(arr)] = one.yaw[0].numpy()
     return (
-        _concat_or_empty(cl_xy, (0, 2), np.float64),
-        _concat_or_empty(cl_yaw, (0,), np.float64),
-        _concat_or_empty(cl_id, (0,), np.int64),
+        np.concatenate([arr[:, :2] for _, arr in kept]),
+        yaw,
+        np.repeat(np.array([k for k, _ in kept], dtype=np.int64), sizes),
     )
 
 
