@@ -118,14 +118,20 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     lines_kept = np.flatnonzero(counts >= 2)
     segment[first[lines_kept] + counts[lines_kept] - 1] -= 1
     yaw = wrap_angle(heading[np.minimum(segment, len(heading) - 1)]) if len(heading) else None
-    moving = np.any(step != 0, axis=1)
     rows = np.empty((len(pts), 3))
     rows[:, :2] = pts
-    for k in lines_kept.tolist():
-        a, n = int(first[k]), int(counts[k])
-        if yaw is not None and moving[a : a + n - 1].all():
-            rows[a : a + n, 2] = yaw[a : a + n]
-        else:
+    a_kept, n_kept = first[lines_kept], counts[lines_kept]
+    # the polylines whose every segment moves take the shared yaws, all at once
+    still = np.concatenate([[0], np.cumsum(np.all(step == 0, axis=1))])
+    moves = still[a_kept + n_kept - 1] == still[a_kept]
+    if yaw is not None:
+        shared = np.repeat(moves, n_kept)
+        at = np.repeat(a_kept - np.cumsum(n_kept) + n_kept, n_kept) + np.arange(n_kept.sum())
+        rows[at[shared], 2] = yaw[at[shared]]
+    for k, a, n, fine in zip(
+        lines_kept.tolist(), a_kept.tolist(), n_kept.tolist(), moves.tolist(), strict=True
+    ):
+        if yaw is None or not fine:
             rows[a : a + n, 2] = polyline_yaw(pts[a : a + n])
         out[k] = rows[a : a + n]
     return out
