@@ -83,12 +83,13 @@ def _polylines_edges(polylines: Sequence[FloatArray], closed: Sequence[bool]) ->
     following = np.where(
         j < n - 1, first_edge[owner] + j + 1, np.where(wraps, first_edge[owner], -1)
     )
-    start_normal = normal.copy()
-    has = previous >= 0
-    start_normal[has] = normal[has] + normal[previous[has]]
-    end_normal = normal.copy()
-    has = following >= 0
-    end_normal[has] = normal[has] + normal[following[has]]
+    # (each sum computed for every edge, kept where the neighbour exists: the same sums)
+    start_normal = np.where(
+        (previous >= 0)[:, None], normal + normal[np.maximum(previous, 0)], normal
+    )
+    end_normal = np.where(
+        (following >= 0)[:, None], normal + normal[np.maximum(following, 0)], normal
+    )
     return _SceneEdges(start, end, start_normal, end_normal)
 
 
