@@ -17,6 +17,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from ontrack.geometry.parity import even_odd_contains
+from ontrack.maps import _ring_kernels
 
 __all__ = [
     "as_points",
@@ -110,7 +111,9 @@ def even_odd_rings(ring: FloatArray) -> list[FloatArray]:
 def signed_area(ring: FloatArray) -> float:
     """The signed area of an open ring (positive when counter-clockwise), square metres."""
     x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    # (the next vertex's coordinate of each vertex, as ``np.roll(., -1)`` gives it)
+    y_next, x_next = np.concatenate((y[1:], y[:1])), np.concatenate((x[1:], x[:1]))
+    return 0.5 * float(np.dot(x, y_next) - np.dot(y, x_next))
 
 
 def is_simple(rings: Sequence[FloatArray]) -> list[bool]:
@@ -147,15 +150,8 @@ def orient_rings(rings: list[FloatArray]) -> list[FloatArray]:
     longest = [
         a + int(np.argmax(edge_length[a : a + n])) for a, n in zip(first, sizes, strict=True)
     ]
-    probe_t = torch.as_tensor((starts[longest] + ends[longest]) / 2, dtype=torch.float64)
-    owner_t = torch.as_tensor(owner)
-    others = owner_t.unsqueeze(0) != torch.arange(len(rings)).unsqueeze(1)
-    depth_odd = even_odd_contains(
-        probe_t,
-        torch.as_tensor(starts, dtype=torch.float64),
-        torch.as_tensor(ends, dtype=torch.float64),
-        others,
-    ).numpy()
+    probes = (starts[longest] + ends[longest]) / 2
+    depth_odd = _ring_kernels.odd_depth(probes, starts, ends, owner.astype(np.int64))
     oriented = []
     for ring, is_hole in zip(rings, depth_odd, strict=True):
         counter_clockwise = signed_area(ring) > 0
