@@ -19,7 +19,7 @@ from ontrack.data.samples.chunk_boxes import REACH_MARGIN
 from ontrack.data.samples.config import SampleConfig
 from ontrack.data.samples.map_context import SceneContext
 from ontrack.data.scene import BoolArray, Float32Array, FloatArray, IntArray
-from ontrack.geometry.frames import wrap_angle
+from ontrack.geometry.frames import agent_frame_transform, wrap_angle
 
 __all__ = ["crop_area_edges", "crop_centerlines", "crop_polylines", "within_distance"]
 
@@ -143,14 +143,14 @@ def crop_area_edges(
     )
     if len(kept) == 0:
         return np.zeros((0, 4, 2), dtype=np.float32)
-    # ... moved by to_agent_frame itself, on the same (1, E, 2) tensors as the cropped container
+    # ... moved as OrientedBoundary.to_agent_frame moves them: the same rotation and shift, and
+    # the same matmul (one call on the four (E, 2) arrays of the rows, stacked, as a (1, 4E, 2)
+    # tensor: each row's product is its own), the shift added to the starts and ends only
     edges = ctx.area_edges[kept]
-    start, end, start_normal, end_normal = (
-        torch.from_numpy(np.ascontiguousarray(edges[:, k])).unsqueeze(0) for k in range(4)
-    )
-    cropped = type(ctx.area)(
-        start, end, start_normal, end_normal, mask=torch.ones(1, len(kept), dtype=torch.bool)
-    )
     o = torch.as_tensor(origin, dtype=torch.float64).reshape(1, 2)
     y = torch.as_tensor([yaw], dtype=torch.float64)
-    return cropped.to_agent_frame(o, y).edge_arrays(0).astype(np.float32)
+    rotation, translation = agent_frame_transform(o, y)
+    rotated = torch.from_numpy(edges.reshape(1, -1, 2)) @ rotation.transpose(1, 2)
+    moved = rotated.numpy().reshape(-1, 8)  # rows [start, end, start_normal, end_normal]
+    moved[:, :4] += np.tile(translation.numpy()[0], 2)
+    return moved.reshape(-1, 4, 2).astype(np.float32)
