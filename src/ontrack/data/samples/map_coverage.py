@@ -57,13 +57,14 @@ def has_map_coverage(
     # Only the comparisons with `distance` matter, so features whose box lies farther than
     # that (plus a margin over rounding) are left out of the minima.
     reach = distance + REACH_MARGIN
+    # the lane segments (consecutive points of one run) whose box meets the square, in order
     joined = np.asarray(centerline_polyline)[1:] == np.asarray(centerline_polyline)[:-1]
-    lane_start, lane_end = points[:-1][joined], points[1:][joined]
-    near_lane = _crop_kernels.boxes_meet_square(lane_start, lane_end, reach)
+    near_lane = _crop_kernels.boxes_meet_square(points[:-1], points[1:], reach)
+    near_lane = near_lane[joined[near_lane]]
     near_point = _crop_kernels.boxes_meet_square(points, points, reach)
     to_lane = min(
         float(np.hypot(points[near_point, 0], points[near_point, 1]).min(initial=math.inf)),
-        _distance_to_segments(lane_start[near_lane], lane_end[near_lane]),
+        _distance_to_segments(points[:-1][near_lane], points[1:][near_lane]),
     )
     if to_lane > distance:
         return False
