@@ -16,7 +16,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from ontrack.data.readers._polylines import DUP_EPS, drop_repeated_points
-from ontrack.data.scene import FloatArray
+from ontrack.data.scene import BoolArray, FloatArray, IntArray
 from ontrack.maps.rings import even_odd_fill
 
 __all__ = [
@@ -120,18 +120,23 @@ def _ring_problems(
         keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
     keep[np.concatenate([[0], np.cumsum(sizes)[:-1]])[sizes > 0]] = True
     counts = np.bincount(ring_of[keep], minlength=len(arrays))
-    parts = np.split(raw[keep], np.cumsum(counts)[:-1])
+    kept = raw[keep]
+    ends = np.cumsum(counts)
+    begins = ends - counts
+    closes = _closing(kept, begins, ends)
     candidates: list[tuple[int, FloatArray]] = []
-    for k, pts in enumerate(parts):
-        if not finite[k]:
+    for k, (a, b, ok, shut) in enumerate(
+        zip(begins.tolist(), ends.tolist(), finite.tolist(), closes.tolist(), strict=True)
+    ):
+        if not ok:
             problems[k] = RING_PROBLEMS[0]
             continue
-        if len(pts) >= 2 and _closes(pts[0], pts[-1]):
-            pts = pts[:-1]
-        if len(pts) < 3:
+        if shut:
+            b -= 1
+        if b - a < 3:
             problems[k] = RING_PROBLEMS[1]
             continue
-        candidates.append((k, pts))
+        candidates.append((k, kept[a:b]))
     if candidates:
         polygons = shapely.polygons(
             shapely.linearrings(
@@ -148,6 +153,25 @@ def _ring_problems(
             else:
                 opened[k] = pts
     return problems, opened
+
+
+def _closing(points: FloatArray, begins: IntArray, ends: IntArray) -> BoolArray:
+    """Per ring ``points[begins[k]:ends[k]]``: two or more points, the last repeating the first.
+
+    :func:`_closes` of every ring at once: the same distance, computed element-wise, and
+    :func:`_closes` itself for a ring whose distance lies at the threshold.
+    """
+    closes = np.zeros(len(begins), dtype=bool)
+    multi = np.flatnonzero(ends - begins >= 2)
+    if len(multi) == 0:
+        return closes
+    d = points[begins[multi]] - points[ends[multi] - 1]
+    approx = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    closes[multi] = approx <= DUP_EPS
+    for j in np.flatnonzero(np.abs(approx - DUP_EPS) <= 1e-12).tolist():
+        k = int(multi[j])
+        closes[k] = _closes(points[begins[k]], points[ends[k] - 1])
+    return closes
 
 
 def _closes(first: FloatArray, last: FloatArray) -> bool:
