@@ -90,13 +90,17 @@ def resample_polylines_in_box(
     # segment up to rounding, far below the pad, so no sample inside the box is left out
     seg_lo = np.minimum(points[:-1], points[1:])
     seg_hi = np.maximum(points[:-1], points[1:])
-    near = np.all(seg_lo <= hi + _CANDIDATE_PAD, axis=1)
-    near &= np.all(seg_hi >= lo - _CANDIDATE_PAD, axis=1)
-    candidates = np.flatnonzero(near[samples.rows])
-    xy, unit = samples.interpolated(points, samples.rows[candidates], candidates)
+    (lo_x, lo_y), (hi_x, hi_y) = (lo - _CANDIDATE_PAD).tolist(), (hi + _CANDIDATE_PAD).tolist()
+    near = (seg_lo[:, 0] <= hi_x) & (seg_lo[:, 1] <= hi_y)
+    near &= (seg_hi[:, 0] >= lo_x) & (seg_hi[:, 1] >= lo_y)
+    rows = samples.rows
+    candidates = np.flatnonzero(near[rows])
+    xy, unit = samples.interpolated(points, rows[candidates], candidates)
     inside = (xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1])
     kept = candidates[inside]
-    xy, unit = xy[inside], unit[inside]
+    if len(kept) < len(candidates):
+        # (np.compress: the rows of a boolean index, far faster on (K, 2) arrays)
+        xy, unit = np.compress(inside, xy, axis=0), np.compress(inside, unit, axis=0)
     line = np.repeat([k for k, _ in samples.lines], [len(r) for _, r in samples.lines])[kept]
     breaks = np.flatnonzero((np.diff(kept) != 1) | (line[1:] != line[:-1])) + 1
     bounds = [0, *breaks.tolist(), len(kept)]
@@ -223,7 +227,7 @@ def _without_repeats(
     keep = first.copy()
     keep[1:] |= (points[1:, 0] != points[:-1, 0]) | (points[1:, 1] != points[:-1, 1])
     if not keep.all():
-        points, line_of, first = points[keep], line_of[keep], first[keep]
+        points, line_of, first = np.compress(keep, points, axis=0), line_of[keep], first[keep]
     return points, line_of, first
 
 
@@ -238,6 +242,8 @@ class _ArcSamples:
         cumulative: ``(R,)`` arc length of every row from its polyline's start.
         segment: ``(R - 1, 2)`` vector from each row to the next.
         length: ``(R - 1,)`` length of each of those vectors.
+        rows: ``(S,)`` the row of the segment start under every sample, all polylines (the
+            rows of ``lines``, concatenated).
     """
 
     lines: list[tuple[int, IntArray]]
@@ -245,6 +251,7 @@ class _ArcSamples:
     cumulative: FloatArray
     segment: FloatArray
     length: FloatArray
+    rows: IntArray
 
     @classmethod
     def along(
@@ -274,12 +281,7 @@ class _ArcSamples:
             return None
         rows = np.split(row, np.cumsum(samples[with_samples])[:-1])
         lines = list(zip(line[with_samples].tolist(), rows, strict=True))
-        return cls(lines, arc, cumulative, segment, length)
-
-    @property
-    def rows(self) -> IntArray:
-        """``(S,)`` the row of the segment start under every sample, all polylines."""
-        return np.concatenate([r for _, r in self.lines])
+        return cls(lines, arc, cumulative, segment, length, row)  # (row: the rows, in order)
 
     def interpolated(
         self, points: FloatArray, row: IntArray, which: IntArray | None = None
