@@ -214,7 +214,7 @@ class OrientedBoundary(PaddedContainer):
         keep = self.mask[index].cpu().numpy()
         parts = [self.start, self.end, self.start_normal, self.end_normal]
         stacked = torch.stack([t[index] for t in parts], 1).detach().cpu().double().numpy()
-        return np.asarray(stacked[keep], dtype=np.float64)
+        return np.asarray(np.compress(keep, stacked, axis=0), dtype=np.float64)  # (stacked[keep])
 
     @classmethod
     def from_edge_arrays(

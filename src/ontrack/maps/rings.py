@@ -52,7 +52,7 @@ def drop_repeats(points: FloatArray, closed: bool) -> FloatArray:
         return points
     keep = np.ones(len(points), dtype=bool)
     keep[1:] = np.any(points[1:] != points[:-1], axis=1)
-    points = points[keep]
+    points = np.compress(keep, points, axis=0)  # (points[keep], faster on (N, 2) rows)
     if closed:
         while len(points) > 1 and np.all(points[-1] == points[0]):
             points = points[:-1]

@@ -109,7 +109,7 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
     keep[starts[sizes > 0]] = True  # (drop_repeated_points keeps a polyline's first point)
     counts = np.bincount(np.repeat(np.arange(len(arrays)), sizes)[keep], minlength=len(arrays))
-    pts = raw[keep]
+    pts = np.compress(keep, raw, axis=0)  # (raw[keep], far faster on (N, 2) rows)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     step = np.diff(pts, axis=0)
     heading = np.arctan2(step[:, 1], step[:, 0])

@@ -120,7 +120,7 @@ def _ring_problems(
         keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
     keep[np.concatenate([[0], np.cumsum(sizes)[:-1]])[sizes > 0]] = True
     counts = np.bincount(ring_of[keep], minlength=len(arrays))
-    kept = raw[keep]
+    kept = np.compress(keep, raw, axis=0)  # (raw[keep], far faster on (N, 2) rows)
     ends = np.cumsum(counts)
     begins = ends - counts
     closes = _closing(kept, begins, ends)
