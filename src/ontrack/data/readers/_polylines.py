@@ -22,6 +22,7 @@ __all__ = [
     "midpoint_centerline",
     "polyline_yaw",
     "resample_polyline",
+    "step_lengths",
 ]
 
 #: Points closer than this (metres) are treated as repeated points.
@@ -40,9 +41,19 @@ def drop_repeated_points(xy: FloatArray, eps: float = DUP_EPS) -> FloatArray:
     """
     if len(xy) < 2:
         return xy
-    step = np.linalg.norm(np.diff(xy[:, :2], axis=0), axis=1)
+    step = step_lengths(xy[:, :2])
     keep = np.concatenate([[True], step > eps])
     return np.asarray(xy[keep], dtype=np.float64)
+
+
+def step_lengths(xy: FloatArray) -> FloatArray:
+    """``(N - 1,)`` lengths of the steps between consecutive rows of ``(N, 2)`` points.
+
+    ``np.linalg.norm(np.diff(xy, axis=0), axis=1)`` bit for bit (the norm of a 2-vector is the
+    square root of one sum of two squares), without its general reduction along a short axis.
+    """
+    d = np.diff(xy, axis=0)
+    return np.asarray(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), dtype=np.float64)
 
 
 def polyline_yaw(xy: FloatArray) -> FloatArray:
@@ -106,7 +117,7 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     raw = np.concatenate(arrays)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     keep = np.ones(len(raw), dtype=bool)
-    keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
+    keep[1:] = step_lengths(raw) > DUP_EPS
     keep[starts[sizes > 0]] = True  # (drop_repeated_points keeps a polyline's first point)
     counts = np.bincount(np.repeat(np.arange(len(arrays)), sizes)[keep], minlength=len(arrays))
     pts = np.compress(keep, raw, axis=0)  # (raw[keep], far faster on (N, 2) rows)
@@ -122,7 +133,7 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     rows[:, :2] = pts
     a_kept, n_kept = first[lines_kept], counts[lines_kept]
     # the polylines whose every segment moves take the shared yaws, all at once
-    still = np.concatenate([[0], np.cumsum(np.all(step == 0, axis=1))])
+    still = np.concatenate([[0], np.cumsum((step[:, 0] == 0) & (step[:, 1] == 0))])
     moves = still[a_kept + n_kept - 1] == still[a_kept]
     if yaw is not None:
         shared = np.repeat(moves, n_kept)

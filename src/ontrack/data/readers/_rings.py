@@ -15,7 +15,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from ontrack.data.readers._polylines import DUP_EPS, drop_repeated_points
+from ontrack.data.readers._polylines import DUP_EPS, drop_repeated_points, step_lengths
 from ontrack.data.scene import BoolArray, FloatArray, IntArray
 from ontrack.maps.rings import even_odd_fill
 
@@ -113,11 +113,11 @@ def _ring_problems(
     raw = np.concatenate(arrays) if sizes.sum() else np.zeros((0, 2))
     ring_of = np.repeat(np.arange(len(arrays)), sizes)
     finite = np.ones(len(arrays), dtype=bool)
-    finite[np.unique(ring_of[~np.isfinite(raw).all(1)])] = False
+    finite[np.unique(ring_of[~(np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1]))])] = False
     # drop_repeated_points on every ring: a ring's first point is always kept
     keep = np.ones(len(raw), dtype=bool)
     if len(raw) > 1:
-        keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
+        keep[1:] = step_lengths(raw) > DUP_EPS
     keep[np.concatenate([[0], np.cumsum(sizes)[:-1]])[sizes > 0]] = True
     counts = np.bincount(ring_of[keep], minlength=len(arrays))
     kept = np.compress(keep, raw, axis=0)  # (raw[keep], far faster on (N, 2) rows)
