@@ -22,6 +22,7 @@ __all__ = [
     "midpoint_centerline",
     "polyline_yaw",
     "resample_polyline",
+    "step_lengths",
 ]
 
 #: Points closer than this (metres) are treated as repeated points.
@@ -40,9 +41,19 @@ def drop_repeated_points(xy: FloatArray, eps: float = DUP_EPS) -> FloatArray:
     """
     if len(xy) < 2:
         return xy
-    step = np.linalg.norm(np.diff(xy[:, :2], axis=0), axis=1)
+    step = step_lengths(xy[:, :2])
     keep = np.concatenate([[True], step > eps])
     return np.asarray(xy[keep], dtype=np.float64)
+
+
+def step_lengths(xy: FloatArray) -> FloatArray:
+    """``(N - 1,)`` lengths of the steps between consecutive rows of ``(N, 2)`` points.
+
+    ``np.linalg.norm(np.diff(xy, axis=0), axis=1)`` bit for bit (the norm of a 2-vector is the
+    square root of one sum of two squares), without its general reduction along a short axis.
+    """
+    d = np.diff(xy, axis=0)
+    return np.asarray(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), dtype=np.float64)
 
 
 def polyline_yaw(xy: FloatArray) -> FloatArray:
@@ -106,10 +117,10 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     raw = np.concatenate(arrays)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     keep = np.ones(len(raw), dtype=bool)
-    keep[1:] = np.linalg.norm(np.diff(raw, axis=0), axis=1) > DUP_EPS
+    keep[1:] = step_lengths(raw) > DUP_EPS
     keep[starts[sizes > 0]] = True  # (drop_repeated_points keeps a polyline's first point)
     counts = np.bincount(np.repeat(np.arange(len(arrays)), sizes)[keep], minlength=len(arrays))
-    pts = raw[keep]
+    pts = np.compress(keep, raw, axis=0)  # (raw[keep], far faster on (N, 2) rows)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     step = np.diff(pts, axis=0)
     heading = np.arctan2(step[:, 1], step[:, 0])
@@ -118,14 +129,20 @@ def centerlines_with_yaw(lines: Sequence[FloatArray]) -> list[FloatArray | None]
     lines_kept = np.flatnonzero(counts >= 2)
     segment[first[lines_kept] + counts[lines_kept] - 1] -= 1
     yaw = wrap_angle(heading[np.minimum(segment, len(heading) - 1)]) if len(heading) else None
-    moving = np.any(step != 0, axis=1)
     rows = np.empty((len(pts), 3))
     rows[:, :2] = pts
-    for k in lines_kept.tolist():
-        a, n = int(first[k]), int(counts[k])
-        if yaw is not None and moving[a : a + n - 1].all():
-            rows[a : a + n, 2] = yaw[a : a + n]
-        else:
+    a_kept, n_kept = first[lines_kept], counts[lines_kept]
+    # the polylines whose every segment moves take the shared yaws, all at once
+    still = np.concatenate([[0], np.cumsum((step[:, 0] == 0) & (step[:, 1] == 0))])
+    moves = still[a_kept + n_kept - 1] == still[a_kept]
+    if yaw is not None:
+        shared = np.repeat(moves, n_kept)
+        at = np.repeat(a_kept - np.cumsum(n_kept) + n_kept, n_kept) + np.arange(n_kept.sum())
+        rows[at[shared], 2] = yaw[at[shared]]
+    for k, a, n, fine in zip(
+        lines_kept.tolist(), a_kept.tolist(), n_kept.tolist(), moves.tolist(), strict=True
+    ):
+        if yaw is None or not fine:
             rows[a : a + n, 2] = polyline_yaw(pts[a : a + n])
         out[k] = rows[a : a + n]
     return out
