@@ -1,6 +1,6 @@
 """Compare two output snapshots (``scripts/output_snapshot.sh``) file by file.
 
-    python scripts/compare_outputs.py A B
+    python scripts/compare_outputs.py A B [--added NAME ...]
 
 Files are paired by their path relative to each root. Every file is either ``identical`` (the
 same bytes) or compared by its meaning:
@@ -15,7 +15,14 @@ same bytes) or compared by its meaning:
 - PNG: the same decoded pixels (``matplotlib.image.imread``): the files also hold metadata that
   may change with the matplotlib version.
 - NPZ: the same arrays (floating ones to ``1e-12``).
+- CSV: as text, after the columns and rows below are left out of B.
 - Checkpoints (``.ckpt``) and the command logs (``logs/`` at the top) are skipped, with a note.
+
+``--added NAME`` names a quantity that B's code adds on purpose (a new metric or column): B's
+Parquet columns and JSON keys of that name that A lacks, B's CSV columns headed by it and B's
+CSV rows holding it as a field are left out before comparing, and the file's detail line says
+what was left out; everything both sides have must still agree. A name also matches a field
+that ends in ``/NAME`` (``val/NAME`` in a training log).
 
 One line per file (``STATUS path: detail``) and a summary are printed; the exit status is 1 if
 any file differs or is on one side only, else 0.
@@ -24,6 +31,8 @@ any file differs or is on one side only, else 0.
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
 import math
 import re
@@ -84,10 +93,15 @@ class Outcome:
 
 @dataclass(frozen=True)
 class Roots:
-    """The two snapshot roots and their replacement in text (``<ROOT>``)."""
+    """The two snapshot roots, their replacement in text (``<ROOT>``) and B's added names."""
 
     a: Path
     b: Path
+    added: frozenset[str] = frozenset()
+
+    def is_added(self, name: str) -> bool:
+        """Whether ``name`` is one of ``--added`` (or ends in ``/`` and one of them)."""
+        return any(name == n or name.endswith("/" + n) for n in self.added)
 
     def normalise_a(self, text: str) -> str:
         """``text`` of a file of A with A's path (as given and resolved) as ``<ROOT>``."""
@@ -136,7 +150,8 @@ def compare_json(a: Any, b: Any, roots: Roots, path: tuple[str, ...] = ()) -> li
         return []
     if isinstance(a, dict) and isinstance(b, dict):
         diffs = [f"{where}: key {k!r} only in A" for k in sorted(a.keys() - b.keys())]
-        diffs += [f"{where}: key {k!r} only in B" for k in sorted(b.keys() - a.keys())]
+        only_b = (k for k in sorted(b.keys() - a.keys()) if not roots.is_added(str(k)))
+        diffs += [f"{where}: key {k!r} only in B" for k in only_b]
         for key in sorted(a.keys() & b.keys()):
             diffs += compare_json(a[key], b[key], roots, (*path, str(key)))
         return diffs
@@ -161,8 +176,22 @@ def _is_number(value: Any) -> bool:
 
 def compare_json_files(a: Path, b: Path, roots: Roots) -> Outcome:
     """Two JSON files by :func:`compare_json`."""
-    diffs = compare_json(json.loads(a.read_text()), json.loads(b.read_text()), roots)
-    return _outcome(diffs, "JSON equal (numbers to 1e-12, volatile keys left out)")
+    decoded_a, decoded_b = json.loads(a.read_text()), json.loads(b.read_text())
+    diffs = compare_json(decoded_a, decoded_b, roots)
+    left_out = sorted(_added_keys(decoded_a, decoded_b, roots))
+    return _outcome(diffs, "JSON equal (numbers to 1e-12, volatile keys left out)", left_out)
+
+
+def _added_keys(a: Any, b: Any, roots: Roots) -> set[str]:
+    """The added names that B holds as keys where A has none (at any depth)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        found = {str(k) for k in b.keys() - a.keys() if roots.is_added(str(k))}
+        for key in a.keys() & b.keys():
+            found |= _added_keys(a[key], b[key], roots)
+        return found
+    if isinstance(a, list) and isinstance(b, list):
+        return set().union(*(_added_keys(x, y, roots) for x, y in zip(a, b, strict=False)))
+    return set()
 
 
 # --- text ------------------------------------------------------------------------------------
@@ -193,6 +222,34 @@ def compare_text_files(a: Path, b: Path, roots: Roots) -> Outcome:
     if text_a == text_b:
         return Outcome("equal", "text identical once the roots are replaced")
     return _outcome(compare_text(text_a, text_b), "text equal (numbers to 1e-12)")
+
+
+def compare_csv_files(a: Path, b: Path, roots: Roots) -> Outcome:
+    """Two CSV files as text, B's added columns and rows left out first (module doc)."""
+    text_a, text_b = roots.normalise_a(a.read_text()), roots.normalise_b(b.read_text())
+    if text_a == text_b:
+        return Outcome("equal", "text identical once the roots are replaced")
+    rows_a = list(csv.reader(io.StringIO(text_a)))
+    rows_b = list(csv.reader(io.StringIO(text_b)))
+    header_a = rows_a[0] if rows_a else []
+    header_b = rows_b[0] if rows_b else []
+    kept = [i for i, name in enumerate(header_b) if name in header_a or not roots.is_added(name)]
+    left_out = {header_b[i] for i in range(len(header_b)) if i not in kept}
+    body_b = []
+    for row in rows_b[1:]:
+        names = {field for field in row if roots.is_added(field)}
+        if names:
+            left_out |= names
+            continue
+        body_b.append([row[i] for i in kept if i < len(row)])
+    diffs = compare_text(_csv_text(rows_a), _csv_text([[header_b[i] for i in kept], *body_b]))
+    return _outcome(diffs, "CSV equal (numbers to 1e-12)", sorted(left_out))
+
+
+def _csv_text(rows: list[list[str]]) -> str:
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerows(rows)
+    return out.getvalue()
 
 
 # --- arrays ----------------------------------------------------------------------------------
@@ -249,8 +306,12 @@ def compare_floats(a: np.ndarray, b: np.ndarray, where: str) -> list[str]:
 
 def compare_parquet_files(a: Path, b: Path, roots: Roots) -> Outcome:
     """Two Parquet files: the same schema (metadata included), rows by :func:`compare_arrow`."""
-    del roots  # parquet outputs hold no absolute paths
+    # parquet outputs hold no absolute paths: only the added names are used
     table_a, table_b = pq.read_table(a), pq.read_table(b)
+    left_out = [
+        n for n in table_b.column_names if n not in table_a.schema.names and roots.is_added(n)
+    ]
+    table_b = table_b.drop_columns(left_out)
     if not table_a.schema.equals(table_b.schema, check_metadata=True):
         return Outcome("DIFFERENT", f"schema: {table_a.schema} != {table_b.schema}")
     if table_a.num_rows != table_b.num_rows:
@@ -260,7 +321,7 @@ def compare_parquet_files(a: Path, b: Path, roots: Roots) -> Outcome:
         column_a = table_a.column(name).combine_chunks()
         column_b = table_b.column(name).combine_chunks()
         diffs += compare_arrow(column_a, column_b, name)
-    return _outcome(diffs, f"parquet equal ({table_a.num_rows} rows, floats to 1e-12)")
+    return _outcome(diffs, f"parquet equal ({table_a.num_rows} rows, floats to 1e-12)", left_out)
 
 
 def compare_npz_files(a: Path, b: Path, roots: Roots) -> Outcome:
@@ -295,9 +356,10 @@ def compare_png_files(a: Path, b: Path, roots: Roots) -> Outcome:
     return Outcome("equal", f"same pixels ({pixels_a.shape[1]}x{pixels_a.shape[0]})")
 
 
-def _outcome(diffs: list[str], equal: str) -> Outcome:
+def _outcome(diffs: list[str], equal: str, left_out: list[str] | None = None) -> Outcome:
     if not diffs:
-        return Outcome("equal", equal)
+        added = f"; B's added {', '.join(left_out)} left out" if left_out else ""
+        return Outcome("equal", equal + added)
     shown = "; ".join(diffs[:5])
     more = f" (and {len(diffs) - 5} more)" if len(diffs) > 5 else ""
     return Outcome("DIFFERENT", shown + more)
@@ -313,6 +375,7 @@ COMPARERS: dict[str, Comparer] = {
     ".npz": compare_npz_files,
     ".png": compare_png_files,
     **dict.fromkeys(TEXT_SUFFIXES, compare_text_files),
+    ".csv": compare_csv_files,
 }
 
 
@@ -341,9 +404,11 @@ def files_under(root: Path) -> set[Path]:
     return {p.relative_to(root) for p in root.rglob("*") if p.is_file()}
 
 
-def compare_trees(a: Path, b: Path) -> Iterator[tuple[Path, Outcome]]:
-    """Every file of either tree, sorted by path, with its outcome."""
-    roots = Roots(a, b)
+def compare_trees(
+    a: Path, b: Path, added: frozenset[str] = frozenset()
+) -> Iterator[tuple[Path, Outcome]]:
+    """Every file of either tree, sorted by path, with its outcome (``added``: module doc)."""
+    roots = Roots(a, b, added)
     files_a, files_b = files_under(a), files_under(b)
     for relative in sorted(files_a | files_b):
         reason = skip_reason(relative)
@@ -362,12 +427,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("a", type=Path, help="the reference snapshot")
     parser.add_argument("b", type=Path, help="the snapshot compared with it")
+    parser.add_argument(
+        "--added",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a column or key that B adds on purpose (repeatable; module doc)",
+    )
     args = parser.parse_args(argv)
     for root in (args.a, args.b):
         if not root.is_dir():
             parser.error(f"{root}: not a directory")
     counts: dict[str, int] = {}
-    for relative, outcome in compare_trees(args.a, args.b):
+    for relative, outcome in compare_trees(args.a, args.b, frozenset(args.added)):
         counts[outcome.status] = counts.get(outcome.status, 0) + 1
         detail = f": {outcome.detail}" if outcome.detail else ""
         print(f"{outcome.status:<9} {relative}{detail}")
