@@ -59,6 +59,11 @@ def _spec(tmp_path: Path, text: str) -> Path:
             r"checks\[0\]: Value 'x' of type 'str' could not be converted to Float",
         ),
         (GOOD + "attack: bogus\n", r"spec\.yaml: attack: "),
+        (
+            GOOD + "attack: all\nattack_protocol: released\n",
+            r"attack_protocol: expected one of faithful, paper, s-attack, got 'released'",
+        ),
+        (GOOD + "attack_protocol: paper\n", r"attack_protocol: applies to attacked scenes"),
         ("- a\n- b\n", "expected a mapping"),
     ],
 )

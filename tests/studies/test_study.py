@@ -109,6 +109,23 @@ def test_study_resumes_and_a_new_study_adopts_copied_runs(study: Path, tmp_path:
     assert "adopted run tiny-s0 differs" in (other / "report.md").read_text()
 
 
+def test_study_evaluates_with_its_attack_protocol(study: Path, tmp_path: Path) -> None:
+    # the spec's protocol reaches every evaluation, the study record and the report's Table II
+    adopted = tmp_path / "paper"
+    (adopted / "runs").mkdir(parents=True)
+    shutil.copytree(study / "runs" / "tiny-s0", adopted / "runs" / "tiny-s0")
+    spec = load_spec(SPEC, out=adopted, seeds=[0])
+    spec.runs, spec.checks = spec.runs[:1], []
+    spec.attack, spec.attack_protocol = "smooth_turn:2", "paper"
+    result = run_spec(spec, adopted)
+    assert result.evaluated == ["tiny-s0"]
+    summary = json.loads((adopted / "evaluations" / "tiny-s0" / "summary.json").read_text())
+    assert summary["settings"]["attack_protocol"] == "paper"
+    assert summary["settings"]["attack"] == ["smooth_turn:2"]
+    assert json.loads((adopted / "study.json").read_text())["attack_protocol"] == "paper"
+    assert "Table II (paper protocol)" in (adopted / "report.md").read_text()
+
+
 def test_study_refuses_a_directory_with_other_files(tmp_path: Path) -> None:
     out = tmp_path / "mine"
     (out / "runs" / "someone-else").mkdir(parents=True)

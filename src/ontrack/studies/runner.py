@@ -270,6 +270,7 @@ class _Evaluation:
     device: str
     limit: int | None
     attack: str | None
+    attack_protocol: str
 
 
 def _evaluate_missing(
@@ -294,7 +295,8 @@ def _evaluate_missing(
             limit=how.limit,
             batch_size=how.batch_size,
             device=how.device,
-            attack=parse_variants(how.attack),
+            attack=parse_variants(how.attack, how.attack_protocol),
+            attack_protocol=how.attack_protocol,
         )
         evaluate_checkpoint(layout.checkpoint(s.slug), how.test_source, partial, options)
         os.replace(partial, target)
@@ -345,6 +347,7 @@ def run_study(
     limit: int | None = None,
     settings: dict[str, Any] | None = None,
     attack: str | None = None,
+    attack_protocol: str | None = None,
     report_builder: ReportBuilder | None = None,
 ) -> StudyResult:
     """Train, evaluate and report a set of runs (module docstring).
@@ -362,6 +365,8 @@ def run_study(
         attack: evaluate every checkpoint with these scene-attack variants too (``"all"``:
             the paper's Table II; see :func:`~ontrack.evaluate.run.evaluate_checkpoint`),
             so that the report shows Table II.
+        attack_protocol: the attack's protocol (``faithful``, ``paper``, ``s-attack``); None:
+            ``faithful``, not recorded in ``study.json``.
         report_builder: builds the report from the evaluations (slug -> evaluation); None:
             Table I of every evaluation against the first.
 
@@ -392,9 +397,11 @@ def run_study(
     }
     if attack is not None:  # recorded only when asked: earlier studies keep their record
         record["attack"] = attack
+    if attack_protocol is not None:
+        record["attack_protocol"] = attack_protocol
     _claim_study_dir(layout, record)
     result = StudyResult(out=layout.root, trained=_train_pending(layout, specs, shared, jobs))
-    how = _Evaluation(test_source, batch_size, device, limit, attack)
+    how = _Evaluation(test_source, batch_size, device, limit, attack, attack_protocol or "faithful")
     _evaluate_missing(layout, specs, how, result)
     loaded = {s.slug: load_evaluation(result.evaluations[s.slug]) for s in specs}
     report = (

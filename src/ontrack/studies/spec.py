@@ -13,6 +13,7 @@ the report is :func:`~ontrack.reporting.build_report`'s Table I (and II) across 
     seeds: [0, 1, 2]
     shared: [data.synthetic_scenes=2000, data.synthetic_seed=0, "data.cache_dir=${out}/cache"]
     attack: all                       # optional: Table II (ontrack evaluate --attack all)
+    attack_protocol: paper            # optional: faithful (default), paper or s-attack
     curve: {aux: offroad}             # optional: metrics against alpha (curve.png)
     runs:
       - {name: AutoBots, slug: autobots, overrides: [model=autobots_tiny, aux=none]}
@@ -129,7 +130,11 @@ class ExperimentSpec:
         seeds: training seeds (``seed=K`` of every run).
         shared: training overrides of every run.
         runs: the rows; the first is the baseline.
-        attack: scene-attack variants to evaluate too (``"all"``: Table II).
+        attack: scene-attack variants to evaluate too (``"all"``: Table II, the protocol's
+            variants).
+        attack_protocol: what the attack warps (``ontrack evaluate --attack-protocol``:
+            ``faithful``, ``paper`` or ``s-attack``); None: ``faithful``, and not recorded in
+            ``study.json`` (studies written before the key keep their record).
         curve: draw the loss-weight figure.
         checks: acceptance targets.
         out: the study directory (set by the command; ``${out}`` in overrides).
@@ -142,6 +147,7 @@ class ExperimentSpec:
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     shared: list[str] = field(default_factory=list)
     attack: str | None = None
+    attack_protocol: str | None = None
     curve: CurveSpec | None = None
     checks: list[CheckSpec] = field(default_factory=list)
     out: str = ""
@@ -259,11 +265,22 @@ def _check(file: Path, spec: ExperimentSpec) -> None:
             raise SpecError(
                 f"{file}: checks[{i}].compare: expected estimate, low or high, got {c.compare!r}"
             )
+    if spec.attack_protocol is not None:
+        from ontrack.attack import AttackProtocol
+
+        protocols = [p.value for p in AttackProtocol]
+        if spec.attack_protocol not in protocols:
+            raise SpecError(
+                f"{file}: attack_protocol: expected one of {', '.join(protocols)}, "
+                f"got {spec.attack_protocol!r}"
+            )
+        if spec.attack is None:
+            raise SpecError(f"{file}: attack_protocol: applies to attacked scenes; give attack")
     if spec.attack is not None:
         from ontrack.attack import parse_variants
 
         try:
-            parse_variants(spec.attack)
+            parse_variants(spec.attack, spec.attack_protocol or "faithful")
         except ValueError as exc:
             raise SpecError(f"{file}: attack: {exc}") from exc
 
@@ -355,6 +372,7 @@ def run_spec(
         limit=limit,
         settings={"kind": "study", "spec": spec.name},
         attack=spec.attack,
+        attack_protocol=spec.attack_protocol,
         report_builder=lambda evaluations: _seed_report(spec, evaluations),
     )
     if spec.curve is not None and (result.files or not (result.out / "curve.png").exists()):
