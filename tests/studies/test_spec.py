@@ -333,3 +333,12 @@ def test_readme_spec_example_loads(tmp_path: Path) -> None:
     spec = load_spec(_spec(tmp_path, block), out=tmp_path)
     assert [r.baseline for r in spec.runs] == [None, None, "autobots_ft"]
     assert spec.curve is not None and spec.attack == "all" and len(spec.checks) == 1
+
+
+def test_attack_protocol_of_the_command_replaces_the_specs(tmp_path: Path) -> None:
+    spec = load_spec(_spec(tmp_path, GOOD + "attack: all\nattack_protocol: paper\n"))
+    assert spec.attack_protocol == "paper"
+    spec = load_spec(_spec(tmp_path, GOOD + "attack: all\n"), attack_protocol="s-attack")
+    assert spec.attack_protocol == "s-attack"
+    with pytest.raises(SpecError, match=r"attack_protocol: applies to attacked scenes"):
+        load_spec(_spec(tmp_path, GOOD), attack_protocol="paper")

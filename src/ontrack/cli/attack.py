@@ -27,10 +27,12 @@ __all__ = ["ATTACK_PROTOCOLS", "add_attack_commands", "add_attack_protocol_argum
 ATTACK_PROTOCOLS: tuple[str, ...] = ("faithful", "paper", "s-attack")
 
 
-def add_attack_protocol_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
-    """Add ``--attack-protocol`` (default ``faithful``) to ``parser`` with ``help_text``."""
+def add_attack_protocol_argument(
+    parser: argparse.ArgumentParser, help_text: str, default: str | None = "faithful"
+) -> None:
+    """Add ``--attack-protocol`` (``default``: ``faithful``) to ``parser`` with ``help_text``."""
     parser.add_argument(
-        "--attack-protocol", choices=ATTACK_PROTOCOLS, default="faithful", help=help_text
+        "--attack-protocol", choices=ATTACK_PROTOCOLS, default=default, help=help_text
     )
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ontrack.cli._errors import usage_error
+from ontrack.cli.attack import add_attack_protocol_argument
 
 if TYPE_CHECKING:
     from ontrack.studies.spec import ExperimentSpec
@@ -101,7 +102,12 @@ def _study(args: argparse.Namespace) -> int:
     from ontrack.studies.spec import load_spec
 
     try:
-        spec = load_spec(args.spec, out=args.out.resolve(), seeds=args.seeds)
+        spec = load_spec(
+            args.spec,
+            out=args.out.resolve(),
+            seeds=args.seeds,
+            attack_protocol=args.attack_protocol,
+        )
         _run_spec(spec, args)
     except (ValueError, FileExistsError, FileNotFoundError) as exc:  # StudyError included
         return usage_error("study", exc)
@@ -183,6 +189,13 @@ def add_study_command(subparsers: Any) -> None:
     study.add_argument("--jobs", type=int, default=1, help="training processes at once")
     study.add_argument(
         "--seeds", type=_seeds, help="training seeds, comma-separated (default: the spec's)"
+    )
+    add_attack_protocol_argument(
+        study,
+        "the scene attack's protocol for a spec with attack (default: the spec's "
+        "attack_protocol, else faithful); with the runs of another study copied into a new "
+        "--out, the same checkpoints are evaluated under another protocol",
+        default=None,
     )
     study.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
     study.add_argument("--device", default="cpu", help="evaluation device")

@@ -184,6 +184,7 @@ def load_spec(
     *,
     out: str | os.PathLike[str] = "",
     seeds: Sequence[int] | None = None,
+    attack_protocol: str | None = None,
 ) -> ExperimentSpec:
     """Read and check an experiment spec.
 
@@ -191,6 +192,7 @@ def load_spec(
         path: the YAML file.
         out: the study directory (``${out}`` in overrides).
         seeds: replace the spec's seeds.
+        attack_protocol: replace the spec's ``attack_protocol`` (checked the same way).
 
     Raises:
         SpecError: naming the file and the key: an unknown key, a value of the wrong type, a
@@ -217,6 +219,8 @@ def load_spec(
         merged.out = str(out)
         if seeds is not None:
             merged.seeds = list(seeds)
+        if attack_protocol is not None:
+            merged.attack_protocol = attack_protocol
         spec = OmegaConf.to_object(merged)
     except (OmegaConfBaseException, ValueError) as exc:
         raise _locate(file, raw, exc) from exc
