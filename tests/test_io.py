@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from ontrack.io import (
     IncompleteOutputError,
     OutputBusyError,
     OutputExistsError,
+    OutputLock,
     atomic_write_bytes,
     atomic_write_json,
     check_complete,
@@ -234,3 +236,53 @@ def test_stale_temporaries_of_dead_writers_are_removed(tmp_path: Path) -> None:
     kept.write_bytes(b"weights")
     assert remove_stale_temporaries(tmp_path) == 1
     assert not stale.exists() and mine.exists() and other.exists() and kept.exists()
+
+
+_HOLD = """
+import sys
+from ontrack.io import OutputLock
+lock = OutputLock.acquire(sys.argv[1], "cache job")
+print("held", flush=True)
+sys.stdin.readline()
+lock.release(remove=True)
+"""
+
+
+def test_a_waiting_claim_is_taken_when_its_holder_is_done(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / ".prepare-0-of-1.lock"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD, str(path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert holder.stdout is not None and holder.stdin is not None
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(OutputBusyError, match=rf"cache job: being written by pid {holder.pid}"):
+            OutputLock.acquire(path, "cache job")
+        # the holder lets go once this process says it waits (its message), never before
+        taken: list[OutputLock] = []
+        waiter = threading.Thread(
+            target=lambda: taken.append(OutputLock.acquire(path, "cache job", wait=True))
+        )
+        waiter.start()
+        said = ""
+        deadline = time.monotonic() + 60
+        while "waiting for" not in said and time.monotonic() < deadline:
+            time.sleep(0.01)
+            said += capsys.readouterr().err
+        assert f"cache job: waiting for pid {holder.pid}" in said
+        assert not taken  # still blocked
+        holder.stdin.write("go\n")
+        holder.stdin.flush()
+        waiter.join(timeout=60)
+        assert holder.wait(timeout=60) == 0
+    finally:
+        holder.kill()
+    (lock,) = taken
+    assert lock_state(path) == "held" and f"pid {os.getpid()}" in path.read_text()
+    lock.release(remove=True)
+    assert not path.exists()

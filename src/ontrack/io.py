@@ -214,15 +214,19 @@ class OutputLock:
         self._fd: int | None = fd
 
     @classmethod
-    def acquire(cls, lock_path: str | os.PathLike[str], what: str) -> OutputLock:
-        """Take the claim now or fail.
+    def acquire(
+        cls, lock_path: str | os.PathLike[str], what: str, *, wait: bool = False
+    ) -> OutputLock:
+        """Take the claim now or fail (or, with ``wait``, once its holder lets it go).
 
         Args:
             lock_path: the lock file (created if absent; its directory must exist).
             what: the output, as the messages name it (``"--out runs/eval1"``).
+            wait: block until the holder releases the claim (or exits), saying so once on
+                standard error, instead of failing.
 
         Raises:
-            OutputBusyError: another process holds the claim (names it).
+            OutputBusyError: another process holds the claim (names it); not with ``wait``.
         """
         path = Path(lock_path)
         for _ in range(100):
@@ -230,13 +234,17 @@ class OutputLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
-                os.close(fd)
                 if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                    os.close(fd)
                     raise
-                raise OutputBusyError(
-                    f"{what}: being written by {_describe_holder(path)}; wait for it to finish "
-                    "or choose another output"
-                ) from None
+                if not wait:
+                    os.close(fd)
+                    raise OutputBusyError(
+                        f"{what}: being written by {_describe_holder(path)}; wait for it to "
+                        "finish or choose another output"
+                    ) from None
+                print(f"{what}: waiting for {_describe_holder(path)}", file=sys.stderr)
+                fcntl.flock(fd, fcntl.LOCK_EX)
             # The holder before us may have removed the file after we opened it: the lock is
             # ours only if the path still names the locked file.
             try:

@@ -132,7 +132,11 @@ class SampleDataModule(L.LightningDataModule):
         return self.cache_dir / key
 
     def prepare_data(self) -> None:
-        """Prepare (or reuse) the cache; nothing to do for in-memory extraction."""
+        """Prepare (or reuse) the cache; nothing to do for in-memory extraction.
+
+        Runs started together on one cache (a study's ``--jobs``) wait for the one preparing it
+        and then read its shards.
+        """
         if self.cache_dir is not None:
             prepare_cache(
                 self.source,
@@ -141,6 +145,7 @@ class SampleDataModule(L.LightningDataModule):
                 format=self.format,
                 options=self.reader_options,
                 workers=self.prepare_workers,
+                wait=True,
             )
 
     def setup(self, stage: str | None = None) -> None:

@@ -146,6 +146,7 @@ def prepare_cache(
     num_shards: int = 1,
     units_per_shard: int = 32,
     progress: bool = False,
+    wait: bool = False,
 ) -> PrepareResult:
     """Preprocess a source into a sample cache (resuming any earlier partial run).
 
@@ -160,6 +161,9 @@ def prepare_cache(
         num_shards: number of independent jobs preparing the same cache.
         units_per_shard: units per shard file.
         progress: show a progress bar.
+        wait: when another process is preparing the same job, wait for it and then reuse
+            its shards (what trainings started together on one cache want) instead of
+            failing with :class:`~ontrack.io.OutputBusyError`.
 
     Returns:
         A :class:`PrepareResult`.
@@ -196,6 +200,7 @@ def prepare_cache(
     job_lock = OutputLock.acquire(
         directory / f".prepare-{shard_index}-of-{num_shards}.lock",
         f"cache {directory} (job {shard_index} of {num_shards})",
+        wait=wait,
     )
     try:
         return _prepare_job(
