@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     x = np.stack([a[k] for k in shared])
     y = np.stack([b[k] for k in shared])
-    print(f"{'metric':<12} {'pairs':>6} {'max |diff|':>11} {'mean |diff|':>12} {'float32-equal':>14}")
+    header = ("metric", "pairs", "max |diff|", "mean |diff|", "float32-equal")
+    print(f"{header[0]:<12} {header[1]:>6} {header[2]:>11} {header[3]:>12} {header[4]:>14}")
     for j, name in enumerate(args.metrics):
         both_nan = np.isnan(x[:, j]) & np.isnan(y[:, j])
         diff = np.abs(x[:, j] - y[:, j])
