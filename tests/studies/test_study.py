@@ -110,15 +110,19 @@ def test_study_resumes_and_a_new_study_adopts_copied_runs(study: Path, tmp_path:
 
 
 def test_study_evaluates_with_its_attack_protocol(study: Path, tmp_path: Path) -> None:
-    # the spec's protocol reaches every evaluation, the study record and the report's Table II
+    # the spec's protocol reaches every evaluation, the study record and the report's Table II;
+    # copied runs, a fine-tuned one with its base included, are adopted as their own recipe
     adopted = tmp_path / "paper"
     (adopted / "runs").mkdir(parents=True)
-    shutil.copytree(study / "runs" / "tiny-s0", adopted / "runs" / "tiny-s0")
+    for slug in ("tiny-s0", "tiny_ft-s0"):
+        shutil.copytree(study / "runs" / slug, adopted / "runs" / slug)
     spec = load_spec(SPEC, out=adopted, seeds=[0])
-    spec.runs, spec.checks = spec.runs[:1], []
+    spec.runs, spec.checks = spec.runs[:2], []
     spec.attack, spec.attack_protocol = "smooth_turn:2", "paper"
     result = run_spec(spec, adopted)
-    assert result.evaluated == ["tiny-s0"]
+    assert result.trained == [] and result.evaluated == ["tiny-s0", "tiny_ft-s0"]
+    assert result.report is not None
+    assert not [n for n in result.report.notes if "adopted" in n]
     summary = json.loads((adopted / "evaluations" / "tiny-s0" / "summary.json").read_text())
     assert summary["settings"]["attack_protocol"] == "paper"
     assert summary["settings"]["attack"] == ["smooth_turn:2"]

@@ -191,7 +191,10 @@ def _recipe_changes(layout: StudyLayout, spec: RunSpec, shared: Sequence[str]) -
     from ontrack.training.settings import ConfigError
 
     old = OmegaConf.to_container(OmegaConf.load(layout.run_config(spec.slug)), resolve=False)
-    new = compose_config(_run_overrides(layout, spec, shared))
+    overrides = _run_overrides(layout, spec, shared)
+    if spec.finetune_from is not None:  # as training gets it: the base run's checkpoint
+        overrides = [*overrides, f"finetune.checkpoint={layout.checkpoint(spec.finetune_from)}"]
+    new = compose_config(overrides)
     with suppress(ConfigError):  # a recipe that no longer parses is compared as composed
         new = config_as_used(new, finetune=spec.finetune_from is not None)
     ignore = (*_PLACE_KEYS, "model") if spec.finetune_from is not None else _PLACE_KEYS
