@@ -87,13 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", help="the baseline row's slug (default: the first run)")
     args = parser.parse_args(argv)
     studies = [_study(root) for root in args.studies]
-    slugs = list(studies[0][1])
-    baseline = (
-        args.baseline
-        or json.loads((args.studies[0] / "study.json").read_text())["runs"][0]["slug"].rsplit(
-            "-s", 1
-        )[0]
-    )
+    # the rows in the spec's order (study.json lists every run, seed by seed)
+    recorded = json.loads((args.studies[0] / "study.json").read_text())["runs"]
+    slugs = list(dict.fromkeys(r["slug"].rsplit("-s", 1)[0] for r in recorded))
+    baseline = args.baseline or slugs[0]
     seeds = sorted(studies[0][1][baseline])
     changes: dict[tuple[str, str], list[float]] = {}
     print(
