@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from ontrack.formats.evaluation.summary import Summary
 from ontrack.scoring.stats import seed_interval
 
 _RUN = re.compile(r"^(?P<slug>.+)-s(?P<seed>\d+)$")
@@ -62,12 +63,13 @@ def _offroad(evaluation: Path) -> tuple[float, float]:
 
 def _worst_case(evaluation: Path) -> dict[str, float]:
     """SOR / HOR in %: original, worst case over powers (all kinds)."""
-    summary = json.loads((evaluation / "summary.json").read_text())
+    summary = Summary.read(evaluation / "summary.json")
+    if summary.attack is None:
+        raise SystemExit(f"{evaluation}: an evaluation without --attack")
     out = {}
-    for key in ("sor", "hor"):
-        block = summary["attack"]["worst_case"][key]
-        out[f"{key}_original"] = 100 * summary["metrics"][block["metric"]]["estimate"]
-        out[f"{key}_worst"] = 100 * block["all"]["estimate"]
+    for key, worst in (("sor", summary.attack.sor), ("hor", summary.attack.hor)):
+        out[f"{key}_original"] = 100 * summary.metrics[worst.metric].estimate
+        out[f"{key}_worst"] = 100 * worst.all.estimate
     return out
 
 
