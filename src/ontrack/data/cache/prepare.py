@@ -187,14 +187,7 @@ def prepare_cache(
     units, listing_skips, map_root = list_units(source, format, opts)
     key, inputs = cache_key(units, cfg, opts, map_root, units_per_shard)
     directory = Path(out) / key
-    directory.mkdir(parents=True, exist_ok=True)
-    config_path = directory / "config.json"
-    if config_path.is_file():
-        old = json.loads(config_path.read_text())
-        if old.get("key") != key:
-            raise CacheError(f"{config_path}: belongs to key {old.get('key')!r}, not {key!r}")
-    else:
-        atomic_write_json(config_path, {"key": key, "inputs": inputs, "source": str(source)})
+    _claim_key(directory, key, {"key": key, "inputs": inputs, "source": str(source)})
     chunks = [tuple(units[i : i + units_per_shard]) for i in range(0, len(units), units_per_shard)]
     # One process per job: the same job started twice would write the same shards.
     job_lock = OutputLock.acquire(
@@ -219,6 +212,18 @@ def prepare_cache(
         )
     finally:
         job_lock.release(remove=True)
+
+
+def _claim_key(directory: Path, key: str, config: dict[str, Any]) -> None:
+    """Create ``directory`` with its ``config.json``, or check that the one there is ``key``'s."""
+    directory.mkdir(parents=True, exist_ok=True)
+    config_path = directory / "config.json"
+    if config_path.is_file():
+        old = json.loads(config_path.read_text())
+        if old.get("key") != key:
+            raise CacheError(f"{config_path}: belongs to key {old.get('key')!r}, not {key!r}")
+    else:
+        atomic_write_json(config_path, config)
 
 
 def _prepare_job(
