@@ -139,8 +139,21 @@ def _is_volatile(path: tuple[str, ...]) -> bool:
     return False
 
 
-def compare_json(a: Any, b: Any, roots: Roots, path: tuple[str, ...] = ()) -> list[str]:
+def compare_json(
+    a: Any,
+    b: Any,
+    roots: Roots,
+    path: tuple[str, ...] = (),
+    left_out: set[str] | None = None,
+) -> list[str]:
     """The differences between two decoded JSON values, volatile keys left out.
+
+    Args:
+        a: the value of A.
+        b: the value of B.
+        roots: the roots and B's added names.
+        path: the key path of ``a`` and ``b`` from the top of the file.
+        left_out: collects B's added keys (``--added``) that were left out, when given.
 
     Returns:
         One ``key.path: what`` line per difference; empty when equal.
@@ -150,17 +163,20 @@ def compare_json(a: Any, b: Any, roots: Roots, path: tuple[str, ...] = ()) -> li
         return []
     if isinstance(a, dict) and isinstance(b, dict):
         diffs = [f"{where}: key {k!r} only in A" for k in sorted(a.keys() - b.keys())]
-        only_b = (k for k in sorted(b.keys() - a.keys()) if not roots.is_added(str(k)))
-        diffs += [f"{where}: key {k!r} only in B" for k in only_b]
+        only_b = sorted(b.keys() - a.keys())
+        added = {str(k) for k in only_b if roots.is_added(str(k))}
+        if left_out is not None:
+            left_out |= added
+        diffs += [f"{where}: key {k!r} only in B" for k in only_b if str(k) not in added]
         for key in sorted(a.keys() & b.keys()):
-            diffs += compare_json(a[key], b[key], roots, (*path, str(key)))
+            diffs += compare_json(a[key], b[key], roots, (*path, str(key)), left_out)
         return diffs
     if isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             return [f"{where}: {len(a)} != {len(b)} items"]
         diffs = []
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            diffs += compare_json(x, y, roots, (*path, str(i)))
+            diffs += compare_json(x, y, roots, (*path, str(i)), left_out)
         return diffs
     if _is_number(a) and _is_number(b):
         return [] if numbers_equal(float(a), float(b)) else [f"{where}: {a!r} != {b!r}"]
@@ -176,22 +192,10 @@ def _is_number(value: Any) -> bool:
 
 def compare_json_files(a: Path, b: Path, roots: Roots) -> Outcome:
     """Two JSON files by :func:`compare_json`."""
-    decoded_a, decoded_b = json.loads(a.read_text()), json.loads(b.read_text())
-    diffs = compare_json(decoded_a, decoded_b, roots)
-    left_out = sorted(_added_keys(decoded_a, decoded_b, roots))
-    return _outcome(diffs, "JSON equal (numbers to 1e-12, volatile keys left out)", left_out)
-
-
-def _added_keys(a: Any, b: Any, roots: Roots) -> set[str]:
-    """The added names that B holds as keys where A has none (at any depth)."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        found = {str(k) for k in b.keys() - a.keys() if roots.is_added(str(k))}
-        for key in a.keys() & b.keys():
-            found |= _added_keys(a[key], b[key], roots)
-        return found
-    if isinstance(a, list) and isinstance(b, list):
-        return set().union(*(_added_keys(x, y, roots) for x, y in zip(a, b, strict=False)))
-    return set()
+    left_out: set[str] = set()
+    diffs = compare_json(json.loads(a.read_text()), json.loads(b.read_text()), roots, (), left_out)
+    equal = "JSON equal (numbers to 1e-12, volatile keys left out)"
+    return _outcome(diffs, equal, sorted(left_out))
 
 
 # --- text ------------------------------------------------------------------------------------

@@ -273,15 +273,17 @@ class _Evaluation:
     device: str
     limit: int | None
     attack: str | None
-    attack_protocol: str
+    attack_protocol: str | None
 
 
 def _evaluate_missing(
     layout: StudyLayout, specs: Sequence[RunSpec], how: _Evaluation, result: StudyResult
 ) -> None:
     """Evaluate every run without a complete evaluation; each renamed into place when done."""
-    from ontrack.attack import parse_variants
+    from ontrack.attack import AttackProtocol, parse_variants
     from ontrack.evaluate import EvaluationOptions, evaluate_checkpoint
+
+    protocol = how.attack_protocol or AttackProtocol.FAITHFUL.value
 
     layout.evaluations.mkdir(exist_ok=True)
     for s in specs:
@@ -298,8 +300,8 @@ def _evaluate_missing(
             limit=how.limit,
             batch_size=how.batch_size,
             device=how.device,
-            attack=parse_variants(how.attack, how.attack_protocol),
-            attack_protocol=how.attack_protocol,
+            attack=parse_variants(how.attack, protocol),
+            attack_protocol=protocol,
         )
         evaluate_checkpoint(layout.checkpoint(s.slug), how.test_source, partial, options)
         os.replace(partial, target)
@@ -404,7 +406,7 @@ def run_study(
         record["attack_protocol"] = attack_protocol
     _claim_study_dir(layout, record)
     result = StudyResult(out=layout.root, trained=_train_pending(layout, specs, shared, jobs))
-    how = _Evaluation(test_source, batch_size, device, limit, attack, attack_protocol or "faithful")
+    how = _Evaluation(test_source, batch_size, device, limit, attack, attack_protocol)
     _evaluate_missing(layout, specs, how, result)
     loaded = {s.slug: load_evaluation(result.evaluations[s.slug]) for s in specs}
     report = (

@@ -269,9 +269,11 @@ def _check(file: Path, spec: ExperimentSpec) -> None:
             raise SpecError(
                 f"{file}: checks[{i}].compare: expected estimate, low or high, got {c.compare!r}"
             )
-    if spec.attack_protocol is not None:
-        from ontrack.attack import AttackProtocol
+    if spec.attack is None and spec.attack_protocol is None:
+        return
+    from ontrack.attack import AttackProtocol, parse_variants
 
+    if spec.attack_protocol is not None:
         protocols = [p.value for p in AttackProtocol]
         if spec.attack_protocol not in protocols:
             raise SpecError(
@@ -280,13 +282,10 @@ def _check(file: Path, spec: ExperimentSpec) -> None:
             )
         if spec.attack is None:
             raise SpecError(f"{file}: attack_protocol: applies to attacked scenes; give attack")
-    if spec.attack is not None:
-        from ontrack.attack import parse_variants
-
-        try:
-            parse_variants(spec.attack, spec.attack_protocol or "faithful")
-        except ValueError as exc:
-            raise SpecError(f"{file}: attack: {exc}") from exc
+    try:
+        parse_variants(spec.attack, spec.attack_protocol or AttackProtocol.FAITHFUL)
+    except ValueError as exc:
+        raise SpecError(f"{file}: attack: {exc}") from exc
 
 
 def run_slug(slug: str, seed: int) -> str:
