@@ -156,6 +156,38 @@ def test_backends_agree_on_real_maps(
     assert bool((results["numba"][0] > 0).any()) and bool((results["numba"][0] < 0).any())
 
 
+@pytest.mark.parametrize("threads", [2, 3])
+def test_threaded_kernels_equal_one_thread_on_real_maps(
+    real_batch: tuple[DrivableArea, Centerlines, torch.Tensor], threads: int
+) -> None:
+    """Scenes shared out in chunks over threads give the one-thread values and gradients.
+
+    Eight scenes over 2 or 3 threads: chunks of one scene, taken in whatever order the threads
+    free up, the last thread's share shorter than the others'.
+    """
+
+    def losses() -> tuple[torch.Tensor, ...]:
+        points = pred.clone().requires_grad_(True)
+        offroad = offroad_loss(points, area, reduction="none")
+        direction = direction_consistency_loss(points, lanes, pred[:, 0, 0], reduction="none")
+        (offroad.sum() + 2.0 * direction.sum()).backward()
+        assert points.grad is not None
+        return offroad.detach(), direction.detach(), points.grad
+
+    area, lanes, pred = real_batch
+    torch_threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        expected = losses()
+        torch.set_num_threads(threads)
+        for _ in range(3):
+            for name, a, b in zip(("offroad", "direction", "gradient"), losses(), expected):
+                assert torch.equal(a, b), name
+    finally:
+        torch.set_num_threads(torch_threads)
+    assert bool((expected[0] > 0).any()) and bool((expected[1] > 0).any())
+
+
 def _searched_then_recomputed(
     pred: torch.Tensor, lanes: Centerlines, start: torch.Tensor
 ) -> torch.Tensor:

@@ -34,6 +34,7 @@ disk afterwards (about 0.3 s to load).
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from collections.abc import Callable
@@ -60,6 +61,8 @@ _WORDS_PER_PIECE = 18
 
 _POOL: ThreadPoolExecutor | None = None
 _POOL_OWNER = (0, 0)
+#: Chunks of scenes per thread in :func:`_over_scenes`.
+_CHUNKS_PER_THREAD = 4
 
 
 @numba.njit(cache=True, inline="always")
@@ -1136,8 +1139,10 @@ def _numpy(tensor: Tensor) -> np.ndarray:
 def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
     """Run ``kernel(first, last, step, *args)`` over all scenes, split across the torch threads.
 
-    Thread ``k`` takes scenes ``k, k + threads, ...``: neighbouring scenes of a batch often come
-    from the same map, so interleaving balances the work better than contiguous halves.
+    The scenes are cut into chunks (:data:`_CHUNKS_PER_THREAD` per thread) that the threads take
+    in turn as each finishes its last, rather than a fixed share per thread: right after a
+    parallel torch operation, torch's OpenMP workers keep spinning for milliseconds on the cores
+    the pool's threads need, and a fixed share would wait for the slowed thread.
     """
     global _POOL, _POOL_OWNER
     threads = max(1, min(torch.get_num_threads(), batch))
@@ -1149,8 +1154,18 @@ def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
         # A pool inherited through fork has no threads: make a new one.
         _POOL = ThreadPoolExecutor(threads - 1, thread_name_prefix="ontrack")
         _POOL_OWNER = owner
-    futures = [_POOL.submit(kernel, k, batch, threads, *args) for k in range(1, threads)]
-    kernel(0, batch, threads, *args)
+    size = -(-batch // (threads * _CHUNKS_PER_THREAD))
+    # next() of a shared count is atomic under the GIL, which each chunk's call takes briefly.
+    chunks = itertools.count(0, size)
+
+    def work() -> None:
+        for first in chunks:
+            if first >= batch:
+                return
+            kernel(first, min(first + size, batch), 1, *args)
+
+    futures = [_POOL.submit(work) for _ in range(1, threads)]
+    work()
     for future in futures:
         future.result()
 

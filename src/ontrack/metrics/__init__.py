@@ -7,20 +7,10 @@ views of it. :class:`MetricConfig` holds the margins and thresholds (defaults wr
 the paper's margins, :data:`DEFAULT_MISS_THRESHOLD_M`).
 """
 
+from typing import TYPE_CHECKING
+
+from ontrack._lazy import lazy_attributes
 from ontrack.metrics.accuracy import brier_min_fde, min_ade, min_fde, miss_rate
-from ontrack.metrics.classes import (
-    BrierMinFDE,
-    DirectionConsistency,
-    Diversity,
-    MinADE,
-    MinFDE,
-    MissRate,
-    Offroad,
-    OffroadModeRate,
-    OffroadPointRate,
-    TrajectoryMetrics,
-    WrongDirectionRate,
-)
 from ontrack.metrics.config import DEFAULT_METRIC_CONFIG, DEFAULT_MISS_THRESHOLD_M, MetricConfig
 from ontrack.metrics.context import MetricResult
 from ontrack.metrics.functional import compute_metrics
@@ -33,6 +23,38 @@ from ontrack.metrics.registry import (
     MetricSpec,
     metric_spec,
 )
+
+if TYPE_CHECKING:
+    from ontrack.metrics.classes import (
+        BrierMinFDE,
+        DirectionConsistency,
+        Diversity,
+        MinADE,
+        MinFDE,
+        MissRate,
+        Offroad,
+        OffroadModeRate,
+        OffroadPointRate,
+        TrajectoryMetrics,
+        WrongDirectionRate,
+    )
+
+#: The torchmetrics classes load on first use: importing torchmetrics costs about a second
+#: (it loads scipy and matplotlib), which scoring a predictions file does not need.
+_CLASSES = (
+    "BrierMinFDE",
+    "DirectionConsistency",
+    "Diversity",
+    "MinADE",
+    "MinFDE",
+    "MissRate",
+    "Offroad",
+    "OffroadModeRate",
+    "OffroadPointRate",
+    "TrajectoryMetrics",
+    "WrongDirectionRate",
+)
+__getattr__, __dir__ = lazy_attributes(__name__, dict.fromkeys(_CLASSES, "ontrack.metrics.classes"))
 
 __all__ = [
     "DEFAULT_METRIC_CONFIG",
