@@ -31,13 +31,11 @@ def _copy(cache: Path, tmp_path: Path) -> Path:
 
 def _flip_one_bit(shard: Path) -> None:
     """Flip the lowest bit of the last byte of the ``future`` column's data in ``shard``."""
-    arrays = shards_mod.mmap_npz(shard)
-    future = arrays["future@masked"]
-    mapped = future.base
-    assert isinstance(mapped, np.memmap)
-    offset = mapped.offset + future.nbytes - 1
-    del arrays, future, mapped
     data = bytearray(shard.read_bytes())
+    column = shards_mod.mmap_npz(shard)["future@masked"].tobytes()
+    start = data.find(column)
+    assert start >= 0 and data.find(column, start + 1) < 0, "the column's bytes occur once"
+    offset = start + len(column) - 1
     data[offset] ^= 1
     shard.write_bytes(bytes(data))
 

@@ -181,7 +181,8 @@ def test_threaded_kernels_equal_one_thread_on_real_maps(
         expected = losses()
         torch.set_num_threads(threads)
         for _ in range(3):
-            for name, a, b in zip(("offroad", "direction", "gradient"), losses(), expected):
+            names = ("offroad", "direction", "gradient")
+            for name, a, b in zip(names, losses(), expected, strict=True):
                 assert torch.equal(a, b), name
     finally:
         torch.set_num_threads(torch_threads)

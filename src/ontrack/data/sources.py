@@ -214,7 +214,7 @@ def _load_prepared(
     dataset = SampleDataset(source)
     count = len(dataset) if limit is None else min(limit, len(dataset))
     return LoadedSamples(
-        samples=[dataset[i] for i in range(count)],
+        samples=[sample for chunk in dataset.chunks(count) for sample in chunk],
         counts={name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()},
         listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
         config=cached,
@@ -236,15 +236,17 @@ def _load_entry(
     Raises:
         CacheError: for a damaged entry (the read cache then writes it again).
     """
-    from ontrack.progress import track
+    from ontrack.progress import progress_bar
 
     manifest = read_manifest(entry)
     samples: list[AgentSample] = []
     if int(manifest["num_samples"]) > 0:
         dataset = SampleDataset(entry)
         desc = f"loading {source} from the read cache"
-        for i in track(range(len(dataset)), desc, unit="sample", show=show):
-            samples.append(dataset[i])
+        with progress_bar(desc, len(dataset), unit="sample", show=show) as bar:
+            for chunk in dataset.chunks():
+                samples.extend(chunk)
+                bar.advance(len(chunk))
     return LoadedSamples(
         samples=samples,
         counts=counts_in_read_order(manifest, units, skips),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -142,6 +142,16 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
             for (k, _), sample in zip(entries, got, strict=True):
                 out[k] = sample
         return [s for s in out if s is not None]
+
+    def chunks(self, stop: int | None = None, size: int = 64) -> Iterator[list[AgentSample]]:
+        """Samples ``0 .. stop - 1`` (default: all), in order, ``size`` at a time.
+
+        Each chunk is one :meth:`__getitems__` call: a shard's samples decode together, several
+        times faster than one at a time.
+        """
+        stop = len(self) if stop is None else min(stop, len(self))
+        for first in range(0, stop, size):
+            yield self.__getitems__(range(first, min(first + size, stop)))
 
     def split_keys(self) -> list[str]:
         """Split key of every sample of the whole cache (reads only that column)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import mmap
 import os
 import zipfile
 from collections.abc import Sequence
@@ -201,6 +202,9 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
     out: dict[str, NDArray[Any]] = {}
     try:
         with zipfile.ZipFile(p) as zf, open(p, "rb") as f:
+            # One map of the whole file, shared by its arrays (they keep it open): mapping
+            # each member on its own cost a system call and a Python object per array.
+            whole = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if zf.infolist() else b""
             for info in zf.infolist():
                 name = info.filename.removesuffix(".npy")
                 if info.compress_type != zipfile.ZIP_STORED:
@@ -219,20 +223,12 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
                     shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
                 if dtype.hasobject:
                     raise CacheError(f"{p}: member {name!r} holds Python objects; refused")
-                offset = f.tell()
-                if math.prod(shape) == 0:
+                count = math.prod(shape)
+                if count == 0:
                     out[name] = np.zeros(shape, dtype=dtype)
-                else:
-                    mapped = np.memmap(
-                        p,
-                        dtype=dtype,
-                        mode="r",
-                        offset=offset,
-                        shape=tuple(shape),
-                        order="F" if fortran else "C",
-                    )
-                    # a plain view of the map: indexing an np.memmap runs Python code per call
-                    out[name] = mapped.view(np.ndarray)
+                    continue
+                flat = np.frombuffer(whole, dtype=dtype, count=count, offset=f.tell())
+                out[name] = flat.reshape(shape, order="F" if fortran else "C")
     except (zipfile.BadZipFile, ValueError, OSError) as exc:
         raise CacheError(f"{p}: cannot read shard: {exc}") from exc
     return out
