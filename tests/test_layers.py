@@ -152,3 +152,22 @@ def test_the_data_layer_imports_neither_lightning_nor_matplotlib(package: str) -
         [sys.executable, "-c", script], check=True, capture_output=True, text=True
     ).stdout.strip()
     assert loaded == "", f"importing {package} loaded {loaded}"
+
+
+def test_scoring_a_predictions_file_imports_no_torchmetrics() -> None:
+    """The evaluation of prediction files loads neither torchmetrics nor what it pulls in."""
+    script = textwrap.dedent(
+        """
+        import sys
+        import ontrack.evaluate.run, ontrack.metrics, ontrack.scoring.scores
+        print(",".join(m for m in ("torchmetrics", "lightning") if m in sys.modules))
+        import ontrack.metrics as metrics
+        metrics.TrajectoryMetrics  # loaded on first use
+        print("torchmetrics" in sys.modules)
+        """
+    )
+    lines = subprocess.run(
+        [sys.executable, "-c", script], check=True, capture_output=True, text=True
+    ).stdout.split("\n")
+    assert lines[0] == "", f"scoring imports {lines[0]}"
+    assert lines[1] == "True"

@@ -39,23 +39,6 @@ if TYPE_CHECKING:
         WrongDirectionRate,
     )
 
-#: The torchmetrics classes load on first use: importing torchmetrics costs about a second
-#: (it loads scipy and matplotlib), which scoring a predictions file does not need.
-_CLASSES = (
-    "BrierMinFDE",
-    "DirectionConsistency",
-    "Diversity",
-    "MinADE",
-    "MinFDE",
-    "MissRate",
-    "Offroad",
-    "OffroadModeRate",
-    "OffroadPointRate",
-    "TrajectoryMetrics",
-    "WrongDirectionRate",
-)
-__getattr__, __dir__ = lazy_attributes(__name__, dict.fromkeys(_CLASSES, "ontrack.metrics.classes"))
-
 __all__ = [
     "DEFAULT_METRIC_CONFIG",
     "DEFAULT_MISS_THRESHOLD_M",
@@ -85,3 +68,9 @@ __all__ = [
     "min_fde",
     "miss_rate",
 ]
+
+#: The torchmetrics classes (the names of ``__all__`` not imported above) load on first use:
+#: importing torchmetrics costs about a second (it loads scipy and matplotlib), which scoring a
+#: predictions file does not need.
+_CLASSES = [name for name in __all__ if name not in globals()]
+__getattr__, __dir__ = lazy_attributes(__name__, dict.fromkeys(_CLASSES, "ontrack.metrics.classes"))
