@@ -23,6 +23,7 @@ Markdown.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -45,8 +46,12 @@ def _cell(values: Sequence[float], unit: str = "", digits: int = 3) -> str:
     return f"{iv.estimate:{spec}}{unit} [{iv.low:{spec}}, {iv.high:{spec}}]"
 
 
+@functools.cache
 def _offroad(evaluation: Path) -> tuple[float, float]:
-    """(original, attacked) mean Offroad over the samples of one evaluation."""
+    """(original, attacked) mean Offroad over the samples of one evaluation.
+
+    Cached: the baseline's is the reference of every other row.
+    """
     table = pq.read_table(
         evaluation / "per_sample.parquet", columns=["sample_id", "attack_kind", "offroad"]
     )

@@ -212,9 +212,8 @@ def _load_prepared(
             f"({cached} != {config})"
         )
     dataset = SampleDataset(source)
-    count = len(dataset) if limit is None else min(limit, len(dataset))
     return LoadedSamples(
-        samples=[sample for chunk in dataset.chunks(count) for sample in chunk],
+        samples=[sample for chunk in dataset.chunks(limit) for sample in chunk],
         counts={name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()},
         listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
         config=cached,

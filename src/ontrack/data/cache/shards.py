@@ -204,7 +204,7 @@ def mmap_npz(path: str | os.PathLike[str]) -> dict[str, NDArray[Any]]:
         with zipfile.ZipFile(p) as zf, open(p, "rb") as f:
             # One map of the whole file, shared by its arrays (they keep it open): mapping
             # each member on its own cost a system call and a Python object per array.
-            whole = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if zf.infolist() else b""
+            whole = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
             for info in zf.infolist():
                 name = info.filename.removesuffix(".npy")
                 if info.compress_type != zipfile.ZIP_STORED:
