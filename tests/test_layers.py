@@ -19,7 +19,7 @@ from tests.test_import_graph import SRC, _imports, _module_name
 
 #: Top-level parts of ``ontrack``, lowest first; the names in one tuple form one layer.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("_lazy", "_validation", "io", "progress"),
+    ("_arrow", "_lazy", "_limits", "_validation", "io", "progress"),
     ("formats",),
     ("geometry",),
     ("maps",),

@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from ontrack._validation import COORDINATE_RANGE
+from ontrack._limits import COORDINATE_RANGE
 from ontrack.formats.evaluation.files import PER_SAMPLE_FILE
 from ontrack.formats.predictions import MAX_MODES
 from ontrack.metrics import METRICS

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from ontrack import Centerlines, DrivableArea
-from ontrack._validation import COORDINATE_RANGE
+from ontrack._limits import COORDINATE_RANGE
 from ontrack.losses import diversity as diversity_module
 from ontrack.losses import diversity_loss, pairwise_mode_distance
 from ontrack.metrics import METRICS, brier_min_fde, compute_metrics

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from ontrack._arrow import read_parquet
 from ontrack.data.formats import ATTACK_MANIFEST_FILE
 
 __all__ = [
@@ -93,10 +94,9 @@ def read_attack_manifest(file: str | os.PathLike[str]) -> Mapping[str, ExportedV
             null value or an export id given twice.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     try:
-        table = pq.read_table(file)
+        table = read_parquet(file)
     except (OSError, pa.ArrowInvalid) as exc:
         raise ManifestError(f"{file}: not a readable attack manifest ({exc})") from exc
     missing = [c for c in MANIFEST_COLUMNS if c not in table.column_names]

@@ -39,7 +39,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from ontrack.formats.evaluation.files import variant_label
+from ontrack.formats.evaluation.files import AttackProtocol, variant_label
 
 __all__ = [
     "BORDER",
@@ -69,40 +69,6 @@ class AttackKind(StrEnum):
     SMOOTH_TURN = "smooth_turn"
     DOUBLE_TURN = "double_turn"
     RIPPLE_ROAD = "ripple_road"
-
-
-class AttackProtocol(StrEnum):
-    """What an attack warps: a Table II value means something only with its protocol.
-
-    - ``faithful`` (ontrack's): the whole scene as a car would see the bent road: area edges
-      and centrelines densified (0.5 m) before warping, headings, velocities and centreline
-      yaws through the warp's Jacobian, the ground-truth future warped; the speed correction
-      on request. ``--attack all``: the 18 :data:`TABLE_II_VARIANTS` (powers :data:`POWERS`).
-    - ``paper`` (the paper's released code): positions only: every agent's history, the map
-      polyline points and the drivable-area *vertices* (no densifying) move by ``f(x)``;
-      headings, velocities, polyline directions, the ground-truth future and the centrelines
-      the direction metric reads stay as recorded; never a speed correction. ``--attack
-      all``: the 18 :data:`TABLE_II_VARIANTS`.
-    - ``s-attack`` (the original Scene Attack benchmark, Bahari et al., CVPR 2022): the
-      geometry warped as in the ``faithful`` protocol (what DESIGN.md records of the
-      benchmark, a warped map and history and a warped ground truth, is what the faithful
-      warp does; where the benchmark's own choices are not recorded the faithful warp is
-      used), plus the speed correction **always on**: the target's history slowed down along
-      its path to ``sqrt(0.7 * 9.8 * R_min)`` (:func:`speed_limit`) and the warped ground
-      truth re-spaced along the warped path by the same factor. ``R_min`` is the exact
-      smallest radius over ``x`` in [5, 65] m (:func:`min_turn_radius`: 1 mm grid plus the
-      joins); the benchmark samples 100 evenly spaced points there, which misses the
-      sharpest point of the double turn (its limit is up to 4% higher: 6.42 instead of
-      6.17 m/s at power 9).
-      ``--attack all``: the 54 :data:`S_ATTACK_VARIANTS` (powers :data:`S_ATTACK_POWERS`,
-      -9..9 except 0). Reported: per scene the worst case over powers (per kind and over all
-      kinds) of SOR (fraction of the points of the **most probable mode** that are off the
-      road) and HOR (1 if any of them is), averaged over scenes, in %.
-    """
-
-    FAITHFUL = "faithful"
-    PAPER = "paper"
-    S_ATTACK = "s-attack"
 
 
 #: The attack types' names, in the order of the paper's Table II.

@@ -41,8 +41,6 @@ def _attack_variant(text: str | None) -> tuple[str, float] | None:
 
 def _plot(args: argparse.Namespace) -> int:
     from ontrack.formats.evaluation.reading import EvaluationFormatError, load_evaluation
-    from ontrack.viz.curves import plot_curve
-    from ontrack.viz.plots import plot_scenes
 
     try:
         out = Path(args.out)
@@ -53,10 +51,14 @@ def _plot(args: argparse.Namespace) -> int:
             evaluations = [load_evaluation(d) for d in dirs[1:]]
             if not evaluations:
                 raise ValueError("plot curve: expected evaluation directories after 'curve'")
+            from ontrack.viz.curves import plot_curve  # (scipy's intervals: curves only)
+
             plot_curve(evaluations, out)
         else:
             if not dirs:
                 raise ValueError("plot: expected at least one evaluation directory")
+            from ontrack.viz.plots import plot_scenes
+
             evaluations = [load_evaluation(d) for d in dirs]
             plot_scenes(
                 evaluations,

@@ -20,6 +20,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ontrack._arrow import read_parquet
 from ontrack.formats.predictions.av2 import Av2Submission
 from ontrack.scoring.scores import per_sample_schema, rows_table
 
@@ -103,9 +104,9 @@ class RankPart:
             attacked = Path(f"{stem}.attacked.parquet")
             parts.append(
                 RankPart(
-                    per_sample=pq.read_table(f"{stem}.per_sample.parquet"),
-                    predictions=pq.read_table(f"{stem}.predictions.parquet"),
-                    attacked=pq.read_table(attacked) if attacked.exists() else None,
+                    per_sample=read_parquet(f"{stem}.per_sample.parquet"),
+                    predictions=read_parquet(f"{stem}.predictions.parquet"),
+                    attacked=read_parquet(attacked) if attacked.exists() else None,
                     info=json.loads(info_file.read_text()),
                 )
             )

@@ -4,7 +4,7 @@ Every metric gives a ``(B,)`` value per sample. A sample that a metric cannot sc
 ground truth step, no valid mode, no map) gets 0 there; :func:`compute_metrics` returns the
 matching validity mask, and the metric classes of :mod:`ontrack.metrics.classes` leave such
 samples out. Mode probabilities must be finite and >= 0; :func:`compute_metrics` also refuses
-coordinates beyond :data:`~ontrack._validation.COORDINATE_RANGE` and gives empty results for
+coordinates beyond :data:`~ontrack._limits.COORDINATE_RANGE` and gives empty results for
 ``B = 0``.
 
 The metrics themselves are the records of :data:`~ontrack.metrics.registry.METRIC_REGISTRY`;
@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from ontrack._limits import COORDINATE_RANGE
 from ontrack._validation import (
-    COORDINATE_RANGE,
     check_mask,
     check_probabilities,
     check_same_batch,
@@ -93,7 +93,7 @@ def compute_metrics(
     sample.
 
     Inputs are checked before any work: ``pred`` and ``gt`` must be finite with every
-    coordinate within :data:`~ontrack._validation.COORDINATE_RANGE` (100 km) of the frame's
+    coordinate within :data:`~ontrack._limits.COORDINATE_RANGE` (100 km) of the frame's
     origin (the agent frame: a ground-truth point of 1e12 m is an error, not a score), ``prob``
     ``(B, M)`` finite and >= 0. An empty batch (``B = 0``) gives empty results: ``(0,)`` values
     and validity (``(0, M)`` per mode), no metric computed.

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack.attack.warps import AttackProtocol
+from ontrack.formats.evaluation.files import AttackProtocol
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,

@@ -13,8 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ontrack.attack.warps import AttackProtocol
-from ontrack.formats.evaluation.files import variant_label
+from ontrack.formats.evaluation.files import AttackProtocol, variant_label
 from ontrack.formats.evaluation.reading import Evaluation
 from ontrack.reporting._pairing import (
     Bootstrap,

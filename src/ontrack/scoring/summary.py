@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from ontrack._arrow import arrow_numpy
 from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
 from ontrack.scoring.stats import bootstrap_mean
 from ontrack.scoring.tables import METRIC_NAMES
@@ -32,7 +33,7 @@ def summarise_metrics(per_sample: pa.Table) -> dict[str, dict[str, Any]]:
     keep = kinds == NO_ATTACK
     out: dict[str, dict[str, Any]] = {}
     for name in METRIC_NAMES:
-        values = np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
+        values = np.asarray(arrow_numpy(per_sample.column(name)), np.float64)
         out[name] = bootstrap_mean(values[keep]).to_dict()
     return out
 
@@ -85,7 +86,7 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
         None when ``per_sample`` holds no attacked row.
     """
     kinds = np.asarray(per_sample.column("attack_kind").to_pylist(), dtype=object)
-    powers = np.asarray(per_sample.column("attack_power").to_numpy(), dtype=np.float64)
+    powers = np.asarray(arrow_numpy(per_sample.column("attack_power")), dtype=np.float64)
     attacked = kinds != NO_ATTACK
     if not attacked.any():
         return None
@@ -96,8 +97,7 @@ def summarise_attack(per_sample: pa.Table) -> dict[str, Any] | None:
     variants = list(dict.fromkeys(labels[attacked]))
     kind_order = list(dict.fromkeys(kinds[attacked]))
     columns = {
-        name: np.asarray(per_sample.column(name).to_numpy(zero_copy_only=False), np.float64)
-        for name in METRIC_NAMES
+        name: np.asarray(arrow_numpy(per_sample.column(name)), np.float64) for name in METRIC_NAMES
     }
 
     def block(mask: np.ndarray, per_variant: bool) -> dict[str, Any]:

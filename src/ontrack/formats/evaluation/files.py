@@ -71,7 +71,7 @@ objects with the :data:`NUSCENES_FIELDS`, optional ``sample_id``), in world coor
 copies of a row (or entry) are counted as duplicates, never modes; a key has at most
 ``ontrack.formats.predictions.reading.MAX_MODES`` (100) modes, whose per-mode columns come in the
 canonical order (probability descending, ties by the trajectories); a coordinate farther than
-``ontrack._validation.COORDINATE_RANGE`` (100 km) from its sample's origin is malformed. A
+``ontrack._limits.COORDINATE_RANGE`` (100 km) from its sample's origin is malformed. A
 trajectory has either as many points as the samples' future (10 Hz) or a divisor of it: ``T``
 points over the same horizon are compared with ground-truth steps
 ``(k + 1) * future_steps / T - 1`` (nuScenes' 12 points at 2 Hz: steps 5, 10, ..., 60 of the
@@ -83,6 +83,8 @@ points (``settings.prediction_steps`` says so).
 """
 
 from __future__ import annotations
+
+from enum import StrEnum
 
 # Re-exported for the importers of this module: the sample key and the export's columns are the
 # contract of the export file (formats/export.py); per_sample.parquet keys its rows likewise.
@@ -107,6 +109,7 @@ __all__ = [
     "SAMPLE_ID_COLUMN",
     "SETTINGS_KEYS",
     "SUMMARY_FILE",
+    "AttackProtocol",
     "variant_label",
 ]
 
@@ -233,3 +236,40 @@ SETTINGS_KEYS = (
     "split",
     "ontrack_version",
 )
+
+
+class AttackProtocol(StrEnum):
+    """What an attack warps: a Table II value means something only with its protocol.
+
+    Recorded as ``settings.attack_protocol`` (its value); the warps are
+    :mod:`ontrack.attack`'s (``ontrack.attack.AttackProtocol`` is this class).
+
+    - ``faithful`` (ontrack's): the whole scene as a car would see the bent road: area edges
+      and centrelines densified (0.5 m) before warping, headings, velocities and centreline
+      yaws through the warp's Jacobian, the ground-truth future warped; the speed correction
+      on request. ``--attack all``: the 18 variants of ``ontrack.attack.TABLE_II_VARIANTS``.
+    - ``paper`` (the paper's released code): positions only: every agent's history, the map
+      polyline points and the drivable-area *vertices* (no densifying) move by ``f(x)``;
+      headings, velocities, polyline directions, the ground-truth future and the centrelines
+      the direction metric reads stay as recorded; never a speed correction. ``--attack
+      all``: the same 18 variants.
+    - ``s-attack`` (the original Scene Attack benchmark, Bahari et al., CVPR 2022): the
+      geometry warped as in the ``faithful`` protocol (what DESIGN.md records of the
+      benchmark, a warped map and history and a warped ground truth, is what the faithful
+      warp does; where the benchmark's own choices are not recorded the faithful warp is
+      used), plus the speed correction **always on**: the target's history slowed down along
+      its path to ``sqrt(0.7 * 9.8 * R_min)`` (``ontrack.attack.warps.speed_limit``) and the
+      warped ground truth re-spaced along the warped path by the same factor. ``R_min`` is the
+      exact smallest radius over ``x`` in [5, 65] m (``ontrack.attack.warps.min_turn_radius``:
+      1 mm grid plus the joins); the benchmark samples 100 evenly spaced points there, which
+      misses the sharpest point of the double turn (its limit is up to 4% higher: 6.42 instead
+      of 6.17 m/s at power 9). ``--attack all``: the 54 variants of
+      ``ontrack.attack.S_ATTACK_VARIANTS`` (powers -9..9 except 0). Reported: per scene the
+      worst case over powers (per kind and over all kinds) of SOR (fraction of the points of
+      the **most probable mode** that are off the road) and HOR (1 if any of them is),
+      averaged over scenes, in %.
+    """
+
+    FAITHFUL = "faithful"
+    PAPER = "paper"
+    S_ATTACK = "s-attack"

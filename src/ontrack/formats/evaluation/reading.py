@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from ontrack._arrow import arrow_numpy, read_parquet
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     ATTACK_SPEED_SCALE_COLUMN,
@@ -170,7 +170,7 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
     if not file.is_file():
         raise _fail(file, "missing (expected the per-sample table written by `ontrack evaluate`)")
     try:
-        table = pq.read_table(file)
+        table = read_parquet(file)
     except (OSError, pa.ArrowInvalid) as exc:
         raise _fail(file, f"not a readable Parquet file ({exc})") from exc
     for name in (*KEY_COLUMNS, *ATTACK_COLUMNS):
@@ -184,7 +184,7 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
     power_col = table.column("attack_power")
     if not pa.types.is_floating(power_col.type) and not pa.types.is_integer(power_col.type):
         raise _fail(file, f"column 'attack_power': expected numbers, got {power_col.type}")
-    power = np.asarray(power_col.to_numpy(zero_copy_only=False), dtype=np.float64)
+    power = np.asarray(arrow_numpy(power_col), dtype=np.float64)
     keys = row_keys(sample_id, kinds, power)
     unique, counts = np.unique(keys, return_counts=True)
     if len(unique) != len(keys):
@@ -204,7 +204,7 @@ def load_evaluation(path: str | os.PathLike[str]) -> Evaluation:
                 file,
                 f"column {name!r}: expected a float metric column (registry name), got {col.type}",
             )
-        metrics[name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
+        metrics[name] = np.asarray(arrow_numpy(col), dtype=np.float64)
     return Evaluation(
         path=root,
         name=summary.name or root.name,

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ontrack._arrow import arrow_numpy
 from ontrack.formats.evaluation.files import (
     AV2_SUBMISSION_COLUMNS,
     SAMPLE_ID_COLUMN,
@@ -115,10 +116,11 @@ class FloatLists:
         import pyarrow.compute as pc
 
         col = table.column(name).cast(pa.large_list(pa.float64())).combine_chunks()
-        lengths = pc.list_value_length(col).fill_null(-1).to_numpy().astype(np.int64)
+        lengths = np.diff(arrow_numpy(col.offsets)).astype(np.int64)
+        lengths[arrow_numpy(col.is_null())] = -1
         flat = pc.list_flatten(col)
-        values = flat.to_numpy(zero_copy_only=False).astype(np.float64)
-        nulls = np.concatenate([[0], np.cumsum(flat.is_null().to_numpy(zero_copy_only=False))])
+        values = arrow_numpy(flat).astype(np.float64)
+        nulls = np.concatenate([[0], np.cumsum(arrow_numpy(flat.is_null()))])
         ends = np.cumsum(np.maximum(lengths, 0))
         starts = ends - np.maximum(lengths, 0)
         return FloatLists(values, lengths, (nulls[ends] - nulls[starts]) > 0)

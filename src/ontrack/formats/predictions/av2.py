@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from ontrack._arrow import arrow_numpy
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
@@ -179,6 +180,8 @@ class Av2Submission:
         """
         import pyarrow.parquet as pq
 
+        from ontrack._arrow import read_parquet
+
         p = Path(path)
         try:
             schema = pq.read_schema(p)
@@ -188,7 +191,7 @@ class Av2Submission:
         optional = [SAMPLE_ID_COLUMN, *ATTACK_COLUMNS]
         columns = [*AV2_SUBMISSION_COLUMNS, *(c for c in optional if c in schema.names)]
         try:
-            table = pq.read_table(p, columns=columns)
+            table = read_parquet(p, columns)
         except Exception as exc:
             raise PredictionFileError(f"{p}: cannot read as Parquet: {exc}") from exc
         return cls(table, p)
@@ -226,8 +229,8 @@ class Av2Submission:
             raise PredictionFileError(f"no predictions in {path}: the file has no rows")
         xs, ys = FloatLists.of(table, _X), FloatLists.of(table, _Y)
         prob_col = table.column("probability").cast(pa.float64())
-        prob = prob_col.to_numpy().astype(np.float64)
-        prob_null = prob_col.is_null().to_numpy()
+        prob = arrow_numpy(prob_col).astype(np.float64)
+        prob_null = arrow_numpy(prob_col.is_null())
         keyed = row_keys(path, table, problems)
         lengths = np.concatenate([xs.lengths, ys.lengths])
         steps = most_common_steps([int(v) for v in lengths if v >= 0], horizon, path)

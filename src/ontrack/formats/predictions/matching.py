@@ -4,7 +4,7 @@ A sample may be addressed by its ``sample_id``, by ``(scenario_id, track_id)`` o
 made from a nuScenes prediction sample, by ``(instance, sample)``
 (:func:`~ontrack.formats.predictions.nuscenes.nuscenes_key`). Every entry without a sample and
 every sample without an entry is counted by reason (or raised with ``strict``). When matched, a
-trajectory farther than :data:`~ontrack._validation.COORDINATE_RANGE` from its sample's origin in
+trajectory farther than :data:`~ontrack._limits.COORDINATE_RANGE` from its sample's origin in
 ``x`` or ``y`` is ``coordinate out of range`` (left out: no geometry is exact there).
 """
 
@@ -15,7 +15,7 @@ from collections.abc import Hashable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack._validation import COORDINATE_RANGE
+from ontrack._limits import COORDINATE_RANGE
 from ontrack.formats.evaluation.files import SAMPLE_ID_COLUMN
 from ontrack.formats.predictions.entries import PredictionEntry, PredictionFile
 from ontrack.formats.predictions.nuscenes import nuscenes_key
@@ -101,7 +101,7 @@ def match_predictions(
         samples: ``(scenario_id, track_id, sample_id)`` of each sample.
         problems: where unmatched entries and samples are counted (or raised).
         origins: optional ``(N, 2)`` world positions of the samples' agent frames: an entry
-            with a coordinate farther than :data:`~ontrack._validation.COORDINATE_RANGE` from
+            with a coordinate farther than :data:`~ontrack._limits.COORDINATE_RANGE` from
             its sample's origin is ``coordinate out of range`` (malformed, left out).
 
     Returns:

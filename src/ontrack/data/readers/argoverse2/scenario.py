@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from ontrack._arrow import read_parquet
 from ontrack.data.errors import DataFormatError
 from ontrack.data.readers._files import check_columns, decoding
 from ontrack.data.readers._tracks import TrackArrays
@@ -129,7 +130,7 @@ def _read_parquet(path: Path) -> pa.Table:
         schema = pq.read_schema(path)
     check_columns(path, schema.names, SCENARIO_COLUMNS)
     with decoding(path, "a parquet file", (pa.ArrowInvalid, OSError)):
-        return pq.read_table(path)
+        return read_parquet(path)
 
 
 def _scenario_rows_plain(table: pa.Table) -> dict[str, Any]:
