@@ -171,3 +171,24 @@ def test_scoring_a_predictions_file_imports_no_torchmetrics() -> None:
     ).stdout.split("\n")
     assert lines[0] == "", f"scoring imports {lines[0]}"
     assert lines[1] == "True"
+
+
+def test_reporting_imports_no_torch() -> None:
+    """``ontrack report`` reads evaluations and the metric registry's descriptions only."""
+    script = textwrap.dedent(
+        """
+        import sys
+        import ontrack.reporting, ontrack.formats.evaluation.reading
+        from ontrack.metrics import PAPER_METRICS, metric_spec
+        labels = [metric_spec(m).label for m in PAPER_METRICS]
+        print("torch" in sys.modules, "minADE" in labels)
+        import ontrack.metrics as metrics
+        offroad = metrics.METRICS["offroad"]  # the functions load on first use
+        print("torch" in sys.modules, offroad is metric_spec("offroad").function)
+        """
+    )
+    lines = subprocess.run(
+        [sys.executable, "-c", script], check=True, capture_output=True, text=True
+    ).stdout.split("\n")
+    assert lines[0] == "False True", f"reporting imports torch: {lines[0]}"
+    assert lines[1] == "True True"

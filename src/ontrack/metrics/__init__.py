@@ -10,21 +10,16 @@ the paper's margins, :data:`DEFAULT_MISS_THRESHOLD_M`).
 from typing import TYPE_CHECKING
 
 from ontrack._lazy import lazy_attributes
-from ontrack.metrics.accuracy import brier_min_fde, min_ade, min_fde, miss_rate
-from ontrack.metrics.config import DEFAULT_METRIC_CONFIG, DEFAULT_MISS_THRESHOLD_M, MetricConfig
-from ontrack.metrics.context import MetricResult
-from ontrack.metrics.functional import compute_metrics
 from ontrack.metrics.registry import (
     MAP_METRICS,
     METRIC_REGISTRY,
-    METRICS,
     PAPER_METRICS,
-    PER_MODE_METRICS,
     MetricSpec,
     metric_spec,
 )
 
 if TYPE_CHECKING:
+    from ontrack.metrics.accuracy import brier_min_fde, min_ade, min_fde, miss_rate
     from ontrack.metrics.classes import (
         BrierMinFDE,
         DirectionConsistency,
@@ -38,6 +33,13 @@ if TYPE_CHECKING:
         TrajectoryMetrics,
         WrongDirectionRate,
     )
+    from ontrack.metrics.config import (
+        DEFAULT_METRIC_CONFIG,
+        DEFAULT_MISS_THRESHOLD_M,
+        MetricConfig,
+    )
+    from ontrack.metrics.context import MetricResult
+    from ontrack.metrics.functional import METRICS, PER_MODE_METRICS, compute_metrics
 
 __all__ = [
     "DEFAULT_METRIC_CONFIG",
@@ -69,8 +71,23 @@ __all__ = [
     "miss_rate",
 ]
 
-#: The torchmetrics classes (the names of ``__all__`` not imported above) load on first use:
-#: importing torchmetrics costs about a second (it loads scipy and matplotlib), which scoring a
-#: predictions file does not need.
-_CLASSES = [name for name in __all__ if name not in globals()]
-__getattr__, __dir__ = lazy_attributes(__name__, dict.fromkeys(_CLASSES, "ontrack.metrics.classes"))
+#: Where each name not imported above is defined: the registry's descriptions load without
+#: torch (``ontrack report`` reads only them); the functions, configs and torchmetrics classes
+#: (torchmetrics alone costs about a second: it loads scipy and matplotlib) on first use.
+_SOURCES = {
+    **dict.fromkeys(
+        ["brier_min_fde", "min_ade", "min_fde", "miss_rate"], "ontrack.metrics.accuracy"
+    ),
+    **dict.fromkeys(
+        ["DEFAULT_METRIC_CONFIG", "DEFAULT_MISS_THRESHOLD_M", "MetricConfig"],
+        "ontrack.metrics.config",
+    ),
+    "MetricResult": "ontrack.metrics.context",
+    **dict.fromkeys(
+        ["METRICS", "PER_MODE_METRICS", "compute_metrics"], "ontrack.metrics.functional"
+    ),
+}
+_CLASSES = [name for name in __all__ if name not in globals() and name not in _SOURCES]
+__getattr__, __dir__ = lazy_attributes(
+    __name__, {**_SOURCES, **dict.fromkeys(_CLASSES, "ontrack.metrics.classes")}
+)

@@ -13,8 +13,8 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from ontrack.metrics.functional import compute_metrics
-from ontrack.metrics.registry import METRICS, PAPER_METRICS, metric_spec
+from ontrack.metrics.functional import METRICS, compute_metrics
+from ontrack.metrics.registry import PAPER_METRICS, metric_spec
 
 
 class TrajectoryMetrics(Metric):

@@ -14,7 +14,8 @@ for the importers of this module.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 
 import torch
 from torch import Tensor
@@ -31,8 +32,8 @@ from ontrack.maps.boundary import OrientedBoundary
 from ontrack.maps.centerlines import Centerlines
 from ontrack.metrics.accuracy import brier_min_fde, min_ade, min_fde, miss_rate
 from ontrack.metrics.config import DEFAULT_MISS_THRESHOLD_M, MetricConfig
-from ontrack.metrics.context import MetricContext, MetricResult
-from ontrack.metrics.registry import MAP_METRICS, METRICS, PAPER_METRICS, PER_MODE_METRICS
+from ontrack.metrics.context import MetricContext, MetricFunction, MetricResult
+from ontrack.metrics.registry import MAP_METRICS, METRIC_REGISTRY, PAPER_METRICS
 
 __all__ = [
     "MAP_METRICS",
@@ -46,6 +47,17 @@ __all__ = [
     "min_fde",
     "miss_rate",
 ]
+
+#: Metric name -> function of the shared context (every metric of the registry, in its order).
+METRICS: Mapping[str, MetricFunction] = MappingProxyType(
+    {name: spec.function for name, spec in METRIC_REGISTRY.items()}
+)
+
+#: Metrics that also have a value per mode: name -> ``(B, M)`` values and validity (the mode's
+#: loss value summed over time, before the mean over modes that :data:`METRICS` reports).
+PER_MODE_METRICS: Mapping[str, MetricFunction] = MappingProxyType(
+    {name: s.per_mode for name, s in METRIC_REGISTRY.items() if s.per_mode is not None}
+)
 
 
 def compute_metrics(

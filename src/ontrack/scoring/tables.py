@@ -21,7 +21,7 @@ from ontrack.formats.evaluation.files import (
     PER_MODE_COLUMNS,
 )
 from ontrack.formats.predictions.av2 import Av2Submission
-from ontrack.metrics.functional import METRICS, PER_MODE_METRICS
+from ontrack.metrics.registry import METRIC_REGISTRY
 
 __all__ = [
     "METRIC_NAMES",
@@ -32,11 +32,11 @@ __all__ = [
 ]
 
 #: Every metric of the registry, in registry order: the metric columns of per_sample.parquet.
-METRIC_NAMES: tuple[str, ...] = tuple(METRICS)
+METRIC_NAMES: tuple[str, ...] = tuple(METRIC_REGISTRY)
 
 #: Metrics with per-mode columns (``f"{name}_per_mode"``, :data:`PER_MODE_COLUMNS`).
 PER_MODE_METRICS_SCORED = tuple(c.removesuffix("_per_mode") for c in PER_MODE_COLUMNS)
-assert all(n in PER_MODE_METRICS for n in PER_MODE_METRICS_SCORED)
+assert all(METRIC_REGISTRY[n].per_mode_name is not None for n in PER_MODE_METRICS_SCORED)
 
 
 def per_sample_schema() -> pa.Schema:
