@@ -113,6 +113,27 @@ def test_writing_an_entry_leaves_torch_threads_alone(small_source: Path, tmp_pat
         torch.set_num_threads(threads)
 
 
+def test_loading_chosen_samples_gives_those_of_a_whole_read(
+    small_source: Path, tmp_path: Path
+) -> None:
+    """``sample_ids`` keeps the chosen samples (source order) on every path; counts stay whole."""
+    whole = load_samples(small_source, read_cache=False, progress=False)
+    chosen = [whole.samples[11].sample_id, whole.samples[2].sample_id, "not/a@sample"]
+    expected = LoadedSamples(
+        samples=[whole.samples[2], whole.samples[11]],
+        counts=whole.counts,
+        listing_skipped=whole.listing_skipped,
+        config=whole.config,
+    )
+    prepared = prepare_cache(small_source, tmp_path / "prepared", progress=False).path
+    for read_cache in (False, tmp_path / "read", tmp_path / "read"):  # raw, miss, hit
+        got = load_samples(small_source, read_cache=read_cache, sample_ids=chosen)
+        _assert_same_loaded(expected, got)
+    got = load_samples(prepared, sample_ids=chosen)
+    assert [s.sample_id for s in got.samples] == [s.sample_id for s in expected.samples]
+    assert load_samples(small_source, read_cache=tmp_path / "read", sample_ids=[]).samples == []
+
+
 @pytest.fixture
 def small_source(sample_data: Path, tmp_path: Path) -> Path:
     """A copy of the Waymo samples (two scenario pickles and their index) that tests may touch."""

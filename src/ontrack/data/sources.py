@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import sys
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -138,6 +138,7 @@ def load_samples(
     strict: bool = False,
     progress: bool | None = None,
     read_cache: str | os.PathLike[str] | bool | None = None,
+    sample_ids: Collection[str] | None = None,
 ) -> LoadedSamples:
     """Read a source and cut its samples.
 
@@ -162,6 +163,9 @@ def load_samples(
             source; None shows them when standard error is a terminal.
         read_cache: the read-cache directory, False to read without it, None for the
             environment's choice (see :func:`~ontrack.data.cache.read_cache_dir`).
+        sample_ids: keep only the samples with these ids (in the source's order; ids the
+            source lacks are simply not there, and no sample left is not an error). A cache or
+            read-cache entry then decodes only those; the counts stay the whole source's.
 
     Raises:
         FileNotFoundError: if a path source does not exist.
@@ -175,8 +179,9 @@ def load_samples(
     if limit is not None and limit < 1:
         raise ValueError(f"limit: expected a positive number of samples, got {limit}")
     check_not_partial_cache(source)
+    wanted = None if sample_ids is None else frozenset(sample_ids)
     if is_cache_dir(source):
-        return _load_prepared(source, config, limit)
+        return _load_prepared(source, config, limit, wanted)
     cfg = config or SampleConfig()
     units, skips, map_root = list_units(source, format, options)
     if strict and skips and skips[0][1] != "unrecognised file":
@@ -188,20 +193,27 @@ def load_samples(
     if directory is not None:
         plan = plan_read_cache(directory, source, format, units, skips, map_root, cfg, options)
         loaded = read_through_cache(
-            plan, lambda entry: _load_entry(entry, source, units, skips, cfg, show), progress=show
+            plan,
+            lambda entry: _load_entry(entry, source, units, skips, cfg, show, wanted),
+            progress=show,
         )
         # A strict read stops at the first unreadable unit: reading again finds it, as today.
         if loaded is not None and strict and len(loaded.skipped_files) > len(skips):
             loaded = None
     if loaded is None:
         loaded = _read_units(source, units, skips, map_root, cfg, options, limit, strict, show)
-    if not loaded.samples:
+        if wanted is not None:
+            loaded.samples = [s for s in loaded.samples if s.sample_id in wanted]
+    if not loaded.samples and wanted is None:
         raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded
 
 
 def _load_prepared(
-    source: str | os.PathLike[str], config: SampleConfig | None, limit: int | None
+    source: str | os.PathLike[str],
+    config: SampleConfig | None,
+    limit: int | None,
+    wanted: frozenset[str] | None,
 ) -> LoadedSamples:
     """The samples of a prepared cache directory, with its manifest's counts."""
     manifest = read_manifest(source)
@@ -211,7 +223,7 @@ def _load_prepared(
             f"{source}: the cache was prepared with other sample settings than requested "
             f"({cached} != {config})"
         )
-    dataset = SampleDataset(source)
+    dataset = _selected(SampleDataset(source), wanted)
     return LoadedSamples(
         samples=[sample for chunk in dataset.chunks(limit) for sample in chunk],
         counts={name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()},
@@ -227,6 +239,7 @@ def _load_entry(
     skips: Sequence[tuple[str, str, str]],
     config: SampleConfig,
     show: bool,
+    wanted: frozenset[str] | None,
 ) -> LoadedSamples:
     """A read-cache entry as reading its raw source gives it (same counts, in the same order).
 
@@ -240,7 +253,7 @@ def _load_entry(
     manifest = read_manifest(entry)
     samples: list[AgentSample] = []
     if int(manifest["num_samples"]) > 0:
-        dataset = SampleDataset(entry)
+        dataset = _selected(SampleDataset(entry), wanted)
         desc = f"loading {source} from the read cache"
         with progress_bar(desc, len(dataset), unit="sample", show=show) as bar:
             for chunk in dataset.chunks():
@@ -252,6 +265,13 @@ def _load_entry(
         listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
         config=config,
     )
+
+
+def _selected(dataset: SampleDataset, wanted: frozenset[str] | None) -> SampleDataset:
+    """The samples of ``dataset`` whose id is ``wanted`` (all of them for None)."""
+    if wanted is None:
+        return dataset
+    return dataset.subset([i for i, s in enumerate(dataset.sample_ids()) if s in wanted])
 
 
 def _read_units(

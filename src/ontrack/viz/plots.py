@@ -100,7 +100,7 @@ def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> li
                 f"{evaluation.path}/summary.json: settings.sample_config: {exc}"
             ) from exc
     try:
-        loaded = load_samples(source, config)
+        loaded = load_samples(source, config, sample_ids=sample_ids)
     except FileNotFoundError as exc:
         raise FileNotFoundError(
             f"{evaluation.path}/summary.json: settings.data {source!r} cannot be read ({exc})"
@@ -108,9 +108,10 @@ def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> li
     by_id = {s.sample_id: s for s in loaded.samples}
     missing = [s for s in sample_ids if s not in by_id]
     if missing:
+        total = sum(c.windows for c in loaded.counts.values())
         raise ValueError(
             f"--sample-id: {', '.join(repr(m) for m in missing[:3])} not in {source} "
-            f"({len(by_id)} samples)"
+            f"({total} samples)"
         )
     return [by_id[s] for s in sample_ids]
 

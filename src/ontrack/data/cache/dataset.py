@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from ontrack.data.cache.compact_decode import ShardColumns
 from ontrack.data.cache.shards import (
     CacheError,
+    decode_extras,
     mmap_npz,
     read_manifest,
     samples_from_arrays,
@@ -161,6 +162,19 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
             with np.load(f, allow_pickle=False) as z:
                 keys.extend(str(k) for k in z["split_key"])
         return keys
+
+    def sample_ids(self) -> list[str]:
+        """``sample_id`` of every sample of the whole cache, in order (reads only the extras).
+
+        What ``[s.sample_id for s in dataset]`` gives without decoding a sample, so that a caller
+        that needs a few samples by id (``ontrack plot``) can :meth:`subset` to them first.
+        """
+        ids: list[str] = []
+        for shard, f in enumerate(self.shard_files):
+            self._verify(shard)
+            with np.load(f, allow_pickle=False) as z:
+                ids.extend(str(decode_extras(str(e))["sample_id"]) for e in z["extras_json"])
+        return ids
 
     def subset(self, indices: Sequence[int]) -> SampleDataset:
         """A dataset over the given global indices of the same cache.
