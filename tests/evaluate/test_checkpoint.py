@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -87,6 +88,23 @@ def test_checkpoint_predictions_file_scores_the_same(
         np.testing.assert_allclose(
             rescored.column(name).to_numpy(), per_sample.column(name).to_numpy(), atol=1e-6
         )
+    # The file's evaluation keeps the predictions it scored (``ontrack plot`` draws them):
+    # the same rows, which scored again give the same table, bit for bit.
+    kept = pq.read_table(tmp_path / "again" / "predictions.parquet")
+    assert kept.column_names == predictions.column_names
+
+    def rows(table: pa.Table) -> list[tuple[object, ...]]:
+        return sorted(zip(*(table.column(c).to_pylist() for c in table.column_names), strict=True))
+
+    assert rows(kept) == rows(predictions)
+    evaluate_predictions(
+        tmp_path / "again" / "predictions.parquet",
+        data,
+        tmp_path / "third",
+        EvaluationOptions(limit=LIMIT, sample_settings=summary.settings.sample_config, strict=True),
+    )
+    third = (tmp_path / "third" / "per_sample.parquet").read_bytes()
+    assert third == (tmp_path / "again" / "per_sample.parquet").read_bytes()
 
 
 @pytest.mark.slow

@@ -74,7 +74,11 @@ def test_two_evaluations_into_one_directory(
         "--json",
     ]
     _one_winner(_together(argv, argv), out)
-    assert sorted(p.name for p in out.iterdir()) == ["per_sample.parquet", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "per_sample.parquet",
+        "predictions.parquet",
+        "summary.json",
+    ]
     summary = json.loads((out / "summary.json").read_text())
     table = pq.read_table(out / "per_sample.parquet")
     assert table.num_rows == summary["counts"]["rows"] == export.num_rows

@@ -32,7 +32,7 @@ from ontrack.evaluate.exported import (
     label_export_rows,
 )
 from ontrack.evaluate.options import EvaluationOptions
-from ontrack.formats.evaluation.files import NO_ATTACK, variant_label
+from ontrack.formats.evaluation.files import NO_ATTACK, SAMPLE_ID_COLUMN, variant_label
 from ontrack.formats.evaluation.summary import Counts, Settings, Split, Summary
 
 if TYPE_CHECKING:
@@ -122,7 +122,7 @@ def evaluate_predictions(
             problems,
             origins=np.array([s.origin for s in samples], dtype=np.float64).reshape(-1, 2),
         )
-        per_sample = _score_matched(samples, pfile, matched, options)
+        per_sample, scored = _score_matched(samples, pfile, matched, options)
         per_sample, attack = _label_if_export(per_sample, export)
         counts = _prediction_counts(loaded, pfile, matched, problems, per_sample.num_rows)
         if attack is not None:
@@ -132,7 +132,7 @@ def evaluate_predictions(
         summary = build_summary(
             name, per_sample, counts, settings, start, problems=problems.examples
         )
-        write_directory(out_dir, per_sample, summary)
+        write_directory(out_dir, per_sample, summary, predictions=scored)
         return summary
 
 
@@ -164,16 +164,31 @@ def _score_matched(
     pfile: PredictionFile,
     matched: Mapping[int, PredictionEntry],
     options: EvaluationOptions,
-) -> pa.Table:
-    """per_sample.parquet's rows of the matched samples, in the source's order, by batches."""
+) -> tuple[pa.Table, pa.Table]:
+    """per_sample.parquet's rows of the matched samples, in the source's order, by batches.
+
+    Returns:
+        ``(per_sample, predictions)``: the scores, and the scored predictions as
+        predictions.parquet holds a checkpoint's (world frame, the modes in the order the
+        per-mode columns follow, keyed by the samples' ids), so that ``ontrack plot`` draws
+        them.
+    """
     import torch
 
     from ontrack.data.samples import collate_samples, to_agent
+    from ontrack.formats.predictions.av2 import Av2Submission
     from ontrack.progress import track
-    from ontrack.scoring.scores import SCORE_DTYPE, per_sample_schema, rows_table, score_batch
+    from ontrack.scoring.scores import (
+        SCORE_DTYPE,
+        per_sample_schema,
+        predictions_schema,
+        rows_table,
+        score_batch,
+    )
 
     order = sorted(matched)
     rows: list[dict[str, Any]] = []
+    predicted: list[dict[str, Any]] = []
     chunks = range(0, len(order), options.batch_size)
     show = None if options.progress else False
     for lo in track(chunks, "scoring", unit="batch", show=show):
@@ -191,7 +206,13 @@ def _score_matched(
             modes[j, :k] = True
         pred = to_agent(world, batch.origin, batch.yaw)
         rows.append(score_batch(batch, pred, prob, modes, options=options.metric_options))
-    return rows_table(rows, per_sample_schema())
+        keys = {
+            "scenario_id": batch.scenario_id,
+            "track_id": batch.track_id,
+            SAMPLE_ID_COLUMN: batch.sample_id,
+        }
+        predicted.append(Av2Submission.columns(world.numpy(), prob.numpy(), modes.numpy(), keys))
+    return rows_table(rows, per_sample_schema()), rows_table(predicted, predictions_schema())
 
 
 def _prediction_counts(

@@ -29,7 +29,10 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   :class:`ontrack.formats.evaluation.summary.Summary`.
 - :data:`PREDICTIONS_FILE`: the predictions in the Argoverse 2 submission schema
   (:data:`AV2_SUBMISSION_COLUMNS`, world frame, one row per mode) plus ``sample_id``; written by
-  checkpoint evaluations, readable by ``ontrack evaluate --predictions`` (original scenes only).
+  checkpoint evaluations (the model's predictions) and prediction-file evaluations (the file's
+  predictions that were scored, each sample's modes in the order its per-mode columns follow),
+  readable by ``ontrack evaluate --predictions`` (original scenes only) and drawn by
+  ``ontrack plot``.
 - :data:`ATTACKED_PREDICTIONS_FILE` (checkpoint evaluations with ``--attack``): the model's
   predictions on every attacked variant, in the columns of :data:`PREDICTIONS_FILE` plus the
   :data:`ATTACK_COLUMNS`. Their world frame is the *bent* scene's (the warp acts in the agent
