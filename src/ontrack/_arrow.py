@@ -35,10 +35,10 @@ def read_parquet(path: str | os.PathLike[str], columns: list[str] | None = None)
 def arrow_numpy(values: Any) -> NDArray[Any]:
     """A numeric or boolean Arrow array (or chunked array) as numpy, without importing pandas.
 
-    What ``values.to_numpy(zero_copy_only=False)`` gives (a floating array's nulls as NaN; a
-    read-only view where no copy is needed), through DLPack and the validity bits instead of
-    pyarrow's pandas conversion layer. Other types, and integer or boolean arrays with nulls,
-    take ``to_numpy`` itself.
+    The values and dtype ``values.to_numpy(zero_copy_only=False)`` gives (a floating array's
+    nulls as NaN), through DLPack and the validity bits instead of pyarrow's pandas conversion
+    layer; treat the result as read-only (it may be a view of the Arrow buffers). Other types,
+    and integer or boolean arrays with nulls, take ``to_numpy`` itself.
     """
     import pyarrow as pa
 

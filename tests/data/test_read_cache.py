@@ -26,6 +26,7 @@ from ontrack.data.cache import (
     read_cache_dir,
 )
 from ontrack.data.cache.read_cache import ENTRY_FILE, NO_READ_CACHE_ENV, READ_CACHE_ENV
+from ontrack.data.counts import NoSamplesError
 from ontrack.data.sources import LoadedSamples, UnreadableFileError, load_samples
 
 
@@ -132,6 +133,17 @@ def test_loading_chosen_samples_gives_those_of_a_whole_read(
     got = load_samples(prepared, sample_ids=chosen)
     assert [s.sample_id for s in got.samples] == [s.sample_id for s in expected.samples]
     assert load_samples(small_source, read_cache=tmp_path / "read", sample_ids=[]).samples == []
+    # ``limit`` first, then the selection, read or prepared
+    for source in (small_source, prepared):
+        got = load_samples(source, read_cache=False, limit=3, sample_ids=chosen)
+        assert [s.sample_id for s in got.samples] == [chosen[1]]
+    # a source without any sample is an error whatever the selection
+    empty = tmp_path / "unreadable"
+    empty.mkdir()
+    (empty / "sd_waymo_broken.pkl").write_bytes(b"not a pickle")
+    for ids in (None, chosen):
+        with pytest.raises(NoSamplesError):
+            load_samples(empty, read_cache=tmp_path / "read", sample_ids=ids)
 
 
 @pytest.fixture

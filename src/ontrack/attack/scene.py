@@ -37,7 +37,7 @@ What is warped, and how (agent frame throughout; every field with ``x < border``
   was needed).
 
 All of the above is the ``faithful`` protocol (the default). The ``paper`` protocol
-(:class:`~ontrack.attack.warps.AttackProtocol`) reproduces the released code's attacked inputs:
+(:class:`~ontrack.attack.AttackProtocol`) reproduces the released code's attacked inputs:
 agent history positions, map polyline points and the area's vertices (never densified) move,
 everything else (headings, velocities, polyline directions, ground truth, centrelines,
 manoeuvre endpoints) is kept bit for bit, and there is no speed correction. The ``s-attack``
@@ -188,7 +188,7 @@ def attack_batch(
         dt: seconds between history steps, for step speeds.
         backend: ``"numba"`` (compiled kernels, CPU tensors only), ``"torch"`` (any device) or
             ``"auto"`` (numba for CPU batches); both give the same values up to rounding.
-        protocol: what is warped (:class:`~ontrack.attack.warps.AttackProtocol`); ``"paper"``
+        protocol: what is warped (:class:`~ontrack.attack.AttackProtocol`); ``"paper"``
             warps vertices only whatever ``max_edge_length`` says.
 
     Yields:
@@ -384,7 +384,7 @@ def attack_sample(
         speed_correction: slow the target down to the feasibility limit (None: the
             protocol's default, on for ``s-attack`` only).
         dt: seconds between history steps.
-        protocol: what is warped (:class:`~ontrack.attack.warps.AttackProtocol`).
+        protocol: what is warped (:class:`~ontrack.attack.AttackProtocol`).
 
     Returns:
         A new :class:`~ontrack.data.samples.AgentSample`; ``extras`` gains ``attack_kind``,

@@ -269,9 +269,9 @@ def add_evaluation_commands(subparsers: Any) -> None:
         "evaluate",
         help="score a checkpoint or a predictions file on a data source",
         description="Score a checkpoint (CKPT) or predictions made elsewhere (--predictions) on "
-        "the samples of a data source. Writes per_sample.parquet, summary.json (and, for a "
-        "checkpoint, predictions.parquet) into a new --out directory and prints every metric "
-        "with its 95% bootstrap interval and the counts of everything not scored.",
+        "the samples of a data source. Writes per_sample.parquet, summary.json and "
+        "predictions.parquet (the predictions scored) into a new --out directory and prints "
+        "every metric with its 95% bootstrap interval and the counts of everything not scored.",
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

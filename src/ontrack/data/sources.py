@@ -163,9 +163,9 @@ def load_samples(
             source; None shows them when standard error is a terminal.
         read_cache: the read-cache directory, False to read without it, None for the
             environment's choice (see :func:`~ontrack.data.cache.read_cache_dir`).
-        sample_ids: keep only the samples with these ids (in the source's order; ids the
-            source lacks are simply not there, and no sample left is not an error). A cache or
-            read-cache entry then decodes only those; the counts stay the whole source's.
+        sample_ids: only the samples with these ids, in the source's order, after ``limit``
+            (an empty selection is no error); a cache or read-cache entry decodes only those.
+            The counts stay the whole source's.
 
     Raises:
         FileNotFoundError: if a path source does not exist.
@@ -202,9 +202,10 @@ def load_samples(
             loaded = None
     if loaded is None:
         loaded = _read_units(source, units, skips, map_root, cfg, options, limit, strict, show)
-        if wanted is not None:
-            loaded.samples = [s for s in loaded.samples if s.sample_id in wanted]
-    if not loaded.samples and wanted is None:
+        loaded.samples = [s for s in loaded.samples if wanted is None or s.sample_id in wanted]
+    if not loaded.samples and (
+        wanted is None or not any(c.windows for c in loaded.counts.values())
+    ):
         raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded
 
@@ -223,9 +224,9 @@ def _load_prepared(
             f"{source}: the cache was prepared with other sample settings than requested "
             f"({cached} != {config})"
         )
-    dataset = _selected(SampleDataset(source), wanted)
+    dataset = _selected(SampleDataset(source), wanted, limit)
     return LoadedSamples(
-        samples=[sample for chunk in dataset.chunks(limit) for sample in chunk],
+        samples=[sample for chunk in dataset.chunks() for sample in chunk],
         counts={name: SourceCounts.from_dict(entry) for name, entry in manifest["sources"].items()},
         listing_skipped=[list(s) for s in manifest.get("listing_skipped", [])],
         config=cached,
@@ -253,7 +254,7 @@ def _load_entry(
     manifest = read_manifest(entry)
     samples: list[AgentSample] = []
     if int(manifest["num_samples"]) > 0:
-        dataset = _selected(SampleDataset(entry), wanted)
+        dataset = _selected(SampleDataset(entry), wanted, None)
         desc = f"loading {source} from the read cache"
         with progress_bar(desc, len(dataset), unit="sample", show=show) as bar:
             for chunk in dataset.chunks():
@@ -267,11 +268,15 @@ def _load_entry(
     )
 
 
-def _selected(dataset: SampleDataset, wanted: frozenset[str] | None) -> SampleDataset:
-    """The samples of ``dataset`` whose id is ``wanted`` (all of them for None)."""
+def _selected(
+    dataset: SampleDataset, wanted: frozenset[str] | None, limit: int | None
+) -> SampleDataset:
+    """The first ``limit`` samples of ``dataset`` (all for None), those ``wanted`` among them."""
+    first = range(len(dataset) if limit is None else min(limit, len(dataset)))
     if wanted is None:
-        return dataset
-    return dataset.subset([i for i, s in enumerate(dataset.sample_ids()) if s in wanted])
+        return dataset if limit is None else dataset.subset(first)
+    ids = dataset.sample_ids()
+    return dataset.subset([i for i in first if ids[i] in wanted])
 
 
 def _read_units(

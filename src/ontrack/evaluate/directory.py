@@ -110,7 +110,7 @@ def write_directory(
         out: the evaluation directory.
         per_sample: per_sample.parquet's rows.
         summary: summary.json (written last: a directory with it is complete).
-        predictions: predictions.parquet's rows (checkpoints).
+        predictions: predictions.parquet's rows (the predictions scored).
         attacked: attacked_predictions.parquet's rows (checkpoints with attack variants).
     """
     for file, table in [(ATTACKED_PREDICTIONS_FILE, attacked), (PREDICTIONS_FILE, predictions)]:

@@ -5,10 +5,11 @@
 :func:`evaluate_checkpoint` runs a checkpoint of ``ontrack train`` through Lightning's predict
 loop (``ontrack[train]``), so the options' ``devices`` / ``num_nodes`` / ``strategy`` spread it
 over processes like training. Both take an :class:`~ontrack.evaluate.options.EvaluationOptions`,
-write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE` and
-:data:`~ontrack.formats.evaluation.files.SUMMARY_FILE` (the checkpoint also
-:data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE`) into a new directory, and return
-the :class:`~ontrack.formats.evaluation.summary.Summary`.
+write :data:`~ontrack.formats.evaluation.files.PER_SAMPLE_FILE`,
+:data:`~ontrack.formats.evaluation.files.SUMMARY_FILE` and
+:data:`~ontrack.formats.evaluation.files.PREDICTIONS_FILE` (the predictions scored: the
+checkpoint's, or the file's in their canonical mode order) into a new directory, and return the
+:class:`~ontrack.formats.evaluation.summary.Summary`.
 """
 
 from __future__ import annotations

@@ -72,6 +72,11 @@ class MetricSpec:
 
 @cache
 def _load(name: str) -> MetricFunction:
+    """The function ``"module.function"`` names under ``ontrack.metrics`` (imported once).
+
+    Every registry name is resolved by ``ontrack.metrics.functional``'s import (its
+    ``METRICS``), so a misspelt one fails there, not at a metric's first use.
+    """
     module, function = name.rsplit(".", 1)
     loaded: MetricFunction = getattr(importlib.import_module(f"ontrack.metrics.{module}"), function)
     return loaded

@@ -32,7 +32,9 @@ An evaluation directory (``ontrack evaluate ... --out DIR``) holds:
   checkpoint evaluations (the model's predictions) and prediction-file evaluations (the file's
   predictions that were scored, each sample's modes in the order its per-mode columns follow),
   readable by ``ontrack evaluate --predictions`` (original scenes only) and drawn by
-  ``ontrack plot``.
+  ``ontrack plot``. Evaluated on a directory of ``ontrack attack export``, its rows keep the
+  export ids (a prediction file for that export), while per_sample.parquet names the original
+  samples and their variants.
 - :data:`ATTACKED_PREDICTIONS_FILE` (checkpoint evaluations with ``--attack``): the model's
   predictions on every attacked variant, in the columns of :data:`PREDICTIONS_FILE` plus the
   :data:`ATTACK_COLUMNS`. Their world frame is the *bent* scene's (the warp acts in the agent

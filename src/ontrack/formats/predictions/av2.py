@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from ontrack._arrow import arrow_numpy
+from ontrack._arrow import arrow_numpy, read_parquet
 from ontrack.formats.evaluation.files import (
     ATTACK_COLUMNS,
     AV2_SUBMISSION_COLUMNS,
@@ -179,8 +179,6 @@ class Av2Submission:
                 of the wrong type (naming the file and the column).
         """
         import pyarrow.parquet as pq
-
-        from ontrack._arrow import read_parquet
 
         p = Path(path)
         try:
