@@ -213,12 +213,14 @@ def draw_lanes(
         extent: the window the arrows are spread over (all points when None).
         arrows: about how many arrows to draw.
     """
+    from matplotlib.collections import LineCollection
+
     pts = np.asarray(points, np.float64)
     if len(pts) == 0:
         return
-    for k in np.unique(polyline):
-        sel = polyline == k
-        ax.plot(pts[sel, 0], pts[sel, 1], color=LANE, lw=0.6, alpha=0.5, zorder=2)
+    # one collection for all lines (a Line2D per centreline took 0.2 s a panel at 190 lines)
+    lines = np.split(pts, np.flatnonzero(np.diff(np.asarray(polyline))) + 1)
+    ax.add_collection(LineCollection(lines, colors=LANE, linewidths=0.6, alpha=0.5, zorder=2))
     view = np.ones(len(pts), dtype=bool)
     if extent is not None:
         x0, x1, y0, y1 = extent
