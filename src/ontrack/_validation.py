@@ -31,8 +31,7 @@ def check_tensor(
         finite: require every element to be finite (NaN / inf raise).
         bound: if given, require ``|element| <= bound`` (e.g.
             :data:`ontrack._limits.COORDINATE_RANGE`); the message names the first element
-            beyond it. Checked like ``finite`` (see
-            :func:`set_checks`).
+            beyond it. Checked like ``finite`` (see :func:`set_checks`).
 
     Returns:
         The tensor itself.

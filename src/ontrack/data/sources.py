@@ -86,6 +86,11 @@ class LoadedSamples:
         return total
 
     @property
+    def windows(self) -> int:
+        """Samples cut from what was read (every source; before any ``sample_ids`` choice)."""
+        return sum(c.windows for c in self.counts.values())
+
+    @property
     def map_undefined(self) -> Counter[str]:
         """Reason -> samples kept without map metrics (``"no_map_coverage"``), over all sources."""
         total: Counter[str] = Counter()
@@ -203,9 +208,7 @@ def load_samples(
     if loaded is None:
         loaded = _read_units(source, units, skips, map_root, cfg, options, limit, strict, show)
         loaded.samples = [s for s in loaded.samples if wanted is None or s.sample_id in wanted]
-    if not loaded.samples and (
-        wanted is None or not any(c.windows for c in loaded.counts.values())
-    ):
+    if not loaded.samples and (wanted is None or not loaded.windows):
         raise NoSamplesError(f"{source}: no samples ({describe_skips(loaded.counts)})")
     return loaded
 

@@ -759,7 +759,6 @@ def _nearest_in_scene(
 def _nearest_scenes(
     first: int,
     last: int,
-    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     point_heading: np.ndarray,
@@ -774,8 +773,8 @@ def _nearest_scenes(
     out_index: np.ndarray,
     out_found: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Minimiser for every point of scenes ``first, first + step, ...`` below ``last``."""
-    for b in range(first, last, step):
+    """Minimiser for every point of scenes ``first .. last - 1``."""
+    for b in range(first, last):
         _nearest_in_scene(
             points[b],
             point_valid[b],
@@ -1137,7 +1136,7 @@ def _numpy(tensor: Tensor) -> np.ndarray:
 
 
 def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
-    """Run ``kernel(first, last, step, *args)`` over all scenes, split across the torch threads.
+    """Run ``kernel(first, last, *args)`` over all scenes, split across the torch threads.
 
     The scenes are cut into chunks (:data:`_CHUNKS_PER_THREAD` per thread) that the threads take
     in turn as each finishes its last, rather than a fixed share per thread: right after a
@@ -1147,7 +1146,7 @@ def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
     global _POOL, _POOL_OWNER
     threads = max(1, min(torch.get_num_threads(), batch))
     if threads == 1:
-        kernel(0, batch, 1, *args)
+        kernel(0, batch, *args)
         return
     owner = (os.getpid(), threads)
     if _POOL is None or owner != _POOL_OWNER:
@@ -1162,7 +1161,7 @@ def _over_scenes(kernel: Callable[..., None], batch: int, *args: Any) -> None:
         for first in chunks:
             if first >= batch:
                 return
-            kernel(first, min(first + size, batch), 1, *args)
+            kernel(first, min(first + size, batch), *args)
 
     futures = [_POOL.submit(work) for _ in range(1, threads)]
     work()
@@ -1360,7 +1359,6 @@ def _signed_distance_in_scene(
 def _signed_distance_scenes(
     first: int,
     last: int,
-    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     start: np.ndarray,
@@ -1373,8 +1371,8 @@ def _signed_distance_scenes(
     out_distance: np.ndarray,
     out_gradient: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """:func:`_signed_distance_in_scene` for scenes ``first, first + step, ...`` below ``last``."""
-    for b in range(first, last, step):
+    """:func:`_signed_distance_in_scene` for scenes ``first .. last - 1``."""
+    for b in range(first, last):
         _signed_distance_in_scene(
             points[b],
             point_valid[b],
@@ -1435,7 +1433,6 @@ def numba_signed_distance(
 def _hinge_sums_scenes(
     first: int,
     last: int,
-    step: int,
     points: np.ndarray,
     point_valid: np.ndarray,
     margin: float,
@@ -1459,7 +1456,7 @@ def _hinge_sums_scenes(
     found = np.zeros(G * T, np.bool_)
     distance = np.zeros(G * T, np.float64)
     gradient = np.zeros((G * T, 2), np.float64)
-    for b in range(first, last, step):
+    for b in range(first, last):
         _signed_distance_in_scene(
             points[b].reshape(G * T, 2),
             point_valid[b].reshape(G * T),
@@ -1536,7 +1533,6 @@ def numba_hinge_sums(
 def _direction_scenes(
     first: int,
     last: int,
-    step: int,
     points: np.ndarray,
     point_heading: np.ndarray,
     point_valid: np.ndarray,
@@ -1551,14 +1547,14 @@ def _direction_scenes(
     out_found: np.ndarray,
     out_index: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Direction-consistency minimum, and its gradient, of every point of scenes ``first, ...``.
+    """Direction-consistency minimum, and its gradient, of every point of scenes first..last-1.
 
     The search is :func:`_nearest_points_in_scene`; the winner's cost is then recomputed in
     float64 with its gradient w.r.t. ``x, y`` and the point's heading (the derivative of
     ``|wrap(theta - gamma)|`` w.r.t. ``gamma`` is ``-sign(wrap(theta - gamma))``).
     """
     searched = np.zeros(point_valid.shape[1], np.float64)
-    for b in range(first, last, step):
+    for b in range(first, last):
         _nearest_points_in_scene(
             points[b],
             point_valid[b],
@@ -1695,7 +1691,6 @@ def _step(
 def _direction_sums_scenes(
     first: int,
     last: int,
-    step: int,
     pred: np.ndarray,
     valid: np.ndarray,
     start: np.ndarray,
@@ -1710,7 +1705,7 @@ def _direction_sums_scenes(
     out_valid: np.ndarray,
     out_gradient: np.ndarray,
 ) -> None:  # pragma: no cover - numba
-    """Direction-consistency loss per mode, and its gradient per point, of scenes ``first, ...``.
+    """Direction-consistency loss per mode, and its gradient per point, of scenes first..last-1.
 
     Headings come from the steps (:func:`_step`), the minimum from
     :func:`_nearest_points_in_scene`,
@@ -1731,7 +1726,7 @@ def _direction_sums_scenes(
     flat_valid = np.empty(P, np.bool_)
     gradient = np.zeros((M, T, 2), np.float64)
     limit = min_step * min_step
-    for b in range(first, last, step):
+    for b in range(first, last):
         scene = pred[b]
         scene_valid = valid[b]
         origin = start[b]

@@ -108,10 +108,9 @@ def _load_scene_samples(evaluation: Evaluation, sample_ids: Sequence[str]) -> li
     by_id = {s.sample_id: s for s in loaded.samples}
     missing = [s for s in sample_ids if s not in by_id]
     if missing:
-        total = sum(c.windows for c in loaded.counts.values())
         raise ValueError(
             f"--sample-id: {', '.join(repr(m) for m in missing[:3])} not in {source} "
-            f"({total} samples)"
+            f"({loaded.windows} samples)"
         )
     return [by_id[s] for s in sample_ids]
 

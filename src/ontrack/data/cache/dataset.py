@@ -144,24 +144,25 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
                 out[k] = sample
         return [s for s in out if s is not None]
 
-    def chunks(self, stop: int | None = None, size: int = 64) -> Iterator[list[AgentSample]]:
-        """Samples ``0 .. stop - 1`` (default: all), in order, ``size`` at a time.
+    def chunks(self, size: int = 64) -> Iterator[list[AgentSample]]:
+        """All samples, in order, ``size`` at a time.
 
         Each chunk is one :meth:`__getitems__` call: a shard's samples decode together, several
         times faster than one at a time.
         """
-        stop = len(self) if stop is None else min(stop, len(self))
-        for first in range(0, stop, size):
-            yield self.__getitems__(range(first, min(first + size, stop)))
+        for first in range(0, len(self), size):
+            yield self.__getitems__(range(first, min(first + size, len(self))))
 
-    def split_keys(self) -> list[str]:
-        """Split key of every sample of the whole cache (reads only that column)."""
-        keys: list[str] = []
+    def _column(self, name: str) -> Iterator[str]:
+        """One string column of every shard of the whole cache, in order (only that column read)."""
         for shard, f in enumerate(self.shard_files):
             self._verify(shard)
             with np.load(f, allow_pickle=False) as z:
-                keys.extend(str(k) for k in z["split_key"])
-        return keys
+                yield from (str(v) for v in z[name])
+
+    def split_keys(self) -> list[str]:
+        """Split key of every sample of the whole cache (reads only that column)."""
+        return list(self._column("split_key"))
 
     def sample_ids(self) -> list[str]:
         """``sample_id`` of every sample of the whole cache, in order (reads only the extras).
@@ -169,12 +170,7 @@ class SampleDataset(torch.utils.data.Dataset[AgentSample]):
         What ``[s.sample_id for s in dataset]`` gives without decoding a sample, so that a caller
         that needs a few samples by id (``ontrack plot``) can :meth:`subset` to them first.
         """
-        ids: list[str] = []
-        for shard, f in enumerate(self.shard_files):
-            self._verify(shard)
-            with np.load(f, allow_pickle=False) as z:
-                ids.extend(str(decode_extras(str(e))["sample_id"]) for e in z["extras_json"])
-        return ids
+        return [str(decode_extras(e)["sample_id"]) for e in self._column("extras_json")]
 
     def subset(self, indices: Sequence[int]) -> SampleDataset:
         """A dataset over the given global indices of the same cache.
